@@ -1,0 +1,1 @@
+"""Subcommands of the nn2mip CLI, one module each."""

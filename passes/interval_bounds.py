@@ -1,0 +1,78 @@
+"""Sound interval bound propagation: an interpreter that annotates every node's bounds.
+
+For ``y = W x + b`` the tightest box is ``b + W+ lb - W- ... ``: lower ``b + W+ @ lb + W- @ ub``
+and upper ``b + W+ @ ub + W- @ lb`` (``W+``/``W-`` the positive/negative parts). Bounds are
+widened outward by a relative 1e-9 so float rounding never makes them unsound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from nn2mip.ir import Graph, activation_bounds
+from nn2mip.pipeline import Pass
+
+_OUTWARD = 1e-9
+
+
+def interval_affine(W: np.ndarray, lb: np.ndarray, ub: np.ndarray):
+    """Bounds of ``W @ x`` for ``lb <= x <= ub`` (no bias); infinite bounds handled, no NaN."""
+    Wp, Wn = np.maximum(W, 0.0), np.minimum(W, 0.0)
+    lb_f = np.where(np.isfinite(lb), lb, 0.0)
+    ub_f = np.where(np.isfinite(ub), ub, 0.0)
+    lo = Wp @ lb_f + Wn @ ub_f
+    hi = Wp @ ub_f + Wn @ lb_f
+    # a nonzero weight meeting an infinite bound makes that side infinite
+    lo_inf = ((Wp > 0) & ~np.isfinite(lb)[None, :]).any(1) | ((Wn < 0) & ~np.isfinite(ub)[None, :]).any(1)
+    hi_inf = ((Wp > 0) & ~np.isfinite(ub)[None, :]).any(1) | ((Wn < 0) & ~np.isfinite(lb)[None, :]).any(1)
+    return np.where(lo_inf, -np.inf, lo), np.where(hi_inf, np.inf, hi)
+
+
+def widen(lb: np.ndarray, ub: np.ndarray):
+    return lb - _OUTWARD * (1.0 + np.abs(lb)), ub + _OUTWARD * (1.0 + np.abs(ub))
+
+
+def propagate(graph: Graph, reset: bool = False) -> bool:
+    """Annotate every non-input node with interval bounds; return whether any tightened.
+
+    Without ``reset`` the new bounds are intersected with the ones already there (which
+    may come from LP tightening or data); with ``reset`` only the input bounds are kept.
+    """
+    changed = False
+    for n in graph.topo():
+        d = graph.node(n)
+        if d["op"] == "input":
+            continue
+        if d["op"] == "affine":
+            lo = d["bias"].copy()
+            hi = d["bias"].copy()
+            for p in graph.parents(n):
+                pl, pu = interval_affine(graph.weight(p, n), graph.node(p)["lb"], graph.node(p)["ub"])
+                lo, hi = lo + pl, hi + pu
+            lo, hi = widen(lo, hi)
+        else:
+            (p,) = graph.parents(n)
+            lo, hi = activation_bounds(d["kinds"], graph.node(p)["lb"], graph.node(p)["ub"])
+        if not reset:
+            lo, hi = np.maximum(lo, d["lb"]), np.minimum(hi, d["ub"])
+        tol = 1e-9 * (1 + np.abs(lo))
+        if (np.any(lo > d["lb"] + tol) or np.any(hi < d["ub"] - tol)
+                or (reset and not (np.array_equal(lo, d["lb"]) and np.array_equal(hi, d["ub"])))):
+            changed = True
+        d["lb"], d["ub"] = lo, hi
+    return changed
+
+
+@dataclass
+class IntervalBounds(Pass):
+    """Propagate sound interval bounds from the input bounds through the graph."""
+
+    name: ClassVar[str] = "interval_bounds"
+    bounds_only: ClassVar[bool] = True
+    reset: bool = False
+
+    def run(self, graph: Graph):
+        return graph, propagate(graph, reset=self.reset)
