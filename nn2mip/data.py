@@ -109,3 +109,54 @@ def load_dataset(path, task: str | None = None) -> Dataset:
         raise DatasetError(f"{path} holds data of task {meta.get('task')!r}, not {task!r}")
     _validate(obs, actions, meta, str(path))
     return Dataset(obs, actions, meta)
+
+
+# --------------------------------------------------------------------------- windows
+# Training and evaluation look at trajectories through fixed-length windows: a window of
+# ``length`` states y_s..y_{s+length-1} with the ``length - 1`` actions u_s..u_{s+length-2}
+# between them. A model with history h and a rollout of r steps uses windows of length
+# h + r: the first h states (and h-1 actions) are its history, the remaining r states its
+# targets, fed by the last r actions.
+
+
+def window_count(dataset: Dataset, length: int) -> int:
+    """Number of windows of ``length`` states in ``dataset`` (every start inside every episode)."""
+    if length < 1:
+        raise DatasetError(f"a window needs at least 1 state, got length={length}")
+    per_episode = dataset.obs.shape[1] - length + 1
+    return max(per_episode, 0) * dataset.episodes
+
+
+def make_windows(dataset: Dataset, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """All windows of ``length`` consecutive states of every episode.
+
+    Returns ``(obs, actions)`` of shapes ``(N, length, obs_dim)`` and
+    ``(N, length - 1, action_dim)``, ordered episode by episode then by start time. Windows
+    never cross an episode boundary. Raises :class:`DatasetError` when the episodes are
+    shorter than ``length`` states.
+    """
+    steps = dataset.obs.shape[1]
+    if length < 1:
+        raise DatasetError(f"a window needs at least 1 state, got length={length}")
+    if steps < length:
+        raise DatasetError(f"episodes hold {steps} observations, fewer than the window of {length} states "
+                           "(history + rollout) asks for: lower --history/--rollout or collect longer episodes")
+    n = steps - length + 1
+    # sliding_window_view gives (E, n, dim, length); move the window axis before the dims
+    ow = np.lib.stride_tricks.sliding_window_view(dataset.obs, length, axis=1).transpose(0, 1, 3, 2)
+    obs = ow.reshape(-1, length, dataset.obs_dim)
+    if length > 1:
+        aw = np.lib.stride_tricks.sliding_window_view(dataset.actions, length - 1, axis=1)
+        actions = aw[:, :n].transpose(0, 1, 3, 2).reshape(-1, length - 1, dataset.action_dim)
+    else:
+        actions = np.zeros((obs.shape[0], 0, dataset.action_dim), dtype=dataset.actions.dtype)
+    # copies: the sliding views are read-only and alias the dataset
+    return np.array(obs, copy=True), np.array(actions, copy=True)
+
+
+def data_ranges(dataset: Dataset) -> dict:
+    """Per-dimension ``obs_min/obs_max/action_min/action_max`` of a dataset, as plain lists."""
+    return {"obs_min": dataset.obs.min(axis=(0, 1)).astype(float).tolist(),
+            "obs_max": dataset.obs.max(axis=(0, 1)).astype(float).tolist(),
+            "action_min": dataset.actions.min(axis=(0, 1)).astype(float).tolist(),
+            "action_max": dataset.actions.max(axis=(0, 1)).astype(float).tolist()}

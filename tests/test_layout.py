@@ -1,0 +1,34 @@
+"""The package layout of DESIGN.md §2: top-level passes/ and frontends/ are installed as
+nn2mip.passes / nn2mip.frontends, and nothing imports the bare top-level names (which
+would create a second module copy with a second registry)."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import nn2mip.frontends
+import nn2mip.passes
+
+ROOT = Path(__file__).resolve().parents[1]
+BARE_IMPORT = re.compile(r"^\s*(from|import)\s+(passes|frontends)(\s|\.|$)", re.M)
+
+
+def test_subpackages_map_to_top_level_folders():
+    assert Path(nn2mip.passes.__file__).resolve().parent == ROOT / "passes"
+    assert Path(nn2mip.frontends.__file__).resolve().parent == ROOT / "frontends"
+
+
+def test_no_bare_imports_of_passes_or_frontends():
+    offenders = []
+    for folder in ("nn2mip", "passes", "frontends", "tests", "examples", "bench"):
+        for f in (ROOT / folder).rglob("*.py"):
+            if BARE_IMPORT.search(f.read_text()):
+                offenders.append(str(f.relative_to(ROOT)))
+    assert not offenders, f"bare `import passes`/`import frontends` in {offenders}; use nn2mip.passes"
+
+
+def test_cli_entry_point_runs():
+    out = subprocess.run([sys.executable, "-m", "nn2mip.cli", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "export" in out.stdout and "demo" in out.stdout
