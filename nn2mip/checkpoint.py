@@ -8,17 +8,26 @@ A checkpoint is a ``torch.save``'d dict of plain data (loadable with
 
 ``meta`` carries what the planners and the compiler need: state/action dims, history,
 normalisation, data ranges, training metrics. ``load_model`` also opens
-``torch.export.save`` programs (``.pt2``).
+``torch.export.save`` programs (``.pt2``), recognised by their content.
+
+Loading never unpickles arbitrary objects: checkpoints go through
+``torch.load(weights_only=True)``; ``torch.export.load`` itself would unpickle with
+``weights_only=False`` (tensor subclasses, custom objects, sample inputs), so nn2mip
+loads ``.pt2`` files with ``torch.load`` forced to ``weights_only=True`` and plain
+``pickle`` loading refused (:func:`safe_export_load`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import pickle
 import zipfile
 from pathlib import Path
 
 import torch
 
-from nn2mip.errors import ModelFileError
+from nn2mip.errors import ModelFileError, Nn2mipError
 from nn2mip.fileio import atomic_path
 
 FORMAT = "nn2mip-checkpoint"
@@ -26,7 +35,11 @@ VERSION = 1
 
 
 def save_checkpoint(path, model, meta: dict | None = None, force: bool = False) -> Path:
-    """Write ``model`` (an instance of a registered nn2mip model class) atomically."""
+    """Write ``model`` (an instance of a registered nn2mip model class) atomically.
+
+    Raises ModelFileError for an unregistered class; FileExistsError (without ``force``)
+    if ``path`` exists.
+    """
     from nn2mip.models import registry
 
     cls_name = type(model).__name__
@@ -41,8 +54,22 @@ def save_checkpoint(path, model, meta: dict | None = None, force: bool = False) 
     return Path(path)
 
 
+def _first_line(exc: BaseException) -> str:
+    """The informative line of an exception (torch's weights_only refusal names the global)."""
+    lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+    for ln in lines:
+        if "Unsupported global" in ln or "Unsupported operand" in ln:
+            return f"{type(exc).__name__}: {ln}"
+    return f"{type(exc).__name__}: {lines[0] if lines else ''}"
+
+
 def load_checkpoint(path):
-    """Load an nn2mip checkpoint: ``(model in eval mode, meta)``."""
+    """Load an nn2mip checkpoint: ``(model in eval mode, meta)``.
+
+    Raises ModelFileError for a missing file, a file that does not load with
+    ``weights_only=True`` (arbitrary pickled objects included), a torch file that is not
+    an nn2mip checkpoint, a newer version, or an unknown model class / mismatched state.
+    """
     from nn2mip.models import registry
 
     path = Path(path)
@@ -51,35 +78,129 @@ def load_checkpoint(path):
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise ModelFileError(f"{path} is not an nn2mip checkpoint that loads safely (weights_only=True): "
-                             f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
+        raise ModelFileError(f"{path} is not an nn2mip checkpoint that loads safely (torch.load with "
+                             f"weights_only=True refused it: {_first_line(exc)}). nn2mip never unpickles "
+                             "arbitrary objects; save models with nn2mip.checkpoint.save_checkpoint or "
+                             "torch.export.save") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ModelFileError(f"{path} is a torch file but not an nn2mip checkpoint (no 'format': {FORMAT!r}); "
                              "save models with nn2mip.checkpoint.save_checkpoint or torch.export.save")
-    if payload.get("version", 0) > VERSION:
-        raise ModelFileError(f"{path} has checkpoint version {payload['version']}; this nn2mip reads up to "
+    version = payload.get("version", 0)
+    if not isinstance(version, int) or version > VERSION:
+        raise ModelFileError(f"{path} has checkpoint version {version!r}; this nn2mip reads up to "
                              f"{VERSION}: upgrade nn2mip")
+    missing = [k for k in ("class", "config", "state_dict") if k not in payload]
+    if missing:
+        raise ModelFileError(f"{path}: nn2mip checkpoint without {missing} (damaged or hand-made file)")
     # importing the model modules registers their classes
     import nn2mip.models.all  # noqa: F401
 
-    cls = registry.get(payload["class"])
-    model = cls(**payload["config"])
-    model.load_state_dict(payload["state_dict"])
+    cls_name = payload["class"]
+    if not isinstance(cls_name, str) or cls_name not in registry:
+        raise ModelFileError(f"{path} holds a model of class {cls_name!r}, which is not a registered nn2mip "
+                             f"model class (known: {', '.join(sorted(registry.names())) or 'none'}); import "
+                             "the module that registers it (nn2mip.models.register_model) before loading")
+    cls = registry.get(cls_name)
+    try:
+        model = cls(**payload["config"])
+        model.load_state_dict(payload["state_dict"])
+    except Nn2mipError:
+        raise
+    except Exception as exc:
+        raise ModelFileError(f"{path}: cannot rebuild {cls_name} from the checkpoint ({_first_line(exc)}); "
+                             "was it written by a different version of the class?") from None
     model.eval()
     return model, payload.get("meta", {})
 
 
+class _RefusingPickle:
+    """Stands in for the ``pickle`` module inside torch's .pt2 reader: loading is refused."""
+
+    def __getattr__(self, attr):
+        return getattr(pickle, attr)
+
+    @staticmethod
+    def loads(*_args, **_kwargs):
+        raise pickle.UnpicklingError("nn2mip refuses to unpickle arbitrary objects from a model file")
+
+    load = loads
+
+
+@contextlib.contextmanager
+def _weights_only_loading():
+    """Within the block, ``torch.load`` always uses ``weights_only=True`` and pickle loading fails."""
+    orig_load = torch.load
+
+    def safe_load(f, *args, **kwargs):
+        kwargs["weights_only"] = True
+        return orig_load(f, *args, **kwargs)
+
+    def refuse(*_args, **_kwargs):
+        raise pickle.UnpicklingError("nn2mip refuses to unpickle custom objects from a model file")
+
+    patched = [(torch, "load", safe_load)]
+    try:
+        from torch.export.pt2_archive import _package
+        patched.append((_package, "pickle", _RefusingPickle()))
+    except ImportError:  # older torch: its reader goes through torch.load only
+        pass
+    if hasattr(torch._C, "_pickle_load_obj"):
+        patched.append((torch._C, "_pickle_load_obj", refuse))
+    saved = [(obj, attr, getattr(obj, attr)) for obj, attr, _ in patched]
+    try:
+        for obj, attr, new in patched:
+            setattr(obj, attr, new)
+        yield
+    finally:
+        for obj, attr, old in saved:
+            setattr(obj, attr, old)
+
+
+def safe_export_load(path):
+    """``torch.export.load(path)`` without unpickling arbitrary objects (see the module docstring)."""
+    path = Path(path)
+    try:
+        data = io.BytesIO(path.read_bytes())  # a buffer: torch insists on a .pt2 suffix for paths
+        with _weights_only_loading():
+            return torch.export.load(data)
+    except Exception as exc:
+        raise ModelFileError(f"{path} does not load as a torch.export program (torch.export.save) without "
+                             f"unpickling arbitrary objects: {_first_line(exc)}") from None
+
+
+def _zip_names(path: Path) -> list[str] | None:
+    try:
+        with zipfile.ZipFile(path) as z:
+            return z.namelist()
+    except (zipfile.BadZipFile, OSError):
+        return None
+
+
 def load_model(path):
-    """Load a model file: ``(model, meta)`` for a checkpoint or a ``torch.export`` program (.pt2)."""
+    """Load a model file: ``(model, meta)`` for an nn2mip checkpoint or a ``torch.export`` program.
+
+    The kind is recognised from the content, not only the suffix; ``meta`` is ``{}`` for
+    an exported program. Anything else (text, random bytes, a numpy archive, a pickle)
+    raises ModelFileError saying what the file is and what is expected.
+    """
     path = Path(path)
     if not path.exists():
         raise ModelFileError(f"{path}: no such file")
-    if path.suffix == ".pt2":
-        try:
-            return torch.export.load(str(path)), {}
-        except Exception as exc:
-            raise ModelFileError(f"{path} is not a torch.export program (torch.export.save): {exc}") from exc
-    if not zipfile.is_zipfile(path):
-        raise ModelFileError(f"{path} is not a model file: expected an nn2mip checkpoint (.pt) or a "
-                             "torch.export program (.pt2)")
-    return load_checkpoint(path)
+    if path.is_dir():
+        raise ModelFileError(f"{path} is a directory, not a model file")
+    names = _zip_names(path)
+    expected = ("expected an nn2mip checkpoint (nn2mip.checkpoint.save_checkpoint, .pt) or a torch.export "
+                "program (torch.export.save, .pt2)")
+    if names is None:
+        raise ModelFileError(f"{path} is not a model file (not a zip archive: text, raw bytes, a plain pickle "
+                             f"or a legacy torch.save file); {expected}")
+    base = {n.split("/", 1)[1] for n in names if "/" in n}
+    if "archive_format" in base or any(n.startswith("models/") and n.endswith(".json") for n in base):
+        return safe_export_load(path), {}
+    if "data.pkl" in base:
+        return load_checkpoint(path)
+    if names and all(n.endswith(".npy") for n in names):
+        raise ModelFileError(f"{path} is a numpy archive (.npz: {', '.join(names[:4])}), not a model; data "
+                             f"sets load with nn2mip.data.load_dataset; {expected}")
+    raise ModelFileError(f"{path} is a zip archive but not a model file (members: {', '.join(names[:4])}); "
+                         f"{expected}")

@@ -2,14 +2,26 @@
 
 from __future__ import annotations
 
+import inspect
+from pathlib import Path
+
 import numpy as np
 
-from nn2mip.errors import UnsupportedModelError
+from nn2mip.errors import ShapeError, UnsupportedModelError
 from nn2mip.ir import Graph
+
+_SUPPORTED = ("supported models: an nn.Sequential of Linear/ReLU/Identity/Flatten/Dropout and gated "
+              "activations (frontend torch_sequential), a torch.export.ExportedProgram of feed-forward "
+              "ReLU code (torch_export), an nn2mip model class or any object with nn2mip_lower() "
+              "(nn2mip_module), an nn2mip.ir.Graph, and plugin frontends")
 
 
 def find_frontend(model, frontend: str | None = None):
-    """The named frontend, or the first registered one that accepts ``model``."""
+    """The named frontend, or the first registered one that accepts ``model``.
+
+    Raises :class:`~nn2mip.errors.UnsupportedModelError` saying what was passed, what is
+    supported and how to get there (e.g. ``torch.export.export`` for other modules).
+    """
     from nn2mip.frontends import registry
 
     if frontend is not None:
@@ -17,11 +29,42 @@ def find_frontend(model, frontend: str | None = None):
     for _, fe in registry.items():
         if fe.accepts(model):
             return fe
-    raise UnsupportedModelError(
-        f"no frontend accepts a {type(model).__module__}.{type(model).__name__}; frontends: "
-        f"{', '.join(registry.names())}. An nn.Sequential of Linear/ReLU/gated units, a "
-        "torch.export.ExportedProgram, or an nn2mip model class are supported; export other "
-        "feed-forward code with torch.export.export(model, (example_input,)).")
+    raise UnsupportedModelError(_no_frontend_message(model, registry.names()))
+
+
+def _no_frontend_message(model, names) -> str:
+    what = f"{type(model).__module__}.{type(model).__qualname__}"
+    if model is None:
+        head = "model is None: pass a torch model, an exported program or an IR graph"
+    elif isinstance(model, (str, Path)):
+        head = (f"model is a path-like {type(model).__name__} ({str(model)!r}), not a model: load the file "
+                "first with nn2mip.checkpoint.load_model(path) (checkpoints and torch.export .pt2 files)")
+    else:
+        head = f"no frontend accepts a {what}"
+        try:
+            import torch
+            if isinstance(model, torch.nn.Module):
+                head += (f" ({type(model).__name__} is a torch module but not an nn.Sequential): export it "
+                         "first, ep = torch.export.export(model.eval(), (example_input,)), and lower ep, or "
+                         "call nn2mip.lower(model, frontend='torch_export', example_inputs=(example_input,))")
+        except ImportError:  # pragma: no cover - torch is a dependency
+            pass
+    return f"{head}. Frontends: {', '.join(names)}; {_SUPPORTED}."
+
+
+def _check_options(fe, model, options: dict) -> None:
+    """Unknown frontend options are an error naming the accepted ones, not silently dropped."""
+    try:
+        sig = inspect.signature(fe.lower)
+    except (TypeError, ValueError):  # builtins / C callables: let the call decide
+        return
+    if any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
+        return
+    accepted = [n for n, p in list(sig.parameters.items())[1:] if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise TypeError(f"frontend {getattr(fe, 'name', fe)!r} does not take option(s) {unknown}; "
+                        f"its options: {accepted or 'none'}")
 
 
 def lower(model, input_bounds=None, *, frontend: str | None = None, passes="default",
@@ -35,26 +78,57 @@ def lower(model, input_bounds=None, *, frontend: str | None = None, passes="defa
         frontend: force a frontend by name instead of the first that accepts the model.
         passes: ``"default"``, ``None`` (no passes: the naive build), or a list of passes.
         debug: lint and check the function after every pass.
-        options: forwarded to the frontend.
+        options: forwarded to the frontend (e.g. ``input_size=`` for torch_sequential,
+            ``decompose=`` for torch_export).
+
+    Raises:
+        UnsupportedModelError: no frontend accepts the model, or a layer/op is not
+            supported (the message names it, where it is, and what is supported).
+        ShapeError: ``input_bounds`` do not match the model's input size.
     """
     if isinstance(model, Graph):
+        if options:
+            raise TypeError(f"options {sorted(options)} are frontend options; a Graph needs none")
         graph = model.copy()
     else:
-        graph = find_frontend(model, frontend).lower(model, **options)
+        fe = find_frontend(model, frontend)
+        _check_options(fe, model, options)
+        graph = fe.lower(model, **options)
+        if not isinstance(graph, Graph):
+            raise UnsupportedModelError(f"frontend {getattr(fe, 'name', fe)!r} returned a "
+                                        f"{type(graph).__name__}, not an nn2mip.ir.Graph")
     if input_bounds is not None:
-        lo, hi = input_bounds
-        graph.set_input_bounds(np.asarray(lo, float), np.asarray(hi, float))
+        set_bounds(graph, input_bounds)
     graph.lint()
     return run_passes(graph, passes, debug=debug)
 
 
+def set_bounds(graph: Graph, input_bounds) -> None:
+    """Set ``(lo, hi)`` on the graph's concatenated input, with a clear error on a size mismatch."""
+    try:
+        lo, hi = input_bounds
+    except (TypeError, ValueError):
+        raise ShapeError("input_bounds must be a pair (lo, hi) of scalars or arrays") from None
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    n = graph.input_size
+    for label, a in (("lower", lo), ("upper", hi)):
+        if a.ndim > 1 or (a.ndim == 1 and a.size not in (1, n)):
+            sizes = ", ".join(f"{i}({graph.node(i)['size']})" for i in graph.inputs)
+            raise ShapeError(f"input_bounds {label} has shape {a.shape}, but the model takes {n} inputs "
+                             f"(concatenation of {sizes}); pass scalars or arrays of length {n}")
+    graph.set_input_bounds(lo, hi)
+
+
 def run_passes(graph: Graph, passes="default", debug: bool = False) -> Graph:
+    """Run a pass pipeline (``"default"``, ``None`` = bounds only, or a list) to a fixpoint."""
     from nn2mip.pipeline import PassManager
 
     if passes is None:
         from nn2mip.passes import IntervalBounds
         passes = [IntervalBounds()]  # bounds only: the naive build still needs big-M constants
-    elif passes == "default":
+    elif isinstance(passes, str):
+        if passes != "default":
+            raise ValueError(f"passes={passes!r}: use 'default', None, or a list of passes")
         from nn2mip.passes import default_passes
         passes = default_passes()
     graph, _ = PassManager(list(passes), debug=debug).run(graph)

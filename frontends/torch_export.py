@@ -1,0 +1,773 @@
+"""Frontend for ``torch.export`` programs: arbitrary feed-forward torch code -> IR.
+
+Export a model with ``ep = torch.export.export(model.eval(), (example,))`` (several
+inputs: ``(state, action)``), then ``nn2mip.lower(ep, input_bounds=...)``.
+
+How it works: the program's ATen graph is walked in order and every value is tracked
+either as a *constant* tensor (parameters, buffers, literals, and anything computed
+from them alone: folded by running the op itself) or as an *affine expression*
+``value = sum_n T_n @ x_n + bias`` over IR nodes ``x_n`` (:class:`Lin`). Linear ops
+(matmul by a constant, reshapes, slices, cat, sums, masks, ...) transform the
+coefficient tensors exactly, by running the very same ATen op on them under
+``torch.vmap``; so chains of linear ops compose without creating IR nodes. An IR
+``affine`` node is materialised only in front of a ReLU and at the outputs.
+
+Piecewise-linear ops that are exact compositions of ReLUs are lowered through ReLUs
+(``clamp(x, a, b) = a + relu(x - a) - relu(x - b)``, ``leaky_relu``, ``abs``,
+``hardtanh``, ``relu6``, ``maximum``/``minimum``). Anything else that is nonlinear in
+a variable (tanh, sigmoid, max-pool, a product of two variable tensors, ...) raises
+:class:`~nn2mip.errors.UnsupportedModelError` naming the op, the node, its source line
+and the supported ops: nothing is ever approximated silently.
+
+Inputs: each user input of the program becomes one IR input node of the flattened
+example shape (so a batch dimension of size 1 disappears), in the program's argument
+order; the IR input vector is their concatenation. Outputs: the flattened user
+outputs, in order. Shapes must be static (no dynamic dimensions).
+"""
+
+from __future__ import annotations
+
+import operator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nn2mip.errors import UnsupportedModelError
+from nn2mip.ir import Graph
+
+name = "torch_export"
+aten = torch.ops.aten
+DTYPE = torch.float64
+#: values are tracked with dense coefficient tensors; beyond this many numbers per value
+#: (8 bytes each) lowering stops with an error instead of exhausting memory
+MAX_COEFFICIENTS = 50_000_000
+
+
+def accepts(model) -> bool:
+    """True for a ``torch.export.ExportedProgram``."""
+    return isinstance(model, torch.export.ExportedProgram)
+
+
+# ---------------------------------------------------------------------------- values
+@dataclass
+class Lin:
+    """An affine tensor ``value[i] = sum_n terms[n][i, :] @ x_n + bias[i]`` over IR nodes.
+
+    ``bias`` has the value's tensor shape ``S``; each ``terms[n]`` has shape ``S + (size_n,)``.
+    """
+
+    terms: dict
+    bias: torch.Tensor
+
+    @property
+    def shape(self):
+        return tuple(self.bias.shape)
+
+
+class _Unsupported(Exception):
+    """Raised inside op handlers; turned into UnsupportedModelError with the node's context.
+
+    ``final``: decomposing the program cannot help (a nonlinear op), so do not retry.
+    """
+
+    def __init__(self, msg: str, final: bool = False):
+        super().__init__(msg)
+        self.final = final
+
+
+def _is_lin(v) -> bool:
+    return isinstance(v, Lin)
+
+
+def _const_float(c):
+    """A constant as a float64 tensor (python scalars included)."""
+    if isinstance(c, torch.Tensor):
+        return c.to(DTYPE)
+    return torch.tensor(float(c), dtype=DTYPE)
+
+
+def _as_lin(v) -> Lin:
+    return v if _is_lin(v) else Lin({}, _const_float(v))
+
+
+def _vmap(f, *tensors):
+    """Apply ``f`` to coefficient tensors whose last dim is the IR-unit dim."""
+    return torch.vmap(f, in_dims=tuple(-1 for _ in tensors), out_dims=-1)(*tensors)
+
+
+def _regroup(terms_out: dict, bias_out):
+    """Make one Lin (or a tuple of Lins, for ops returning several tensors)."""
+    if isinstance(bias_out, (tuple, list)):
+        return tuple(Lin({n: t[i] for n, t in terms_out.items()}, b) for i, b in enumerate(bias_out))
+    return Lin(terms_out, bias_out)
+
+
+# ---------------------------------------------------------------------------- generic op classes
+def _leaves(args, kwargs):
+    flat, spec = torch.utils._pytree.tree_flatten((list(args), dict(kwargs)), is_leaf=_is_lin)
+    return flat, spec
+
+
+def _multilinear(target, args, kwargs, linear_in=None):
+    """An op linear in each tensor argument separately (mul, matmul, view, sum, ...).
+
+    Exactly one argument may be affine; it must sit at a position in ``linear_in``
+    (positional indices; ``None`` = any). The constants are multiplicative, so the op
+    maps coefficient tensors exactly as it maps the bias.
+    """
+    flat, spec = _leaves(args, kwargs)
+    lin_idx = [i for i, v in enumerate(flat) if _is_lin(v)]
+    if len(lin_idx) > 1:
+        raise _Unsupported("multiplies two variable tensors (nonlinear); only products with constants "
+                           "are affine", final=True)
+    (i,) = lin_idx
+    if linear_in is not None:
+        pos = [k for k, a in enumerate(args) if any(_is_lin(x) for x in
+                                                     torch.utils._pytree.tree_leaves(a, is_leaf=_is_lin))]
+        if not pos or pos[0] not in linear_in:
+            raise _Unsupported("is nonlinear in this (variable) argument; only the "
+                               f"argument(s) at position {sorted(linear_in)} may depend on the inputs")
+    v = flat[i]
+
+    def f(a):
+        leaves = list(flat)
+        leaves[i] = a
+        a_args, a_kwargs = torch.utils._pytree.tree_unflatten(leaves, spec)
+        return target(*a_args, **a_kwargs)
+
+    bias_out = f(v.bias)
+    terms_out = {n: _vmap(f, T) for n, T in v.terms.items()}
+    return _regroup(terms_out, bias_out)
+
+
+def _joint_linear(target, args, kwargs, summands):
+    """An op jointly linear in its *summand* arguments (add, sub, cat, where, ...).
+
+    ``summands`` are positional indices whose tensors (or lists of tensors) add up
+    linearly; other arguments (dims, boolean masks, ``alpha``) are fixed. Constant
+    summands go into the bias only; for the coefficients they are zero.
+    """
+    args = list(args)
+    slots = []  # (position, index in list or None, value)
+    for p in summands:
+        if p >= len(args):
+            continue
+        a = args[p]
+        if isinstance(a, (list, tuple)):
+            slots += [(p, j, x) for j, x in enumerate(a)]
+        else:
+            slots.append((p, None, a))
+    lin_slots = [s for s in slots if _is_lin(s[2])]
+    nodes = []
+    for s in lin_slots:
+        nodes += [n for n in s[2].terms if n not in nodes]
+
+    def build(values):  # values: replacement per slot, in order
+        out = [list(a) if isinstance(a, (list, tuple)) else a for a in args]
+        for (p, j, _), val in zip(slots, values):
+            if j is None:
+                out[p] = val
+            else:
+                out[p][j] = val
+        return out
+
+    def zero_like(x):  # a constant summand contributes nothing to the coefficients
+        if isinstance(x, torch.Tensor):
+            return torch.zeros(x.shape, dtype=DTYPE)
+        return 0.0
+
+    bias_out = target(*build([s[2].bias if _is_lin(s[2]) else s[2] for s in slots]), **kwargs)
+    terms_out = {}
+    for n in nodes:
+        K = next(s[2].terms[n].shape[-1] for s in lin_slots if n in s[2].terms)
+        batched = [s[2].terms[n] if n in s[2].terms else torch.zeros(s[2].shape + (K,), dtype=DTYPE)
+                   for s in lin_slots]
+        fixed = {k: zero_like(s[2]) for k, s in enumerate(slots) if not _is_lin(s[2])}
+        lin_pos = [k for k, s in enumerate(slots) if _is_lin(s[2])]
+
+        def f(*bs, fixed=fixed, lin_pos=lin_pos):
+            vals = [None] * len(slots)
+            for k, b in zip(lin_pos, bs):
+                vals[k] = b
+            for k, z in fixed.items():
+                vals[k] = z
+            return target(*build(vals), **kwargs)
+
+        terms_out[n] = _vmap(f, *batched)
+    return _regroup(terms_out, bias_out)
+
+
+# ---------------------------------------------------------------------------- lowering context
+class _Lowering:
+    def __init__(self, ep, graph_name: str):
+        self.ep = ep
+        self.graph = Graph(graph_name)
+        self.env: dict = {}
+
+    # ------------------------------------------------------------------ IR materialisation
+    def materialise(self, v: Lin, hint: str) -> str:
+        """An IR node holding the flattened value of ``v`` (reusing an existing node if exact)."""
+        size = int(v.bias.numel())
+        flat = {n: T.reshape(size, T.shape[-1]) for n, T in v.terms.items()}
+        flat = {n: W for n, W in flat.items() if bool(torch.any(W != 0))}
+        if len(flat) == 1 and not torch.any(v.bias != 0):
+            (n, W), = flat.items()
+            if W.shape[0] == W.shape[1] and torch.equal(W, torch.eye(size, dtype=DTYPE)):
+                return n
+        if not flat:  # a constant: an affine node with zero weights from the first input
+            first = self.graph.inputs[0]
+            flat = {first: torch.zeros(size, self.graph.node(first)["size"], dtype=DTYPE)}
+        name_ = hint if hint not in self.graph.nx else self.graph.fresh(hint + "_")
+        return self.graph.add_affine(name_, {n: W.numpy() for n, W in flat.items()},
+                                     v.bias.reshape(size).numpy())
+
+    def identity_of(self, node: str, shape) -> Lin:
+        size = self.graph.node(node)["size"]
+        if size * size > MAX_COEFFICIENTS:
+            raise _Unsupported(f"creates a tensor of {size} units: its dense coefficients ({size}x{size}) "
+                               f"exceed the frontend's limit of {MAX_COEFFICIENTS:.0e} numbers", final=True)
+        return Lin({node: torch.eye(size, dtype=DTYPE).reshape(tuple(shape) + (size,))},
+                   torch.zeros(tuple(shape), dtype=DTYPE))
+
+    def relu(self, v, hint: str):
+        if not _is_lin(v):
+            return torch.relu(_const_float(v))
+        pre = self.materialise(v, hint + "_pre")
+        act_name = hint if hint not in self.graph.nx else self.graph.fresh(hint + "_")
+        act = self.graph.add_activation(act_name, pre, "relu")
+        return self.identity_of(act, v.shape)
+
+    # ------------------------------------------------------------------ algebra used by handlers
+    def add(self, a, b, alpha=1):
+        return _joint_linear(aten.add.Tensor, (_as_lin(a) if _is_lin(b) else a, b), {"alpha": alpha},
+                             (0, 1)) if (_is_lin(a) or _is_lin(b)) else _const_float(a) + alpha * _const_float(b)
+
+    def scale(self, a, c):
+        if not _is_lin(a):
+            return _const_float(a) * _const_float(c)
+        return _multilinear(aten.mul.Tensor, (a, _const_float(c)), {})
+
+    # ------------------------------------------------------------------ walking the graph
+    def constant_for(self, ph_name: str):
+        sig = self.ep.graph_signature
+        for table, store in ((sig.inputs_to_parameters, self.ep.state_dict),
+                             (sig.inputs_to_buffers, None),
+                             (sig.inputs_to_lifted_tensor_constants, self.ep.constants)):
+            if ph_name in table:
+                key = table[ph_name]
+                if store is None:  # buffers: persistent ones in state_dict, others in constants
+                    store = self.ep.state_dict if key in self.ep.state_dict else self.ep.constants
+                t = store[key]
+                if not isinstance(t, torch.Tensor):
+                    return t
+                # a copy: folding in-place ops on constants must never touch the program's weights
+                return t.detach().to(DTYPE if t.is_floating_point() else t.dtype, copy=True)
+        return None
+
+    def run(self):
+        """Walk the program's graph in order and build the IR."""
+        for node in self.ep.graph.nodes:
+            try:
+                self.visit(node)
+            except _Unsupported as exc:
+                err = UnsupportedModelError(_message(node, str(exc)))
+                err.final = exc.final
+                raise err from None
+            except UnsupportedModelError:
+                raise
+            except Exception as exc:  # an op we route but whose arguments we did not foresee
+                text = str(exc).strip()
+                raise UnsupportedModelError(_message(
+                    node, f"could not be lowered ({type(exc).__name__}: {text.splitlines()[0] if text else ''})")
+                ) from exc
+        return self.graph
+
+    def visit(self, node) -> None:
+        if node.op == "placeholder":
+            if node.name in set(self.ep.graph_signature.user_inputs):
+                self.env[node.name] = self.add_input(node)
+            else:
+                c = self.constant_for(node.name)
+                if c is None:
+                    raise UnsupportedModelError(
+                        f"program input {node.name!r} is neither a user input nor a parameter, "
+                        "buffer or tensor constant (custom objects / tokens are not supported)")
+                self.env[node.name] = c
+        elif node.op == "get_attr":
+            t = getattr(self.ep.graph_module, node.target)
+            if isinstance(t, torch.Tensor):
+                t = t.detach().to(DTYPE if t.is_floating_point() else t.dtype, copy=True)
+            self.env[node.name] = t
+        elif node.op == "call_function":
+            self.env[node.name] = self.call(node)
+        elif node.op == "output":
+            self.set_outputs(node)
+        else:
+            raise _Unsupported(f"has node kind {node.op!r}, which is not supported", final=True)
+
+    def add_input(self, node) -> Lin:
+        val = node.meta.get("val")
+        if not isinstance(val, torch.Tensor):
+            raise UnsupportedModelError(f"user input {node.name!r} is not a tensor ({type(val).__name__}); "
+                                        "only tensor inputs become IR inputs")
+        try:
+            if any(isinstance(s, torch.SymInt) for s in val.shape):
+                raise TypeError("symbolic dimension")
+            shape = tuple(int(s) for s in val.shape)
+        except (TypeError, ValueError):
+            raise UnsupportedModelError(
+                f"user input {node.name!r} has a dynamic shape {tuple(val.shape)}; export with static "
+                "shapes (no dynamic_shapes=), e.g. a batch of one") from None
+        if not val.is_floating_point():
+            raise UnsupportedModelError(f"user input {node.name!r} has dtype {val.dtype}; only floating "
+                                        "point inputs can be decision variables")
+        size = int(np.prod(shape)) if shape else 1
+        n = self.graph.add_input(node.name, size)
+        self.meta("input_shapes")[n] = shape
+        return self.identity_of(n, shape)
+
+    def meta(self, key: str) -> dict:
+        meta = getattr(self.graph, "meta", None)
+        if meta is None:  # an older Graph without meta: keep the facts on the side
+            meta = self.graph.meta = {}
+        meta.setdefault("frontend", name)
+        return meta.setdefault(key, {})
+
+    def set_outputs(self, node):
+        outs = list(torch.utils._pytree.tree_leaves(node.args[0]))
+        specs = self.ep.graph_signature.output_specs
+        names = []
+        for spec, o in zip(specs, outs):
+            kind = getattr(spec.kind, "name", str(spec.kind))
+            if kind != "USER_OUTPUT":
+                target = getattr(spec, "target", None)
+                raise UnsupportedModelError(
+                    f"the program has a {kind} output ({target}): it mutates state, e.g. a BatchNorm in "
+                    "training mode; call model.eval() before torch.export.export")
+            v = self.env[o.name] if hasattr(o, "name") else o
+            if isinstance(v, tuple):
+                raise UnsupportedModelError(f"output {o} is a tuple; return tensors")
+            names.append(self.materialise(_as_lin(v), f"out_{o.name}" if hasattr(o, "name") else "out"))
+            self.meta("output_shapes")[names[-1]] = _as_lin(v).shape
+        if not names:
+            raise UnsupportedModelError("the exported program has no tensor outputs")
+        self.graph.set_outputs(names)
+
+    def call(self, node):
+        args = torch.utils._pytree.tree_map(self._lookup, node.args)
+        kwargs = torch.utils._pytree.tree_map(self._lookup, dict(node.kwargs))
+        target = node.target
+        if target is operator.getitem:
+            seq, idx = args
+            return seq[idx]
+        flat = torch.utils._pytree.tree_leaves((args, kwargs), is_leaf=_is_lin)
+        packet = getattr(target, "overloadpacket", None)
+        if packet in _NONDETERMINISTIC:
+            raise _Unsupported("draws random numbers; export the model in eval mode")
+        if not any(_is_lin(x) for x in flat):
+            return _fold(target, args, kwargs)
+        # constants meeting a variable: float64 like the coefficients (mm refuses mixed dtypes)
+        args, kwargs = torch.utils._pytree.tree_map(_to64, (args, kwargs))
+        args = _clip_slice_bounds(packet, args)
+        schema = getattr(target, "_schema", None)
+        if schema is not None and schema.is_mutable:
+            # in-place ops alias other values; the decomposed (functional) program has none
+            raise _Unsupported("mutates a tensor in place")
+        handler = _HANDLERS.get(packet)
+        if handler is None:
+            if packet in _NONLINEAR:
+                raise _Unsupported("is nonlinear and not piecewise-linear through ReLUs", final=True)
+            if packet in _CONVOLUTIONS:
+                raise _Unsupported("is a convolution, which this frontend does not lower (its dense "
+                                   "affine IR would be large); use nn.Linear layers on flattened vectors",
+                                   final=True)
+            raise _Unsupported("is not supported")
+        out = handler(self, node, target, args, kwargs)
+        _check_shape(node, out)
+        return out
+
+    def _lookup(self, a):
+        if isinstance(a, torch.fx.Node):
+            return self.env[a.name]
+        return a
+
+
+_SLICE_ARGS = {}  # op packet -> (index of the tensor whose dim is sliced, index of dim); start/end follow
+
+
+def _clip_slice_bounds(packet, args):
+    """``x[:, 2:]`` exports with end = 2**63 - 1, which overflows under vmap: clip to the dim size."""
+    spec = _SLICE_ARGS.get(packet)
+    if spec is None:
+        return args
+    t_idx, d_idx = spec
+    args = list(args)
+    t = args[t_idx]
+    dim = args[d_idx] if len(args) > d_idx else 0
+    size = t.shape[dim]
+    for k in (d_idx + 1, d_idx + 2):  # start, end
+        if len(args) > k and isinstance(args[k], int):
+            args[k] = max(-size, min(size, args[k]))
+    return tuple(args)
+
+
+def _to64(t):
+    return t.to(DTYPE) if isinstance(t, torch.Tensor) and t.is_floating_point() else t
+
+
+def _fold(target, args, kwargs):
+    """Constant folding: run the op on constants."""
+    out = target(*args, **kwargs)
+    return out
+
+
+def _check_shape(node, out):
+    if isinstance(out, Lin) and sum(T.numel() for T in out.terms.values()) > MAX_COEFFICIENTS:
+        raise _Unsupported(f"yields a value whose dense coefficients exceed the frontend's limit of "
+                           f"{MAX_COEFFICIENTS:.0e} numbers (shape {out.shape})", final=True)
+    val = node.meta.get("val")
+    if isinstance(out, Lin) and isinstance(val, torch.Tensor):
+        if tuple(out.shape) != tuple(int(s) for s in val.shape):
+            raise _Unsupported(f"produced shape {out.shape}, torch says {tuple(val.shape)} (frontend bug)")
+
+
+# ---------------------------------------------------------------------------- handlers
+def _h_linear_any(ctx, node, target, args, kwargs):
+    return _multilinear(target, args, kwargs)
+
+
+def _h_linear_first(ctx, node, target, args, kwargs):
+    return _multilinear(target, args, kwargs, linear_in={0})
+
+
+def _h_dropout(ctx, node, target, args, kwargs):
+    train = args[2] if len(args) > 2 else kwargs.get("train", False)
+    if train:
+        raise _Unsupported("is dropout in training mode; call model.eval() before torch.export.export")
+    return args[0]
+
+
+def _h_to(ctx, node, target, args, kwargs):
+    val = node.meta.get("val")
+    if isinstance(val, torch.Tensor) and not val.is_floating_point():
+        raise _Unsupported(f"casts a variable tensor to {val.dtype} (rounding is nonlinear)")
+    return args[0]
+
+
+def _h_div(ctx, node, target, args, kwargs):
+    if kwargs.get("rounding_mode") is not None:
+        raise _Unsupported(f"divides with rounding_mode={kwargs['rounding_mode']!r} (nonlinear)")
+    return _multilinear(target, args, kwargs, linear_in={0})
+
+
+def _joint(summands):
+    def h(ctx, node, target, args, kwargs):
+        return _joint_linear(target, args, kwargs, summands)
+    return h
+
+
+def _h_linear(ctx, node, target, args, kwargs):
+    x, W = args[0], args[1]
+    b = args[2] if len(args) > 2 else kwargs.get("bias")
+    if _is_lin(W) or _is_lin(b):
+        raise _Unsupported("has variable weights; only the input of a linear layer may depend on the inputs")
+    y = _multilinear(aten.linear.default, (x, W), {})
+    return y if b is None else ctx.add(y, b)
+
+
+def _h_addmm(ctx, node, target, args, kwargs):
+    b, m1, m2 = args[:3]
+    beta, alpha = kwargs.get("beta", 1), kwargs.get("alpha", 1)
+    packet = target.overloadpacket
+    mm = {aten.addmm: aten.mm.default, aten.addmv: aten.mv.default, aten.baddbmm: aten.bmm.default}[packet]
+    prod = _multilinear(mm, (m1, m2), {}) if (_is_lin(m1) or _is_lin(m2)) else mm(m1, m2)
+    return ctx.add(ctx.scale(b, beta), ctx.scale(prod, alpha))
+
+
+def _h_relu(ctx, node, target, args, kwargs):
+    # Later uses of the pre-activation keep their own affine expression (not a reference to
+    # the materialised pre-activation node): measured on gated SparseMLPs, referencing it
+    # kept masked ReLU units alive through the passes (33 vs 21 binaries).
+    return ctx.relu(args[0], node.name)
+
+
+def _clamp(ctx, node, x, lo, hi):
+    """``clamp(x, lo, hi) = lo + relu(x - lo) - relu(x - hi)`` (``lo <= hi``), one side if the other is None."""
+    if lo is not None and hi is not None:
+        if bool(torch.any(_const_float(lo) > _const_float(hi))):
+            raise _Unsupported("clamps with min > max")
+    if _is_lin(lo) or _is_lin(hi):
+        raise _Unsupported("clamps to variable limits; use torch.maximum/torch.minimum")
+    if lo is None and hi is None:
+        return x
+    if hi is None:
+        return ctx.add(ctx.relu(ctx.add(x, lo, alpha=-1), node.name), lo)
+    if lo is None:
+        return ctx.add(hi, ctx.relu(ctx.add(hi, x, alpha=-1), node.name), alpha=-1)
+    r1 = ctx.relu(ctx.add(x, lo, alpha=-1), node.name + "_lo")
+    r2 = ctx.relu(ctx.add(x, hi, alpha=-1), node.name + "_hi")
+    return ctx.add(ctx.add(r1, r2, alpha=-1), lo)
+
+
+def _h_clamp(ctx, node, target, args, kwargs):
+    lo = args[1] if len(args) > 1 else kwargs.get("min")
+    hi = args[2] if len(args) > 2 else kwargs.get("max")
+    return _clamp(ctx, node, args[0], lo, hi)
+
+
+def _h_clamp_min(ctx, node, target, args, kwargs):
+    return _clamp(ctx, node, args[0], args[1], None)
+
+
+def _h_clamp_max(ctx, node, target, args, kwargs):
+    return _clamp(ctx, node, args[0], None, args[1])
+
+
+def _h_hardtanh(ctx, node, target, args, kwargs):
+    lo = args[1] if len(args) > 1 else kwargs.get("min_val", -1.0)
+    hi = args[2] if len(args) > 2 else kwargs.get("max_val", 1.0)
+    return _clamp(ctx, node, args[0], lo, hi)
+
+
+def _h_relu6(ctx, node, target, args, kwargs):
+    return _clamp(ctx, node, args[0], 0.0, 6.0)
+
+
+def _h_leaky_relu(ctx, node, target, args, kwargs):
+    slope = args[1] if len(args) > 1 else kwargs.get("negative_slope", 0.01)
+    if _is_lin(slope):
+        raise _Unsupported("has a variable slope")
+    x = args[0]  # leaky(x) = s*x + (1 - s)*relu(x), exact for any slope s
+    return ctx.add(ctx.scale(x, slope), ctx.scale(ctx.relu(x, node.name), 1 - float(slope)))
+
+
+def _h_abs(ctx, node, target, args, kwargs):
+    x = args[0]  # |x| = 2 relu(x) - x
+    return ctx.add(ctx.scale(ctx.relu(x, node.name), 2.0), x, alpha=-1)
+
+
+def _h_maximum(ctx, node, target, args, kwargs):
+    a, b = args[:2]  # max(a, b) = b + relu(a - b)
+    return ctx.add(b, ctx.relu(ctx.add(a, b, alpha=-1), node.name))
+
+
+def _h_minimum(ctx, node, target, args, kwargs):
+    a, b = args[:2]  # min(a, b) = a - relu(a - b)
+    return ctx.add(a, ctx.relu(ctx.add(a, b, alpha=-1), node.name), alpha=-1)
+
+
+def _h_batch_norm(ctx, node, target, args, kwargs):
+    packet = target.overloadpacket
+    if packet is aten.batch_norm:
+        x, w, b, mean, var, training, _momentum, eps = args[:8]
+        if training:
+            raise _Unsupported("is batch norm in training mode; call model.eval() before torch.export.export")
+    else:  # _native_batch_norm_legit_no_training(x, w, b, mean, var, momentum, eps)
+        x, w, b, mean, var, _momentum, eps = args[:7]
+    if any(_is_lin(t) for t in (w, b, mean, var)):
+        raise _Unsupported("has variable statistics")
+    inv = 1.0 / torch.sqrt(_const_float(var) + eps)
+    scale = inv if w is None else inv * _const_float(w)
+    shift = -_const_float(mean) * scale + (0.0 if b is None else _const_float(b))
+    extra = (1,) * (len(x.shape) - 2)
+    y = ctx.add(ctx.scale(x, scale.reshape((-1,) + extra)), shift.reshape((-1,) + extra))
+    if packet is aten.batch_norm:
+        return y
+    return (y, torch.zeros(0, dtype=DTYPE), torch.zeros(0, dtype=DTYPE))
+
+
+def _copy(args):
+    """Functional ``copy(dst, src)``: ``src`` broadcast to ``dst``'s shape; ``dst``'s values do not matter."""
+    dst, src = args[0], args[1]
+    shape = list(dst.shape)
+    if not _is_lin(src):
+        return torch.broadcast_to(_const_float(src), shape).clone()
+    return _multilinear(aten.expand.default, (src, shape), {})
+
+
+def _h_shape_ref(ctx, node, target, args, kwargs):
+    """``expand_as(x, other)`` and friends: ``other`` only gives a shape, its values do not matter."""
+    args = list(args)
+    if _is_lin(args[1]):
+        args[1] = torch.zeros(args[1].shape, dtype=DTYPE)
+    if not _is_lin(args[0]):
+        return target(*args, **kwargs)
+    return _multilinear(target, args, kwargs, linear_in={0})
+
+
+def _h_like(ctx, node, target, args, kwargs):
+    """``zeros_like`` and friends: the values do not depend on the input's values."""
+    a = list(args)
+    a[0] = torch.zeros(args[0].shape, dtype=DTYPE)
+    return target(*a, **kwargs)
+
+
+def _ops(*names):
+    out = []
+    for n in names:
+        p = getattr(aten, n, None)
+        if p is not None:
+            out.append(p)
+    return out
+
+
+_HANDLERS = {}
+for _p in _ops("view", "reshape", "_unsafe_view", "flatten", "unflatten", "unsqueeze", "squeeze", "permute",
+               "transpose", "t", "numpy_T", "slice", "select", "narrow", "expand", "clone",
+               "contiguous", "alias", "detach", "lift_fresh_copy", "view_copy", "permute_copy", "expand_copy",
+               "t_copy", "transpose_copy", "unsqueeze_copy", "squeeze_copy", "slice_copy", "select_copy",
+               "alias_copy", "sum", "mean", "flip", "roll", "repeat", "tile", "index_select", "split",
+               "split_with_sizes", "unbind", "chunk", "tensor_split", "movedim", "swapaxes", "swapdims",
+               "diagonal", "trace", "neg", "positive", "mul", "mm", "bmm", "matmul", "mv", "dot", "vdot",
+               "einsum", "tensordot", "outer", "kron", "cumsum", "conj", "resolve_conj", "resolve_neg"):
+    _HANDLERS[_p] = _h_linear_any
+for _p in _ops("index", "gather", "take_along_dim", "take", "repeat_interleave"):
+    _HANDLERS[_p] = _h_linear_first  # linear in the tensor, the indices must be constant
+for _p in _ops("add", "sub", "rsub"):
+    _HANDLERS[_p] = _joint((0, 1))
+for _p in _ops("cat", "concat", "concatenate", "stack", "hstack", "vstack"):
+    _HANDLERS[_p] = _joint((0,))
+for _p in _ops("where"):
+    _HANDLERS[_p] = _joint((1, 2))
+for _p in _ops("masked_fill"):
+    _HANDLERS[_p] = _joint((0, 2))
+for _p in _ops("slice_scatter", "select_scatter", "diagonal_scatter", "index_add", "index_copy"):
+    _HANDLERS[_p] = _joint((0, 1) if _p not in (aten.index_add, aten.index_copy) else (0, 3))
+_HANDLERS.update({
+    aten.div: _h_div, aten.true_divide: _h_div, aten.dropout: _h_dropout, aten.feature_dropout: _h_dropout,
+    aten.alpha_dropout: _h_dropout, aten._to_copy: _h_to, aten.to: _h_to, aten.type_as: _h_to,
+    aten.linear: _h_linear, aten.addmm: _h_addmm, aten.addmv: _h_addmm, aten.baddbmm: _h_addmm,
+    aten.relu: _h_relu, aten.clamp: _h_clamp, aten.copy: lambda ctx, node, target, args, kwargs: _copy(args), aten.clip: _h_clamp,
+    aten.clamp_min: _h_clamp_min, aten.clamp_max: _h_clamp_max, aten.hardtanh: _h_hardtanh,
+    aten.relu6: _h_relu6, aten.leaky_relu: _h_leaky_relu, aten.abs: _h_abs, aten.maximum: _h_maximum,
+    aten.minimum: _h_minimum, aten.fmax: _h_maximum, aten.fmin: _h_minimum,
+    aten.batch_norm: _h_batch_norm, aten._native_batch_norm_legit_no_training: _h_batch_norm,
+})
+for _p in _ops("zeros_like", "ones_like", "full_like", "empty_like", "new_zeros", "new_ones", "new_full",
+               "new_empty", "sym_size", "sym_numel", "sym_stride", "size"):
+    _HANDLERS[_p] = _h_like if _p not in _ops("sym_size", "sym_numel", "sym_stride", "size") else \
+        (lambda ctx, node, target, args, kwargs: target(torch.zeros(args[0].shape), *args[1:], **kwargs))
+for _p in _ops("expand_as", "view_as", "reshape_as"):
+    _HANDLERS[_p] = _h_shape_ref
+for _p in _ops("_assert_tensor_metadata", "_assert_async", "_functional_assert_async"):
+    _HANDLERS[_p] = lambda ctx, node, target, args, kwargs: None  # shape/dtype checks: nothing to lower
+_HANDLERS = {k: v for k, v in _HANDLERS.items() if k is not None}
+for _p, _spec in (("slice", (0, 1)), ("slice_copy", (0, 1)), ("slice_scatter", (0, 2))):
+    if hasattr(aten, _p):
+        _SLICE_ARGS[getattr(aten, _p)] = _spec
+
+_NONLINEAR = set(_ops("tanh", "sigmoid", "exp", "log", "softmax", "_softmax", "log_softmax", "gelu", "silu",
+                      "elu", "selu", "softplus", "mish", "hardswish", "hardsigmoid", "sin", "cos", "pow", "sqrt",
+                      "rsqrt", "reciprocal", "max_pool1d", "max_pool2d", "max_pool2d_with_indices", "max",
+                      "min", "amax", "amin", "sort", "topk", "argmax", "layer_norm", "native_layer_norm",
+                      "var", "var_mean", "std", "floor", "ceil", "round", "sign", "gt", "lt", "ge", "le",
+                      "eq", "ne"))
+_CONVOLUTIONS = set(_ops("convolution", "conv1d", "conv2d", "conv3d", "conv_transpose1d", "conv_transpose2d",
+                         "_convolution"))
+_NONDETERMINISTIC = set(_ops("rand", "randn", "rand_like", "randn_like", "bernoulli", "native_dropout",
+                             "randint", "normal", "multinomial"))
+
+
+def supported_ops() -> list[str]:
+    """Names of the ATen ops this frontend lowers when their operand depends on the inputs."""
+    return sorted({str(p).replace("aten.", "") for p in _HANDLERS})
+
+
+_SUPPORTED_SHORT = ("linear/addmm/mm/matmul/einsum by constants, add/sub/neg, mul/div by constants, "
+                    "cat/stack/slice/select/narrow/index_select, view/reshape/flatten/(un)squeeze/permute/"
+                    "transpose, sum/mean, where/masked_fill with constant masks, relu, clamp/hardtanh/relu6/"
+                    "leaky_relu/abs/maximum/minimum (through ReLUs), batch_norm in eval mode, dropout in eval "
+                    "mode, identity ops (clone/detach/contiguous/alias/to); any op on constants alone is folded")
+
+
+def _where(node) -> str:
+    parts = []
+    stack = node.meta.get("nn_module_stack")
+    if stack:
+        path, cls = list(stack.values())[-1]
+        cls_name = cls.__name__ if isinstance(cls, type) else str(cls).rsplit(".", 1)[-1]
+        parts.append(f"in module {path or '<root>'} ({cls_name})")
+    trace = (node.meta.get("stack_trace") or "").strip().splitlines()
+    frames = []  # (File line, code line) pairs of the traceback
+    for i, ln in enumerate(trace):
+        if ln.strip().startswith("File "):
+            code = trace[i + 1].strip() if i + 1 < len(trace) and not trace[i + 1].strip().startswith("File ") \
+                else ""
+            frames.append((ln.strip(), code))
+    if frames:
+        torch_dir = str(Path(torch.__file__).parent)
+        user = [f for f in frames if torch_dir not in f[0]]  # the user's line, not torch's internals
+        file_line, code = (user or frames)[-1]
+        parts.append(f"at {file_line}" + (f": {code}" if code else ""))
+    return ", ".join(parts)
+
+
+def _message(node, why: str) -> str:
+    where = _where(node)
+    if node.op == "call_function":
+        what = f"op {node.target} (node {node.name!r}{', ' + where if where else ''})"
+    else:
+        what = f"{'input' if node.op == 'placeholder' else node.op} {node.name!r}{' (' + where + ')' if where else ''}"
+    return (f"torch_export: {what} {why}. "
+            f"Supported on input-dependent values: {_SUPPORTED_SHORT}. Nonlinear ops other than ReLU "
+            "(tanh, sigmoid, max-pool, products of variables, ...) have no exact MIP encoding: replace them "
+            "by ReLU, or move them out of the part of the model that is compiled.")
+
+
+# ---------------------------------------------------------------------------- entry point
+def lower(model, *, example_inputs=None, decompose: bool | None = None, graph_name: str = "net") -> Graph:
+    """Lower a ``torch.export.ExportedProgram`` to a :class:`~nn2mip.ir.Graph`.
+
+    Args:
+        model: the program, from ``torch.export.export(module.eval(), example_args)``;
+            or an ``nn.Module`` together with ``example_inputs``, exported here in eval
+            mode (``nn2mip.lower(module, frontend="torch_export", example_inputs=(y, u))``).
+        example_inputs: a tuple of example tensors (static shapes) for exporting a module.
+        decompose: ``True``: run ``run_decompositions()`` first (core ATen ops);
+            ``False``: lower the graph as exported; ``None`` (default): as exported, and
+            if an op is unsupported, retry on the decomposed program (the error, if
+            any, names the op of the original program).
+        graph_name: name of the returned graph.
+
+    Raises:
+        UnsupportedModelError: an op that has no exact piecewise-linear encoding, naming
+            the op, the node, its module and source line, and the supported ops.
+    """
+    if isinstance(model, torch.nn.Module) and example_inputs is not None:
+        args = tuple(example_inputs) if isinstance(example_inputs, (tuple, list)) else (example_inputs,)
+        module, was_training = model, model.training
+        module.eval()
+        try:
+            model = torch.export.export(module, args)
+        except Exception as exc:
+            raise UnsupportedModelError(f"torch.export.export failed on {type(module).__name__} with the "
+                                        f"given example_inputs: {type(exc).__name__}: "
+                                        f"{str(exc).strip().splitlines()[0] if str(exc).strip() else ''}") from exc
+        finally:
+            module.train(was_training)  # leave the caller's module as it was
+    if not accepts(model):
+        raise UnsupportedModelError(f"torch_export lowers a torch.export.ExportedProgram, got "
+                                    f"{type(model).__name__}; export it with torch.export.export(model, (x,)) "
+                                    "or pass example_inputs=(x,) with the module")
+    with torch.no_grad():
+        return _lower(model, decompose, graph_name)
+
+
+def _lower(model, decompose, graph_name):
+    if decompose:
+        return _Lowering(model.run_decompositions(), graph_name).run()
+    try:
+        return _Lowering(model, graph_name).run()
+    except UnsupportedModelError as first:
+        if decompose is False or getattr(first, "final", False):
+            raise
+        try:
+            decomposed = model.run_decompositions()
+        except Exception:
+            raise first from None
+        try:
+            return _Lowering(decomposed, graph_name).run()
+        except UnsupportedModelError:
+            raise first from None
