@@ -58,8 +58,11 @@ def propagate(graph: Graph, reset: bool = False) -> bool:
             lo, hi = activation_bounds(d["kinds"], graph.node(p)["lb"], graph.node(p)["ub"])
         if not reset:
             lo, hi = np.maximum(lo, d["lb"]), np.minimum(hi, d["ub"])
-        tol = 1e-9 * (1 + np.abs(lo))
-        if (np.any(lo > d["lb"] + tol) or np.any(hi < d["ub"] - tol)
+        # tightening counts as a change only beyond a relative tolerance; inf - inf is no change
+        with np.errstate(invalid="ignore"):
+            tighter_lo = np.isfinite(lo) & (lo > d["lb"] + 1e-9 * (1 + np.abs(lo)))
+            tighter_hi = np.isfinite(hi) & (hi < d["ub"] - 1e-9 * (1 + np.abs(hi)))
+        if (tighter_lo.any() or tighter_hi.any()
                 or (reset and not (np.array_equal(lo, d["lb"]) and np.array_equal(hi, d["ub"])))):
             changed = True
         d["lb"], d["ub"] = lo, hi

@@ -1,0 +1,133 @@
+"""``nn2mip export``: compile a model file into a horizon-unrolled MIP and write .mps / .lp.
+
+Without ``--initial`` the file holds the dynamics constraints with the initial state free
+inside ``--state-bounds``; without ``--goal`` it has no objective. Dimensions, history and
+bounds default to the checkpoint's metadata (``obs_dim``, ``action_dim``, ``history``,
+``action_low/high``, ``data_ranges`` widened by 10%) when present.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from nn2mip.errors import Nn2mipError, ShapeError
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("export", help="compile a model file into a horizon-unrolled MIP (.mps / .lp)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("model", metavar="MODEL", help="an nn2mip checkpoint or a torch.export program (.pt2)")
+    p.add_argument("--horizon", type=int, help="steps to unroll; omit for a plain network (--input-bounds)")
+    p.add_argument("--state-dim", type=int, help="state size (default: the checkpoint's obs_dim)")
+    p.add_argument("--action-dim", type=int, help="action size (default: the checkpoint's action_dim)")
+    p.add_argument("--history", type=int, help="history window h (default: the checkpoint's, else 1)")
+    p.add_argument("--state-bounds", metavar="LO,HI|FILE.npy",
+                   help="box of every state: 'LO,HI' scalars or a .npy of shape (2, state_dim)")
+    p.add_argument("--action-bounds", metavar="LO,HI|FILE.npy", help="box of every action, as --state-bounds")
+    p.add_argument("--action-values", metavar="V1,V2,...", help="discrete actions: the allowed values")
+    p.add_argument("--input-bounds", metavar="LO,HI|FILE.npy", help="plain networks: bounds of the input")
+    p.add_argument("--initial", metavar="Y0", help="initial state(s): comma list or .npy ((h, state_dim))")
+    p.add_argument("--initial-actions", metavar="U", help="history > 1: past actions, comma list or .npy")
+    p.add_argument("--goal", metavar="G", help="goal state: comma list or .npy ((state_dim,) or (H, state_dim))")
+    p.add_argument("--norm", default="l1", choices=["l1", "linf", "l2sq"], help="distance to the goal")
+    p.add_argument("--passes", default="default", choices=["default", "none"], help="'none': the naive build")
+    p.add_argument("--solver", default="cbc", choices=["cbc", "highs", "gurobi"], help="backend that writes the file")
+    p.add_argument("-o", "--output", required=True, help="output path ending in .mps, .lp or .mps.gz")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output file")
+    p.set_defaults(func=run)
+
+
+def parse_vector(text: str, what: str) -> np.ndarray:
+    """A comma list (``"0.1,2,-3"``) or a ``.npy`` file path -> float array."""
+    if text is None:
+        return None
+    if text.endswith(".npy"):
+        path = Path(text)
+        if not path.exists():
+            raise ShapeError(f"{what}: {path}: no such file")
+        try:
+            return np.asarray(np.load(path, allow_pickle=False), dtype=float)
+        except Exception as exc:
+            raise ShapeError(f"{what}: {path} is not a numeric .npy file ({exc})") from None
+    try:
+        return np.array([float(v) for v in text.split(",") if v.strip()], dtype=float)
+    except ValueError:
+        raise ShapeError(f"{what}: expected a comma-separated list of numbers or a .npy file, got {text!r}") from None
+
+
+def parse_bounds(text: str, what: str, size: int | None = None):
+    """``"LO,HI"`` scalars or a .npy of shape (2, size) -> (lo, hi)."""
+    if text is None:
+        return None
+    arr = parse_vector(text, what)
+    if arr.shape == (2,):
+        return float(arr[0]), float(arr[1])
+    if arr.ndim == 2 and arr.shape[0] == 2 and (size is None or arr.shape[1] == size):
+        return arr[0], arr[1]
+    raise ShapeError(f"{what} must be 'LO,HI' or a .npy of shape (2, {size or 'n'}), got shape {arr.shape}")
+
+
+def _meta_bounds(meta: dict, n: int):
+    rng = meta.get("data_ranges") or {}
+    lo, hi = rng.get("obs_min"), rng.get("obs_max")
+    if lo is None or hi is None or np.size(lo) != n:
+        return None
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    w = np.maximum(hi - lo, 1e-6)
+    return lo - 0.1 * w, hi + 0.1 * w
+
+
+def run(args) -> int:
+    import nn2mip
+    from nn2mip.checkpoint import load_model
+
+    model, meta = load_model(args.model)
+    passes = None if args.passes == "none" else "default"
+    if args.horizon is None:
+        if args.input_bounds is None:
+            raise Nn2mipError("give --horizon H (a dynamics model) or --input-bounds LO,HI (a plain network)")
+        prog = nn2mip.compile(model, input_bounds=parse_bounds(args.input_bounds, "--input-bounds"), passes=passes,
+                              solver=args.solver)
+        path = prog.write(args.output, force=args.force)
+        print(f"wrote {path}: network, {_stats(prog)}")
+        return 0
+    n = args.state_dim or meta.get("obs_dim") or meta.get("state_dim")
+    m = args.action_dim or meta.get("action_dim")
+    if n is None or m is None:
+        raise Nn2mipError("--state-dim and --action-dim are needed (the model file does not record them)")
+    n, m = int(n), int(m)
+    h = int(args.history or meta.get("history") or 1)
+    sb = parse_bounds(args.state_bounds, "--state-bounds", n) or _meta_bounds(meta, n)
+    ab = parse_bounds(args.action_bounds, "--action-bounds", m)
+    if ab is None and meta.get("action_low") is not None and meta.get("action_high") is not None:
+        ab = (np.asarray(meta["action_low"], float), np.asarray(meta["action_high"], float))
+    values = parse_vector(args.action_values, "--action-values")
+    initial = None
+    if args.initial is not None:
+        y0 = parse_vector(args.initial, "--initial")
+        if y0.ndim == 1 and h > 1 and y0.size == h * n:
+            y0 = y0.reshape(h, n)
+        u = parse_vector(args.initial_actions, "--initial-actions")
+        if u is not None and u.ndim == 1 and h > 1:
+            u = u.reshape(h - 1, m) if u.size == (h - 1) * m else u
+        initial = (y0, u)
+    prog = nn2mip.compile(model, horizon=args.horizon, state_dim=n, action_dim=m, history=h, state_bounds=sb,
+                          action_bounds=ab, action_values=None if values is None else list(values),
+                          initial=initial, passes=passes, solver=args.solver)
+    if args.goal is not None:
+        goal = parse_vector(args.goal, "--goal")
+        if goal.ndim == 1 and goal.size == args.horizon * n and goal.size != n:
+            goal = goal.reshape(args.horizon, n)
+        prog.minimize_distance(goal, norm=args.norm)
+    path = prog.write(args.output, force=args.force)
+    print(f"wrote {path}: horizon {args.horizon}, {_stats(prog)}, binaries per step {prog.binaries_per_step}"
+          + ("" if initial is not None else " (initial state free inside the state bounds)"))
+    return 0
+
+
+def _stats(prog) -> str:
+    s = prog.stats
+    return f"{s['vars']} variables ({s['binaries']} binary), {s['rows']} rows, {s['nonzeros']} nonzeros"

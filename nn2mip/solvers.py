@@ -1,0 +1,261 @@
+"""Solver backends, declared by capability and loaded lazily.
+
+=========  ================================  =============================================
+name       python-mip backend                needs
+=========  ================================  =============================================
+``cbc``    ``CBC`` (embedded, ``cbcbox``)    nothing: the default
+``highs``  ``HIGHS``                         the ``highsbox`` package (python-mip cannot use
+                                             ``highspy``'s module, which hides the C API)
+``gurobi`` ``GRB``                           a *full* Gurobi licence: python-mip's backend
+                                             refuses the pip wheel's size-limited licence
+=========  ================================  =============================================
+
+:func:`make_model` creates an empty ``mip.Model`` for a backend or raises
+:class:`~nn2mip.errors.SolverError` saying how to make it work. :func:`solve_model`
+solves a model with a time limit, a relative gap and a warm start, in-process or — with
+``isolate=True`` — in a child process (a fresh interpreter), so a solver crash (CBC once died with
+SIGSEGV in its RINS heuristic on a 40-binary big-M model) becomes status ``"error"``
+instead of killing the caller.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import mip
+
+from nn2mip.errors import SolverError
+
+
+@dataclass(frozen=True)
+class SolverInfo:
+    """What a backend can do, and how to load it."""
+
+    name: str
+    mip_name: str
+    embedded: bool
+    warm_start: bool
+    writes: tuple
+    needs: str
+
+
+SOLVERS = {
+    "cbc": SolverInfo("cbc", "CBC", True, True, (".mps", ".lp"), "nothing (ships with python-mip)"),
+    "highs": SolverInfo("highs", "HIGHS", False, True, (".mps", ".lp"), "pip install highsbox"),
+    "gurobi": SolverInfo("gurobi", "GRB", False, True, (".mps", ".lp"),
+                         "a full Gurobi licence (python-mip's Gurobi backend refuses the gurobipy wheel's "
+                         "size-limited licence)"),
+}
+
+STATUSES = ("optimal", "feasible", "infeasible", "no_solution", "unbounded", "error")
+
+_STATUS = {
+    mip.OptimizationStatus.OPTIMAL: "optimal",
+    mip.OptimizationStatus.FEASIBLE: "feasible",
+    mip.OptimizationStatus.INFEASIBLE: "infeasible",
+    mip.OptimizationStatus.INT_INFEASIBLE: "infeasible",
+    mip.OptimizationStatus.NO_SOLUTION_FOUND: "no_solution",
+    mip.OptimizationStatus.UNBOUNDED: "unbounded",
+    mip.OptimizationStatus.ERROR: "error",
+    mip.OptimizationStatus.CUTOFF: "no_solution",
+}
+
+
+def solver_info(name: str) -> SolverInfo:
+    """The :class:`SolverInfo` of ``name`` (case-insensitive); SolverError for an unknown one."""
+    key = str(name).lower()
+    if key not in SOLVERS:
+        raise SolverError(f"unknown solver {name!r}; known: {', '.join(SOLVERS)}")
+    return SOLVERS[key]
+
+
+def make_model(solver: str = "cbc", name: str = "nn2mip") -> mip.Model:
+    """An empty, quiet ``mip.Model`` on ``solver``; SolverError if that backend cannot load."""
+    info = solver_info(solver)
+    if info.name == "highs":
+        try:
+            import highsbox  # noqa: F401 - python-mip finds libhighs through it
+        except ImportError as exc:
+            raise SolverError("solver 'highs' needs the highsbox package: pip install highsbox") from exc
+    try:
+        model = mip.Model(name=name, solver_name=info.mip_name)
+    except Exception as exc:  # backends raise assorted types (InterfaceingError, OSError, ...)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SolverError(f"solver {info.name!r} could not be loaded ({first}); it needs {info.needs}. "
+                          "Use solver='cbc' (embedded) or solver='highs'") from exc
+    model.verbose = 0
+    return model
+
+
+def available(solver: str) -> bool:
+    """Whether ``solver`` loads on this machine (never raises)."""
+    try:
+        make_model(solver)
+    except Exception:
+        return False
+    return True
+
+
+@dataclass
+class SolveResult:
+    """Raw outcome of :func:`solve_model`: status, values by column index, objective, bound."""
+
+    status: str
+    x: list | None = None
+    objective: float = math.nan
+    best_bound: float = math.nan
+    seconds: float = 0.0
+    message: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def gap(self) -> float:
+        """Relative gap ``|objective - bound| / max(|objective|, 1e-10)`` (NaN without both)."""
+        if not (math.isfinite(self.objective) and math.isfinite(self.best_bound)):
+            return math.nan
+        return abs(self.objective - self.best_bound) / max(abs(self.objective), 1e-10)
+
+
+def _set_params(model: mip.Model, time_limit, gap, tolerances, threads):
+    if gap is not None:
+        model.max_mip_gap = float(gap)
+    for key, val in (tolerances or {}).items():
+        if key not in ("integer_tol", "infeas_tol", "opt_tol", "max_mip_gap_abs"):
+            raise SolverError(f"unknown tolerance {key!r}; use integer_tol, infeas_tol, opt_tol, max_mip_gap_abs")
+        setattr(model, key, float(val))
+    if threads is not None:
+        model.threads = int(threads)
+
+
+def _optimize(model: mip.Model, time_limit) -> tuple[str, str]:
+    kw = {} if time_limit is None else {"max_seconds": float(time_limit)}
+    try:
+        st = model.optimize(**kw)
+    except Exception as exc:  # the solver's own exceptions become a status, never propagate
+        return "error", f"{type(exc).__name__}: {exc}"
+    return _STATUS.get(st, "error"), ("" if st in _STATUS else f"solver returned {st}")
+
+
+def _collect(model: mip.Model, status: str) -> SolveResult:
+    has_x = status in ("optimal", "feasible") and model.num_solutions > 0
+    if status in ("optimal", "feasible") and not has_x:
+        status = "no_solution"
+    res = SolveResult(status=status)
+    if has_x:
+        res.x = [v.x for v in model.vars]
+        res.objective = float(model.objective_value) if model.objective_value is not None else math.nan
+    bound = model.objective_bound
+    res.best_bound = float(bound) if bound is not None and status in ("optimal", "feasible", "no_solution") else math.nan
+    if status == "optimal" and has_x and not math.isfinite(res.best_bound):
+        res.best_bound = res.objective
+    return res
+
+
+def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tolerances=None,
+                threads=None, isolate: bool = False, solver: str = "cbc") -> SolveResult:
+    """Solve ``model`` and return a :class:`SolveResult`; never raises on solver failure.
+
+    Args:
+        time_limit: seconds; on hitting it the incumbent (status ``"feasible"``) is returned.
+        gap: relative MIP gap at which to stop (python-mip's ``max_mip_gap``).
+        start: a warm start, a list of ``(Var, value)`` (python-mip ``Model.start``).
+        tolerances: e.g. ``{"integer_tol": 1e-9, "infeas_tol": 1e-9}``.
+        isolate: solve in a child process (a fresh interpreter; the model travels as an MPS
+            file); if the child dies, status is ``"error"`` with the exit code in ``message``.
+        solver: the backend name, used by the child process to rebuild the model.
+    """
+    t0 = time.perf_counter()
+    if isolate:
+        res = _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver)
+    else:
+        _set_params(model, time_limit, gap, tolerances, threads)
+        if start:
+            try:
+                model.start = list(start)
+            except Exception as exc:
+                raise SolverError(f"the warm start was refused by the solver: {exc}") from exc
+        status, msg = _optimize(model, time_limit)
+        res = _collect(model, status) if status != "error" else SolveResult("error", message=msg)
+        res.message = res.message or msg
+    res.seconds = time.perf_counter() - t0
+    return res
+
+
+# ---------------------------------------------------------------------- isolated solves
+def _child_main(job_path: str) -> None:
+    """Entry point of the solver child process: read the job, solve, pickle the result."""
+    import pickle
+
+    with open(job_path, "rb") as f:
+        job = pickle.load(f)
+    if os.environ.get("NN2MIP_TEST_CRASH_SOLVER") == "1":  # lets the tests prove a crash is survived
+        import signal
+        os.kill(os.getpid(), signal.SIGSEGV)
+    try:
+        m = make_model(job["solver"])
+        m.read(job["model"])
+        _set_params(m, job["time_limit"], job["gap"], job["tolerances"], job["threads"])
+        if job["start"]:
+            vars_ = m.vars
+            m.start = [(vars_[i], v) for i, v in job["start"]]
+        status, msg = _optimize(m, job["time_limit"])
+        res = _collect(m, status) if status != "error" else SolveResult("error", message=msg)
+        out = ("ok", res.status, res.x, res.objective, res.best_bound, msg)
+    except Exception as exc:  # reported; the parent turns it into status "error"
+        out = ("exc", f"{type(exc).__name__}: {exc}")
+    with open(job["result"] + ".tmp", "wb") as f:
+        pickle.dump(out, f)
+    os.replace(job["result"] + ".tmp", job["result"])
+
+
+def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver) -> SolveResult:
+    """Solve in a fresh interpreter (not a fork: the solver's state stays out of it, and a
+    script without an ``if __name__ == "__main__"`` guard is not re-run as with spawn)."""
+    import pickle
+    import subprocess
+    import sys
+
+    from nn2mip.program import write_model
+
+    with tempfile.TemporaryDirectory(prefix="nn2mip-solve-") as tmp:
+        path = os.path.join(tmp, "model.mps")
+        write_model(model, path)
+        index = {v.idx: i for i, v in enumerate(model.vars)}
+        job = {"model": path, "solver": solver, "time_limit": time_limit, "gap": gap, "tolerances": tolerances,
+               "threads": threads, "start": [(index[v.idx], float(val)) for v, val in (start or [])],
+               "result": os.path.join(tmp, "result.pkl")}
+        job_path = os.path.join(tmp, "job.pkl")
+        with open(job_path, "wb") as f:
+            pickle.dump(job, f)
+        wait = None if time_limit is None else float(time_limit) * 2 + 60
+        code = "import sys; from nn2mip.solvers import _child_main; _child_main(sys.argv[1])"
+        try:
+            proc = subprocess.run([sys.executable, "-c", code, job_path], capture_output=True, text=True,
+                                  timeout=wait)
+        except subprocess.TimeoutExpired:
+            return SolveResult("error", message=f"the solver process did not return within {wait:.0f} s and was killed")
+        if not os.path.exists(job["result"]):
+            tail = (proc.stderr or "").strip().splitlines()[-1:] or [""]
+            return SolveResult("error", message=f"the solver process died (exit code {proc.returncode}) "
+                                                f"{tail[0]}".strip())
+        with open(job["result"], "rb") as f:
+            msg = pickle.load(f)
+    if msg[0] == "exc":
+        return SolveResult("error", message=msg[1])
+    _, status, x, obj, bound, text = msg
+    res = SolveResult(status, x=x, objective=obj, best_bound=bound, message=text)
+    if x is not None:
+        if len(x) != model.num_cols:
+            return SolveResult("error", message=f"the solver process returned {len(x)} values for "
+                                                f"{model.num_cols} columns")
+        # writers differ on the objective constant (CBC drops it, HiGHS keeps it): recompute
+        # the objective from the values and shift the bound by the same offset
+        objective = model.objective
+        true_obj = objective.const + sum(c * x[v.idx] for v, c in objective.expr.items())
+        res.best_bound = bound + (true_obj - obj) if math.isfinite(bound) else bound
+        res.objective = true_obj
+    return res

@@ -1,0 +1,136 @@
+"""``nn2mip export`` and ``nn2mip inspect`` end to end (in-process through cli.main)."""
+
+import numpy as np
+import pytest
+import torch
+
+from nn2mip import cli
+from nn2mip.checkpoint import save_checkpoint
+from nn2mip.models.mlp import DynamicsMLP
+
+N, M = 2, 1
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    torch.manual_seed(0)
+    model = DynamicsMLP(obs_dim=N, action_dim=M, hidden=(8, 8), history=1)
+    path = tmp_path_factory.mktemp("models") / "dyn.pt"
+    save_checkpoint(path, model, meta={"obs_dim": N, "action_dim": M, "history": 1})
+    return path, model
+
+
+def run_cli(args, capsys):
+    rc = cli.main([str(a) for a in args])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def highs_optimum(path):
+    highspy = pytest.importorskip("highspy")
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    assert h.readModel(str(path)) == highspy.HighsStatus.kOk
+    h.run()
+    return h.getModelStatus(), h.getInfo().objective_function_value, h
+
+
+def test_export_with_initial_and_goal_matches_in_process_solve(ckpt, tmp_path, capsys):
+    import nn2mip
+    path, model = ckpt
+    out = tmp_path / "plan.mps"
+    rc, stdout, err = run_cli(["export", path, "--horizon", 4, "--state-bounds=-5,5", "--action-bounds=-1,1",
+                               "--initial", "0.1,-0.2", "--goal", "1,0.5", "--norm", "l1", "-o", out], capsys)
+    assert rc == 0, err
+    assert "wrote" in stdout and out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.mps"]
+    prog = nn2mip.compile(model, horizon=4, state_dim=N, action_dim=M, state_bounds=(-5, 5), action_bounds=(-1, 1),
+                          initial=np.array([0.1, -0.2]))
+    prog.minimize_distance(np.array([1.0, 0.5]), norm="l1")
+    sol = prog.solve()
+    status, obj, _ = highs_optimum(out)
+    assert sol.status == "optimal"
+    assert abs(obj - sol.objective) < 1e-6
+
+
+def test_export_without_initial_leaves_the_state_free(ckpt, tmp_path, capsys):
+    path, _ = ckpt
+    out = tmp_path / "dyn.lp"
+    rc, stdout, err = run_cli(["export", path, "--horizon", 3, "--state-bounds=-5,5", "--action-bounds=-1,1",
+                               "-o", out], capsys)
+    assert rc == 0, err
+    assert "initial state free" in stdout
+    highspy = pytest.importorskip("highspy")
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    assert h.readModel(str(out)) == highspy.HighsStatus.kOk
+    lp = h.getLp()
+    assert lp.num_col_ > 0 and lp.num_row_ > 0
+    names = list(lp.col_names_)
+    lo, hi = np.array(lp.col_lower_), np.array(lp.col_upper_)
+    for i in range(N):
+        k = names.index(f"s0_{i}")
+        assert lo[k] == -5 and hi[k] == 5
+
+
+def test_existing_output_needs_force(ckpt, tmp_path, capsys):
+    path, _ = ckpt
+    out = tmp_path / "plan.mps"
+    out.write_text("keep me")
+    args = ["export", path, "--horizon", 2, "--state-bounds=-5,5", "--action-bounds=-1,1", "-o", out]
+    rc, _, err = run_cli(args, capsys)
+    assert rc == 2 and "--force" in err and len(err.strip().splitlines()) == 1
+    assert out.read_text() == "keep me"
+    rc, _, err = run_cli(args + ["--force"], capsys)
+    assert rc == 0, err
+    assert out.read_text() != "keep me"
+
+
+def test_non_model_file_is_one_line_error(tmp_path, capsys):
+    bad = tmp_path / "notes.txt"
+    bad.write_text("not a model")
+    rc, _, err = run_cli(["export", bad, "--horizon", 2, "--state-dim", 2, "--action-dim", 1, "-o",
+                          tmp_path / "x.mps"], capsys)
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and "not a model file" in err
+    assert not (tmp_path / "x.mps").exists()
+
+
+def test_bad_vectors_are_clear_errors(ckpt, tmp_path, capsys):
+    path, _ = ckpt
+    rc, _, err = run_cli(["export", path, "--horizon", 2, "--state-bounds=-5,5", "--initial", "1,2,3",
+                          "--action-bounds=-1,1", "-o", tmp_path / "x.mps"], capsys)
+    assert rc == 2 and "states_hist" in err
+    rc, _, err = run_cli(["export", path, "--horizon", 2, "--state-bounds=-5,oops", "-o", tmp_path / "x.mps"], capsys)
+    assert rc == 2 and "comma-separated" in err
+
+
+def test_npy_inputs(ckpt, tmp_path, capsys):
+    path, _ = ckpt
+    np.save(tmp_path / "b.npy", np.array([[-5.0, -4.0], [5.0, 4.0]]))
+    np.save(tmp_path / "y0.npy", np.array([0.0, 0.1]))
+    rc, _, err = run_cli(["export", path, "--horizon", 2, "--state-bounds", tmp_path / "b.npy", "--action-bounds=-1,1",
+                          "--initial", tmp_path / "y0.npy", "-o", tmp_path / "p.mps"], capsys)
+    assert rc == 0, err
+
+
+def test_torch_export_program(tmp_path, capsys):
+    torch.manual_seed(1)
+    net = torch.nn.Sequential(torch.nn.Linear(N + M, 6), torch.nn.ReLU(), torch.nn.Linear(6, N))
+    ep = torch.export.export(net, (torch.zeros(1, N + M),))
+    pt2 = tmp_path / "net.pt2"
+    torch.export.save(ep, str(pt2))
+    rc, stdout, err = run_cli(["export", pt2, "--horizon", 2, "--state-dim", N, "--action-dim", M,
+                               "--state-bounds=-3,3", "--action-bounds=-1,1", "--initial", "0,0", "-o",
+                               tmp_path / "p.mps"], capsys)
+    assert rc == 0, err
+
+
+def test_inspect_prints_passes_and_summary(ckpt, capsys):
+    path, _ = ckpt
+    rc, out, err = run_cli(["inspect", path, "--input-bounds=-1,1"], capsys)
+    assert rc == 0, err
+    assert "lowered by frontend" in out and "pass interval_bounds" in out
+    assert "binaries" in out and "before" in out and "after" in out
+    rc, out, _ = run_cli(["inspect", path, "--summary-only"], capsys)
+    assert rc == 0 and "lowered by" not in out and "--input-bounds" in out

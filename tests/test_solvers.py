@@ -1,0 +1,97 @@
+"""Solver availability, isolation, statuses, and the export round trip through highspy."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+import nn2mip
+from nn2mip import solvers
+from nn2mip.errors import SolverError
+
+
+def small_plan(solver="cbc", seed=0):
+    torch.manual_seed(seed)
+    net = nn.Sequential(nn.Linear(3, 8), nn.ReLU(), nn.Linear(8, 2)).double()
+    prog = nn2mip.compile(net, horizon=3, state_dim=2, action_dim=1, state_bounds=(-5, 5), action_bounds=(-1, 1),
+                          initial=np.array([0.4, -0.2]), solver=solver)
+    prog.minimize_distance(np.array([1.0, 0.5]), norm="l1")
+    return prog
+
+
+def test_cbc_and_highs_load():
+    assert solvers.available("cbc")
+    assert solvers.available("highs")
+    assert solvers.solver_info("HiGHS").mip_name == "HIGHS"
+
+
+def test_unknown_solver():
+    with pytest.raises(SolverError, match="known"):
+        solvers.make_model("cplexx")
+    with pytest.raises(SolverError):
+        small_plan().solve(solver="nope")
+
+
+def test_gurobi_loads_or_says_why():
+    if solvers.available("gurobi"):
+        sol = small_plan().solve(solver="gurobi")
+        assert sol.status == "optimal"
+    else:
+        with pytest.raises(SolverError, match="licence"):
+            solvers.make_model("gurobi")
+
+
+@pytest.mark.parametrize("solver", ["cbc", "highs"])
+@pytest.mark.parametrize("ext", [".mps", ".lp"])
+def test_export_round_trip_through_highspy(tmp_path, solver, ext):
+    highspy = pytest.importorskip("highspy")
+    prog = small_plan(solver)
+    sol = prog.solve()
+    assert sol.status == "optimal"
+    path = tmp_path / f"plan{ext}"
+    assert prog.write(path) == path
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    assert h.readModel(str(path)) == highspy.HighsStatus.kOk
+    h.run()
+    assert h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+    assert abs(h.getInfo().objective_function_value - sol.objective) < 1e-6 * max(1, abs(sol.objective))
+
+
+def test_isolated_solve_matches_in_process():
+    prog = small_plan()
+    a = prog.solve()
+    b = prog.solve(isolate=True, warm_start=a.actions)
+    assert b.status == "optimal", b.message
+    assert abs(a.objective - b.objective) < 1e-6
+    np.testing.assert_allclose(a.states, b.states, atol=1e-6)
+
+
+def test_isolated_solver_crash_is_status_error(monkeypatch):
+    monkeypatch.setenv("NN2MIP_TEST_CRASH_SOLVER", "1")
+    sol = small_plan().solve(isolate=True)
+    assert sol.status == "error"
+    assert "died" in sol.message
+    assert np.all(np.isnan(sol.actions))
+
+
+def test_time_limit_returns_incumbent_or_no_solution():
+    prog = small_plan()
+    sol = prog.solve(time_limit=0.5, gap=0.5)
+    assert sol.status in ("optimal", "feasible", "no_solution")
+    if sol.ok:
+        assert np.isfinite(sol.objective) and np.all(np.isfinite(sol.actions))
+        assert sol.best_bound <= sol.objective + 1e-9
+
+
+def test_network_program_warm_start():
+    torch.manual_seed(1)
+    net = nn.Sequential(nn.Linear(2, 6), nn.ReLU(), nn.Linear(6, 1)).double()
+    prog = nn2mip.compile(net, input_bounds=(-1, 1))
+    prog.model.objective = prog.outputs[0]
+    sol = prog.solve(warm_start=np.array([0.1, 0.2]))
+    assert sol.status == "optimal"
+    grid = np.stack(np.meshgrid(np.linspace(-1, 1, 41), np.linspace(-1, 1, 41)), -1).reshape(-1, 2)
+    with torch.no_grad():
+        assert sol.objective <= net(torch.tensor(grid)).min().item() + 1e-8
