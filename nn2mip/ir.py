@@ -113,6 +113,10 @@ class Graph:
         self.nx = nx.DiGraph()
         self.inputs: list[str] = []
         self.outputs: list[str] = []
+        #: free-form facts passes record about the graph, e.g. ``meta["unsound_bounds"]``
+        #: (set by data-derived bounds, so ``compile`` can warn that the MIP may cut off
+        #: feasible behaviour).
+        self.meta: dict = {}
         self._counter = 0
 
     # ------------------------------------------------------------------ building

@@ -1,21 +1,29 @@
 """IR -> IR passes, one file each. Import as ``nn2mip.passes`` (never the bare ``passes``).
 
-``default_passes()`` is the pipeline ``nn2mip.lower`` runs; ``bound_passes()`` are the
-bounds-only passes ``nn2mip.compile`` re-runs per horizon step once bounds through time
-are known.
+``default_passes()`` is the pipeline ``nn2mip.lower`` runs (to a fixpoint):
+dead-unit elimination, identity folding (with affine chain merging), sound interval
+bounds, stable ReLU removal. ``bound_passes()`` are the bounds-only passes
+``nn2mip.compile`` re-runs per horizon step once bounds through time are known.
+Opt-in: :class:`LpBounds` (two LPs per unstable ReLU) and :class:`DataBounds`
+(UNSOUND bounds from a dataset, recorded in ``graph.meta["unsound_bounds"]``).
 """
 
+from nn2mip.passes.data_bounds import DataBounds
+from nn2mip.passes.drop_zero import DropZero
+from nn2mip.passes.fold_identity import FoldIdentity
 from nn2mip.passes.interval_bounds import IntervalBounds
+from nn2mip.passes.lp_bounds import LpBounds
 from nn2mip.passes.stable_relu import StableRelu
+
 from nn2mip.registry import passes as registry
 
-for _p in (IntervalBounds, StableRelu):
+for _p in (DropZero, FoldIdentity, IntervalBounds, StableRelu, LpBounds, DataBounds):
     registry.register(_p.name, _p)
 
 
 def default_passes() -> list:
     """The default pipeline, run to a fixpoint by the pass manager."""
-    return [IntervalBounds(), StableRelu()]
+    return [DropZero(), FoldIdentity(), IntervalBounds(), StableRelu()]
 
 
 def bound_passes(reset: bool = True) -> list:
@@ -23,4 +31,5 @@ def bound_passes(reset: bool = True) -> list:
     return [IntervalBounds(reset=reset), StableRelu()]
 
 
-__all__ = ["IntervalBounds", "StableRelu", "default_passes", "bound_passes", "registry"]
+__all__ = ["DropZero", "FoldIdentity", "IntervalBounds", "StableRelu", "LpBounds", "DataBounds",
+           "default_passes", "bound_passes", "registry"]

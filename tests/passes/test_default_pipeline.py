@@ -1,0 +1,94 @@
+"""The default pipeline: function preserved, binaries never up, no ID/ZERO units left."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from nn2mip.passes import default_passes
+
+from nn2mip.ir import RELU
+from nn2mip.lowering import run_passes
+from nn2mip.pipeline import PassManager
+
+SETTINGS = settings(max_examples=40, deadline=None)
+
+
+def _check_pipeline(gen, g, expect_clean):
+    naive = run_passes(g.copy(), passes=None)  # interval bounds only: the naive build
+    pm = PassManager(default_passes(), debug=True)  # debug: lint + function check after every pass
+    opt, _ = pm.run(g.copy())
+    gen.same(g, opt, gen.points(g, n=256, seed=7))
+    s, s0 = opt.summary(), naive.summary()
+    assert s.binaries <= s0.binaries
+    assert s.relu == s.binaries  # every remaining ReLU is unstable: stable units got no binary
+    for n in opt.nx.nodes:
+        if opt.op(n) == "act":
+            (p,) = opt.parents(n)
+            relu = opt.node(n)["kinds"] == RELU
+            lb, ub = opt.node(p)["lb"][relu], opt.node(p)["ub"][relu]
+            assert not np.any(lb >= 0) and not np.any(ub <= 0)
+    if expect_clean:
+        assert s.id == 0 and s.zero == 0
+    else:  # ID/ZERO units may stay only where an output or an aligned parent row needs them
+        for n in opt.nx.nodes:
+            if opt.op(n) != "act" or n in opt.outputs:
+                continue
+            dead = opt.node(n)["kinds"] != RELU
+            for c in opt.children(n):
+                if opt.op(c) == "affine":
+                    assert not np.any(opt.weight(n, c)[:, dead])
+    again, changed = PassManager(default_passes()).run(opt.copy())
+    assert not changed  # a fixpoint
+    return opt
+
+
+@SETTINGS
+@given(data=st.data())
+def test_default_pipeline_on_torch(gen, data):
+    net, g = data.draw(gen.torch_graphs())
+    _check_pipeline(gen, g, expect_clean=True)
+
+
+@SETTINGS
+@given(data=st.data())
+def test_default_pipeline_on_ir_without_affine_skips(gen, data):
+    g = data.draw(gen.ir_graphs(affine_skips=False))
+    _check_pipeline(gen, g, expect_clean=len(g.outputs) == 1)
+
+
+@SETTINGS
+@given(data=st.data())
+def test_default_pipeline_on_ir_with_skips(gen, data):
+    g = data.draw(gen.ir_graphs())
+    _check_pipeline(gen, g, expect_clean=False)
+
+
+def test_relu_network_with_only_relus_between_affines_has_fewer_nodes(gen):
+    import torch
+    torch.manual_seed(1)
+    # wide first layer on a small box: many units become stable, then fold away
+    net = torch.nn.Sequential(torch.nn.Linear(2, 32), torch.nn.ReLU(), torch.nn.Linear(32, 32),
+                              torch.nn.ReLU(), torch.nn.Linear(32, 3)).double()
+    from nn2mip.frontends.torch_sequential import lower
+    g = lower(net)
+    g.set_input_bounds(-0.1, 0.1)
+    opt = _check_pipeline(gen, g, expect_clean=True)
+    assert opt.summary().binaries < run_passes(g.copy(), passes=None).summary().binaries
+    x = np.random.default_rng(0).uniform(-0.1, 0.1, (64, 2))
+    np.testing.assert_allclose(opt.evaluate(x), net(torch.tensor(x)).detach().numpy(), rtol=1e-9, atol=1e-9)
+
+
+
+
+def test_every_pass_is_registered_by_name():
+    from nn2mip.passes import (
+        DataBounds,
+        DropZero,
+        FoldIdentity,
+        IntervalBounds,
+        LpBounds,
+        StableRelu,
+        registry,
+    )
+    for cls in (DropZero, FoldIdentity, IntervalBounds, StableRelu, LpBounds, DataBounds):
+        assert registry.get(cls.name) is cls
+    assert [p.name for p in default_passes()] == ["drop_zero", "fold_identity", "interval_bounds", "stable_relu"]

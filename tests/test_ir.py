@@ -1,0 +1,105 @@
+import numpy as np
+import pytest
+import torch
+from nn2mip.frontends.torch_sequential import lower
+from nn2mip.passes import IntervalBounds
+
+from nn2mip.errors import IRLintError, ShapeError
+from nn2mip.ir import ID, RELU, ZERO, Graph, as_kinds
+
+
+def _net():
+    g = Graph("t")
+    g.add_input("x", 2, -1, 1)
+    g.add_affine("h", {"x": np.array([[1.0, 0], [0, 1], [1, 1]])}, [0.0, -5.0, 0.5])
+    g.add_activation("a", "h", [RELU, ID, ZERO])
+    g.add_affine("y", {"a": np.ones((1, 3)), "x": np.array([[2.0, 0]])})
+    g.set_outputs("y")
+    return g
+
+
+def test_lint_accepts_a_good_graph_and_catches_missing_bounds():
+    g = _net()
+    g.lint()
+    with pytest.raises(IRLintError, match="infinite pre-activation bounds"):
+        g.lint(require_bounds=True)
+    IntervalBounds().run(g)
+    g.lint(require_bounds=True)
+
+
+def test_lint_catches_bad_shapes():
+    g = _net()
+    g.nx.edges["a", "y"]["W"] = np.ones((1, 2))
+    with pytest.raises(IRLintError, match="weight shape"):
+        g.lint()
+    g = _net()
+    g.node("h")["lb"] = np.zeros(2)
+    with pytest.raises(IRLintError, match="lb has shape"):
+        g.lint()
+    g = _net()
+    g.node("h")["lb"], g.node("h")["ub"] = np.ones(3), np.zeros(3)
+    with pytest.raises(IRLintError, match="lower bound exceeds"):
+        g.lint()
+    with pytest.raises(ShapeError, match="expected"):
+        _net().add_affine("z", {"a": np.ones((2, 2))})
+    with pytest.raises(ShapeError, match="kinds has"):
+        as_kinds([0, 1], 3)
+
+
+def test_lint_catches_cycles_and_structure():
+    g = _net()
+    g.nx.add_edge("y", "h", W=np.ones((3, 1)))
+    with pytest.raises(IRLintError, match="cycle"):
+        g.lint()
+    g = _net()
+    g.nx.add_edge("x", "a")
+    with pytest.raises(IRLintError, match="exactly one parent"):
+        g.lint()
+    g = _net()
+    g.outputs = []
+    with pytest.raises(IRLintError, match="no outputs"):
+        g.lint()
+
+
+def test_summary_counts_units_and_binaries():
+    g = _net()
+    IntervalBounds().run(g)
+    s = g.summary()
+    assert (s.relu, s.id, s.zero) == (1, 1, 1)
+    assert s.affine_units == 4 and s.inputs == 2 and s.outputs == 1
+    assert s.nonzeros == 4 + 3 + 1
+    assert s.binaries == 1  # h[0] in [-1, 1] straddles 0
+    g.node("h")["lb"][0] = 0.0
+    assert g.summary().binaries == 0  # a stable ReLU gets no binary
+    text = str(g.summary(before=_net()))
+    assert "before" in text and "binaries" in text
+
+
+def test_str_is_readable():
+    text = str(_net())
+    assert "x = input(2)" in text and "act(h) {relu:1, id:1, zero:1}" in text
+    assert "affine(1) W(1, 3)@a + W(1, 2)@x + b" in text
+
+
+def test_evaluate_matches_hand_and_torch():
+    g = _net()
+    x = np.array([[0.5, -0.3], [-1.0, 1.0]])
+    h = x @ np.array([[1.0, 0], [0, 1], [1, 1]]).T + [0.0, -5.0, 0.5]
+    a = np.stack([np.maximum(h[:, 0], 0), h[:, 1], 0 * h[:, 2]], 1)
+    np.testing.assert_allclose(g.evaluate(x), a.sum(1, keepdims=True) + 2 * x[:, :1])
+    assert g.evaluate(x[0]).shape == (1,)
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(5, 16), torch.nn.ReLU(), torch.nn.Linear(16, 7),
+                              torch.nn.ReLU(), torch.nn.Linear(7, 3)).double()
+    gt = lower(net)
+    xs = np.random.default_rng(0).normal(size=(64, 5))
+    np.testing.assert_allclose(gt.evaluate(xs), net(torch.tensor(xs)).detach().numpy(), rtol=1e-12, atol=1e-12)
+    assert set(gt.evaluate_all(xs)) == set(gt.nx.nodes)
+
+
+def test_meta_is_a_dict_copied_with_the_graph():
+    g = _net()
+    g.meta["unsound_bounds"] = True
+    c = g.copy()
+    c.meta["x"] = 1
+    assert g.meta == {"unsound_bounds": True} and c.meta["unsound_bounds"] is True
