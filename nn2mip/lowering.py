@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -132,4 +133,12 @@ def run_passes(graph: Graph, passes="default", debug: bool = False) -> Graph:
         from nn2mip.passes import default_passes
         passes = default_passes()
     graph, _ = PassManager(list(passes), debug=debug).run(graph)
+    if getattr(graph, "meta", {}).get("unsound_bounds"):
+        # data-derived bounds (paper §3.5) can cut off states the model can reach: say so every time
+        warnings.warn(f"graph {graph.name!r} uses UNSOUND bounds: {graph.meta.get('unsound_reason', 'data_bounds')}; "
+                      "the MIP may exclude reachable states", UnsoundBoundsWarning, stacklevel=3)
     return graph
+
+
+class UnsoundBoundsWarning(UserWarning):
+    """Bounds that are not proven (e.g. from data) were used to build the IR."""

@@ -23,6 +23,7 @@ def run(args) -> int:
     from nn2mip.commands.export import parse_bounds
     from nn2mip.lowering import find_frontend
     from nn2mip.passes import default_passes
+    from nn2mip.pipeline import PassManager
 
     model, _meta = load_model(args.model)
     fe = find_frontend(model)
@@ -37,23 +38,12 @@ def run(args) -> int:
             graph.set_input_bounds(*window)
     graph.lint()
     first = graph.copy()
-    show = not args.summary_only
-    if show:
-        print(f"== lowered by frontend {fe.name!r}")
-        print(graph)
-    passes = default_passes()
+    print(f"== lowered by frontend {fe.name!r}")
+    pm = PassManager(default_passes(), record=not args.summary_only)
     with np.errstate(invalid="ignore"):  # interval arithmetic on infinite bounds
-        for it in range(20):
-            changed_round = False
-            for p in passes:
-                graph, changed = p.run(graph)
-                changed_round |= changed
-                if show:
-                    print(f"\n== iteration {it}, pass {p.name}: {'changed' if changed else 'no change'}")
-                    if changed:
-                        print(graph)
-            if not changed_round:
-                break
+        graph, _ = pm.run(graph)
+    if not args.summary_only:
+        print(pm.format_log())
     print()
     print(graph.summary(before=first, title=f"summary of {args.model}"))
     if args.input_bounds is None and graph.summary().unbounded_relu:

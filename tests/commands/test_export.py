@@ -130,7 +130,7 @@ def test_inspect_prints_passes_and_summary(ckpt, capsys):
     path, _ = ckpt
     rc, out, err = run_cli(["inspect", path, "--input-bounds=-1,1"], capsys)
     assert rc == 0, err
-    assert "lowered by frontend" in out and "pass interval_bounds" in out
+    assert "lowered by frontend" in out and "interval_bounds" in out and "stable_relu" in out
     assert "binaries" in out and "before" in out and "after" in out
     rc, out, _ = run_cli(["inspect", path, "--summary-only"], capsys)
     assert rc == 0 and "lowered by" not in out and "--input-bounds" in out
