@@ -38,7 +38,8 @@ def run(args) -> int:
             graph.set_input_bounds(*window)
     graph.lint()
     first = graph.copy()
-    print(f"== lowered by frontend {fe.name!r}")
+    if not args.summary_only:
+        print(f"== lowered by frontend {fe.name!r}")
     pm = PassManager(default_passes(), record=not args.summary_only)
     with np.errstate(invalid="ignore"):  # interval arithmetic on infinite bounds
         graph, _ = pm.run(graph)
