@@ -1,0 +1,151 @@
+"""``nn2mip control TASK --model M.pt --planner mip ...``: closed-loop MPC episodes.
+
+Runs ``--episodes`` episodes of ``--steps`` steps in the task's simulator, re-planning
+every ``--replan-every`` steps with the chosen planner under a per-step time limit,
+writes the JSON log (per-step stats, final metrics, summary) atomically after every
+episode, and prints a summary table. TASK ``toy-pwa`` / ``toy-point`` are small exact
+systems (nn2mip.control.toy) that need no ``--model``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from nn2mip.control.factory import PLANNER_NAMES
+
+
+def add_parser(subparsers):
+    p = subparsers.add_parser("control", help="run closed-loop MPC episodes with a planner",
+                              description=__doc__.split("\n\n")[1])
+    p.add_argument("task", help="task name (push_t, sorting, rope, cartpole, reacher; toy-pwa, toy-point)")
+    p.add_argument("--model", help="dynamics checkpoint (.pt) trained on TASK")
+    p.add_argument("--planner", default="mip", help=f"one of {', '.join(PLANNER_NAMES)}, or a comma list "
+                   "(e.g. mip,mppi): the planners run side by side on the same seeds and goals, episodes "
+                   "interleaved, and the first is the reference of the printed ratios")
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--steps", type=int, default=None, help="steps per episode (default: the task's episode length)")
+    p.add_argument("--horizon", type=int, default=5)
+    p.add_argument("--time-limit", type=float, default=1.0, help="seconds per re-plan (MIP time limit, "
+                   "sampler time budget)")
+    p.add_argument("--replan-every", type=int, default=1)
+    p.add_argument("--norm", choices=("l1", "linf", "l2sq"), default="l1")
+    p.add_argument("--terminal-weight", type=float, default=0.0)
+    p.add_argument("--solver", default="cbc", help="MIP solver: cbc, highs, gurobi")
+    p.add_argument("--gap", type=float, default=1e-4)
+    p.add_argument("--solver-process", action="store_true", help="run the planner in a worker process: a "
+                   "solver crash is logged, the episode goes on and the worker restarts")
+    p.add_argument("--trust-region", action="store_true", help="keep MIP-predicted states in the data's box")
+    p.add_argument("--warm-start", choices=("mppi", "shift", "none"), default="mppi",
+                   help="MIP warm start: the cheaper of a quick MPPI plan and the shifted previous plan "
+                   "(default), the shifted plan only, or none")
+    p.add_argument("--no-retighten", action="store_true", help="MIP: only fix the initial state each step "
+                   "instead of rebuilding with bounds propagated from it (faster steps, weaker big-M)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--plot", help="write a PNG of the first episode here")
+    p.add_argument("--gif", help="write a GIF of the first episode here (tasks that render)")
+    p.add_argument("-o", "--output", required=True, help="JSON log path")
+    p.add_argument("--force", action="store_true", help="overwrite an existing output")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def load_task(task: str, model_path: str | None):
+    """``(env, model, meta)`` for a task name and a checkpoint path."""
+    from nn2mip.errors import Nn2mipError
+
+    if task in ("toy-pwa", "toy-point"):
+        from nn2mip.control import toy
+
+        env = toy.pwa_env() if task == "toy-pwa" else toy.point_mass_env()
+        meta = {"obs_dim": env.obs_dim, "action_dim": env.action_dim, "history": 1,
+                "data_ranges": {"obs_min": env.state_low.tolist(), "obs_max": env.state_high.tolist()}}
+        return env, env.dynamics, meta
+    if model_path is None:
+        raise Nn2mipError(f"task {task!r} needs --model (a checkpoint trained on it)")
+    from nn2mip.checkpoint import load_model
+    from nn2mip.envs import make
+
+    model, meta = load_model(model_path)
+    env = make(task)
+    if meta.get("obs_dim") not in (None, env.obs_dim) or meta.get("action_dim") not in (None, env.action_dim):
+        raise Nn2mipError(f"{model_path} was trained on obs_dim={meta.get('obs_dim')}, action_dim="
+                          f"{meta.get('action_dim')} but task {task!r} has {env.obs_dim}, {env.action_dim}")
+    return env, model, meta
+
+
+def run(args) -> int:
+    from nn2mip.control import Cost
+    from nn2mip.control.factory import planner_setup
+    from nn2mip.control.mpc import format_summary, run_comparison, run_episodes
+    from nn2mip.errors import Nn2mipError
+    from nn2mip.fileio import check_writable
+
+    torch.set_num_threads(1)
+    check_writable(args.output, args.force)  # fail before any work
+    names = [n.strip() for n in args.planner.split(",") if n.strip()]
+    bad = [n for n in names if n not in PLANNER_NAMES]
+    if bad or not names or len(set(names)) != len(names):
+        raise Nn2mipError(f"--planner {args.planner!r}: give distinct names among {', '.join(PLANNER_NAMES)}")
+    env, model, meta = load_task(args.task, args.model)
+    setup = planner_setup(meta, env)
+    cost = Cost(args.norm, terminal_weight=args.terminal_weight)
+    kw = dict(horizon=args.horizon, time_limit=args.time_limit, cost=cost, solver=args.solver, seed=args.seed,
+              gap=args.gap, trust_region=args.trust_region, retighten=not args.no_retighten,
+              warm_start=None if args.warm_start == "none" else args.warm_start)
+    planners = {n: _planner(n, model, setup, args, kw) for n in names}
+    steps = args.steps
+    if steps is None:
+        from nn2mip.envs import spec
+        steps = 20 if args.task.startswith("toy-") else spec(args.task).episode_length
+    run_meta = {"task": args.task, "model": args.model, "planner": args.planner, "horizon": args.horizon,
+                "time_limit": args.time_limit, "norm": args.norm, "solver": args.solver, "seed": args.seed,
+                "steps": steps, "replan_every": args.replan_every, "trust_region": args.trust_region,
+                "solver_process": args.solver_process, "retighten": not args.no_retighten,
+                "warm_start": args.warm_start}
+    if args.gif:
+        check_writable(args.gif, args.force)
+    frames = [] if args.gif else None
+    try:
+        if len(names) == 1:
+            res = run_episodes(env, planners[names[0]], episodes=args.episodes, steps=steps, seed=args.seed,
+                               replan_every=args.replan_every, out=args.output, force=args.force, meta=run_meta,
+                               frames=frames, progress=not args.no_progress)
+            print(format_summary(res["summary"], title=f"{args.task} / {args.planner} -> {args.output}"))
+            first = res["episodes"][0]
+        else:
+            if args.gif:
+                raise Nn2mipError("--gif records one planner's episode; run it with a single --planner")
+            res = run_comparison(env, planners, episodes=args.episodes, steps=steps, seed=args.seed,
+                                 replan_every=args.replan_every, out=args.output, force=args.force, meta=run_meta,
+                                 progress=not args.no_progress)
+            for n in names:
+                print(format_summary(res["planners"][n]["summary"], title=f"{args.task} / {n}"))
+            print(f"comparison (reference {names[0]}) -> {args.output}")
+            for n, c in res["comparison"].items():
+                print(f"  {n:<7} " + "  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                                                for k, v in c.items()))
+            first = res["planners"][names[0]]["episodes"][0]
+    finally:
+        for p in planners.values():
+            if hasattr(p, "close"):
+                p.close()
+    if args.plot:
+        from nn2mip.control.plot import plot_episode
+        plot_episode(first, args.plot, force=args.force)
+        print(f"plot: {args.plot}")
+    if args.gif:
+        from nn2mip.control.plot import save_gif
+        save_gif(frames, args.gif, force=args.force)
+        print(f"gif: {args.gif}")
+    return 0
+
+
+def _planner(name, model, setup, args, kw):
+    from nn2mip.control.factory import make_planner
+
+    if args.solver_process:
+        # the whole planner lives in one worker process, restarted after a crash
+        from nn2mip.control.isolated import IsolatedPlanner
+        return IsolatedPlanner(make_planner, name, model, setup, timeout=max(60.0, 10 * args.time_limit), **kw)
+    return make_planner(name, model, setup, **kw)

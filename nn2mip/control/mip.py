@@ -1,0 +1,215 @@
+"""MIP model-predictive planning (paper §3.5): the sparsified ReLU model as a MIP.
+
+:class:`MIPPlanner` compiles the model once per horizon with :func:`nn2mip.compile`,
+writes the cost of :mod:`nn2mip.control.costs` on it (the goal lives in fixed
+variables, so a new goal only moves bounds), and at each step fixes the history window
+(``Program.set_initial``; ``retighten=True`` re-propagates bounds from the new initial
+state, ``False`` only fixes it), warm-starts from the shifted previous plan (optionally
+from an MPPI plan, whichever is cheaper under the model), and solves with a per-step
+time limit and relative gap. When time runs out the solver's incumbent is returned
+and its gap recorded. Optional constraints:
+
+* ``trust_region=(lo, hi)``: predicted states 1..H stay in the box (e.g. the data's
+  per-dimension min/max) so the optimiser cannot exploit the model where no data
+  supports it (§3.5; Mitrano et al. 2021).
+* ``terminal_tolerance=tol``: a hard goal constraint ``|y_H - goal| <= tol`` entrywise;
+  a goal the model cannot reach then raises :class:`InfeasiblePlanError`.
+
+The plan returned is the solver's incumbent; when the solver has none when time runs
+out (or a worse one — CBC may not have processed the start yet), it is the warm start,
+provided the warm start meets the program's constraints under the torch model. The
+choice is recorded in ``last_stats["plan_source"]`` (``"solver"`` or ``"warm_start"``).
+
+``last_stats`` after each plan: seconds (wall, set_initial + solve), solve_seconds,
+status (the solver's), objective (MIP), model_objective (the cost of the returned plan by
+a torch rollout: equal to the MIP's for l1/linf, the true squared distance for l2sq),
+best_bound, gap, binaries, relu_binaries, warm_start (its source), plan_source.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from nn2mip.control.base import InfeasiblePlanError, Planner, PlanningError
+from nn2mip.control.rollout import evaluate, predict
+
+
+class MIPPlanner(Planner):
+    """Plan by solving the horizon-unrolled MIP of ``model``; see the module doc.
+
+    Args:
+        model: a torch module with the flat-window contract (anything ``nn2mip.compile`` takes).
+        state_bounds: ``(lo, hi)`` box of the states, needed for big-M bounds through time
+            (and for ``l2sq``'s tangent planes). Use the data ranges with a margin.
+        time_limit: seconds per solve (default 1.0); gap: relative MIP gap (default 1e-4).
+        solver: ``"cbc"`` (embedded), ``"highs"`` or ``"gurobi"``.
+        retighten: re-tighten bounds from each new initial state (default True).
+        warm_start: ``"mppi"`` (default: also run a small MPPI planner, ``warm_planner``, a few
+            ms, and give the solver the cheaper of its plan and the shifted previous plan, so
+            there is an incumbent even at the first step), ``"shift"`` (the shifted previous
+            plan only) or None.
+        isolate: solve in a child process (survives solver crashes; slower).
+        compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
+        compile_model: the model to compile when ``model`` is a wrapper of it for rollouts
+            (e.g. a GNN with its node features bound, :class:`nn2mip.control.factory.WithFeatures`).
+    """
+
+    name = "mip"
+
+    def __init__(self, model, *, state_bounds, time_limit: float = 1.0, gap: float = 1e-4,
+                 solver: str = "cbc", retighten: bool = True, warm_start: str | None = "mppi",
+                 warm_planner=None, trust_region=None, terminal_tolerance: float | None = None,
+                 isolate: bool = False, compile_options: dict | None = None, compile_model=None, **kw):
+        super().__init__(model, **kw)
+        if warm_start not in (None, "shift", "mppi"):
+            raise ValueError(f"warm_start must be None, 'shift' or 'mppi'; got {warm_start!r}")
+        lo, hi = state_bounds
+        self.state_low = np.broadcast_to(np.asarray(lo, float), (self.state_dim,)).copy()
+        self.state_high = np.broadcast_to(np.asarray(hi, float), (self.state_dim,)).copy()
+        if not (np.all(np.isfinite(self.state_low)) and np.all(np.isfinite(self.state_high))):
+            raise ValueError("state_bounds must be finite: big-M needs them (use the data ranges with a margin)")
+        self.time_limit, self.gap, self.solver = float(time_limit), float(gap), solver
+        self.retighten, self.isolate = retighten, isolate
+        self.warm_mode = warm_start
+        if warm_start == "mppi" and warm_planner is None:
+            from nn2mip.control.sampling import MPPI
+            warm_planner = MPPI(model, horizon=self.horizon, state_dim=self.state_dim,
+                                action_dim=self.action_dim, history=self.history,
+                                action_low=self.action_low, action_high=self.action_high,
+                                action_values=self.action_values, cost=self.cost, samples=200, iterations=3)
+        self.warm_planner = warm_planner
+        self.trust_region = None if trust_region is None else tuple(
+            np.broadcast_to(np.asarray(b, float), (self.state_dim,)).copy() for b in trust_region)
+        self.terminal_tolerance = terminal_tolerance
+        t0 = time.perf_counter()
+        import nn2mip
+
+        self.program = nn2mip.compile(
+            model if compile_model is None else compile_model, horizon=self.horizon, state_dim=self.state_dim, action_dim=self.action_dim,
+            history=self.history, state_bounds=(self.state_low, self.state_high),
+            action_bounds=(self.action_low, self.action_high),
+            action_values=None if self.action_values is None else list(self.action_values),
+            solver=solver, **(compile_options or {}))  # built on the solving backend: no rebuild at solve
+        self.compile_seconds = time.perf_counter() - t0
+        self._goal_vars = None
+        self.last_solution = None  # the program's Solution of the last solve
+        self._overrun = 0.0  # seconds a step ran past time_limit, averaged (see _plan)
+        self.program.add_constraint_builder(self._builder)
+
+    # ---- the cost and extra constraints, re-run by the program after every rebuild ----
+    def _builder(self, prog):
+        """Write the goal variables, the cost, the trust region and the goal constraint on
+        ``prog.model``; registered with ``prog.add_constraint_builder`` so a re-tightening
+        rebuild (``set_initial``) re-creates them."""
+        model, states, s = prog.model, prog.states, self.state_dim
+        self._goal_vars = [model.add_var(name=f"goal_{i}", lb=0.0, ub=0.0) for i in range(s)]
+        width = self.state_high - self.state_low
+        self.cost.add_to_mip(model, states, self._goal_vars, diff_bounds=(-width, width))
+        if self.trust_region is not None:
+            lo, hi = self.trust_region
+            for t in range(1, self.horizon + 1):
+                for i in range(s):
+                    model += states[t, i] >= lo[i]
+                    model += states[t, i] <= hi[i]
+        if self.terminal_tolerance is not None:
+            tol = float(self.terminal_tolerance)
+            for i in range(s):
+                model += states[self.horizon, i] - self._goal_vars[i] <= tol
+                model += self._goal_vars[i] - states[self.horizon, i] <= tol
+
+    def _set_goal(self, goal):
+        for v, g in zip(self._goal_vars, goal):
+            # order matters: python-mip refuses lb > ub even transiently on some backends
+            if g > v.ub:
+                v.ub, v.lb = g, g
+            else:
+                v.lb, v.ub = g, g
+
+    def binaries(self) -> int:
+        """Number of binary variables in the program now."""
+        return int(self.program.model.num_int)
+
+    def _plan(self, states, actions, goal):
+        t0 = time.perf_counter()
+        prog = self.program
+        if self.retighten:
+            prog.set_initial(states, actions)
+        else:
+            prog.set_initial(states, actions, retighten=False)
+        self._set_goal(goal)
+        warm, source = None, None
+        if self.warm_mode is not None and self.previous is not None:
+            warm, source = self.warm_start(), "shift"
+        if self.warm_mode == "mppi":
+            cand = self.warm_planner.plan((states, actions), goal)
+            if warm is None or evaluate(self.model, states, actions, cand[None], self.cost, goal)[0] < \
+                    evaluate(self.model, states, actions, warm[None], self.cost, goal)[0]:
+                warm, source = cand, "mppi"
+        if warm is not None and self.action_values is not None:
+            warm = self.action_values[np.abs(warm[..., None] - self.action_values).argmin(-1)]
+        # the solver's own overrun (start-up, final LP) is learnt from past steps and taken
+        # off the limit, so a step's wall clock stays near time_limit (fair comparisons)
+        limit = max(self.time_limit - (time.perf_counter() - t0) - self._overrun, 0.05)
+        sol = prog.solve(solver=self.solver, time_limit=limit, gap=self.gap, warm_start=warm,
+                         isolate=self.isolate)
+        self.last_solution = sol
+        stats = {"planner": self.name, "status": sol.status, "objective": _f(sol.objective),
+                 "best_bound": _f(sol.best_bound), "gap": _f(sol.gap), "solve_seconds": _f(sol.seconds),
+                 "binaries": self.binaries(),
+                 "relu_binaries": int(sum(getattr(prog, "binaries_per_step", []) or [])), "warm_start": source}
+        if sol.status == "infeasible":
+            self.last_stats = {**stats, "seconds": time.perf_counter() - t0}
+            extra = (f" (terminal_tolerance={self.terminal_tolerance}: the goal may be out of reach in "
+                     f"{self.horizon} steps)" if self.terminal_tolerance is not None else "")
+            extra += " (trust_region: the goal may lie outside the data's support)" if self.trust_region else ""
+            raise InfeasiblePlanError(f"the MIP has no solution from this state to goal {goal.tolist()}{extra}; "
+                                      "relax the goal constraint or the trust region, or lengthen the horizon")
+        # the plan: the solver's incumbent, or the warm start when the solver has none (or a
+        # worse one: CBC may not have processed the start before the time limit)
+        cands = []
+        if sol.status in ("optimal", "feasible") and sol.actions is not None:
+            plan = np.clip(np.asarray(sol.actions, float).reshape(self.horizon, self.action_dim),
+                           self.action_low, self.action_high)
+            if self.action_values is not None:  # integrality tolerance: snap to the exact values
+                plan = self.action_values[np.abs(plan[..., None] - self.action_values).argmin(-1)]
+            cands.append(("solver", plan))
+        if warm is not None and self._satisfies_constraints(states, actions, warm, goal):
+            cands.append(("warm_start", np.asarray(warm, float)))
+        if not cands:
+            self.last_stats = {**stats, "seconds": time.perf_counter() - t0}
+            why = f": {sol.message}" if getattr(sol, "message", "") else ""
+            raise PlanningError(f"the MIP solver ({self.solver}) found no plan in {limit:.2f} s (status "
+                                f"{sol.status}{why}) and there was no feasible warm start; raise the time "
+                                "limit or use a sparser model")
+        costs = evaluate(self.model, states, actions, np.stack([c[1] for c in cands]), self.cost, goal)
+        k = 1 if len(cands) > 1 and costs[1] < costs[0] - 1e-9 * (1 + abs(costs[0])) else 0
+        stats["plan_source"], plan = cands[k]
+        stats["model_objective"] = float(costs[k])
+        stats["seconds"] = time.perf_counter() - t0
+        if sol.status != "optimal":  # only a step that used the whole limit says how much it overran
+            over = max(stats["seconds"] - self.time_limit + self._overrun, 0.0)
+            self._overrun = min(0.5 * self._overrun + 0.5 * over, 0.5 * self.time_limit)
+        self.last_stats = stats
+        return plan
+
+    def _satisfies_constraints(self, states, actions, plan, goal, tol: float = 1e-6) -> bool:
+        """Whether ``plan`` meets the program's constraints (state bounds, trust region, goal
+        constraint) under the torch model: only then may it stand in for a solver incumbent."""
+        pred = predict(self.model, states, actions, plan)[1:]
+        scale = tol * (1 + np.abs(self.state_high - self.state_low))
+        ok = np.all(pred >= self.state_low - scale) and np.all(pred <= self.state_high + scale)
+        if self.trust_region is not None:
+            ok = ok and np.all(pred >= self.trust_region[0] - scale) and np.all(pred <= self.trust_region[1] + scale)
+        if self.terminal_tolerance is not None:
+            ok = ok and np.all(np.abs(pred[-1] - goal) <= self.terminal_tolerance + scale)
+        return bool(ok)
+
+
+def _f(x):
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return x if np.isfinite(x) else None

@@ -1,0 +1,60 @@
+"""`nn2mip control` on the toy systems (no trained model needed)."""
+
+import json
+
+import pytest
+
+from nn2mip.cli import main
+
+
+def test_control_command_writes_log(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    png = tmp_path / "ep.png"
+    rc = main(["control", "toy-pwa", "--planner", "mip", "--episodes", "2", "--steps", "4", "--horizon", "3",
+               "--time-limit", "1", "-o", str(out), "--plot", str(png)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert len(res["episodes"]) == 2 and res["meta"]["planner"] == "mip"
+    assert res["summary"]["optimal_fraction"] == 1.0 and png.stat().st_size > 0
+    assert "distance_mean" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("planner", ["mppi", "cem", "gd", "random"])
+def test_control_command_samplers(tmp_path, planner):
+    out = tmp_path / "r.json"
+    rc = main(["control", "toy-point", "--planner", planner, "--episodes", "1", "--steps", "2", "--horizon", "2",
+               "--time-limit", "0.02", "-o", str(out)])
+    assert rc == 0 and json.loads(out.read_text())["summary"]["episodes"] == 1
+
+
+def test_control_command_refuses_overwrite_and_missing_model(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    out.write_text("{}")
+    assert main(["control", "toy-pwa", "-o", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert main(["control", "cartpole", "-o", str(tmp_path / "x.json")]) == 2
+    assert "--model" in capsys.readouterr().err
+
+
+def test_control_command_compares_planners_side_by_side(tmp_path, capsys):
+    out = tmp_path / "cmp.json"
+    rc = main(["control", "toy-pwa", "--planner", "mip,random", "--episodes", "2", "--steps", "3", "--horizon", "2",
+               "--time-limit", "0.05", "-o", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert set(res["planners"]) == {"mip", "random"}
+    mip_eps, rnd_eps = res["planners"]["mip"]["episodes"], res["planners"]["random"]["episodes"]
+    assert [e["goal"] for e in mip_eps] == [e["goal"] for e in rnd_eps]  # same goals
+    ratio = res["comparison"]["mip"]["ratio_to_mip"]  # None when the reference's distance is exactly 0
+    assert ratio is None or ratio == pytest.approx(1.0)
+    assert "ratio_to_mip" in res["comparison"]["random"]
+    assert "ratio_to_mip" in capsys.readouterr().out
+    assert main(["control", "toy-pwa", "--planner", "mip,foo", "-o", str(tmp_path / "y.json")]) == 2
+
+
+def test_control_command_no_retighten(tmp_path):
+    out = tmp_path / "r.json"
+    assert main(["control", "toy-pwa", "--planner", "mip", "--no-retighten", "--episodes", "1", "--steps", "2",
+                 "--horizon", "2", "--time-limit", "1", "-o", str(out), "--no-progress"]) == 0
+    res = json.loads(out.read_text())
+    assert res["meta"]["retighten"] is False and res["summary"]["optimal_fraction"] == 1.0

@@ -1,0 +1,75 @@
+import mip
+import numpy as np
+import pytest
+import torch
+
+from nn2mip.control.costs import Cost
+
+
+def _states():
+    return np.array([[0.0, 0.0], [1.0, -2.0], [0.5, 0.25], [-1.0, 3.0]])
+
+
+@pytest.mark.parametrize("norm,expected", [
+    ("l1", 3.0 * (3 + 1.25) + 0.0 + 2.0 * 4.0),  # set by hand from the formula below
+])
+def test_torch_cost_by_hand(norm, expected):
+    # goal (0, 1): |d| per step: (1,3) (0.5,0.75) (1,2); weights (3,3,3) + terminal 2 on step 3
+    # l1: 3*4 + 3*1.25 + 3*3 + 2*3 = 12 + 3.75 + 9 + 6
+    c = Cost(norm=norm, step_weights=3.0, terminal_weight=2.0)
+    assert c.numpy(_states(), [0.0, 1.0]) == pytest.approx(12 + 3.75 + 9 + 6)
+
+
+def test_linf_and_l2sq_values():
+    s, g = _states(), [0.0, 1.0]
+    assert Cost("linf").numpy(s, g) == pytest.approx(3 + 0.75 + 2)
+    assert Cost("l2sq").numpy(s, g) == pytest.approx((1 + 9) + (0.25 + 0.5625) + (1 + 4))
+    w = [0.0, 0.0, 1.0]
+    assert Cost("l1", step_weights=w).numpy(s, g) == pytest.approx(3.0)
+
+
+def test_unknown_norm_and_bad_weights():
+    with pytest.raises(ValueError, match="unknown norm"):
+        Cost("l3")
+    with pytest.raises(ValueError):
+        Cost(step_weights=[1.0, 2.0]).weights(3)
+
+
+@pytest.mark.parametrize("norm", ["l1", "linf", "l2sq"])
+def test_mip_cost_matches_torch_cost(norm):
+    """The MIP objective at fixed states equals the torch cost (l2sq: a lower bound,
+    within the tangent-plane error, exact at breakpoints)."""
+    rng = np.random.default_rng(0)
+    states = rng.uniform(-1, 1, (4, 3))
+    goal = rng.uniform(-1, 1, 3)
+    cost = Cost(norm, step_weights=[1.0, 0.5, 2.0], terminal_weight=1.5, breakpoints=41)
+    m = mip.Model(solver_name="CBC")
+    m.verbose = 0
+    svars = np.array([[m.add_var(lb=v, ub=v) for v in row] for row in states], dtype=object)
+    gvars = [m.add_var(lb=v, ub=v) for v in goal]
+    cost.add_to_mip(m, svars, gvars, diff_bounds=(-2.0, 2.0))
+    assert m.optimize() == mip.OptimizationStatus.OPTIMAL
+    exact = cost.numpy(states, goal)
+    if norm == "l2sq":
+        step = 4.0 / 40  # breakpoint spacing: the tangent error is at most (step/2)^2 per entry
+        assert exact - 3 * 5.0 * (step / 2) ** 2 - 1e-6 <= m.objective_value <= exact + 1e-6
+    else:
+        assert m.objective_value == pytest.approx(exact, abs=1e-6)
+
+
+def test_batched_torch_cost_shape():
+    c = Cost("l1")
+    out = c.torch(torch.zeros(7, 4, 2), [1.0, 1.0])
+    assert out.shape == (7,) and torch.allclose(out, torch.full((7,), 6.0))
+
+
+@pytest.mark.parametrize("norm", ["l1", "linf", "l2sq"])
+def test_same_cost_as_the_compilers(norm):
+    """The planners' cost and nn2mip.costs (Program.minimize_distance) agree on the meaning
+    of step and terminal weights: Cost.weights(H) is the compiler's per-step weight vector."""
+    from nn2mip import costs
+
+    rng = np.random.default_rng(2)
+    states, goal = rng.normal(size=(5, 3)), rng.normal(size=3)
+    c = Cost(norm, step_weights=[0.5, 1.0, 2.0, 1.5], terminal_weight=3.0)
+    assert c.numpy(states, goal) == pytest.approx(costs.exact_cost(states[1:], goal, norm, c.weights(4)))
