@@ -19,6 +19,8 @@ def count_relus(model) -> int:
 
     from nn2mip.sparsify.gates import relu_count
 
+    if callable(getattr(model, "relu_count", None)):  # models that know their own structure (DynamicsMLP)
+        return int(model.relu_count())
     n = relu_count(model)
     if isinstance(model, nn.Sequential):
         mods = list(model.modules())

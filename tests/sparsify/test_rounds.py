@@ -173,3 +173,11 @@ def test_schedule_and_model_errors():
         sparsify(SparseMLP(2, 1, [8]), (X, Y), (X, Y), schedule=[8], progress=False)
     with pytest.raises(SparsifyError, match="GatedActivation"):
         sparsify(nn.Sequential(nn.Linear(2, 1)), (X, Y), (X, Y), schedule=[1], progress=False)
+
+
+def test_count_relus_of_a_plain_relu_dynamics_mlp():
+    from nn2mip.models.mlp import DynamicsMLP
+    from nn2mip.sparsify import count_relus
+
+    model = DynamicsMLP(3, 1, hidden=[5, 7])
+    assert count_relus(model) == 12
