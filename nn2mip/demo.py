@@ -23,11 +23,11 @@ from nn2mip.fileio import atomic_path
 
 @dataclass
 class DemoConfig:
-    transitions: int = 5000
+    transitions: int = 10000
     hidden: tuple = (128, 128)
     history: int = 1
     rollout: int = 3
-    epochs: int = 40
+    epochs: int = 30
     schedule: tuple = (24, 12)
     epochs_per_round: int = 10
     horizon: int = 4
@@ -59,7 +59,7 @@ def run_push_demo(out_dir, quick: bool = False, force: bool = False, solver: str
     from nn2mip.envs.collect import collect
     from nn2mip.models.mlp import DynamicsMLP
     from nn2mip.sparsify import sparsify
-    from nn2mip.train import checkpoint_meta, fit_normalization, rollout_loss, split_windows, train_dynamics
+    from nn2mip.train import checkpoint_meta, rollout_loss, split_windows, train_dynamics
 
     cfg = DemoConfig.quick() if quick else DemoConfig()
     out = Path(out_dir)
@@ -86,10 +86,12 @@ def run_push_demo(out_dir, quick: bool = False, force: bool = False, solver: str
 
     _say(f"3/5 sparsifying in rounds {list(cfg.schedule)} (Gumbel-softmax ReLU / identity / zero) ...")
     t0 = time.perf_counter()
+    # the paper's order: the full ReLU model first, then rounds that start from its weights
     gated = DynamicsMLP(ds.obs_dim, ds.action_dim, hidden=cfg.hidden, history=cfg.history, gated=True)
-    fit_normalization(gated, ds.split(0.1, seed=cfg.seed)[0])
+    missing = gated.load_state_dict(full.state_dict(), strict=False).missing_keys
+    assert all(k.endswith((".logits", ".fixed")) for k in missing), missing
     train_w, val_w = split_windows(ds, cfg.history, cfg.rollout, seed=cfg.seed)
-    spectrum = sparsify(gated, train_w, val_w, schedule=list(cfg.schedule), epochs_initial=cfg.epochs,
+    spectrum = sparsify(gated, train_w, val_w, schedule=list(cfg.schedule), pretrained=True,
                         epochs_per_round=cfg.epochs_per_round, lam_relu=2e-3, lam_id=1e-4, lam_reg=3e-4,
                         lr=1e-3, loss_fn=rollout_loss, batch_size=128, progress=progress, seed=cfg.seed)
     sparse = spectrum.models[-1]
