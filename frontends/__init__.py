@@ -7,7 +7,6 @@ the entry-point group ``nn2mip.frontends`` and are tried after the built-ins.
 """
 
 from nn2mip.frontends import gnn, nn2mip_module, torch_export, torch_sequential
-
 from nn2mip.registry import frontends as registry
 
 # gnn before nn2mip_module: an InteractionGNN also has nn2mip_lower

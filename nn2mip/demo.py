@@ -52,8 +52,8 @@ def run_push_demo(out_dir, quick: bool = False, force: bool = False, solver: str
     """Run the pushing pipeline; write artefacts and ``summary.json`` under ``out_dir``."""
     import nn2mip
     from nn2mip.checkpoint import save_checkpoint
-    from nn2mip.control.mpc import run_comparison
     from nn2mip.control.factory import make_planner, planner_setup
+    from nn2mip.control.mpc import run_comparison
     from nn2mip.data import save_dataset
     from nn2mip.envs import make
     from nn2mip.envs.collect import collect

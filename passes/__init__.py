@@ -14,7 +14,6 @@ from nn2mip.passes.fold_identity import FoldIdentity
 from nn2mip.passes.interval_bounds import IntervalBounds
 from nn2mip.passes.lp_bounds import LpBounds
 from nn2mip.passes.stable_relu import StableRelu
-
 from nn2mip.registry import passes as registry
 
 for _p in (DropZero, FoldIdentity, IntervalBounds, StableRelu, LpBounds, DataBounds):

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-from nn2mip.passes.drop_zero import consumer_need
 
 from nn2mip.ir import ID, RELU, Graph
+from nn2mip.passes.drop_zero import consumer_need
 from nn2mip.pipeline import Pass
 
 

@@ -33,10 +33,10 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
-from nn2mip.passes.interval_bounds import interval_affine, propagate, widen
 
 from nn2mip.errors import SolverError
 from nn2mip.ir import ID, RELU, Graph, activation_bounds
+from nn2mip.passes.interval_bounds import interval_affine, propagate, widen
 from nn2mip.pipeline import Pass
 
 SOLVERS = ("highspy", "cbc", "highs")

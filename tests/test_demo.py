@@ -2,8 +2,6 @@
 
 import json
 
-import pytest
-
 from nn2mip.cli import main
 
 

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 import torch
-from nn2mip.frontends.torch_sequential import lower
-from nn2mip.passes import IntervalBounds
 
 from nn2mip.errors import IRLintError, ShapeError
+from nn2mip.frontends.torch_sequential import lower
 from nn2mip.ir import ID, RELU, ZERO, Graph, as_kinds
+from nn2mip.passes import IntervalBounds
 
 
 def _net():

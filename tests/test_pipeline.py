@@ -3,10 +3,10 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
-from nn2mip.passes import default_passes
 
 from nn2mip.errors import PassError
 from nn2mip.ir import Graph
+from nn2mip.passes import default_passes
 from nn2mip.pipeline import Pass, PassManager, PassRecord, random_points
 
 

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from nn2mip.frontends import registry
 
 import nn2mip
 from nn2mip.errors import RegistryError
+from nn2mip.frontends import registry
 from nn2mip.registry import DISABLE_ENV, Registry
 
 PLUGINS = Path(__file__).parent / "plugins"

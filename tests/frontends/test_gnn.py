@@ -3,6 +3,10 @@
 import numpy as np
 import pytest
 import torch
+from torch import nn
+
+import nn2mip
+from nn2mip.errors import ShapeError, UnsupportedModelError
 from nn2mip.frontends import gnn as gnn_frontend
 from nn2mip.frontends.gnn import (
     binaries_table,
@@ -11,10 +15,6 @@ from nn2mip.frontends.gnn import (
     lower_for,
     lower_gnn,
 )
-from torch import nn
-
-import nn2mip
-from nn2mip.errors import ShapeError, UnsupportedModelError
 from nn2mip.ir import ID, RELU, ZERO
 from nn2mip.models.gnn import InteractionGNN
 

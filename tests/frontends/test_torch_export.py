@@ -10,11 +10,11 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nn2mip.frontends import torch_export
 from torch import nn
 
 import nn2mip
 from nn2mip.errors import UnsupportedModelError
+from nn2mip.frontends import torch_export
 from nn2mip.ir import RELU
 
 torch.set_num_threads(1)

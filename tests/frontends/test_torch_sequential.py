@@ -7,11 +7,11 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nn2mip.frontends import torch_sequential
 from torch import nn
 
 import nn2mip
 from nn2mip.errors import UnsupportedModelError
+from nn2mip.frontends import torch_sequential
 from nn2mip.ir import ID, RELU, ZERO
 
 torch.set_num_threads(1)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import torch
 from hypothesis import strategies as st
-from nn2mip.frontends.torch_sequential import lower as lower_sequential
 from torch import nn
 
+from nn2mip.frontends.torch_sequential import lower as lower_sequential
 from nn2mip.ir import Graph
 from nn2mip.pipeline import random_points
 

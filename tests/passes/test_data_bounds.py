@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nn2mip.passes import DataBounds, IntervalBounds, StableRelu, default_passes
 
 from nn2mip.errors import PassError, ShapeError
+from nn2mip.passes import DataBounds, IntervalBounds, StableRelu, default_passes
 from nn2mip.pipeline import PassManager
 
 SETTINGS = settings(max_examples=30, deadline=None)
@@ -28,6 +28,7 @@ def test_data_bounds_contain_the_data_and_are_marked_unsound(gen, data, margin):
 
 def test_data_bounds_are_tighter_than_sound_ones_and_unsound_off_data(gen):
     import torch
+
     from nn2mip.frontends.torch_sequential import lower
     torch.manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Linear(3, 32), torch.nn.ReLU(), torch.nn.Linear(32, 32), torch.nn.ReLU(),

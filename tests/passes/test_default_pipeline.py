@@ -3,10 +3,10 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nn2mip.passes import default_passes
 
 from nn2mip.ir import RELU
 from nn2mip.lowering import run_passes
+from nn2mip.passes import default_passes
 from nn2mip.pipeline import PassManager
 
 SETTINGS = settings(max_examples=40, deadline=None)

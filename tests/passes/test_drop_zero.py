@@ -1,9 +1,9 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nn2mip.passes import DropZero
 
 from nn2mip.ir import ID, RELU, ZERO, Graph
+from nn2mip.passes import DropZero
 
 SETTINGS = settings(max_examples=40, deadline=None)
 

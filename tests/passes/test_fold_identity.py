@@ -1,10 +1,10 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nn2mip.frontends.torch_sequential import lower
-from nn2mip.passes import DropZero, FoldIdentity
 
+from nn2mip.frontends.torch_sequential import lower
 from nn2mip.ir import ID, RELU, Graph
+from nn2mip.passes import DropZero, FoldIdentity
 from nn2mip.pipeline import PassManager
 
 SETTINGS = settings(max_examples=40, deadline=None)

@@ -1,9 +1,9 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nn2mip.passes import IntervalBounds
 
 from nn2mip.ir import Graph
+from nn2mip.passes import IntervalBounds
 
 SETTINGS = settings(max_examples=40, deadline=None)
 

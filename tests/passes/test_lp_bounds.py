@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nn2mip.passes import IntervalBounds, LpBounds, StableRelu, default_passes
 
 from nn2mip.errors import SolverError
+from nn2mip.passes import IntervalBounds, LpBounds, StableRelu, default_passes
 from nn2mip.pipeline import PassManager
 
 SETTINGS = settings(max_examples=30, deadline=None)
@@ -50,6 +50,7 @@ def test_python_mip_backends_agree_with_highspy(gen, data, solver):
 
 def _deep_net(seed=0):
     import torch
+
     from nn2mip.frontends.torch_sequential import lower
     torch.manual_seed(seed)
     net = torch.nn.Sequential(torch.nn.Linear(4, 24), torch.nn.ReLU(), torch.nn.Linear(24, 24), torch.nn.ReLU(),
