@@ -1,0 +1,308 @@
+"""Our sparsifier vs L1 channel pruning at the same ReLU counts (paper Appendix C).
+
+Per task (pushing and rope): one full ReLU model, then both methods from it at the same
+ReLU budgets (default 36, 24, 18, 15) with the same data, loss (the multi-step rollout
+loss) and fine-tuning epochs per round:
+
+* ours: the Gumbel-softmax ReLU / identity / zero sparsifier (``nn2mip.sparsify.sparsify``;
+  it also spends ``epochs_search`` epochs learning the gates once, before the rounds);
+* L1 pruning (Li et al. 2016): keep the units with the largest L1 norms of their incoming
+  weights, every layer by the same ratio, remove the rest
+  (``nn2mip.experiments.prune_l1_dynamics``).
+
+The figure: prediction error on held-out test episodes vs remaining ReLUs (median over test
+windows at step 1 and at the last step, in % of the data range). ``--closed-loop`` also
+runs MIP-MPC episodes with every model at every budget (``nn2mip.control.mpc.run_comparison``).
+
+    python examples/pruning_ablation.py --quick
+    python examples/pruning_ablation.py --quick --closed-loop
+    python examples/pruning_ablation.py                # the paper's sizes (hours)
+
+Sorting is not covered: L1 channel pruning exists for MLPs only, not for the sorting GNN
+(``nn2mip.models.gnn.InteractionGNN``); the JSON says so.
+
+Outputs: ``results/pruning/pruning[_quick].json`` and ``.png``. The data, full model and
+both spectra are cached under ``--work`` and shared with ``examples/prediction_accuracy.py``
+at the same settings; finished cases are skipped on a rerun (``--force`` recomputes).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from nn2mip.experiments import (
+    ResultsFile,
+    TaskRun,
+    jsonable,
+    save_figure,
+    say,
+    scale_note,
+    scale_of,
+    suffix_of,
+    task_config,
+)
+
+TASKS = ("push_t", "rope")
+TAG = "pruning"
+NOT_COVERED = {"sorting": "not run: L1 channel pruning is implemented for MLPs only (nn2mip.sparsify.prune); the "
+                          "sorting model is a GNN (InteractionGNN) and has no pruning baseline here"}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="tiny data and few epochs (minutes; a smoke run)")
+    p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated MLP tasks (default {','.join(TASKS)})")
+    p.add_argument("--transitions", type=int, help="training transitions (default: paper 50,000/60,000; quick 3,000)")
+    p.add_argument("--schedule", help="ReLU budgets, comma separated (default 36,24,18,15)")
+    p.add_argument("--hidden", help="hidden widths, comma separated (default 256,256,256; quick 64,64)")
+    p.add_argument("--horizon", type=int, help="prediction steps (default 20; quick 10)")
+    p.add_argument("--epochs", type=int, help="max epochs of the full model (default 200; quick 15)")
+    p.add_argument("--epochs-search", type=int, help="gate-learning epochs before the rounds (default 100; quick 10)")
+    p.add_argument("--epochs-per-round", type=int, help="epochs per round, both methods (paper 400/500; quick 4)")
+    p.add_argument("--closed-loop", action="store_true", help="also run MIP-MPC episodes with every model")
+    p.add_argument("--closed-loop-tasks", default="push_t",
+                   help="tasks of the closed-loop comparison (default push_t, as in the paper)")
+    p.add_argument("--episodes", type=int, help="closed-loop episodes per model (default 10; quick 2)")
+    p.add_argument("--steps", type=int, help="closed-loop steps per episode (default 20; quick 5)")
+    p.add_argument("--mpc-horizon", type=int, help="MPC horizon (default 5; quick 3)")
+    p.add_argument("--time-limit", type=float, help="MIP seconds per step (default 10; quick 2)")
+    p.add_argument("--solver", default="cbc", help="MIP solver (cbc or highs)")
+    p.add_argument("--region-quantile", type=float, default=0.0,
+                   help="pushing: restrict the planned pushes to the data's push trust region "
+                        "(nn2mip.control.region.PushRegion, this quantile of the data, e.g. 0.95; default 0: "
+                        "no region -- with a region the MIP planner's warm-start check fails on every step "
+                        "at present, see examples/README.md)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="data collection processes")
+    p.add_argument("--results", default="results/pruning", help="results folder (default results/pruning)")
+    p.add_argument("--work", default="runs/experiments", help="cache of data, checkpoints and spectra")
+    p.add_argument("--force", action="store_true", help="recompute cached stages and finished cases")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
+    return p.parse_args(argv)
+
+
+def _ints(text):
+    return None if text is None else tuple(int(v) for v in text.split(",") if v.strip())
+
+
+def closed_loop_settings(args) -> dict:
+    q = args.quick
+    return {"episodes": args.episodes or (2 if q else 10), "steps": args.steps or (5 if q else 20),
+            "horizon": args.mpc_horizon or (3 if q else 5), "time_limit": args.time_limit or (2.0 if q else 10.0),
+            "solver": args.solver, "tasks": [t.strip() for t in args.closed_loop_tasks.split(",") if t.strip()],
+            "region_quantile": args.region_quantile}
+
+
+def run_task(cfg, args, res: ResultsFile) -> None:
+    """Prediction errors of both spectra (and closed loop with ``--closed-loop``) for one task."""
+    scale = scale_of(args)
+    run = TaskRun(cfg, Path(args.work) / cfg.task / scale, force=args.force, progress=args.progress, tag=TAG)
+    for method, get in {"ours": run.spectrum, "l1_prune": run.pruned}.items():
+        spec = get()
+        source = spec.meta["cache"]
+        for i, budget in enumerate(spec.budgets):
+            name = f"{cfg.task}/{method}/{'full' if i == 0 else f'relu{budget}'}"
+            if res.done(name) and res.get(name).get("source") == source:
+                continue  # evaluated on this very spectrum already
+            e = run.prediction(spec.models[i])
+            res.put(name, {"task": cfg.task, "method": method, "budget": spec.budgets[i],
+                           "relu_count": spec.relu_counts[i], "val_rollout_loss": spec.val_errors[i],
+                           "one_step_pct": e["one_step_pct"], "horizon_step_pct": e["horizon_step_pct"],
+                           "horizon": e["horizon"], "percentiles_pct": e["percentiles_pct"], "source": source})
+            say(TAG, f"{name}: {spec.relu_counts[i]} ReLUs, val loss {spec.val_errors[i]:.4g}, median error "
+                     f"step 1 {e['one_step_pct']:.2f}%, step {e['horizon']} {e['horizon_step_pct']:.2f}%")
+        stale = [n for n, e in res.data["cases"].items()
+                 if n.startswith(f"{cfg.task}/{method}/") and e.get("source") != source]
+        for n in stale:  # results of an older spectrum that this one no longer has
+            del res.data["cases"][n]
+        if stale:
+            res.save()
+    if args.closed_loop and cfg.task in closed_loop_settings(args)["tasks"]:
+        closed_loop(cfg, args, run, res)
+    if run.seconds:  # wall seconds of the stages computed (not loaded) in this run
+        res.set("seconds", {**res.data.get("seconds", {}), cfg.task: run.seconds})
+
+
+def closed_loop(cfg, args, run: TaskRun, res: ResultsFile) -> None:
+    """MIP-MPC with each model at each budget, all on the same seeds and goals."""
+    from nn2mip.control.factory import make_planner, planner_setup
+    from nn2mip.control.mpc import run_comparison
+    from nn2mip.envs import make
+
+    cl = closed_loop_settings(args)
+    env = make(cfg.task)
+    region = push_region(run, env, cl["region_quantile"])
+    for budget in cfg.schedule:
+        name = f"{cfg.task}/closed_loop/relu{budget}"
+        sources = {"ours": run.spectrum().meta["cache"], "l1_prune": run.pruned().meta["cache"]}
+        if res.done(name) and res.get(name)["settings"] == jsonable(cl) and res.get(name).get("sources") == sources:
+            continue  # finished with these settings and models (else: run again, replacing it)
+        planners = {}
+        for method, get in (("ours", run.spectrum), ("l1_prune", run.pruned)):
+            spec = get()
+            model = spec.models[spec.budgets.index(budget)]
+            setup = planner_setup(run.meta_of(model))
+            planners[method] = make_planner("mip", model, setup, horizon=cl["horizon"], time_limit=cl["time_limit"],
+                                            solver=cl["solver"], seed=args.seed, action_region=region)
+        say(TAG, f"{name}: MIP-MPC, {cl['episodes']} episode(s) x {cl['steps']} steps, horizon {cl['horizon']}, "
+                 f"{cl['time_limit']:g} s per step, ours vs L1 pruning ...")
+        cmp = run_comparison(env, planners, episodes=cl["episodes"], steps=cl["steps"], seed=args.seed,
+                             progress=args.progress)
+        res.put(name, {"task": cfg.task, "budget": budget, "settings": cl, "sources": sources,
+                       "region": None if region is None else region.describe(),
+                       "summary": {m: slot["summary"] for m, slot in cmp["planners"].items()},
+                       "comparison": cmp["comparison"]})
+
+
+def push_region(run: TaskRun, env, quantile: float):
+    """The push trust region of the training data (as examples/push_experiment.py fits it), or None.
+
+    Without it the MIP may plan pushes the data never showed (e.g. from the workspace edge), on
+    which the learned models are wrong: the pusher then misses the object in the simulator.
+    """
+    if not quantile or not hasattr(env, "center_map"):
+        return None
+    from nn2mip.control.region import PushRegion
+
+    ds = run.data()
+    C, c0 = env.center_map()
+    return PushRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, ds.action_dim), C, c0,
+                          quantile=quantile, workspace=env.workspace, end=True)
+
+
+def plot(data: dict, tasks, path) -> None:
+    """Prediction error vs remaining ReLUs, ours vs L1 pruning, one panel per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    loops = {t: sorted((e for n, e in data["cases"].items() if n.startswith(f"{t}/closed_loop/")),
+                       key=lambda e: e["budget"]) for t in tasks}
+    n_rows = 2 if any(loops.values()) else 1
+    fig, axes = plt.subplots(n_rows, len(tasks), figsize=(4.8 * len(tasks), 3.6 * n_rows), squeeze=False,
+                             constrained_layout=True)
+    styles = {"ours": ("tab:blue", "ours (ReLU/ID/zero)"), "l1_prune": ("tab:red", "L1 channel pruning")}
+    for ax, task in zip(axes[0], tasks):
+        cases = data["cases"]
+        for method, (col, label) in styles.items():
+            pts = sorted((e for n, e in cases.items() if n.startswith(f"{task}/{method}/relu")),
+                         key=lambda e: e["relu_count"])
+            if not pts:
+                continue
+            x = [e["relu_count"] for e in pts]
+            h = pts[0]["horizon"]
+            ax.plot(x, [e["horizon_step_pct"] for e in pts], "o-", color=col, label=f"{label}, step {h}")
+            ax.plot(x, [e["one_step_pct"] for e in pts], "s--", color=col, alpha=0.6, label=f"{label}, step 1")
+        full = cases.get(f"{task}/ours/full")
+        if full:
+            ax.axhline(full["horizon_step_pct"], color="gray", lw=1, ls=":",
+                       label=f"full model ({full['relu_count']} ReLUs), step {full['horizon']}")
+        ax.set_xlabel("remaining ReLUs")
+        ax.set_ylabel("median RMSE, % of data range")
+        ax.set_title(f"{task} ({data['settings']['scale']})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    if n_rows == 2:
+        for ax, task in zip(axes[1], tasks):
+            ax.set_title(f"{task}: MIP-MPC with each model")
+            if not loops[task]:
+                ax.text(0.5, 0.5, "closed loop not run", ha="center", va="center", transform=ax.transAxes)
+                ax.set_axis_off()
+                continue
+            b = [e["budget"] for e in loops[task]]
+            for method, (col, label) in styles.items():
+                ax.plot(b, [e["summary"][method].get("distance_mean") for e in loops[task]], "o-", color=col,
+                        label=label)
+            start = loops[task][0]["summary"]["ours"].get("initial_distance_mean")
+            if start is not None:
+                ax.axhline(start, color="gray", lw=1, ls=":", label="initial distance")
+            ax.set_xlabel("ReLU budget")
+            ax.set_ylabel("final distance to goal (mean)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    save_figure(fig, path)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(1)  # the machine is shared; the models are small
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    skipped = {t: NOT_COVERED[t] for t in tasks if t in NOT_COVERED}
+    tasks = [t for t in tasks if t not in NOT_COVERED]
+    if not tasks:
+        for t, why in skipped.items():
+            print(f"{t}: {why}")
+        raise SystemExit("no task left to compare: name MLP tasks with --tasks (e.g. push_t,rope)")
+    cfgs = [task_config(t, args.quick, transitions=args.transitions, schedule=_ints(args.schedule),
+                        hidden=_ints(args.hidden), horizon=args.horizon, epochs=args.epochs,
+                        epochs_per_round=args.epochs_per_round, epochs_search=args.epochs_search,
+                        seed=args.seed, workers=args.workers) for t in tasks]
+    scale = scale_of(args)
+    suffix = suffix_of(scale)
+    settings = {"scale": scale, "tasks": {c.task: c.to_dict() for c in cfgs}}
+    out = Path(args.results)
+    res = ResultsFile(out / f"pruning{suffix}.json", settings, force=args.force)
+    res.set("scale", scale_note(scale))
+    res.set("not_covered", {**NOT_COVERED, **skipped})
+    res.set("what", "prediction error on held-out test episodes (RMSE over state dimensions, % of each dimension's "
+                    "training-data range, median over windows) of our sparsifier vs L1 channel pruning at the same "
+                    "ReLU budgets, same full model, data, loss and epochs per round; 'ours' also ran epochs_search "
+                    "gate-learning epochs once before the rounds")
+    for cfg in cfgs:
+        run_task(cfg, args, res)
+    res.set("table", table(res.data, cfgs))
+    plot(res.data, tasks, out / f"pruning{suffix}.png")
+    print(format_table(res.data["table"]))
+    return 0
+
+
+def table(data: dict, cfgs) -> list:
+    """One row per task and budget: both methods' errors side by side."""
+    rows = []
+    for cfg in cfgs:
+        for b in cfg.schedule:
+            row = {"task": cfg.task, "relus": b}
+            for m in ("ours", "l1_prune"):
+                e = data["cases"].get(f"{cfg.task}/{m}/relu{b}")
+                if e:
+                    row[m] = _row(e)
+            n = row.get("ours", {}).get("relu_count")
+            same = data["cases"].get(f"{cfg.task}/l1_prune/relu{n}")
+            if same is not None:  # L1 pruning at the ReLU count our model ended with
+                row["l1_prune_same_count"] = _row(same)
+            cl = data["cases"].get(f"{cfg.task}/closed_loop/relu{b}")
+            if cl:
+                row["closed_loop_final_distance"] = {m: s.get("distance_mean") for m, s in cl["summary"].items()}
+            rows.append(row)
+    return rows
+
+
+def _row(e: dict) -> dict:
+    return {"relu_count": e["relu_count"], "one_step_pct": e["one_step_pct"], "horizon_step_pct": e["horizon_step_pct"],
+            "val_rollout_loss": e["val_rollout_loss"]}
+
+
+def format_table(rows) -> str:
+    nan = float("nan")
+    lines = ["", "median prediction error (% of range) at step 1 / the last step; L1 at the budget and at our count",
+             f"  {'task':<8} {'budget':>6}  {'ours (ReLUs)':>20}  {'L1 at budget':>14}  {'L1 at our count':>16}  "
+             "closed loop (final distance)"]
+
+    def cell(e):
+        return f"{e.get('one_step_pct', nan):.2f} / {e.get('horizon_step_pct', nan):.2f}"
+    for r in rows:
+        o = r.get("ours", {})
+        cl = r.get("closed_loop_final_distance")
+        cls = "" if not cl else "  ".join(f"{k} {v:.3g}" if v is not None else f"{k} -" for k, v in cl.items())
+        lines.append(f"  {r['task']:<8} {r['relus']:>6}  {cell(o) + ' (' + str(o.get('relu_count')) + ')':>20}  "
+                     f"{cell(r.get('l1_prune', {})):>14}  {cell(r.get('l1_prune_same_count', {})):>16}  {cls}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,495 @@
+"""Shared helpers of the experiment scripts in ``examples/`` (paper Fig. 4a, Appendix C).
+
+* :class:`ResultsFile`: a JSON results file of named cases, rewritten atomically after each
+  finished case; a rerun skips the cases it already holds (``force`` recomputes). The file
+  records the run's settings and refuses to mix results of different settings.
+* :func:`save_figure`: a matplotlib figure written atomically as a small PNG.
+* :class:`TaskRun`: the cached chain of one task at one scale -- collect the data, train the
+  full ReLU model, sparsify it to a schedule (our Gumbel-softmax sparsifier) and L1-prune
+  it at the same ReLU budgets. Each finished stage is a file under the run directory
+  (``data.npz``, ``test.npz``, ``full.pt``, ``spectrum/``, ``pruned/``) and is loaded
+  instead of recomputed when the script is run again.
+* :func:`prune_l1_dynamics`: L1 channel pruning (Li et al. 2016) of a
+  :class:`~nn2mip.models.mlp.DynamicsMLP`, keeping its history, normalisation and
+  residual (``nn2mip.sparsify.prune_l1`` works on plain MLPs only).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nn2mip.errors import Nn2mipError
+from nn2mip.fileio import atomic_path
+
+
+class ExperimentError(Nn2mipError, RuntimeError):
+    """An experiment that cannot go on as asked (e.g. cached results of other settings)."""
+
+
+def say(tag: str, msg: str) -> None:
+    print(f"[{tag}] {msg}", flush=True)
+
+
+def jsonable(x):
+    """``x`` with numpy values turned into plain Python and non-finite floats into ``None``."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return x
+
+
+def write_json(path, obj) -> Path:
+    """Write ``obj`` as indented JSON, atomically (a reader never sees half a file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, force=True) as tmp:
+        tmp.write_text(json.dumps(jsonable(obj), indent=2))
+    return path
+
+
+def save_figure(fig, path, dpi: int = 90) -> Path:
+    """Save a matplotlib figure as PNG atomically and close it (90 dpi keeps plots well under 300 KB)."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, force=True, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format="png")
+    plt.close(fig)
+    return path
+
+
+def machine() -> dict:
+    """The facts of the machine a result was made on."""
+    import os
+
+    return {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
+            "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()}
+
+
+class ResultsFile:
+    """A JSON file ``{"settings", "machine", "cases": {name: entry}, ...}`` saved after every case.
+
+    Args:
+        path: the JSON file.
+        settings: the run's settings; an existing file made with other settings is refused
+            (pass ``force`` to start it afresh, or write elsewhere).
+        force: ignore and overwrite what the file holds.
+    """
+
+    def __init__(self, path, settings: dict, force: bool = False):
+        self.path = Path(path)
+        self.settings = jsonable(settings)
+        self.data = {"settings": self.settings, "machine": machine(), "cases": {}}
+        if self.path.exists() and not force:
+            try:
+                old = json.loads(self.path.read_text())
+            except json.JSONDecodeError as exc:
+                raise ExperimentError(f"{self.path} is not valid JSON ({exc}); delete it or pass --force") from exc
+            if old.get("settings") != self.settings:
+                diff = sorted(k for k in set(old.get("settings", {})) | set(self.settings)
+                              if old.get("settings", {}).get(k) != self.settings.get(k))
+                raise ExperimentError(f"{self.path} holds results of other settings (differing: {', '.join(diff)}); "
+                                      "pass --force to recompute them, or --results elsewhere")
+            self.data["cases"] = old.get("cases", {})
+            for k, v in old.items():
+                if k not in ("settings", "machine", "cases"):
+                    self.data[k] = v
+
+    def done(self, name: str) -> bool:
+        return name in self.data["cases"]
+
+    def get(self, name: str):
+        return self.data["cases"][name]
+
+    def put(self, name: str, entry) -> None:
+        """Record a finished case and rewrite the file."""
+        self.data["cases"][name] = jsonable(entry)
+        self.save()
+
+    def set(self, key: str, value) -> None:
+        """A top-level entry (a summary, a note) beside the cases."""
+        self.data[key] = jsonable(value)
+        self.save()
+
+    def save(self) -> None:
+        self.data["machine"] = machine()
+        write_json(self.path, self.data)
+
+
+# ---------------------------------------------------------------------------------- models
+
+
+def gated_copy(model):
+    """A gated :class:`DynamicsMLP` with ``model``'s weights and every unit fixed to ReLU.
+
+    The sparsifier needs gated units; fixed to ReLU they compute exactly what ``model`` does.
+    """
+    from nn2mip.ir import RELU
+    from nn2mip.models.mlp import DynamicsMLP
+
+    net = DynamicsMLP(**dict(model.config(), gated=True))
+    missing, unexpected = net.load_state_dict(model.state_dict(), strict=False)
+    if unexpected or any(not k.endswith((".logits", ".fixed")) for k in missing):
+        raise ExperimentError(f"the weights of a {type(model).__name__} do not fit a gated DynamicsMLP "
+                              f"(missing {missing[:4]}, unexpected {unexpected[:4]})")
+    for g in net.gates():
+        g.fix(slice(None), RELU)
+    return net.eval()
+
+
+def _with_linears(template, linears):
+    """A gated DynamicsMLP like ``template`` (normalisation, history) with new Linear layers, all ReLU."""
+    from torch import nn
+
+    from nn2mip.ir import RELU
+    from nn2mip.models.mlp import DynamicsMLP
+
+    out = DynamicsMLP(**dict(template.config(), gated=True, hidden=[m.out_features for m in linears[:-1]]))
+    with torch.no_grad():
+        for dst, src in zip([m for m in out.net if isinstance(m, nn.Linear)], linears):
+            dst.weight.copy_(src.weight)
+            dst.bias.copy_(src.bias)
+        for name in ("in_mean", "in_std", "out_mean", "out_std", "normalization_fitted"):
+            getattr(out, name).copy_(getattr(template, name))
+    for g in out.gates():
+        g.fix(slice(None), RELU)
+    return out
+
+
+def prune_l1_dynamics(full, train_data, val_data, schedule, *, epochs_per_round: int, lr: float,
+                      lam_reg: float = 0.0, batch_size: int = 256, seed: int = 0, progress: bool = True):
+    """L1 channel pruning of a trained :class:`DynamicsMLP` at the budgets of ``schedule``.
+
+    Round by round (as :func:`nn2mip.sparsify.prune_l1`, the same allocation
+    ``nn2mip.sparsify.prune.prune_to``): keep the ``eps`` hidden units with the largest L1
+    norms of their incoming weights, every layer pruned by the same ratio, then fine-tune
+    ``epochs_per_round`` epochs on the rollout loss of ``train_data``. The pruned models are
+    gated DynamicsMLPs with every unit fixed to ReLU (so they lower, compile and count like the
+    sparsifier's). Returns a :class:`~nn2mip.sparsify.Spectrum`, full model first.
+    """
+    from torch import nn
+
+    from nn2mip.sparsify import Spectrum, count_relus
+    from nn2mip.sparsify.prune import prune_to, to_pruned_mlp
+    from nn2mip.sparsify.rounds import check_schedule
+    from nn2mip.sparsify.training import evaluate, fit
+    from nn2mip.train import rollout_loss
+
+    model = gated_copy(full)
+    total = count_relus(model)
+    sched = check_schedule(schedule, total)
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    spec = Spectrum(meta={"method": "l1_prune", "schedule": sched, "epochs_per_round": epochs_per_round, "lr": lr,
+                          "lam_reg": lam_reg, "batch_size": batch_size, "seed": seed, "rounds": []})
+    spec.add(copy.deepcopy(model).eval(), total, evaluate(model, val_data, rollout_loss))
+    from tqdm.auto import tqdm
+
+    t0 = time.perf_counter()
+    bar = tqdm(total=epochs_per_round * len(sched), unit="epoch", disable=not progress, leave=False)
+    try:
+        for k, eps in enumerate(sched):
+            pruned = prune_to(to_pruned_mlp(model.net), eps)
+            model = _with_linears(model, [m for m in pruned if isinstance(m, nn.Linear)])
+            bar.set_description(f"L1 prune {k + 1}/{len(sched)}: eps={eps}")
+            fit(model, train_data, epochs_per_round, lr=lr, loss_fn=rollout_loss, lam_reg=lam_reg,
+                batch_size=batch_size, generator=gen, bar=bar)
+            model.eval()
+            err = evaluate(model, val_data, rollout_loss)
+            spec.add(copy.deepcopy(model), eps, err)
+            spec.meta["rounds"].append({"eps": eps, "relus": count_relus(model), "widths": list(model.hidden),
+                                        "val_error": err, "seconds": round(time.perf_counter() - t0, 2)})
+    finally:
+        bar.close()
+    spec.meta["seconds"] = round(time.perf_counter() - t0, 2)
+    return spec
+
+
+# ---------------------------------------------------------------------------------- task runs
+
+
+@dataclass
+class TaskConfig:
+    """Sizes and hyper-parameters of one task's collect -> train -> sparsify chain."""
+
+    task: str
+    transitions: int
+    test_episodes: int
+    horizon: int
+    hidden: tuple
+    schedule: tuple
+    epochs: int
+    epochs_search: int
+    epochs_per_round: int
+    lam_relu: float
+    lam_id: float
+    lam_reg: float
+    lr: float
+    rollout: int = 3
+    history: int = 1
+    batch_size: int = 256
+    seed: int = 0
+    workers: int = 1
+    data: str | None = None  # a dataset file to use instead of collecting
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"], d["schedule"] = list(self.hidden), list(self.schedule)
+        return d
+
+
+# The paper's loss weights (DESIGN.md section 6); rope follows its own.
+PAPER_WEIGHTS = {"push_t": dict(lam_relu=2e-3, lam_id=1e-4, lam_reg=3e-4, lr=5e-4),
+                 "rope": dict(lam_relu=2e-3, lam_id=5e-5, lam_reg=1e-4, lr=5e-4)}
+
+
+def task_config(task: str, quick: bool, **over) -> TaskConfig:
+    """The quick (minutes on 2 CPU cores) or full (the paper's sizes) settings of ``task``."""
+    w = dict(PAPER_WEIGHTS.get(task, PAPER_WEIGHTS["push_t"]))
+    if quick:
+        # lr 1e-3: the few quick epochs must move the weights and gates far enough
+        base = dict(transitions=10_000, test_episodes=200, horizon=10, hidden=(128, 128), schedule=(36, 24, 18, 15),
+                    epochs=40, epochs_search=10, epochs_per_round=10, **dict(w, lr=1e-3))
+    else:
+        full_sizes = {"push_t": 50_000, "rope": 60_000}
+        base = dict(transitions=full_sizes.get(task, 50_000), test_episodes=500, horizon=20, hidden=(256, 256, 256),
+                    schedule=(36, 24, 18, 15), epochs=200, epochs_search=100,
+                    epochs_per_round=400 if task == "push_t" else 500, **w)
+    base.update({k: v for k, v in over.items() if v is not None})
+    return TaskConfig(task=task, **base)
+
+
+_DATA = ("task", "transitions", "seed", "data")
+_FULL = _DATA + ("hidden", "history", "rollout", "epochs", "lr", "batch_size")
+# the settings each cached stage depends on
+STAGE_KEYS = {"data": _DATA, "test": ("task", "test_episodes", "horizon", "seed"), "full": _FULL,
+              "spectrum": _FULL + ("schedule", "epochs_search", "epochs_per_round", "lam_relu", "lam_id", "lam_reg"),
+              "pruned": _FULL + ("schedule", "epochs_per_round", "lam_reg")}
+
+
+@dataclass
+class TaskRun:
+    """The cached stages of one task's chain under ``root`` (see the module docstring).
+
+    Each stage's file name carries a hash of the settings it depends on (``STAGE_KEYS``), with
+    those settings beside it in ``<stage>-<hash>.settings.json``; ``force`` recomputes every stage.
+    """
+
+    config: TaskConfig
+    root: Path
+    force: bool = False
+    progress: bool = True
+    tag: str = "experiment"
+    seconds: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.root = Path(self.root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self._data = self._test = self._full = self._spectrum = self._pruned = None
+        self._split = None
+
+    def path(self, stage: str, ext: str = "", extra: dict | None = None) -> Path:
+        """Where ``stage`` is cached: its name plus a hash of exactly the settings it depends on
+        (``STAGE_KEYS[stage]`` and ``extra``), so a run with other settings never picks up a stale
+        stage, and one with the same reuses it."""
+        cfg = self.config.to_dict()
+        sub = {**{k: cfg[k] for k in STAGE_KEYS[stage]}, **(extra or {})}
+        digest = hashlib.sha1(json.dumps(jsonable(sub), sort_keys=True).encode()).hexdigest()[:10]
+        p = self.root / f"{stage}-{digest}{ext}"
+        side = self.root / f"{stage}-{digest}.settings.json"
+        if not side.exists():
+            write_json(side, sub)
+        return p
+
+    # ------------------------------------------------------------------ data
+    def data(self):
+        """The training dataset (``--data``, the cached ``data.npz``, or collected now)."""
+        from nn2mip.data import load_dataset, save_dataset
+        from nn2mip.envs.collect import collect
+
+        if self._data is None:
+            c = self.config
+            path = self.path("data", ".npz")
+            if c.data:
+                self._data = load_dataset(c.data)
+            elif path.exists() and not self.force:
+                self._data = load_dataset(path)
+            else:
+                say(self.tag, f"{c.task}: collecting {c.transitions} random transitions ...")
+                t0 = time.perf_counter()
+                self._data = collect(c.task, transitions=c.transitions, seed=c.seed, workers=c.workers,
+                                     progress=self.progress)
+                save_dataset(path, self._data.obs, self._data.actions, self._data.meta, force=True)
+                self.seconds["collect"] = time.perf_counter() - t0
+        return self._data
+
+    def test(self):
+        """Held-out test episodes of ``horizon`` steps (their own seed), for the long-horizon errors."""
+        from nn2mip.data import load_dataset, save_dataset
+        from nn2mip.envs.collect import collect
+
+        if self._test is None:
+            c = self.config
+            path = self.path("test", ".npz")
+            if path.exists() and not self.force:
+                self._test = load_dataset(path)
+            else:
+                self._test = collect(c.task, transitions=c.test_episodes * c.horizon, episode_length=c.horizon,
+                                     seed=c.seed + 100_003, workers=c.workers, progress=False)
+                save_dataset(path, self._test.obs, self._test.actions, self._test.meta, force=True)
+        return self._test
+
+    def windows(self):
+        """Train/validation rollout windows, split by episode as :func:`nn2mip.train.train_dynamics` does."""
+        from nn2mip.train import split_windows
+
+        if self._split is None:
+            c = self.config
+            self._split = split_windows(self.data(), c.history, c.rollout, seed=c.seed)
+        return self._split
+
+    def meta_of(self, model) -> dict:
+        from nn2mip.train import checkpoint_meta
+
+        return checkpoint_meta(model, self.data(), None)
+
+    # ------------------------------------------------------------------ models
+    def full(self):
+        """The full ReLU model, trained on the rollout loss (cached as ``full.pt``)."""
+        from nn2mip.checkpoint import load_model, save_checkpoint
+        from nn2mip.train import checkpoint_meta, train_dynamics
+
+        if self._full is None:
+            c = self.config
+            path = self.path("full", ".pt")
+            if path.exists() and not self.force:
+                self._full, _ = load_model(path)
+            else:
+                say(self.tag, f"{c.task}: training the full model {list(c.hidden)} for up to {c.epochs} epochs "
+                              f"on the {c.rollout}-step rollout loss ...")
+                t0 = time.perf_counter()
+                model, report = train_dynamics(self.data(), hidden=c.hidden, history=c.history, rollout=c.rollout,
+                                               epochs=c.epochs, lr=c.lr, batch_size=c.batch_size, seed=c.seed,
+                                               progress=self.progress, patience=max(10, c.epochs // 5))
+                save_checkpoint(path, model, checkpoint_meta(model, self.data(), report), force=True)
+                self._full = model
+                self.seconds["train"] = time.perf_counter() - t0
+        return self._full
+
+    def spectrum(self):
+        """Our sparsifier's spectrum from the full model (cached in ``spectrum/``)."""
+        from nn2mip.sparsify import Spectrum, sparsify
+        from nn2mip.train import rollout_loss
+
+        if self._spectrum is None:
+            c = self.config
+            d = self.path("spectrum")
+            if (d / "spectrum.json").exists() and not self.force:
+                self._spectrum = Spectrum.load(d)
+            else:
+                say(self.tag, f"{c.task}: sparsifying to {list(c.schedule)} ReLUs ({c.epochs_search} search + "
+                              f"{c.epochs_per_round} epochs per round) ...")
+                t0 = time.perf_counter()
+                train, val = self.windows()
+                net = gated_copy(self.full())
+                spec = sparsify(net, train, val, schedule=list(c.schedule), pretrained=True, epochs_initial=0,
+                                epochs_search=c.epochs_search, epochs_per_round=c.epochs_per_round,
+                                lam_relu=c.lam_relu, lam_id=c.lam_id, lam_reg=c.lam_reg, lr=c.lr,
+                                loss_fn=rollout_loss, batch_size=c.batch_size, seed=c.seed, progress=self.progress)
+                spec.save(d, force=True, meta_fn=self.meta_of)
+                self._spectrum = spec
+                self.seconds["sparsify"] = time.perf_counter() - t0
+            self._spectrum.meta["cache"] = d.name  # which cached spectrum a result came from
+        return self._spectrum
+
+    def pruning_schedule(self) -> list[int]:
+        """L1 pruning's budgets: the schedule's, plus every ReLU count our sparsifier's models ended
+        with (it may end below a budget, its spare units becoming identities), so the two are
+        compared at the same budgets *and* at the same ReLU counts."""
+        spec = self.spectrum()
+        total = spec.relu_counts[0]
+        counts = set(self.config.schedule) | {n for n in spec.relu_counts[1:] if 0 < n < total}
+        return sorted(counts, reverse=True)
+
+    def pruned(self):
+        """The L1-pruning spectrum at :meth:`pruning_schedule`, same data and epochs per round (``pruned/``)."""
+        from nn2mip.sparsify import Spectrum
+
+        if self._pruned is None:
+            c = self.config
+            sched = self.pruning_schedule()
+            d = self.path("pruned", extra={"l1_schedule": sched})
+            if (d / "spectrum.json").exists() and not self.force:
+                self._pruned = Spectrum.load(d)
+            else:
+                say(self.tag, f"{c.task}: L1 channel pruning to {sched} ReLUs "
+                              f"({c.epochs_per_round} epochs per round) ...")
+                t0 = time.perf_counter()
+                train, val = self.windows()
+                spec = prune_l1_dynamics(self.full(), train, val, sched,
+                                         epochs_per_round=c.epochs_per_round, lr=c.lr, lam_reg=c.lam_reg,
+                                         batch_size=c.batch_size, seed=c.seed, progress=self.progress)
+                spec.save(d, force=True, meta_fn=self.meta_of)
+                self._pruned = spec
+                self.seconds["prune"] = time.perf_counter() - t0
+            self._pruned.meta["cache"] = d.name
+        return self._pruned
+
+    # ------------------------------------------------------------------ evaluation
+    def prediction(self, model) -> dict:
+        """Open-loop prediction errors of ``model`` on the test episodes, ranges from the training data."""
+        from nn2mip.evaluation import dataset_ranges, prediction_error
+        from nn2mip.train import summarize_errors
+
+        errs = prediction_error(model, self.test(), horizon=self.config.horizon, ranges=dataset_ranges(self.data()))
+        return summarize_errors(errs)
+
+    def no_motion(self) -> dict:
+        """The no-motion baseline ``y_{t+k} = y_t`` on the same test windows."""
+        from nn2mip.evaluation import dataset_ranges, persistence_error
+        from nn2mip.train import summarize_errors
+
+        return summarize_errors(persistence_error(self.test(), horizon=self.config.horizon,
+                                                  history=self.config.history, ranges=dataset_ranges(self.data())))
+
+
+SIZE_OPTIONS = ("transitions", "schedule", "hidden", "horizon", "epochs", "epochs_search", "epochs_per_round", "data")
+
+
+def scale_of(args) -> str:
+    """``quick`` (``--quick``), ``full`` (the paper's sizes) or ``custom`` (sizes given on the command line)."""
+    if args.quick:
+        return "quick"
+    return "custom" if any(getattr(args, k, None) is not None for k in SIZE_OPTIONS) else "full"
+
+
+def suffix_of(scale: str) -> str:
+    """The results file suffix of a scale: ``prediction_quick.json``, ``prediction.json``, ..."""
+    return "" if scale == "full" else f"_{scale}"
+
+
+def scale_note(scale: str) -> str:
+    return {"quick": "quick: small data and few epochs, a smoke-scale run (NOT the paper's numbers)",
+            "full": "full: the paper's data sizes and epochs",
+            "custom": "custom: sizes set on the command line (see settings)"}[scale]

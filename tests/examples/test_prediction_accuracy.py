@@ -1,0 +1,87 @@
+"""Smoke test of examples/prediction_accuracy.py at tiny settings: outputs, sane values, resume."""
+
+import json
+
+import numpy as np
+import pytest
+
+from nn2mip.experiments import ExperimentError
+
+from .conftest import TINY, load_example
+
+
+def _run(mod, results, work, *extra):
+    return mod.main(TINY + ["--tasks", "push_t", "--results", str(results), "--work", str(work), *extra])
+
+
+def test_prediction_accuracy_writes_sane_results_and_resumes(tmp_path, shared_work, capsys):
+    mod = load_example("prediction_accuracy")
+    assert _run(mod, tmp_path, shared_work) == 0
+    js, png = tmp_path / "push_t" / "prediction_quick.json", tmp_path / "push_t" / "prediction_quick.png"
+    data = json.loads(js.read_text())
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size < 300_000
+    assert data["settings"]["scale"] == "quick" and data["settings"]["transitions"] == 400
+    cases = data["cases"]
+    assert set(cases) == {"no_motion", "full", "relu12", "relu6"}
+    assert cases["full"]["relu_count"] == 32  # 16 + 16 hidden units, all ReLU
+    for name in ("relu12", "relu6"):
+        assert cases[name]["relu_count"] <= cases[name]["budget"] == int(name[4:])
+    for name, e in cases.items():
+        p = {k: np.asarray(v) for k, v in e["percentiles_pct"].items()}
+        assert p["50"].shape == (4,), name
+        assert np.all(np.isfinite(p["50"])) and np.all(p["50"] > 0), name
+        assert np.all(p["25"] <= p["50"] + 1e-12) and np.all(p["50"] <= p["75"] + 1e-12), name
+    # errors grow along an open-loop rollout of the no-motion baseline
+    assert cases["no_motion"]["horizon_step_pct"] > cases["no_motion"]["one_step_pct"]
+    stages = sorted(p.name for p in (shared_work / "push_t" / "quick").iterdir())
+    assert any(s.startswith("full-") and s.endswith(".pt") for s in stages)
+    assert any(s.startswith("spectrum-") and not s.endswith(".json") for s in stages)
+    capsys.readouterr()
+
+    # a rerun finds every case and every stage: nothing is trained or evaluated again
+    mtime = js.stat().st_mtime_ns
+    before = {p: p.stat().st_mtime_ns for p in (shared_work / "push_t" / "quick").rglob("*") if p.is_file()}
+    assert _run(mod, tmp_path, shared_work) == 0
+    out = capsys.readouterr().out
+    assert "training" not in out and "sparsifying" not in out and "collecting" not in out
+    assert json.loads(js.read_text())["cases"] == cases
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert js.stat().st_mtime_ns >= mtime
+
+
+def test_prediction_accuracy_refuses_results_of_other_settings(tmp_path, shared_work):
+    mod = load_example("prediction_accuracy")
+    assert _run(mod, tmp_path, shared_work) == 0
+    with pytest.raises(ExperimentError, match="other settings.*--force"):
+        _run(mod, tmp_path, shared_work, "--seed", "1")
+
+
+def test_prediction_accuracy_adds_a_saved_sorting_gnn_spectrum(tmp_path):
+    import torch
+
+    from nn2mip.models.gnn import InteractionGNN
+    from nn2mip.sparsify import Spectrum
+
+    torch.manual_seed(0)
+    gnn = InteractionGNN(edge_hidden=(8,), pusher_hidden=(8,), node_hidden=(8,), effect_dim=4, gated=True).eval()
+    spec = Spectrum()
+    spec.add(gnn, 10_000, 1.0)
+    spec.save(tmp_path / "spec")
+    mod = load_example("prediction_accuracy")
+    argv = ["--quick", "--tasks", "sorting", "--sorting-spectrum", str(tmp_path / "spec"), "--horizon", "3",
+            "--results", str(tmp_path / "res"), "--no-progress"]
+    assert mod.main(argv) == 0
+    data = json.loads((tmp_path / "res" / "sorting" / "prediction_quick.json").read_text())
+    assert (tmp_path / "res" / "sorting" / "prediction_quick.png").stat().st_size > 0
+    assert set(data["cases"]) == {"no_motion", "full"}
+    full = data["cases"]["full"]
+    assert full["relu_count"] == spec.relu_counts[0] > 0
+    assert len(full["percentiles_pct"]["50"]) == 3 and full["one_step_pct"] > 0
+    # the untrained GNN's rollout is not the no-motion baseline: the errors are the model's own
+    assert full["percentiles_pct"]["50"] != data["cases"]["no_motion"]["percentiles_pct"]["50"]
+
+
+def test_prediction_accuracy_names_the_fix_for_sorting_without_a_spectrum(tmp_path):
+    mod = load_example("prediction_accuracy")
+    with pytest.raises(SystemExit, match="sorting.py.*--save"):
+        mod.main(["--quick", "--tasks", "sorting", "--results", str(tmp_path)])
