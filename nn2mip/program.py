@@ -402,6 +402,10 @@ class Program(_Base):
             self.alo, self.ahi = _bounds_pair(action_bounds, self.m, "action_bounds")
         self.bounds_through_time = bool(bounds_through_time)
         self.retighten_passes = retighten_passes
+        #: ``{t: (lo, hi)}``: tighter action boxes for some steps, read at every (re)build. Only
+        #: for boxes that constraints the caller adds already imply (e.g. a push trust region
+        #: around the object at step 0): they tighten the big-M bounds without changing the optimum.
+        self.action_bounds_at: dict = {}
         self.initial = None if initial is None else self._parse_initial(*_pair(initial))
         self._build()
         self._record_counts()
@@ -476,10 +480,18 @@ class Program(_Base):
             A_vars.append(np.array([model.add_var(name=f"u{k - h + 1}_{i}".replace("-", "m"), lb=_inf(lo[i]),
                                                   ub=_inf(hi[i])) for i in range(m)], dtype=object))
         self._choice = []  # per decision step: list of (action var, binaries, values)
+        tight = self.action_bounds_at
         for t in range(H):
-            A_lo.append(self.alo.copy())
-            A_hi.append(self.ahi.copy())
+            lo_t, hi_t = self.alo.copy(), self.ahi.copy()
+            if t in tight:  # the caller guarantees (by constraints) that u_t stays in this box
+                lo_t = np.minimum(np.maximum(lo_t, tight[t][0]), hi_t)
+                hi_t = np.maximum(np.minimum(hi_t, tight[t][1]), lo_t)
+            A_lo.append(lo_t)
+            A_hi.append(hi_t)
             A_vars.append(self._action_vars(t))
+            if t in tight and self.action_values is None:
+                for v, a, b in zip(A_vars[-1], lo_t, hi_t):
+                    v.lb, v.ub = float(a), float(b)
         if init is not None and not self.bounds_through_time:
             self._fix_vars(S_vars, A_vars[:h - 1], init)
         self.graphs, self.records, self.binaries_per_step = [], [], []

@@ -94,11 +94,14 @@ def _takes_features(model) -> bool:
 def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: float | None = 1.0,
                  cost: Cost | None = None, solver: str = "cbc", isolate: bool = False, seed: int = 0,
                  gap: float = 1e-4, trust_region: bool = False, warm_start: str | None = "mppi",
-                 retighten: bool = True, **extra):
+                 retighten: bool = True, action_region=None, **extra):
     """A planner by name (``mip``, ``mppi``, ``cem``, ``gd``, ``random``) with a per-step time budget.
 
     ``setup`` comes from :func:`planner_setup`. ``trust_region=True`` constrains the MIP's
-    predicted states to the data's per-dimension box.
+    predicted states to the data's per-dimension box. ``action_region`` (a
+    :class:`~nn2mip.control.region.PushRegion`) restricts every planner's actions alike:
+    linear rows in the MIP; for the samplers and GD, actions scored and returned projected
+    onto the region (:class:`~nn2mip.control.region.RegionPlanner`).
     """
     from nn2mip.control import PLANNERS
 
@@ -124,5 +127,11 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
         tr = setup.get("data_box") if trust_region else None
         return PLANNERS[name](model, state_bounds=setup["state_bounds"], time_limit=time_limit or 1.0, gap=gap,
                               solver=solver, isolate=isolate, trust_region=tr, warm_start=warm_start,
-                              retighten=retighten, **compile_kw, **kw, **extra)
-    return PLANNERS[name](model, time_budget=time_limit, seed=seed, **kw, **extra)
+                              retighten=retighten, action_region=action_region, **compile_kw, **kw, **extra)
+    if action_region is None:
+        return PLANNERS[name](model, time_budget=time_limit, seed=seed, **kw, **extra)
+    from nn2mip.control.region import ProjectedModel, RegionPlanner
+
+    inner = PLANNERS[name](ProjectedModel(model, action_region, kw["history"]), time_budget=time_limit, seed=seed,
+                           **kw, **extra)
+    return RegionPlanner(inner, action_region, model)

@@ -12,6 +12,10 @@ and its gap recorded. Optional constraints:
 * ``trust_region=(lo, hi)``: predicted states 1..H stay in the box (e.g. the data's
   per-dimension min/max) so the optimiser cannot exploit the model where no data
   supports it (§3.5; Mitrano et al. 2021).
+* ``action_region=region``: an action trust region for pushing
+  (:class:`nn2mip.control.region.PushRegion`): each push starts near the object's
+  (predicted) centre and has a bounded length, as in the data (linear rows); the MPPI
+  warm-start planner samples inside the same region.
 * ``terminal_tolerance=tol``: a hard goal constraint ``|y_H - goal| <= tol`` entrywise;
   a goal the model cannot reach then raises :class:`InfeasiblePlanError`.
 
@@ -52,6 +56,8 @@ class MIPPlanner(Planner):
             plan only) or None.
         isolate: solve in a child process (survives solver crashes; slower).
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
+        action_region: a :class:`~nn2mip.control.region.PushRegion` (or any object with its
+            ``add_to_mip`` / ``violation`` / ``project_plan`` methods) constraining the actions.
         compile_model: the model to compile when ``model`` is a wrapper of it for rollouts
             (e.g. a GNN with its node features bound, :class:`nn2mip.control.factory.WithFeatures`).
     """
@@ -61,6 +67,7 @@ class MIPPlanner(Planner):
     def __init__(self, model, *, state_bounds, time_limit: float = 1.0, gap: float = 1e-4,
                  solver: str = "cbc", retighten: bool = True, warm_start: str | None = "mppi",
                  warm_planner=None, trust_region=None, terminal_tolerance: float | None = None,
+                 action_region=None,
                  isolate: bool = False, compile_options: dict | None = None, compile_model=None, **kw):
         super().__init__(model, **kw)
         if warm_start not in (None, "shift", "mppi"):
@@ -73,12 +80,20 @@ class MIPPlanner(Planner):
         self.time_limit, self.gap, self.solver = float(time_limit), float(gap), solver
         self.retighten, self.isolate = retighten, isolate
         self.warm_mode = warm_start
+        self.action_region = action_region
         if warm_start == "mppi" and warm_planner is None:
             from nn2mip.control.sampling import MPPI
-            warm_planner = MPPI(model, horizon=self.horizon, state_dim=self.state_dim,
+            warm_model = model
+            if action_region is not None:  # the warm start samples inside the region too
+                from nn2mip.control.region import ProjectedModel
+                warm_model = ProjectedModel(model, action_region, self.history)
+            warm_planner = MPPI(warm_model, horizon=self.horizon, state_dim=self.state_dim,
                                 action_dim=self.action_dim, history=self.history,
                                 action_low=self.action_low, action_high=self.action_high,
                                 action_values=self.action_values, cost=self.cost, samples=200, iterations=3)
+            if action_region is not None:
+                from nn2mip.control.region import RegionPlanner
+                warm_planner = RegionPlanner(warm_planner, action_region, model)
         self.warm_planner = warm_planner
         self.trust_region = None if trust_region is None else tuple(
             np.broadcast_to(np.asarray(b, float), (self.state_dim,)).copy() for b in trust_region)
@@ -113,6 +128,8 @@ class MIPPlanner(Planner):
                 for i in range(s):
                     model += states[t, i] >= lo[i]
                     model += states[t, i] <= hi[i]
+        if self.action_region is not None:
+            self.action_region.add_to_mip(model, states, prog.actions)
         if self.terminal_tolerance is not None:
             tol = float(self.terminal_tolerance)
             for i in range(s):
@@ -134,6 +151,9 @@ class MIPPlanner(Planner):
     def _plan(self, states, actions, goal):
         t0 = time.perf_counter()
         prog = self.program
+        if self.action_region is not None and self.retighten and hasattr(self.action_region, "action_box"):
+            # the region's box at the known state bounds u_0 in the rebuild: tighter big-M
+            prog.action_bounds_at = {0: self.action_region.action_box(states[-1])}
         if self.retighten:
             prog.set_initial(states, actions)
         else:
@@ -142,6 +162,8 @@ class MIPPlanner(Planner):
         warm, source = None, None
         if self.warm_mode is not None and self.previous is not None:
             warm, source = self.warm_start(), "shift"
+            if self.action_region is not None:  # the shifted plan may have left the region
+                warm = self.action_region.project_plan(self.model, states, actions, warm)
         if self.warm_mode == "mppi":
             cand = self.warm_planner.plan((states, actions), goal)
             if warm is None or evaluate(self.model, states, actions, cand[None], self.cost, goal)[0] < \
@@ -164,6 +186,7 @@ class MIPPlanner(Planner):
             extra = (f" (terminal_tolerance={self.terminal_tolerance}: the goal may be out of reach in "
                      f"{self.horizon} steps)" if self.terminal_tolerance is not None else "")
             extra += " (trust_region: the goal may lie outside the data's support)" if self.trust_region else ""
+            extra += " (action_region: no push in the region keeps the states in bounds)" if self.action_region else ""
             raise InfeasiblePlanError(f"the MIP has no solution from this state to goal {goal.tolist()}{extra}; "
                                       "relax the goal constraint or the trust region, or lengthen the horizon")
         # the plan: the solver's incumbent, or the warm start when the solver has none (or a
@@ -202,6 +225,9 @@ class MIPPlanner(Planner):
         ok = np.all(pred >= self.state_low - scale) and np.all(pred <= self.state_high + scale)
         if self.trust_region is not None:
             ok = ok and np.all(pred >= self.trust_region[0] - scale) and np.all(pred <= self.trust_region[1] + scale)
+        if self.action_region is not None:
+            ok = ok and float(np.max(self.action_region.violation(pred[:-1], plan))) <= 1e-6 * (
+                1 + float(np.max(self.action_high - self.action_low)))
         if self.terminal_tolerance is not None:
             ok = ok and np.all(np.abs(pred[-1] - goal) <= self.terminal_tolerance + scale)
         return bool(ok)

@@ -122,6 +122,15 @@ class PushTEnv(PushEnv):
         """Place the T at the pose fitted to keypoint observation ``obs``."""
         return self.set_pose(self.pose_of_keypoints(obs))
 
+    def center_map(self):
+        """``(C (2, 8), c0 (2,))`` with ``C @ obs + c0`` the mean of the four keypoints: a point
+        on the stem axis 26.25 (times ``scale``) from the bar centre, within a unit of the T's
+        centre of gravity, and linear in the observation (for linear MIP constraints)."""
+        C = np.zeros((2, 8))
+        C[0, 0::2] = 0.25
+        C[1, 1::2] = 0.25
+        return C, np.zeros(2)
+
     # -- task ------------------------------------------------------------------------------
     def sample_goal(self, rng) -> np.ndarray:
         """Keypoints of a random target pose (same distribution as initial poses)."""
