@@ -163,7 +163,6 @@ def errors(model, ds, horizon: int) -> dict:
 
 def main(argv=None) -> dict:
     from nn2mip.frontends.gnn import binaries_table, format_binaries_table
-
     from nn2mip.models.gnn import InteractionGNN, rollout_loss
     from nn2mip.sparsify import sparsify
     from nn2mip.train import WindowLoader
