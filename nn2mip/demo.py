@@ -30,17 +30,20 @@ class DemoConfig:
     epochs: int = 30
     schedule: tuple = (24, 12)
     epochs_per_round: int = 10
-    horizon: int = 4
+    horizon: int = 2
     episodes: int = 3
-    steps: int = 4
-    time_limit: float = 2.0
+    steps: int = 6
+    time_limit: float = 1.0
+    # small ReLU/ID penalties: 2e-3 turned all but 0-2 units into identities (examples/push_experiment.py)
+    lam_relu: float = 1e-5
+    lam_id: float = 1e-5
     seed: int = 0
     workers: int = 2
 
     @classmethod
     def quick(cls) -> "DemoConfig":
         return cls(transitions=1000, hidden=(48, 48), rollout=2, epochs=8, schedule=(12, 6),
-                   epochs_per_round=3, horizon=3, episodes=1, steps=2, time_limit=1.0)
+                   epochs_per_round=3, horizon=2, episodes=1, steps=2, time_limit=1.0)
 
 
 def _say(msg: str) -> None:
@@ -54,6 +57,7 @@ def run_push_demo(out_dir, quick: bool = False, force: bool = False, solver: str
     from nn2mip.checkpoint import save_checkpoint
     from nn2mip.control.factory import make_planner, planner_setup
     from nn2mip.control.mpc import run_comparison
+    from nn2mip.control.region import PushRegion
     from nn2mip.data import save_dataset
     from nn2mip.envs import make
     from nn2mip.envs.collect import collect
@@ -92,7 +96,7 @@ def run_push_demo(out_dir, quick: bool = False, force: bool = False, solver: str
     assert all(k.endswith((".logits", ".fixed")) for k in missing), missing
     train_w, val_w = split_windows(ds, cfg.history, cfg.rollout, seed=cfg.seed)
     spectrum = sparsify(gated, train_w, val_w, schedule=list(cfg.schedule), pretrained=True,
-                        epochs_per_round=cfg.epochs_per_round, lam_relu=2e-3, lam_id=1e-4, lam_reg=3e-4,
+                        epochs_per_round=cfg.epochs_per_round, lam_relu=cfg.lam_relu, lam_id=cfg.lam_id, lam_reg=3e-4,
                         lr=1e-3, loss_fn=rollout_loss, batch_size=128, progress=progress, seed=cfg.seed)
     sparse = spectrum.models[-1]
     meta = checkpoint_meta(sparse, ds, None)
@@ -114,8 +118,12 @@ def run_push_demo(out_dir, quick: bool = False, force: bool = False, solver: str
     _say(f"5/5 closed-loop MPC: {cfg.episodes} episode(s) of {cfg.steps} pushes, MIP ({solver}) vs MPPI, "
          f"{cfg.time_limit:g} s per step ...")
     t0 = time.perf_counter()
+    # every planner pushes inside the data's support: start near the T, bounded length (paper §3.5)
+    C, c0 = env.center_map()
+    region = PushRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, ds.action_dim),
+                            C, c0, quantile=0.95, workspace=env.workspace, end=True)
     planners = {name: make_planner(name, sparse, setup, horizon=cfg.horizon, time_limit=cfg.time_limit,
-                                   solver=solver, seed=cfg.seed) for name in ("mip", "mppi")}
+                                   solver=solver, seed=cfg.seed, action_region=region) for name in ("mip", "mppi")}
     cmp = run_comparison(env, planners, episodes=cfg.episodes, steps=cfg.steps, seed=cfg.seed,
                          out=out / "episodes.json", force=True, progress=progress)
     results = {name: slot["summary"] for name, slot in cmp["planners"].items()}
