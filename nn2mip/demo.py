@@ -23,13 +23,13 @@ from nn2mip.fileio import atomic_path
 
 @dataclass
 class DemoConfig:
-    transitions: int = 10000
+    transitions: int = 20000
     hidden: tuple = (128, 128)
     history: int = 1
     rollout: int = 3
-    epochs: int = 30
+    epochs: int = 40
     schedule: tuple = (24, 12)
-    epochs_per_round: int = 10
+    epochs_per_round: int = 30
     horizon: int = 2
     episodes: int = 3
     steps: int = 6
