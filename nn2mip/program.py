@@ -52,7 +52,7 @@ from nn2mip.emit import EmitRecord, emit, safe_name
 from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
 from nn2mip.fileio import check_writable
 from nn2mip.ir import RELU, Graph
-from nn2mip.solvers import SolveResult, make_model, solve_model, solver_info
+from nn2mip.solvers import SolveResult, make_model, no_cyclic_gc, solve_model, solver_info
 
 WRITE_FORMATS = (".mps", ".lp", ".mps.gz")
 
@@ -219,7 +219,8 @@ class _Base:
                 "after every rebuild)" + (", or use set_initial(..., retighten=False)" if "set_initial" in why else ""))
 
     def _rebuild(self):
-        self._build()
+        with no_cyclic_gc():
+            self._build()
         self._after_build()
 
     def _after_build(self):
@@ -299,7 +300,8 @@ class NetworkProgram(_Base):
         self._init_base(solver)
         self.graph = graph
         self.name = name
-        self._build()
+        with no_cyclic_gc():
+            self._build()
         self._record_counts()
 
     def _build(self):
@@ -407,7 +409,8 @@ class Program(_Base):
         #: around the object at step 0): they tighten the big-M bounds without changing the optimum.
         self.action_bounds_at: dict = {}
         self.initial = None if initial is None else self._parse_initial(*_pair(initial))
-        self._build()
+        with no_cyclic_gc():
+            self._build()
         self._record_counts()
 
     # -- argument parsing

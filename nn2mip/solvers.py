@@ -20,6 +20,8 @@ instead of killing the caller.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 import os
 import tempfile
@@ -131,10 +133,29 @@ def _set_params(model: mip.Model, time_limit, gap, tolerances, threads):
         model.threads = int(threads)
 
 
+@contextlib.contextmanager
+def no_cyclic_gc():
+    """Keep Python's cyclic garbage collector from running inside python-mip's cffi calls.
+
+    cffi parses C type strings under a non-reentrant lock (``ffi.callback``/``ffi.new``). If
+    the collector runs there and finalises an old ``mip.Model`` (they sit in reference
+    cycles), ``SolverCbc.__del__`` needs the same lock and the process deadlocks — seen here
+    in a closed MPC loop that rebuilds programs. The collector runs again right after.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def _optimize(model: mip.Model, time_limit) -> tuple[str, str]:
     kw = {} if time_limit is None else {"max_seconds": float(time_limit)}
     try:
-        st = model.optimize(**kw)
+        with no_cyclic_gc():
+            st = model.optimize(**kw)
     except Exception as exc:  # the solver's own exceptions become a status, never propagate
         return "error", f"{type(exc).__name__}: {exc}"
     return _STATUS.get(st, "error"), ("" if st in _STATUS else f"solver returned {st}")

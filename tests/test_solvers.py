@@ -95,3 +95,21 @@ def test_network_program_warm_start():
     grid = np.stack(np.meshgrid(np.linspace(-1, 1, 41), np.linspace(-1, 1, 41)), -1).reshape(-1, 2)
     with torch.no_grad():
         assert sol.objective <= net(torch.tensor(grid)).min().item() + 1e-8
+
+
+def test_no_cyclic_gc_holds_the_collector_off_and_restores_it():
+    import gc
+
+    from nn2mip.solvers import no_cyclic_gc
+
+    assert gc.isenabled()
+    with no_cyclic_gc():
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with no_cyclic_gc():
+            pass
+        assert not gc.isenabled()  # a caller that disabled it keeps it disabled
+    finally:
+        gc.enable()
