@@ -15,10 +15,9 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from nn2mip.fileio import atomic_path
+from nn2mip.fileio import atomic_path, to_jsonable
 
 
 @dataclass
@@ -135,17 +134,9 @@ def run_push_demo(out_dir, quick: bool = False, force: bool = False, solver: str
                "training": {k: report.get(k) for k in ("one_step", "ten_step", "best_epoch") if k in report},
                "compiled": compiled, "control": results, "seconds": timings}
     with atomic_path(summary_path, force=True) as tmp:
-        tmp.write_text(json.dumps(summary, indent=2, default=_jsonable))
+        tmp.write_text(json.dumps(to_jsonable(summary), indent=2, default=str))
     print(format_demo(summary))
     return summary
-
-
-def _jsonable(x):
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    return str(x)
 
 
 def format_demo(summary: dict) -> str:

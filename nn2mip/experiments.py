@@ -19,17 +19,15 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-import math
 import platform
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from nn2mip.errors import Nn2mipError
-from nn2mip.fileio import atomic_path
+from nn2mip.fileio import atomic_path, to_jsonable
 
 
 class ExperimentError(Nn2mipError, RuntimeError):
@@ -40,22 +38,7 @@ def say(tag: str, msg: str) -> None:
     print(f"[{tag}] {msg}", flush=True)
 
 
-def jsonable(x):
-    """``x`` with numpy values turned into plain Python and non-finite floats into ``None``."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    return x
+jsonable = to_jsonable  # numpy -> plain Python, non-finite floats -> None
 
 
 def write_json(path, obj) -> Path:

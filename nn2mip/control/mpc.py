@@ -16,33 +16,18 @@ box, or the first discrete value), as the planners need a full window.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections import deque
 
 import numpy as np
 
 from nn2mip.control.base import shift_plan
-from nn2mip.fileio import atomic_path, check_writable
+from nn2mip.fileio import atomic_path, check_writable, to_jsonable
 
 GOAL_STREAM = 7919  # goals of seed s come from default_rng([s, GOAL_STREAM])
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    return x
+_jsonable = to_jsonable
 
 
 def _pad_action(env, planner, pad_action):
