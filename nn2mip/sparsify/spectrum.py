@@ -43,6 +43,8 @@ class Spectrum:
         relu_counts: the eval-mode ReLU count of each model (``<= budgets``).
         val_errors: validation loss of each model (MSE for ``(X, Y)`` data).
         meta: free-form JSON-able facts of the run (method, hyper-parameters, timings).
+        model_meta: per-model checkpoint metadata as :meth:`load` read it (``{}`` for models
+            added in memory), e.g. the normalisation or training facts ``meta_fn`` stored.
 
     ``spectrum[k]`` is the model made for budget ``k``, or else the one with the most ReLUs
     among those with at most ``k``.
@@ -53,8 +55,9 @@ class Spectrum:
     relu_counts: list = field(default_factory=list)
     val_errors: list = field(default_factory=list)
     meta: dict = field(default_factory=dict)
+    model_meta: list = field(default_factory=list)
 
-    def add(self, model, budget: int, val_error: float) -> None:
+    def add(self, model, budget: int, val_error: float, meta: dict | None = None) -> None:
         n = count_relus(model)
         if n > budget:
             raise AssertionError(f"a model for ReLU budget {budget} has {n} ReLUs in evaluation mode")
@@ -62,6 +65,7 @@ class Spectrum:
         self.budgets.append(int(budget))
         self.relu_counts.append(int(n))
         self.val_errors.append(float(val_error))
+        self.model_meta.append(dict(meta or {}))
 
     def __len__(self) -> int:
         return len(self.models)
@@ -108,7 +112,8 @@ class Spectrum:
         files = []
         for i, (m, b, n, e) in enumerate(zip(self.models, self.budgets, self.relu_counts, self.val_errors)):
             name = f"model_{i:02d}_relu{n}.pt"
-            extra = meta_fn(m) if meta_fn is not None else {}
+            extra = dict(self.model_meta[i]) if i < len(self.model_meta) else {}
+            extra.update(meta_fn(m) if meta_fn is not None else {})
             save_checkpoint(d / name, m, meta={**extra, **(meta or {}), "budget": b, "relu_count": n,
                                                "val_error": e}, force=force)
             files.append(name)
@@ -138,8 +143,9 @@ class Spectrum:
             raise ModelFileError(f"{path} is not an nn2mip spectrum index")
         spec = cls(meta=index.get("meta", {}))
         for name, b, n, e in zip(index["files"], index["budgets"], index["relu_counts"], index["val_errors"]):
-            model, _ = load_checkpoint(d / name)
+            model, model_meta = load_checkpoint(d / name)
             spec.models.append(model)
+            spec.model_meta.append(dict(model_meta))
             spec.budgets.append(int(b))
             spec.relu_counts.append(int(n))
             spec.val_errors.append(float("nan") if e is None else float(e))

@@ -105,6 +105,17 @@ def test_save_load_round_trip(small_spectrum, tmp_path):
         Spectrum.load(tmp_path)
 
 
+def test_per_model_checkpoint_meta_survives_load_and_resave(small_spectrum, tmp_path):
+    spec = small_spectrum
+    spec.save(tmp_path / "a", meta_fn=lambda m: {"width": 7})
+    back = Spectrum.load(tmp_path / "a")
+    assert len(back.model_meta) == len(back.models)
+    assert all(m["width"] == 7 and m["relu_count"] == n for m, n in zip(back.model_meta, back.relu_counts))
+    back.save(tmp_path / "b")  # no meta_fn: the loaded per-model meta is kept
+    again = Spectrum.load(tmp_path / "b")
+    assert [m["width"] for m in again.model_meta] == [7] * len(again)
+
+
 def test_compact_keeps_the_function():
     torch.manual_seed(0)
     m = SparseMLP(2, 1, [6, 5])
