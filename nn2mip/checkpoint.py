@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import io
 import pickle
+import threading
 import zipfile
 from pathlib import Path
 
@@ -126,9 +127,22 @@ class _RefusingPickle:
     load = loads
 
 
+_PATCH_LOCK = threading.RLock()
+
+
 @contextlib.contextmanager
 def _weights_only_loading():
-    """Within the block, ``torch.load`` always uses ``weights_only=True`` and pickle loading fails."""
+    """Within the block, ``torch.load`` always uses ``weights_only=True`` and pickle loading fails.
+
+    The patch is process-wide (torch.export.load offers no hook), so a lock keeps two
+    threads from interleaving: the second would otherwise save the first one's patched
+    functions as "originals" and leave them installed after both blocks end.
+    """
+    with _PATCH_LOCK:
+        yield from _patched_loading()
+
+
+def _patched_loading():
     orig_load = torch.load
 
     def safe_load(f, *args, **kwargs):

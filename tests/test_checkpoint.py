@@ -181,3 +181,30 @@ def test_export_loading_refuses_unpickling(tmp_path):
         with pytest.raises(pickle.UnpicklingError, match="refuses"):
             _package.pickle.loads(pickle.dumps(1))
     assert torch.load is real_load and _package.pickle is pickle  # restored afterwards
+
+
+def test_concurrent_export_loads_restore_torch_load(tmp_path):
+    """Two threads inside the patched block at once must not leave the patch installed."""
+    import threading
+
+    m = Residual().to(F64).eval()
+    ep = torch.export.export(m, (torch.zeros(1, 2, dtype=F64), torch.zeros(1, 1, dtype=F64)))
+    path = tmp_path / "dyn.pt2"
+    torch.export.save(ep, str(path))
+    real_load = torch.load
+    errors = []
+
+    def worker():
+        try:
+            for _ in range(3):
+                load_model(path)
+        except Exception as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=worker) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert torch.load is real_load
