@@ -21,9 +21,17 @@ How the program is built:
    is the naive build: no passes, and static bounds, see ``bounds_through_time``);
 2. per step ``t`` a copy of that graph gets its input bounds from the window — fixed
    history values, the previous steps' propagated output bounds intersected with
-   ``state_bounds``, and the action bounds — and is re-tightened with
-   ``nn2mip.passes.bound_passes()`` (interval bounds + stable ReLU) before emission.
-   From a fixed initial state the first steps are nearly fixed, so they get few binaries;
+   ``state_bounds``, and the action bounds — and is re-tightened before emission: interval
+   bounds, then symbolic (DeepPoly/CROWN) bounds
+   (:class:`nn2mip.passes.SymbolicBounds`), then stable ReLU removal. The symbolic pass
+   sees the window as *linear forms* of the plan's free variables (the actions
+   ``u_0..u_t``; the initial window too when it is not fixed) and returns the next state's
+   bounds as forms in the same variables, so the states' correlations survive from step to
+   step instead of being boxed (the wrapping effect of intervals; e.g. a task-trained
+   CartPole model at H=10: 640 naive ReLU binaries, 484 with per-step intervals, 135 with
+   forms — ``bench/compile.py --task-models``). ``step_passes=`` replaces this pipeline
+   (``nn2mip.passes.bound_passes()`` is the interval-only one). From a fixed initial state
+   the first steps are nearly fixed, so they get few binaries;
 3. :mod:`nn2mip.emit` writes each step; predicted states carry their bounds as variable
    bounds (so ``state_bounds`` are state constraints of the plan).
 
@@ -449,14 +457,83 @@ class Program(_Base):
 
     # -- building
     def _step_passes(self):
-        from nn2mip.passes import IntervalBounds, bound_passes
+        """The passes re-run per step: ``step_passes`` when given, else the default pipeline
+        (interval bounds reset to the window, symbolic bounds, stable ReLU removal) or, for
+        static bounds (``bounds_through_time=False``), interval bounds only."""
+        from nn2mip.passes import IntervalBounds, StableRelu, SymbolicBounds
 
         if self.retighten_passes is not None:
             return list(self.retighten_passes)
-        return bound_passes(reset=True) if self.bounds_through_time else [IntervalBounds(reset=True)]
+        if not self.bounds_through_time:
+            return [IntervalBounds(reset=True)]
+        return [IntervalBounds(reset=True), SymbolicBounds(), StableRelu()]
+
+    def _free_variables(self, init):
+        """The plan's free variables for symbolic bounds through time: the window entries
+        that no initial window fixes, then the actions ``u_0..u_{H-1}``. Returns the
+        :class:`~nn2mip.passes.symbolic_bounds.LinearForms` of the first window's states and
+        of every action (past ones first), and the free box of the window entries."""
+        from nn2mip.passes.symbolic_bounds import LinearForms
+
+        H, n, m, h = self.H, self.n, self.m, self.h
+        fixed = init is not None and self.bounds_through_time
+        nf = (0 if fixed else h * n + (h - 1) * m) + H * m
+        lo, hi, start = [], [], 0
+        S_forms, A_forms = [], []
+        for k in range(h):
+            if fixed:
+                S_forms.append(LinearForms.constant(init[0][k], nf))
+            else:
+                S_forms.append(LinearForms.free(start, n, nf))
+                lo.append(self.slo)
+                hi.append(self.shi)
+                start += n
+        for k in range(h - 1):
+            if fixed:
+                A_forms.append(LinearForms.constant(init[1][k], nf))
+            else:
+                A_forms.append(LinearForms.free(start, m, nf))
+                lo.append(self.alo)
+                hi.append(self.ahi)
+                start += m
+        for _t in range(H):
+            A_forms.append(LinearForms.free(start, m, nf))
+            start += m
+        return S_forms, A_forms, lo, hi
+
+    def _tighten_step(self, g: Graph, forms, free_box):
+        """Re-tighten one step's graph copy (its input bounds set); returns ``(graph, forms)``.
+
+        A leading ``IntervalBounds(reset=True)`` runs once (in the fixpoint loop it would
+        undo later tightening), the rest to a fixpoint. A
+        :class:`~nn2mip.passes.SymbolicBounds` among them gets the window as linear forms
+        of the free variables, so the states' correlations survive from step to step; the
+        outputs' forms it returns are the next state's.
+        """
+        import dataclasses
+
+        from nn2mip.passes import IntervalBounds, SymbolicBounds
+        from nn2mip.passes.interval_bounds import propagate
+        from nn2mip.pipeline import PassManager
+
+        passes = self._step_passes()
+        if passes and isinstance(passes[0], IntervalBounds) and passes[0].reset:
+            propagate(g, reset=True)
+            passes = passes[1:]
+        sym = None
+        for i, p in enumerate(passes):
+            if isinstance(p, SymbolicBounds) and forms is not None and self.bounds_through_time:
+                sym = passes[i] = dataclasses.replace(p, input_forms=forms, free_bounds=free_box,
+                                                      output_forms=True)
+        if self.retighten_passes is None:
+            for p in passes:  # the default pipeline: one round is a fixpoint
+                g, _ = p.run(g)
+        elif passes:
+            g, _ = PassManager(passes).run(g)
+        return g, None if sym is None else sym.result_forms
 
     def _build(self):
-        from nn2mip.pipeline import PassManager
+        from nn2mip.passes.symbolic_bounds import LinearForms
 
         H, n, m, h = self.H, self.n, self.m, self.h
         model = self.model = make_model(self.solver, self.name)
@@ -497,6 +574,8 @@ class Program(_Base):
                     v.lb, v.ub = float(a), float(b)
         if init is not None and not self.bounds_through_time:
             self._fix_vars(S_vars, A_vars[:h - 1], init)
+        S_forms, A_forms, f_lo, f_hi = self._free_variables(init)
+        free_box = (np.concatenate(f_lo + A_lo[h - 1:]), np.concatenate(f_hi + A_hi[h - 1:]))
         self.graphs, self.records, self.binaries_per_step = [], [], []
         self.bounds_empty = []
         for t in range(H):
@@ -505,8 +584,10 @@ class Program(_Base):
             g = self.base.copy()
             g.name = f"{self.base.name}@t{t}"
             g.set_input_bounds(lo, hi)
+            window_forms = S_forms[t:t + h] + A_forms[t:t + h]
+            forms = None if any(f is None for f in window_forms) else LinearForms.concat(window_forms)
             with np.errstate(invalid="ignore"):
-                g, _ = PassManager(self._step_passes()).run(g)
+                g, next_forms = self._tighten_step(g, forms, free_box)
             window = np.concatenate(S_vars[t:t + h] + A_vars[t:t + h])
             parts, start = [], 0
             for node in g.inputs:
@@ -529,6 +610,7 @@ class Program(_Base):
                 nlo, nhi = np.where(empty, olo, nlo), np.where(empty, ohi, nhi)
             S_lo.append(nlo)
             S_hi.append(nhi)
+            S_forms.append(next_forms)
             S_vars.append(svars)
             self.graphs.append(g)
             self.records.append(rec)
@@ -774,7 +856,11 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         bounds_through_time: propagate per-step bounds from the initial window (default:
             True, False when ``passes is None``; False needs finite ``state_bounds``).
         step_passes: the passes re-run on every step's graph copy once its input bounds are
-            set (default ``nn2mip.passes.bound_passes()``; add e.g. LP tightening here).
+            set (default: interval + symbolic bounds with forms through time + stable ReLU,
+            see the module doc; ``nn2mip.passes.bound_passes()`` is the interval-only
+            pipeline; add e.g. ``LpBounds()`` after a ``SymbolicBounds()`` here). A leading
+            ``IntervalBounds(reset=True)`` runs once, the rest to a fixpoint; a
+            ``SymbolicBounds`` in the list gets the window's linear forms.
         frontend, debug, lower_options: forwarded to :func:`nn2mip.lower`.
         solver: the backend the model is built on (``solve`` may switch; see there).
     """

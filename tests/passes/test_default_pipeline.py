@@ -87,8 +87,10 @@ def test_every_pass_is_registered_by_name():
         IntervalBounds,
         LpBounds,
         StableRelu,
+        SymbolicBounds,
         registry,
     )
-    for cls in (DropZero, FoldIdentity, IntervalBounds, StableRelu, LpBounds, DataBounds):
+    for cls in (DropZero, FoldIdentity, IntervalBounds, StableRelu, SymbolicBounds, LpBounds, DataBounds):
         assert registry.get(cls.name) is cls
-    assert [p.name for p in default_passes()] == ["drop_zero", "fold_identity", "interval_bounds", "stable_relu"]
+    assert [p.name for p in default_passes()] == ["drop_zero", "fold_identity", "interval_bounds", "stable_relu",
+                                                  "symbolic_bounds"]
