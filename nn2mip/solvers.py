@@ -1,14 +1,21 @@
 """Solver backends, declared by capability and loaded lazily.
 
 =========  ================================  =============================================
-name       python-mip backend                needs
+name       backend                           needs
 =========  ================================  =============================================
 ``cbc``    ``CBC`` (embedded, ``cbcbox``)    nothing: the default
 ``highs``  ``HIGHS``                         the ``highsbox`` package (python-mip cannot use
                                              ``highspy``'s module, which hides the C API)
-``gurobi`` ``GRB``                           a *full* Gurobi licence: python-mip's backend
-                                             refuses the pip wheel's size-limited licence
+``gurobi`` ``gurobipy`` directly (the model  ``pip install gurobipy`` (extra ``gurobi``); its
+           is built on CBC and handed over   free licence is size-limited to 2000 variables
+           at solve time, see                and 2000 constraints. Without gurobipy,
+           :mod:`nn2mip.solvers_gurobi`)     python-mip's ``GRB`` backend with a full licence
 =========  ================================  =============================================
+
+Why gurobipy and not python-mip's ``GRB`` backend: the latter refuses the pip wheel's
+size-limited licence ("Gurobi environment could not be loaded"), which works only through
+gurobipy. When gurobipy is installed it is always the route (any licence it finds, full or
+restricted); python-mip's backend is used only when gurobipy is missing.
 
 :func:`make_model` creates an empty ``mip.Model`` for a backend or raises
 :class:`~nn2mip.errors.SolverError` saying how to make it work. :func:`solve_model`
@@ -49,8 +56,8 @@ SOLVERS = {
     "cbc": SolverInfo("cbc", "CBC", True, True, (".mps", ".lp"), "nothing (ships with python-mip)"),
     "highs": SolverInfo("highs", "HIGHS", False, True, (".mps", ".lp"), "pip install highsbox"),
     "gurobi": SolverInfo("gurobi", "GRB", False, True, (".mps", ".lp"),
-                         "a full Gurobi licence (python-mip's Gurobi backend refuses the gurobipy wheel's "
-                         "size-limited licence)"),
+                         "pip install gurobipy (its free licence is size-limited: 2000 variables and 2000 "
+                         "constraints), or python-mip's Gurobi backend with a full licence"),
 }
 
 STATUSES = ("optimal", "feasible", "infeasible", "no_solution", "unbounded", "error")
@@ -76,21 +83,66 @@ def solver_info(name: str) -> SolverInfo:
 
 
 def make_model(solver: str = "cbc", name: str = "nn2mip") -> mip.Model:
-    """An empty, quiet ``mip.Model`` on ``solver``; SolverError if that backend cannot load."""
+    """An empty, quiet ``mip.Model`` for ``solver``; SolverError if that backend cannot load.
+
+    For ``"gurobi"`` with gurobipy installed the model is on CBC (see :func:`backend`).
+    """
     info = solver_info(solver)
+    on = backend(info.name)
     if info.name == "highs":
         try:
             import highsbox  # noqa: F401 - python-mip finds libhighs through it
         except ImportError as exc:
             raise SolverError("solver 'highs' needs the highsbox package: pip install highsbox") from exc
     try:
-        model = mip.Model(name=name, solver_name=info.mip_name)
+        model = mip.Model(name=name, solver_name=on)
     except Exception as exc:  # backends raise assorted types (InterfaceingError, OSError, ...)
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if info.name == "gurobi":  # only reached without gurobipy
+            raise SolverError("solver 'gurobi' needs the gurobipy package: pip install gurobipy (or pip install "
+                              "'nn2mip[gurobi]'); its free licence solves models of up to 2000 variables and 2000 "
+                              f"constraints. python-mip's own Gurobi backend (a full licence) did not load either "
+                              f"({first}). Use solver='cbc' (embedded) or solver='highs'") from exc
         raise SolverError(f"solver {info.name!r} could not be loaded ({first}); it needs {info.needs}. "
                           "Use solver='cbc' (embedded) or solver='highs'") from exc
     model.verbose = 0
     return model
+
+
+def backend(solver: str) -> str:
+    """The python-mip backend a model for ``solver`` is built on: ``"CBC"``, ``"HIGHS"``, or for
+    ``"gurobi"`` ``"CBC"`` when gurobipy is installed (solved through it) and ``"GRB"`` otherwise.
+    Two solvers with the same backend share a built model: switching needs no rebuild."""
+    info = solver_info(solver)
+    if info.name == "gurobi" and _gurobi_direct():
+        return "CBC"
+    return info.mip_name
+
+
+def _gurobi_direct() -> bool:
+    """Whether ``solver="gurobi"`` goes through gurobipy: it imports and a licence starts
+    (SolverError, saying why, when it imports but no licence starts)."""
+    from nn2mip import solvers_gurobi
+
+    if solvers_gurobi.gurobipy_module() is None:
+        return False
+    solvers_gurobi.env()
+    return True
+
+
+def _through_gurobipy(model: mip.Model, solver: str) -> bool:
+    """A model of ``solver="gurobi"`` built on CBC (see :func:`make_model`) solves in gurobipy."""
+    return str(solver).lower() == "gurobi" and model.solver_name.upper() != "GRB"
+
+
+def check_fits(model: mip.Model, solver: str, quadratic: bool = False) -> None:
+    """Raise the SolverError a solve would raise when ``model`` exceeds a size-limited Gurobi
+    licence (``solver="gurobi"`` through gurobipy only; a no-op otherwise), so a planner can
+    fail when it is built instead of logging the same error at every MPC step."""
+    if _through_gurobipy(model, solver):
+        from nn2mip import solvers_gurobi
+
+        solvers_gurobi.check_fits(model.num_cols, model.num_rows, model.num_int, quadratic)
 
 
 def available(solver: str) -> bool:
@@ -177,7 +229,7 @@ def _collect(model: mip.Model, status: str) -> SolveResult:
 
 
 def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tolerances=None,
-                threads=None, isolate: bool = False, solver: str = "cbc") -> SolveResult:
+                threads=None, isolate: bool = False, solver: str = "cbc", quadratic=None) -> SolveResult:
     """Solve ``model`` and return a :class:`SolveResult`; never raises on solver failure.
 
     Args:
@@ -187,11 +239,25 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
         tolerances: e.g. ``{"integer_tol": 1e-9, "infeas_tol": 1e-9}``.
         isolate: solve in a child process (a fresh interpreter; the model travels as an MPS
             file); if the child dies, status is ``"error"`` with the exit code in ``message``.
-        solver: the backend name, used by the child process to rebuild the model.
+        solver: the backend name: ``"gurobi"`` on a model built on CBC solves through gurobipy
+            (:mod:`nn2mip.solvers_gurobi`); the child process rebuilds the model on it.
+        quadratic: an exact objective replacing the model's, ``minimize sum w * (expr - target)**2``
+            over ``[(expr, target, w), ...]`` (e.g. squared L2 to a goal); gurobipy only.
+
+    Raises SolverError (not a status) for what a retry cannot fix: a refused warm start or
+    tolerance, or a model larger than a size-limited Gurobi licence allows.
     """
     t0 = time.perf_counter()
+    if quadratic and not _through_gurobipy(model, solver):
+        raise SolverError(f"a quadratic objective needs solver='gurobi' through gurobipy (pip install gurobipy); "
+                          f"{solver!r} solves linear models here: use the tangent-plane l2sq cost instead")
     if isolate:
-        res = _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver)
+        res = _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic)
+    elif _through_gurobipy(model, solver):
+        from nn2mip import solvers_gurobi
+
+        res = solvers_gurobi.solve(model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
+                                   threads=threads, quadratic=quadratic)
     else:
         _set_params(model, time_limit, gap, tolerances, threads)
         if start:
@@ -218,14 +284,27 @@ def _child_main(job_path: str) -> None:
         os.kill(os.getpid(), signal.SIGSEGV)
     try:
         m = make_model(job["solver"])
-        m.read(job["model"])
-        _set_params(m, job["time_limit"], job["gap"], job["tolerances"], job["threads"])
-        if job["start"]:
-            vars_ = m.vars
-            m.start = [(vars_[i], v) for i, v in job["start"]]
-        status, msg = _optimize(m, job["time_limit"])
-        res = _collect(m, status) if status != "error" else SolveResult("error", message=msg)
+        if _through_gurobipy(m, job["solver"]):
+            from nn2mip import solvers_gurobi
+
+            g = solvers_gurobi.read(job["model"], job["sense"], job["const"], job["num_cols"], job["num_int"])
+            if job["quadratic"]:
+                solvers_gurobi.set_quadratic_objective(g, job["quadratic"])
+            res = solvers_gurobi.optimize(g, time_limit=job["time_limit"], gap=job["gap"], start=job["start"],
+                                          tolerances=job["tolerances"], threads=job["threads"], rows=job["num_rows"])
+            msg = res.message
+        else:
+            m.read(job["model"])
+            m.sense = job["sense"]  # MPS carries no objective sense: a maximisation would be minimised
+            _set_params(m, job["time_limit"], job["gap"], job["tolerances"], job["threads"])
+            if job["start"]:
+                vars_ = m.vars
+                m.start = [(vars_[i], v) for i, v in job["start"]]
+            status, msg = _optimize(m, job["time_limit"])
+            res = _collect(m, status) if status != "error" else SolveResult("error", message=msg)
         out = ("ok", res.status, res.x, res.objective, res.best_bound, msg)
+    except SolverError as exc:  # not a crash: the parent raises it again
+        out = ("solver_error", str(exc))
     except Exception as exc:  # reported; the parent turns it into status "error"
         out = ("exc", f"{type(exc).__name__}: {exc}")
     with open(job["result"] + ".tmp", "wb") as f:
@@ -233,7 +312,15 @@ def _child_main(job_path: str) -> None:
     os.replace(job["result"] + ".tmp", job["result"])
 
 
-def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver) -> SolveResult:
+def _quadratic_terms(quadratic):
+    if not quadratic:
+        return None
+    from nn2mip import solvers_gurobi
+
+    return solvers_gurobi.quadratic_terms(quadratic)
+
+
+def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic=None) -> SolveResult:
     """Solve in a fresh interpreter (not a fork: the solver's state stays out of it, and a
     script without an ``if __name__ == "__main__"`` guard is not re-run as with spawn)."""
     import pickle
@@ -246,9 +333,12 @@ def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver) 
         path = os.path.join(tmp, "model.mps")
         write_model(model, path)
         index = {v.idx: i for i, v in enumerate(model.vars)}
-        job = {"model": path, "solver": solver, "time_limit": time_limit, "gap": gap, "tolerances": tolerances,
-               "threads": threads, "start": [(index[v.idx], float(val)) for v, val in (start or [])],
-               "result": os.path.join(tmp, "result.pkl")}
+        # MPS keeps neither the objective sense nor its constant: they travel in the job
+        job = {"model": path, "solver": solver, "sense": model.sense, "const": model.objective_const,
+               "num_cols": model.num_cols, "num_int": model.num_int, "num_rows": model.num_rows,
+               "time_limit": time_limit, "gap": gap, "tolerances": tolerances, "threads": threads,
+               "start": [(index[v.idx], float(val)) for v, val in (start or [])],
+               "quadratic": _quadratic_terms(quadratic), "result": os.path.join(tmp, "result.pkl")}
         job_path = os.path.join(tmp, "job.pkl")
         with open(job_path, "wb") as f:
             pickle.dump(job, f)
@@ -267,12 +357,14 @@ def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver) 
             msg = pickle.load(f)
     if msg[0] == "exc":
         return SolveResult("error", message=msg[1])
+    if msg[0] == "solver_error":
+        raise SolverError(msg[1])
     _, status, x, obj, bound, text = msg
     res = SolveResult(status, x=x, objective=obj, best_bound=bound, message=text)
-    if x is not None:
-        if len(x) != model.num_cols:
-            return SolveResult("error", message=f"the solver process returned {len(x)} values for "
-                                                f"{model.num_cols} columns")
+    if x is not None and len(x) != model.num_cols:
+        return SolveResult("error", message=f"the solver process returned {len(x)} values for "
+                                            f"{model.num_cols} columns")
+    if x is not None and not quadratic:  # (a quadratic objective is not the model's: nothing to correct)
         # writers differ on the objective constant (CBC drops it, HiGHS keeps it): recompute
         # the objective from the values and shift the bound by the same offset
         objective = model.objective

@@ -23,6 +23,7 @@ def test_cbc_and_highs_load():
     assert solvers.available("cbc")
     assert solvers.available("highs")
     assert solvers.solver_info("HiGHS").mip_name == "HIGHS"
+    assert (solvers.backend("cbc"), solvers.backend("HiGHS")) == ("CBC", "HIGHS")
 
 
 def test_unknown_solver():
@@ -35,10 +36,40 @@ def test_unknown_solver():
 def test_gurobi_loads_or_says_why():
     if solvers.available("gurobi"):
         sol = small_plan().solve(solver="gurobi")
-        assert sol.status == "optimal"
+        assert sol.status == "optimal" and sol.solver == "gurobi"
     else:
-        with pytest.raises(SolverError, match="licence"):
+        with pytest.raises(SolverError, match="gurobipy|licence"):
             solvers.make_model("gurobi")
+
+
+def test_gurobi_without_gurobipy_names_the_package(monkeypatch):
+    from nn2mip import solvers_gurobi
+
+    monkeypatch.setattr(solvers_gurobi, "gurobipy_module", lambda: None)
+    try:
+        model = solvers.make_model("gurobi")
+    except SolverError as exc:
+        assert "pip install gurobipy" in str(exc) and "solver='cbc'" in str(exc)
+    else:  # python-mip's own Gurobi backend loaded: a full licence on this machine
+        assert model.solver_name.upper() == "GRB"
+    with pytest.raises(SolverError, match="pip install gurobipy"):
+        solvers_gurobi.env()
+
+
+@pytest.mark.parametrize("solver", ["cbc", "highs"])
+def test_isolated_maximisation_keeps_its_sense(solver):
+    """MPS files carry no objective sense: the child process must not minimise a maximisation."""
+    torch.manual_seed(4)
+    net = nn.Sequential(nn.Linear(2, 12), nn.ReLU(), nn.Linear(12, 1)).double()
+    prog = nn2mip.compile(net, input_bounds=(-1, 1), solver=solver)
+    import mip
+
+    prog.model.objective = mip.maximize(prog.outputs[0] + 3.0)
+    a, b = prog.solve(), prog.solve(isolate=True)
+    assert a.status == b.status == "optimal", b.message
+    assert abs(a.objective - b.objective) < 1e-6, (a.objective, b.objective)
+    with torch.no_grad():
+        assert abs(net(torch.tensor(b.inputs)).item() + 3.0 - b.objective) < 1e-6
 
 
 @pytest.mark.parametrize("solver", ["cbc", "highs"])
