@@ -60,7 +60,7 @@ from nn2mip.emit import EmitRecord, emit, safe_name
 from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
 from nn2mip.fileio import check_writable
 from nn2mip.ir import RELU, Graph
-from nn2mip.solvers import SolveResult, make_model, no_cyclic_gc, solve_model, solver_info
+from nn2mip.solvers import SolveResult, backend, make_model, no_cyclic_gc, solve_model, solver_info
 
 WRITE_FORMATS = (".mps", ".lp", ".mps.gz")
 
@@ -227,9 +227,30 @@ class _Base:
                 "after every rebuild)" + (", or use set_initial(..., retighten=False)" if "set_initial" in why else ""))
 
     def _rebuild(self):
+        direct = self._direct_objective() if self._objective_spec is None else None
         with no_cyclic_gc():
             self._build()
         self._after_build()
+        if direct is not None:
+            self._restore_objective(*direct)
+
+    def _direct_objective(self):
+        """An objective written on ``prog.model`` directly, by variable name, to carry over a
+        rebuild: ``(terms, constant, sense)`` or None when there is none."""
+        obj = self.model.objective
+        terms = {v.name: float(c) for v, c in obj.expr.items()}
+        if not terms and obj.const == 0:
+            return None
+        return terms, float(obj.const), self.model.sense
+
+    def _restore_objective(self, terms, const, sense):
+        by_name = {v.name: v for v in self.model.vars}
+        missing = [n for n in terms if n not in by_name]
+        if missing:  # only variables of this program's own build can be carried over
+            raise Nn2mipError(f"the objective set on prog.model uses variables a rebuild does not recreate "
+                              f"({', '.join(missing[:3])}); register it with prog.add_constraint_builder(fn)")
+        self.model.objective = mip.xsum(c * by_name[n] for n, c in terms.items()) + const
+        self.model.sense = sense
 
     def _after_build(self):
         if self._objective_spec is not None:
@@ -261,6 +282,9 @@ class _Base:
     def _start(self, warm_start):
         return None
 
+    def _quadratic(self):
+        return None
+
     def solve(self, solver: str | None = None, time_limit: float | None = None, gap: float | None = None,
               warm_start=None, isolate: bool = False, tolerances: dict | None = None,
               threads: int | None = None, verbose: bool = False) -> Solution:
@@ -279,13 +303,16 @@ class _Base:
         """
         if solver is not None and solver.lower() != self.solver:
             solver_info(solver)
-            self._check_untouched(f"solve(solver={solver!r})")
-            self.solver = solver.lower()
-            self._rebuild()
+            if backend(solver) == backend(self.solver):  # e.g. cbc and gurobi (via gurobipy) share a model
+                self.solver = solver.lower()
+            else:
+                self._check_untouched(f"solve(solver={solver!r})")
+                self.solver = solver.lower()
+                self._rebuild()
         start = self._start(warm_start) if warm_start is not None else None
         self.model.verbose = 1 if verbose else 0
         res = solve_model(self.model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
-                          threads=threads, isolate=isolate, solver=self.solver)
+                          threads=threads, isolate=isolate, solver=self.solver, quadratic=self._quadratic())
         return self._solution(res)
 
     def _solution(self, res: SolveResult) -> Solution:  # pragma: no cover - overridden
@@ -308,6 +335,7 @@ class NetworkProgram(_Base):
         self._init_base(solver)
         self.graph = graph
         self.name = name
+        self._fixed_inputs = None
         with no_cyclic_gc():
             self._build()
         self._record_counts()
@@ -325,6 +353,7 @@ class NetworkProgram(_Base):
             start += s
         self.record = EmitRecord()
         self.outputs = emit(g, self.model, parts, prefix="", record=self.record)
+        self._apply_fixed_inputs()  # fix_inputs survives a rebuild (a solve on another backend)
 
     def fix_inputs(self, x) -> None:
         """Fix the input variables to ``x`` (must lie inside the compiled input bounds)."""
@@ -336,7 +365,11 @@ class NetworkProgram(_Base):
             i = int(np.argmax((x < lb) | (x > ub)))
             raise ShapeError(f"input {i} = {x[i]} lies outside the compiled bounds [{lb[i]}, {ub[i]}]: "
                              "the big-M constants would be unsound; recompile with wider input_bounds")
-        for v, val in zip(self.inputs, x):
+        self._fixed_inputs = x
+        self._apply_fixed_inputs()
+
+    def _apply_fixed_inputs(self):
+        for v, val in zip(self.inputs, self._fixed_inputs if self._fixed_inputs is not None else ()):
             Program._fix(v, val)
 
     def _start(self, warm_start):
@@ -737,7 +770,7 @@ class Program(_Base):
 
     # -- costs
     def minimize_distance(self, goal, norm: str = "l1", step_weights=1.0, terminal_weight=1.0,
-                          dim_weights=None, pieces: int = 16) -> None:
+                          dim_weights=None, pieces: int = 16, exact: bool = False) -> None:
         """Set the objective: the weighted distance of the predicted states to ``goal``.
 
         ``cost = sum_{k=1}^{H-1} step_weights[k-1] d(states[k], goal_k) + terminal_weight d(states[H], goal_H)``
@@ -747,9 +780,15 @@ class Program(_Base):
         (one goal per predicted state); ``step_weights`` a scalar or ``H - 1`` values;
         ``dim_weights`` a scalar or ``n`` values. The spec is recorded and re-applied after
         rebuilds.
+
+        ``exact=True`` (``"l2sq"`` only) makes the objective the true squared distance, a
+        MIQP that only ``solver="gurobi"`` solves here (the free licence allows 200 variables
+        with a quadratic objective); other solvers refuse it with a SolverError at solve time.
         """
         if norm not in _costs.NORMS:
             raise ShapeError(f"unknown norm {norm!r}; use one of {_costs.NORMS}")
+        if exact and norm != "l2sq":
+            raise ShapeError(f"exact=True is for norm='l2sq'; {norm!r} is already exact as a linear program")
         goal = np.asarray(goal, dtype=float)
         if goal.shape not in ((self.n,), (self.H, self.n)):
             raise ShapeError(f"goal must have shape ({self.n},) or ({self.H}, {self.n}), got {goal.shape}")
@@ -760,7 +799,8 @@ class Program(_Base):
         replacing = self._objective_spec is not None
         if replacing:
             self._check_untouched("minimize_distance (replacing the objective)")
-        self._objective_spec = dict(goal=goal, norm=norm, weights=weights, dim_weights=dim_weights, pieces=pieces)
+        self._objective_spec = dict(goal=goal, norm=norm, weights=weights, dim_weights=dim_weights, pieces=pieces,
+                                    exact=bool(exact))
         if replacing:
             self._rebuild()  # drop the old cost's auxiliary rows
         else:
@@ -769,11 +809,25 @@ class Program(_Base):
 
     def _apply_objective(self):
         spec = self._objective_spec
+        if spec["exact"]:  # the quadratic objective goes to the solver at solve time (_quadratic)
+            self.model.objective = mip.minimize(mip.LinExpr())
+            self.cost_info = _costs.CostInfo(norm="l2sq")
+            return
         lo, hi = self.state_bounds_per_step
         expr, info = _costs.add_cost(self.model, self.states[1:], spec["goal"], spec["norm"], lo[1:], hi[1:],
                                      spec["weights"], spec["dim_weights"], spec["pieces"])
         self.model.objective = mip.minimize(expr)
         self.cost_info = info
+
+    def _quadratic(self):
+        """``[(state var, target, weight), ...]`` of an exact l2sq objective, else None."""
+        spec = self._objective_spec
+        if spec is None or not spec["exact"]:
+            return None
+        goal = np.broadcast_to(spec["goal"], (self.H, self.n))
+        dw = np.broadcast_to(1.0 if spec["dim_weights"] is None else np.asarray(spec["dim_weights"], float), (self.n,))
+        return [(self.states[k + 1][i], float(goal[k, i]), float(spec["weights"][k] * dw[i]))
+                for k in range(self.H) for i in range(self.n) if spec["weights"][k] * dw[i] != 0]
 
     # -- solving
     def _start(self, warm_start):

@@ -1,5 +1,6 @@
 """Program: bounds through time, binaries vs the naive build, set_initial, costs, statuses, write."""
 
+import mip
 import numpy as np
 import pytest
 import torch
@@ -249,3 +250,21 @@ def test_stats_reads_as_a_dict_or_a_call():
     prog = compile_dyn(horizon=2)
     assert prog.stats == prog.stats() and set(prog.stats) == {"vars", "binaries", "rows", "nonzeros"}
     assert prog.stats["rows"] == prog.model.num_rows
+
+
+def test_a_solver_switch_keeps_fixed_inputs_and_a_direct_objective():
+    """Rebuilding on another backend (cbc -> highs) must not drop fix_inputs or an objective
+    written on prog.model directly (both used to vanish silently)."""
+    torch.manual_seed(3)
+    net = torch.nn.Sequential(torch.nn.Linear(2, 6), torch.nn.ReLU(), torch.nn.Linear(6, 1)).double()
+    x = np.array([0.3, -0.4])
+    prog = nn2mip.compile(net, input_bounds=(-1, 1))
+    prog.fix_inputs(x)
+    prog.model.objective = mip.maximize(prog.outputs[0] + 0)
+    a = prog.solve(solver="cbc")
+    b = prog.solve(solver="highs")
+    with torch.no_grad():
+        want = float(net(torch.tensor(x)[None])[0, 0])
+    assert a.status == b.status == "optimal"
+    np.testing.assert_allclose([a.objective, b.objective], [want, want], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(b.inputs, x, atol=1e-9)

@@ -347,3 +347,27 @@ def test_quadratic_objective_needs_gurobi_and_fits_the_licence():
     with pytest.raises(SolverError, match="quadratic"):
         solvers.check_fits(big.model, "gurobi", quadratic=True)
     solvers.check_fits(prog.model, "gurobi", quadratic=True)
+
+
+def test_minimize_distance_exact_l2sq_through_program_solve():
+    """prog.minimize_distance(norm='l2sq', exact=True): Program.solve sends the true squared
+    distance to Gurobi; the objective equals the exact cost of the returned states and is no
+    worse than the tangent-plane plan's true cost. Off Gurobi it is a clear SolverError."""
+    goal, seed = np.array([0.3, -0.3]), 10
+    torch.manual_seed(seed)
+    net = nn.Sequential(nn.Linear(3, 8), nn.ReLU(), nn.Linear(8, 2)).double()
+    kw = dict(horizon=3, state_dim=2, action_dim=1, state_bounds=(-5, 5), action_bounds=(-1, 1),
+              initial=np.array([0.4, -0.2]))
+    prog = nn2mip.compile(net, solver="gurobi", **kw)
+    prog.minimize_distance(goal, norm="l2sq", exact=True)
+    sol = prog.solve(tolerances=TOL)
+    assert sol.status == "optimal", sol.message
+    assert abs(sol.objective - sol.objective_exact) <= 1e-6 * max(1.0, sol.objective_exact)
+    tangent = nn2mip.compile(net, **kw)
+    tangent.minimize_distance(goal, norm="l2sq")
+    t = tangent.solve(tolerances=TOL)
+    assert sol.objective_exact <= t.objective_exact + 1e-7
+    with pytest.raises(SolverError, match="solver='gurobi'"):
+        prog.solve(solver="cbc")
+    with pytest.raises(nn2mip.ShapeError, match="exact=True"):
+        prog.minimize_distance(goal, norm="l1", exact=True)
