@@ -1,6 +1,6 @@
 """Our sparsifier vs L1 channel pruning at the same ReLU counts (paper Appendix C).
 
-Per task (pushing and rope): one full ReLU model, then both methods from it at the same
+Per task (pushing, rope and sorting): one full ReLU model, then both methods from it at the same
 ReLU budgets (default 36, 24, 18, 15) with the same data, loss (the multi-step rollout
 loss) and fine-tuning epochs per round:
 
@@ -18,8 +18,13 @@ runs MIP-MPC episodes with every model at every budget (``nn2mip.control.mpc.run
     python examples/pruning_ablation.py --quick --closed-loop
     python examples/pruning_ablation.py                # the paper's sizes (hours)
 
-Sorting is not covered: L1 channel pruning exists for MLPs only, not for the sorting GNN
-(``nn2mip.models.gnn.InteractionGNN``); the JSON says so.
+Sorting (``--tasks sorting``) runs the GNN chain of ``examples/sorting_control.py``
+(``nn2mip.control.sorting_run.SortingRun``: 2-object data, a gated InteractionGNN, our
+sparsifier and L1 channel pruning of all its hidden layers by the same ratio,
+``nn2mip.sparsify.prune.prune_gnn_l1``), with its own sizes (``SortingConfig``; change them
+with ``--sorting-sizes transitions=60000,epochs=30``; the MLP size options do not apply) and
+its own results file ``pruning_sorting[_scale].json/png``: per-object position error on
+held-out episodes with 2 (the training data's) and 2-8 objects, in % of the data's position range.
 
 Outputs: ``results/pruning/pruning[_quick].json`` and ``.png``. The data, full model and
 both spectra are cached under ``--work`` and shared with ``examples/prediction_accuracy.py``
@@ -31,6 +36,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from nn2mip.experiments import (
@@ -47,15 +53,15 @@ from nn2mip.experiments import (
 
 TASKS = ("push_t", "rope")
 TAG = "pruning"
-NOT_COVERED = {"sorting": "not run: L1 channel pruning is implemented for MLPs only (nn2mip.sparsify.prune); the "
-                          "sorting model is a GNN (InteractionGNN) and has no pruning baseline here"}
+NOT_COVERED: dict = {}
+GNN_TASKS = ("sorting",)
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="tiny data and few epochs (minutes; a smoke run)")
-    p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated MLP tasks (default {','.join(TASKS)})")
+    p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated tasks: MLP tasks and/or sorting (default {','.join(TASKS)})")
     p.add_argument("--transitions", type=int, help="training transitions (default: paper 50,000/60,000; quick 3,000)")
     p.add_argument("--schedule", help="ReLU budgets, comma separated (default 36,24,18,15)")
     p.add_argument("--hidden", help="hidden widths, comma separated (default 256,256,256; quick 64,64)")
@@ -76,6 +82,8 @@ def parse_args(argv=None):
                         "(nn2mip.control.region.PushRegion, this quantile of the data, e.g. 0.95; default 0: "
                         "no region -- with a region the MIP planner's warm-start check fails on every step "
                         "at present, see examples/README.md)")
+    p.add_argument("--sorting-sizes", help="sorting: SortingConfig overrides, e.g. transitions=60000,epochs=30,"
+                                           "schedule=64/32/16/8 (default its defaults; quick its quick sizes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1, help="data collection processes")
     p.add_argument("--results", default="results/pruning", help="results folder (default results/pruning)")
@@ -203,7 +211,7 @@ def plot(data: dict, tasks, path) -> None:
             ax.axhline(full["horizon_step_pct"], color="gray", lw=1, ls=":",
                        label=f"full model ({full['relu_count']} ReLUs), step {full['horizon']}")
         ax.set_xlabel("remaining ReLUs")
-        ax.set_ylabel("median RMSE, % of data range")
+        ax.set_ylabel("mean per-object error, % of range" if task in GNN_TASKS else "median RMSE, % of data range")
         ax.set_title(f"{task} ({data['settings']['scale']})")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
@@ -234,6 +242,13 @@ def main(argv=None) -> int:
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     skipped = {t: NOT_COVERED[t] for t in tasks if t in NOT_COVERED}
     tasks = [t for t in tasks if t not in NOT_COVERED]
+    if any(t in GNN_TASKS for t in tasks):
+        sorting = run_sorting(args)
+        skipped["sorting"] = (f"not in this file: the sorting GNN's rows (ours vs L1 channel pruning of the GNN) are in "
+                              f"{sorting['path']}, made with the sorting chain's own sizes")
+        tasks = [t for t in tasks if t not in GNN_TASKS]
+        if not tasks:
+            return 0
     if not tasks:
         for t, why in skipped.items():
             print(f"{t}: {why}")
@@ -259,6 +274,83 @@ def main(argv=None) -> int:
     plot(res.data, tasks, out / f"pruning{suffix}.png")
     print(format_table(res.data["table"]))
     return 0
+
+
+# ---------------------------------------------------------------------------------- sorting (GNN)
+def sorting_config(args):
+    """The sorting chain's sizes: SortingConfig (quick or default) with ``--sorting-sizes`` applied."""
+    from dataclasses import fields
+
+    from nn2mip.control.sorting_run import SortingConfig
+
+    over = {}
+    types = {f.name: f.type for f in fields(SortingConfig)}
+    for item in (args.sorting_sizes or "").split(","):
+        if not item.strip():
+            continue
+        key, _, val = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if key not in types:
+            raise SystemExit(f"--sorting-sizes: unknown key {key!r}; choose from {', '.join(types)}")
+        over[key] = tuple(int(v) for v in val.split("/")) if key == "schedule" else (
+            float(val) if "." in val or "e" in val else int(val))
+    over["seed"] = args.seed
+    if args.quick:
+        return SortingConfig.quick(**over)
+    return SortingConfig(**over)
+
+
+def run_sorting(args) -> dict:
+    """Ours vs L1 channel pruning of the sorting GNN: errors vs ReLUs -> ``pruning_sorting*.json/png``."""
+    from nn2mip.control.sorting_run import SortingRun
+
+    cfg = sorting_config(args)
+    scale = "quick" if args.quick else ("custom" if args.sorting_sizes else "default")
+    suffix = "" if scale == "default" else f"_{scale}"
+    run = SortingRun(cfg, Path(args.work) / "sorting" / scale, force=args.force, progress=args.progress)
+    out = Path(args.results)
+    res = ResultsFile(out / f"pruning_sorting{suffix}.json", {"scale": scale, "config": cfg.to_dict()},
+                      force=args.force)
+    res.set("what", "sorting GNN trained on 2 objects: per-object position error on held-out random-push episodes "
+                    "(Euclidean, % of the training data's position range; mean over windows and objects at step 1 "
+                    "and step H: with 2 objects and N; a median would be ~0, most objects are not touched), ours vs L1 channel pruning at the same budgets, same full "
+                    "model, data, loss and epochs per round")
+    pos = run.data().obs.reshape(-1, 2)
+    span = float(np.mean(pos.max(0) - pos.min(0)))
+    res.set("position_range", span)
+    for method, get in (("ours", run.spectrum), ("l1_prune", run.pruned)):
+        spec = get()
+        for i, budget in enumerate(spec.budgets):
+            name = f"sorting/{method}/{'full' if i == 0 else f'relu{budget}'}"
+            if res.done(name) and res.get(name).get("source") == spec.meta["cache"]:
+                continue
+            e = run.errors(spec.models[i])
+            two = e[2]
+            res.put(name, {"task": "sorting", "method": method, "budget": budget, "relu_count": spec.relu_counts[i],
+                           "val_rollout_loss": spec.val_errors[i], "horizon": two["horizon"],
+                           "one_step_pct": 100 * two["step1_mean"] / span,
+                           "horizon_step_pct": 100 * two["stepH_mean"] / span,
+                           "by_objects_pct": {n: {"one_step_mean": 100 * v["step1_mean"] / span,
+                                                  "horizon_step_mean": 100 * v["stepH_mean"] / span}
+                                              for n, v in e.items()},
+                           "source": spec.meta["cache"]})
+            say(TAG, f"{name}: {spec.relu_counts[i]} ReLUs, mean error (2 objects) step 1 "
+                     f"{100 * two['step1_mean'] / span:.2f}%, step {two['horizon']} "
+                     f"{100 * two['stepH_mean'] / span:.2f}%")
+    rows = []
+    for b in cfg.schedule:
+        row = {"task": "sorting", "relus": b}
+        for m in ("ours", "l1_prune"):
+            e = res.data["cases"].get(f"sorting/{m}/relu{b}")
+            if e:
+                row[m] = {**_row(e), "by_objects_pct": e["by_objects_pct"]}
+        rows.append(row)
+    res.set("table", rows)
+    if run.seconds:
+        res.set("seconds", {**res.data.get("seconds", {}), **run.seconds})
+    plot(res.data, ["sorting"], out / f"pruning_sorting{suffix}.png")
+    print(format_table(rows))
+    return {**res.data, "path": str(res.path)}
 
 
 def table(data: dict, cfgs) -> list:
@@ -289,7 +381,8 @@ def _row(e: dict) -> dict:
 
 def format_table(rows) -> str:
     nan = float("nan")
-    lines = ["", "median prediction error (% of range) at step 1 / the last step; L1 at the budget and at our count",
+    lines = ["", "prediction error (% of range; MLP tasks: median RMSE, sorting: mean per object) at step 1 / the "
+             "last step; L1 at the budget and at our count",
              f"  {'task':<8} {'budget':>6}  {'ours (ReLUs)':>20}  {'L1 at budget':>14}  {'L1 at our count':>16}  "
              "closed loop (final distance)"]
 

@@ -27,6 +27,9 @@ import time
 import numpy as np
 import torch
 
+from nn2mip.control.sorting_run import prediction_errors
+from nn2mip.envs.sorting import FarObjectLoader, add_far_objects  # noqa: F401  (add_far_objects: re-exported)
+
 VARIATIONS = [(2, 1), (3, 1), (2, 2), (3, 2), (2, 3), (2, 4)]  # (colours, objects per colour)
 
 
@@ -71,94 +74,7 @@ def collect(n_colors, n_per_color, transitions, seed, workers, progress=True):
                     n_colors=n_colors, n_per_color=n_per_color)
 
 
-def _segment_distance(p, a, b):
-    """Distance of points ``p`` (..., 2) to segments ``a``-``b`` (..., 2)."""
-    ab = b - a
-    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
-
-
-def add_far_objects(obs, actions, k: int, rng, workspace: float, object_radius: float, pusher_radius: float,
-                    tries: int = 64):
-    """Add ``k`` resting objects to a batch of windows, clear of the objects and the pushes.
-
-    With only 2 objects in the data, a constant part of the edge effect cannot be told apart
-    from the node's bias (there is always exactly one edge), and it adds up wrongly on 8
-    objects. Objects that nothing touches stay where they are and push nothing: adding them
-    (physically correct by construction, nothing is simulated) pins the effect of a distant
-    object to zero. ``obs`` (B, T, 2N), ``actions`` (B, T-1, 4) as numpy arrays.
-    """
-    B, T, d = obs.shape
-    n = d // 2
-    pts = obs.reshape(B, T, n, 2).astype(np.float64)
-    # the path of every object through the window (consecutive positions), and every push
-    a = pts[:, :-1].reshape(B, 1, -1, 2) if T > 1 else pts.reshape(B, 1, -1, 2)
-    b = pts[:, 1:].reshape(B, 1, -1, 2) if T > 1 else a
-    starts, ends = actions[:, None, :, :2], actions[:, None, :, 2:]
-    lo, hi = object_radius, workspace - object_radius
-    gap_obj, gap_push = 2 * object_radius + 10.0, object_radius + pusher_radius + 10.0
-    extra = np.zeros((B, 0, 2))
-    for _ in range(k):
-        # half the candidates anywhere, half near an object (near but untouched is the hard case)
-        near = pts[np.arange(B)[:, None], 0, rng.integers(n, size=(B, tries // 2))]
-        cand = np.concatenate([rng.uniform(lo, hi, size=(B, tries - tries // 2, 2)),
-                               np.clip(near + rng.uniform(-150, 150, size=near.shape), lo, hi)], axis=1)
-        clear = _segment_distance(cand[:, :, None], a, b).min(-1) - gap_obj
-        if extra.shape[1]:
-            clear = np.minimum(clear, np.linalg.norm(cand[:, :, None] - extra[:, None], axis=-1).min(-1) - gap_obj)
-        if T > 1:
-            clear = np.minimum(clear, _segment_distance(cand[:, :, None], starts, ends).min(-1) - gap_push)
-        order = rng.permutation(tries)  # a uniform pick among the clear candidates
-        ok = clear[:, order] > 0
-        pick = np.where(ok.any(1), order[np.argmax(ok, axis=1)], np.argmax(clear, axis=1))
-        extra = np.concatenate([extra, cand[np.arange(B), pick][:, None]], axis=1)
-    still = np.repeat(extra.reshape(B, 1, -1), T, axis=1)
-    return np.concatenate([obs, still.astype(obs.dtype)], axis=2)
-
-
-class FarObjectLoader:
-    """Batches of a :class:`nn2mip.train.WindowLoader` with 0..``max_extra`` resting objects added
-    (the same number within a batch, so the batch has one N); see :func:`add_far_objects`."""
-
-    def __init__(self, loader, max_extra: int, seed: int, workspace: float, object_radius: float,
-                 pusher_radius: float):
-        self.loader, self.max_extra = loader, int(max_extra)
-        self.rng = np.random.default_rng(seed)
-        self.geometry = (workspace, object_radius, pusher_radius)
-
-    def __iter__(self):
-        for obs, act in self.loader:
-            k = int(self.rng.integers(0, self.max_extra + 1))
-            if k:
-                obs = torch.as_tensor(add_far_objects(obs.numpy(), act.numpy(), k, self.rng, *self.geometry))
-            yield obs, act
-
-    def __len__(self):
-        return len(self.loader)
-
-
-def errors(model, ds, horizon: int) -> dict:
-    """Per-object position errors (workspace units) after 1 and ``horizon`` steps, and no motion's."""
-    from nn2mip.data import make_windows
-
-    h = model.history
-    horizon = max(1, min(horizon, ds.obs.shape[1] - h))
-    obs, act = make_windows(ds, h + horizon)
-    obs_t, act_t = torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(act, dtype=torch.float32)
-    with torch.no_grad():
-        pred = model.rollout(obs_t[:, :h], act_t[:, :h - 1], act_t[:, h - 1:]).numpy()
-    truth = obs[:, h:]
-    n = obs.shape[-1] // 2
-
-    def per_object(a, b):  # (W, steps, N): Euclidean distance per object
-        return np.linalg.norm((a - b).reshape(*a.shape[:2], n, 2), axis=-1)
-
-    e = per_object(pred, truth)
-    still = per_object(np.repeat(obs[:, h - 1:h], horizon, axis=1), truth)
-    return {"n_objects": n, "windows": int(obs.shape[0]), "horizon": horizon,
-            "step1_mean": float(e[:, 0].mean()), "stepH_median": float(np.median(e[:, -1])),
-            "stepH_p25": float(np.percentile(e[:, -1], 25)), "stepH_p75": float(np.percentile(e[:, -1], 75)),
-            "no_motion_step1_mean": float(still[:, 0].mean()), "no_motion_stepH_median": float(np.median(still[:, -1]))}
+errors = prediction_errors  # per-object errors after 1 and H steps, and no motion's
 
 
 def main(argv=None) -> dict:

@@ -134,3 +134,72 @@ class SortingEnv(PushEnv):
     def _draw(self, canvas) -> None:
         for b, c in zip(self.bodies, self.colors):
             canvas.disc(np.array(b.position), self.object_radius, COLORS_RGB[c])
+
+
+# -- training data augmentation for object-centric models ---------------------------------
+def _segment_distance(p, a, b):
+    """Distance of points ``p`` (..., 2) to segments ``a``-``b`` (..., 2)."""
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+
+
+def add_far_objects(obs, actions, k: int, rng, workspace: float, object_radius: float, pusher_radius: float,
+                    tries: int = 64):
+    """Add ``k`` resting objects to a batch of windows, clear of the objects and the pushes.
+
+    With only 2 objects in the data, a constant part of the edge effect cannot be told apart
+    from the node's bias (there is always exactly one edge), and it adds up wrongly on 8
+    objects. Objects that nothing touches stay where they are and push nothing: adding them
+    (physically correct by construction, nothing is simulated) pins the effect of a distant
+    object to zero. ``obs`` (B, T, 2N), ``actions`` (B, T-1, 4) as numpy arrays.
+    """
+    B, T, d = obs.shape
+    n = d // 2
+    pts = obs.reshape(B, T, n, 2).astype(np.float64)
+    # the path of every object through the window (consecutive positions), and every push
+    a = pts[:, :-1].reshape(B, 1, -1, 2) if T > 1 else pts.reshape(B, 1, -1, 2)
+    b = pts[:, 1:].reshape(B, 1, -1, 2) if T > 1 else a
+    starts, ends = actions[:, None, :, :2], actions[:, None, :, 2:]
+    lo, hi = object_radius, workspace - object_radius
+    gap_obj, gap_push = 2 * object_radius + 10.0, object_radius + pusher_radius + 10.0
+    extra = np.zeros((B, 0, 2))
+    for _ in range(k):
+        # half the candidates anywhere, half near an object (near but untouched is the hard case)
+        near = pts[np.arange(B)[:, None], 0, rng.integers(n, size=(B, tries // 2))]
+        cand = np.concatenate([rng.uniform(lo, hi, size=(B, tries - tries // 2, 2)),
+                               np.clip(near + rng.uniform(-150, 150, size=near.shape), lo, hi)], axis=1)
+        clear = _segment_distance(cand[:, :, None], a, b).min(-1) - gap_obj
+        if extra.shape[1]:
+            clear = np.minimum(clear, np.linalg.norm(cand[:, :, None] - extra[:, None], axis=-1).min(-1) - gap_obj)
+        if T > 1:
+            clear = np.minimum(clear, _segment_distance(cand[:, :, None], starts, ends).min(-1) - gap_push)
+        order = rng.permutation(tries)  # a uniform pick among the clear candidates
+        ok = clear[:, order] > 0
+        pick = np.where(ok.any(1), order[np.argmax(ok, axis=1)], np.argmax(clear, axis=1))
+        extra = np.concatenate([extra, cand[np.arange(B), pick][:, None]], axis=1)
+    still = np.repeat(extra.reshape(B, 1, -1), T, axis=1)
+    return np.concatenate([obs, still.astype(obs.dtype)], axis=2)
+
+
+class FarObjectLoader:
+    """Batches of a :class:`nn2mip.train.WindowLoader` with 0..``max_extra`` resting objects added
+    (the same number within a batch, so the batch has one N); see :func:`add_far_objects`."""
+
+    def __init__(self, loader, max_extra: int, seed: int, workspace: float, object_radius: float,
+                 pusher_radius: float):
+        self.loader, self.max_extra = loader, int(max_extra)
+        self.rng = np.random.default_rng(seed)
+        self.geometry = (workspace, object_radius, pusher_radius)
+
+    def __iter__(self):
+        for obs, act in self.loader:
+            k = int(self.rng.integers(0, self.max_extra + 1))
+            if k:
+                import torch
+
+                obs = torch.as_tensor(add_far_objects(obs.numpy(), act.numpy(), k, self.rng, *self.geometry))
+            yield obs, act
+
+    def __len__(self):
+        return len(self.loader)

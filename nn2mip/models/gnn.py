@@ -38,8 +38,9 @@ ReLUs: the defaults here are edge (64, 64, 64) + pusher (64, 64) + node (64, 64,
 Training: :func:`rollout_loss` is the ``loss_fn`` for ``nn2mip.sparsify.sparsify`` / ``fit``
 on :class:`nn2mip.train.WindowLoader` batches. With 2-object data there is always exactly
 one edge per node, so a constant part of the edge effect is indistinguishable from the
-node bias and adds up wrongly on more objects; ``examples/sorting.py`` adds resting
-objects clear of everything to the training batches (``add_far_objects``) to pin it to zero.
+node bias and adds up wrongly on more objects; ``nn2mip.envs.sorting.add_far_objects``
+(``FarObjectLoader``) adds resting objects clear of everything to the training batches to pin
+it to zero.
 
 :meth:`InteractionGNN.nn2mip_lower` (``n_objects=N``) lowers the model for N objects:
 each edge and node instance gets its own IR units (copies of the shared weights) and

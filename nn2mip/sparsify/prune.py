@@ -138,3 +138,102 @@ def prune_l1(net: nn.Module, train_data, val_data, schedule: Sequence[int] = (25
         bar.close()
     spec.meta["seconds"] = round(time.perf_counter() - t0, 2)
     return spec
+
+
+# ---------------------------------------------------------------------------- GNNs
+def _gnn_layers(model) -> list[tuple[str, list[nn.Linear]]]:
+    """``[(mlp name, its Linear layers)]`` of an :class:`~nn2mip.models.gnn.InteractionGNN`."""
+    return [(name, [m for m in mlp if isinstance(m, nn.Linear)]) for name, mlp in model.mlps().items()]
+
+
+def prune_gnn_to(model, budget: int):
+    """L1 channel pruning of an :class:`~nn2mip.models.gnn.InteractionGNN` to ``budget`` hidden units.
+
+    The hidden layers of the edge, pusher and node MLPs are pruned together, by the same ratio
+    (:func:`allocate` over all eight layers, at least one unit each while the budget allows),
+    keeping in each layer the units with the largest L1 norms of their incoming weights. The
+    result is a new gated InteractionGNN of the smaller widths with every unit fixed to ReLU (so
+    it lowers, compiles and counts like the sparsifier's models), normalisation copied.
+    """
+    from nn2mip.ir import RELU
+    from nn2mip.models.gnn import InteractionGNN
+
+    if not isinstance(model, InteractionGNN):
+        raise SparsifyError(f"prune_gnn_to prunes an InteractionGNN, got {type(model).__name__}; use prune_to "
+                            "for MLPs")
+    layers = _gnn_layers(model)
+    hidden = [lin for _, lins in layers for lin in lins[:-1]]
+    kept = allocate([m.weight.detach().abs().sum(1).numpy() for m in hidden], budget)
+    widths, k = {}, 0
+    for name, lins in layers:
+        widths[name] = [len(kept[k + i]) for i in range(len(lins) - 1)]
+        k += len(lins) - 1
+    cfg = dict(model.config(), gated=True, edge_hidden=widths["edge"], pusher_hidden=widths["pusher"],
+               node_hidden=widths["node"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        out = InteractionGNN(**cfg)
+    k = 0
+    with torch.no_grad():
+        for (_, src), (_, dst) in zip(layers, _gnn_layers(out)):
+            prev = torch.arange(src[0].in_features)
+            for i, (s, d) in enumerate(zip(src, dst)):
+                rows = torch.as_tensor(kept[k + i]).long() if i < len(src) - 1 else torch.arange(s.out_features)
+                d.weight.copy_(s.weight[rows][:, prev])
+                d.bias.copy_(s.bias[rows])
+                prev = rows
+            k += len(src) - 1
+        for name in ("pos_mean", "pos_std", "delta_mean", "delta_std", "normalization_fitted"):
+            getattr(out, name).copy_(getattr(model, name))
+    for g in out.gates():
+        g.fix(slice(None), RELU)
+    out.set_features(model.features)
+    return out
+
+
+def prune_gnn_l1(full, train_data, val_data, schedule: Sequence[int], *, epochs_per_round: int, lr: float,
+                 loss_fn: Callable, lam_reg: float = 0.0, batch_size: int | None = 256, seed: int | None = 0,
+                 progress: bool = True) -> Spectrum:
+    """L1 channel pruning of a trained InteractionGNN at the budgets of ``schedule``, round by round.
+
+    As :func:`prune_l1` for MLPs: prune (:func:`prune_gnn_to`) then fine-tune ``epochs_per_round``
+    epochs with ``loss_fn`` (e.g. ``nn2mip.models.gnn.rollout_loss``). ``full`` is used as the
+    first model, its units all ReLUs (a gated model's gates are fixed to ReLU on a copy).
+    Returns a :class:`Spectrum`, full model first.
+    """
+    from nn2mip.ir import RELU
+    from nn2mip.sparsify.rounds import check_schedule
+
+    check_data(train_data, "train_data")
+    check_data(val_data, "val_data")
+    model = copy.deepcopy(full)
+    for g in model.gates():
+        g.fix(slice(None), RELU)
+    total = int(model.relu_count())
+    sched = check_schedule(list(schedule), total)
+    if seed is not None:
+        torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed if seed is not None else 0)
+    spec = Spectrum(meta={"method": "l1_prune", "schedule": sched, "epochs_per_round": epochs_per_round, "lr": lr,
+                          "lam_reg": lam_reg, "batch_size": batch_size, "seed": seed, "rounds": []})
+    spec.add(copy.deepcopy(model).eval(), total, evaluate(model, val_data, loss_fn))
+    bar = _bar(epochs_per_round * len(sched), progress)
+    t0 = time.perf_counter()
+    try:
+        for k, eps in enumerate(sched):
+            model = prune_gnn_to(model, eps)
+            bar.set_description(f"L1 prune GNN {k + 1}/{len(sched)}: eps={eps}")
+            fit(model.train(), train_data, epochs_per_round, lr=lr, loss_fn=loss_fn, lam_reg=lam_reg,
+                batch_size=batch_size, generator=gen, bar=bar)
+            model.eval()
+            n = int(model.relu_count())
+            assert n <= eps, f"pruned GNN for eps={eps} has {n} ReLUs"
+            err = evaluate(model, val_data, loss_fn)
+            spec.add(copy.deepcopy(model), eps, err)
+            spec.meta["rounds"].append({"eps": eps, "relus": n, "widths": {k: v for k, v in model.config().items()
+                                                                           if k.endswith("_hidden")},
+                                        "val_error": err, "seconds": round(time.perf_counter() - t0, 2)})
+    finally:
+        bar.close()
+    spec.meta["seconds"] = round(time.perf_counter() - t0, 2)
+    return spec

@@ -1,0 +1,410 @@
+"""Object sorting (reference §4, Fig. 5): one GNN trained on 2 objects, MIP-MPC vs MPPI on 2-8 objects.
+
+Stages (each cached under ``--work``; a rerun resumes, finished episodes are not rerun):
+
+1. random pushes with 2 objects; a gated InteractionGNN trained on them and sparsified in
+   rounds (``nn2mip.control.sorting_run.SortingRun``; with ``--pruning`` also L1 channel
+   pruning from the same full model);
+2. prediction error of every spectrum model vs its ReLUs on N = 2, 3, 4, 6, 8 objects
+   (the numbers of objects the environment's variations have) -> ``prediction[_scale].json/png``;
+3. closed loop on the paper's six variations (colours x objects per colour = 2x1, 3x1, 2x2,
+   3x2, 2x3, 2x4), the same model for all: MIP-MPC vs MPPI at the same per-step wall clock,
+   on the same seeds, both restricted to the same action trust region
+   (:class:`~nn2mip.control.sorting_region.SortingRegion`: every push goes at one of the
+   objects, as in the data), cost the sum over objects of the L1 distance to the colour's
+   goal -> ``control[_scale].json/png``.
+
+    python examples/sorting_control.py --quick     # a smoke run (< 1 min)
+    python examples/sorting_control.py             # default sizes (see --help; about an hour on 2 cores)
+
+Success: every object's centre inside its colour's goal disc (``SortingEnv.metrics``).
+
+Planner settings, and why (measured on this machine, 2 shared cores):
+
+* the model is the spectrum's smallest (8 ReLUs): the sparsifier turned every edge-MLP unit
+  into an identity or zero, so the binaries grow with N (pusher + node instances), not N^2;
+* horizon 1, 1.5 s per step for every planner; the MIP's CBC runs with ``cuts=0``: with the
+  default cut level, 36-136 binaries (N = 4-8) gave no incumbent or a poor one within ~1 s
+  (the MIP then returned its small-MPPI warm start), while without cuts N = 4 solved to
+  proven optimality in 0.6-0.8 s;
+* the action trust region (:class:`~nn2mip.control.sorting_region.SortingRegion`) for both:
+  without it the optimisers choose pushes the model mispredicts (the gap between the model's
+  and the simulator's cost grows, and MPPI's pushes often miss every object);
+* MPPI: 256 samples per round, noise 0.2 of the box, as many rounds as fit in the step (the
+  best of noise 0.05/0.1/0.2/0.3 x 256/1000 samples on the model cost at 4 states, N = 4, 8).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nn2mip.control.sorting_run import VARIATIONS, SortingConfig, SortingRun
+
+TAG = "sorting"
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="tiny data, model and episodes (a smoke run)")
+    p.add_argument("--transitions", type=int, help="training transitions, 2 objects (default 60,000; quick 2,000)")
+    p.add_argument("--width", type=int, help="hidden units per GNN layer (default 64 = 512 ReLUs; quick 16)")
+    p.add_argument("--schedule", help="ReLU budgets of the rounds (default 64,32,16,8; quick 16,8)")
+    p.add_argument("--epochs", type=int, help="epochs of the full model (default 30; quick 4)")
+    p.add_argument("--epochs-search", type=int, help="gate-search epochs (default 10; quick 2)")
+    p.add_argument("--epochs-per-round", type=int, help="epochs per round (default 10; quick 2)")
+    p.add_argument("--model-relus", type=int, help="the spectrum model used in closed loop: the one made for "
+                                                   "this budget (default the smallest budget)")
+    p.add_argument("--variations", help="closed-loop variations, e.g. 2x1,3x2 (default all six)")
+    p.add_argument("--episodes", type=int, help="episodes per variation and planner (default 10; quick 1); a rerun "
+                                                "with more adds episodes to the results")
+    p.add_argument("--steps-per-object", type=float, help="pushes per episode per object (default 2; quick 1)")
+    p.add_argument("--horizon", type=int, help="MPC horizon (default 1; quick 1)")
+    p.add_argument("--time-limit", type=float, help="seconds per step, every planner (default 1.5; quick 0.3)")
+    p.add_argument("--planners", default="mip,mppi", help="planners compared (default mip,mppi)")
+    p.add_argument("--mppi-samples", type=int, default=256, help="MPPI samples per round (default 256)")
+    p.add_argument("--mppi-noise", type=float, default=0.2,
+                   help="MPPI noise, fraction of the box (default 0.2: the best of 0.05/0.1/0.2/0.3 x 256/1000 "
+                        "samples on the model cost of 4 states with 4 and 8 objects)")
+    p.add_argument("--mip-warm-start", default="mppi", choices=("mppi", "shift"),
+                   help="MIP warm start: a small MPPI run plus the shifted plan (default), or the shifted plan")
+    p.add_argument("--mip-cuts", type=int, default=0, help="CBC cut level for the MIP (-1 automatic; default 0: "
+                                                           "no cuts, better incumbents in short time limits)")
+    p.add_argument("--region-quantile", type=float, default=0.95, help="trust region quantile of the data's pushes")
+    p.add_argument("--no-region", dest="region", action="store_false", help="no action trust region")
+    p.add_argument("--pruning", action="store_true", help="also L1-prune the GNN and evaluate it")
+    p.add_argument("--no-control", dest="control", action="store_false", help="stop after the prediction stage")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--results", default="results/sorting", help="results folder (default results/sorting)")
+    p.add_argument("--work", default="runs/experiments/sorting", help="cache of data and models")
+    p.add_argument("--force", action="store_true", help="recompute cached stages and finished episodes")
+    p.add_argument("--no-progress", dest="progress", action="store_false")
+    return p.parse_args(argv)
+
+
+def config_of(args) -> SortingConfig:
+    over = dict(transitions=args.transitions, width=args.width, epochs=args.epochs, epochs_search=args.epochs_search,
+                epochs_per_round=args.epochs_per_round, seed=args.seed,
+                schedule=None if args.schedule is None else tuple(int(s) for s in args.schedule.split(",")))
+    if args.quick:
+        return SortingConfig.quick(**over)
+    return SortingConfig(**{k: v for k, v in over.items() if v is not None})
+
+
+def control_settings(args) -> dict:
+    q = args.quick
+    var = VARIATIONS if not args.variations else [tuple(int(x) for x in v.split("x"))
+                                                  for v in args.variations.split(",")]
+    return {"variations": [list(v) for v in var], "episodes": args.episodes or (1 if q else 10),
+            "steps_per_object": args.steps_per_object or (1.0 if q else 2.0),
+            "horizon": args.horizon or 1, "time_limit": args.time_limit or (0.3 if q else 1.5),
+            "planners": [p.strip() for p in args.planners.split(",") if p.strip()],
+            "mppi": {"samples": args.mppi_samples, "noise": args.mppi_noise},
+            "mip": {"warm_start": args.mip_warm_start, "cuts": args.mip_cuts},
+            "region_quantile": args.region_quantile if args.region else None, "cost": "l1",
+            "model_relus": args.model_relus, "seed": args.seed}
+
+
+def scale_of(args) -> str:
+    if args.quick:
+        return "quick"
+    sizes = ("transitions", "width", "schedule", "epochs", "epochs_search", "epochs_per_round")
+    return "custom" if any(getattr(args, k) is not None for k in sizes) else "default"
+
+
+# ------------------------------------------------------------------ stage 2: prediction
+def prediction_stage(run: SortingRun, res, with_pruning: bool) -> None:
+    """Errors of every spectrum model (ours, and L1 pruning with ``with_pruning``) on N = 2..8."""
+    methods = {"ours": run.spectrum}
+    if with_pruning:
+        methods["l1_prune"] = run.pruned
+    for method, get in methods.items():
+        spec = get()
+        for i, relus in enumerate(spec.relu_counts):
+            name = f"prediction/{method}/{'full' if i == 0 else f'relu{spec.budgets[i]}'}"
+            if res.done(name) and res.get(name).get("source") == spec.meta["cache"]:
+                continue
+            e = run.errors(spec.models[i])
+            res.put(name, {"method": method, "budget": spec.budgets[i], "relu_count": relus,
+                           "val_loss": spec.val_errors[i], "source": spec.meta["cache"], "by_objects": e})
+            print(f"[{TAG}] {name}: {relus} ReLUs, one-step error per object " +
+                  ", ".join(f"N={n} {v['step1_mean']:.1f}" for n, v in e.items()), flush=True)
+    if res.data.get("binaries", {}).get("source") != run.spectrum().meta["cache"]:
+        from nn2mip.frontends.gnn import binaries_table, format_binaries_table
+
+        spec = run.spectrum()
+        lo, hi = position_bounds(run)
+        rows = binaries_table([m.double() for m in spec.models], ns=(2, 3, 4, 6, 8), pos_bounds=(lo, hi))
+        for m in spec.models:
+            m.float()
+        print(f"[{TAG}] MIP binaries of one step, every position and push point in the data's box:\n"
+              + format_binaries_table(rows), flush=True)
+        res.set("binaries", {"source": spec.meta["cache"], "pos_bounds": [lo, hi], "rows": rows,
+                             "what": "binaries of one lowered step (no action trust region, every position and "
+                                     "push point anywhere in the data's position box), ours' spectrum"})
+
+
+def plot_prediction(data: dict, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nn2mip.experiments import save_figure
+
+    cases = data["cases"]
+    methods = sorted({e["method"] for n, e in cases.items() if n.startswith("prediction/")})
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    cmap = plt.get_cmap("viridis")
+    for ax, key, title in ((axes[0], "step1_mean", "one step"), (axes[1], "stepH_mean", "H steps")):
+        for m_i, method in enumerate(methods):
+            pts = sorted((e for n, e in cases.items() if n.startswith(f"prediction/{method}/")),
+                         key=lambda e: e["relu_count"])
+            if not pts:
+                continue
+            sizes = sorted(int(n) for n in pts[0]["by_objects"])
+            for j, n in enumerate(sizes):
+                x = [e["relu_count"] for e in pts]
+                y = [e["by_objects"][str(n)][key] if str(n) in e["by_objects"] else e["by_objects"][n][key]
+                     for e in pts]
+                ax.plot(x, y, "o-" if method == "ours" else "s--", color=cmap(j / max(len(sizes) - 1, 1)),
+                        label=f"{method}, N={n}", alpha=1.0 if method == "ours" else 0.6)
+            if m_i == 0:
+                still = [pts[0]["by_objects"][str(n)]["no_motion_" + key] for n in sizes]
+                for j, s in enumerate(still):
+                    ax.axhline(s, color=cmap(j / max(len(sizes) - 1, 1)), lw=0.8, ls=":")
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("ReLUs of the shared GNN weights")
+        ax.set_ylabel("mean per-object position error")
+        h = next((e["by_objects"] for n, e in cases.items() if n.startswith("prediction/")), {})
+        horizon = next(iter(h.values()), {}).get("horizon", "H")
+        ax.set_title(f"{title if key == 'step1_mean' else f'{horizon} steps'} (trained on 2 objects; dotted: "
+                     "no motion)", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=6, ncol=2)
+    save_figure(fig, path)
+
+
+# ------------------------------------------------------------------ stage 3: closed loop
+def position_bounds(run: SortingRun, margin: float = 0.1):
+    """Per-axis box of every object position: the data's range widened by ``margin`` of its width."""
+    pts = run.data().obs.reshape(-1, 2)
+    lo, hi = pts.min(0), pts.max(0)
+    w = hi - lo
+    ws = float(run.data().meta.get("workspace", 500.0))
+    return np.maximum(lo - margin * w, 0.0), np.minimum(hi + margin * w, ws)
+
+
+def region_of(run: SortingRun, quantile: float | None):
+    from nn2mip.control.sorting_region import SortingRegion
+
+    if quantile is None:
+        return None
+    ds = run.data()
+    return SortingRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, 4), n_objects=2,
+                             quantile=quantile, workspace=float(ds.meta.get("workspace", 500.0)))
+
+
+def make_planners(model, n_objects: int, run: SortingRun, cl: dict, region):
+    from nn2mip.control.costs import Cost
+    from nn2mip.control.factory import make_planner
+    from nn2mip.control.sorting_region import region_checked_mip_class
+
+    ws = float(run.data().meta.get("workspace", 500.0))
+    lo, hi = position_bounds(run)
+    setup = {"state_dim": 2 * n_objects, "action_dim": 4, "history": 1, "action_low": np.zeros(4),
+             "action_high": np.full(4, ws), "action_values": None,
+             "state_bounds": (np.tile(lo, n_objects), np.tile(hi, n_objects)),
+             "model_options": {"n_objects": n_objects}}
+    reg = None if region is None else region.for_objects(n_objects)
+    out = {}
+    for name in cl["planners"]:
+        kw = dict(horizon=cl["horizon"], time_limit=cl["time_limit"], cost=Cost("l1"), action_region=reg)
+        if name == "mip":
+            # make_planner's MIP, from the subclass whose warm-start check handles the region
+            dims = {k: setup[k] for k in ("state_dim", "action_dim", "history", "action_low", "action_high",
+                                          "action_values")}
+            out[name] = region_checked_mip_class()(
+                model, state_bounds=setup["state_bounds"], solver="cbc", warm_start=cl["mip"]["warm_start"],
+                compile_model=model, compile_options=setup["model_options"], **dims, **kw)
+            if cl["mip"].get("cuts") is not None:
+                # CBC's cut level (python-mip Model.cuts), set again after every re-tightening rebuild;
+                # cuts 0 found better incumbents within 1 s on these models (see the docstring)
+                level = int(cl["mip"]["cuts"])
+                out[name].program.add_constraint_builder(lambda prog: setattr(prog.model, "cuts", level))
+            continue
+        if name == "mppi":
+            kw.update(samples=cl["mppi"]["samples"], noise=cl["mppi"]["noise"])
+        out[name] = make_planner(name, model, setup, seed=cl["seed"], **kw)
+    return out
+
+
+def _round(x, digits: int = 3):
+    """Floats rounded (workspace units and seconds need no more): keeps the results file small."""
+    if isinstance(x, float):
+        return round(x, digits)
+    if isinstance(x, dict):
+        return {k: _round(v, digits) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_round(v, digits) for v in x]
+    return x
+
+
+def _compact(ep: dict) -> dict:
+    """What the results keep of an episode log (the full logs would be megabytes)."""
+    keep = ("t", "seconds", "status", "gap", "plan_source", "warm_start", "warm_objective", "binaries",
+            "model_objective",
+            "distance", "fallback", "error")
+    return _round({"seed": ep["seed"], "initial": ep["initial_metrics"], "final": ep["metrics"],
+                   "fallbacks": ep["fallbacks"], "errors": ep["errors"], "seconds": ep["seconds"],
+                   "steps": [{k: r.get(k) for k in keep if r.get(k) is not None} for r in ep["steps"]]})
+
+
+def summarize(eps: list[dict]) -> dict:
+    secs = [s["seconds"] for e in eps for s in e["steps"] if "seconds" in s]
+    src = [s.get("plan_source") for e in eps for s in e["steps"] if s.get("plan_source")]
+    status = [s.get("status") for e in eps for s in e["steps"] if s.get("status")]
+    bins = [s["binaries"] for e in eps for s in e["steps"] if s.get("binaries") is not None]
+    return {"episodes": len(eps), "success_rate": float(np.mean([bool(e["final"]["success"]) for e in eps])),
+            "final_distance_mean": float(np.mean([e["final"]["distance"] for e in eps])),
+            "final_distance_median": float(np.median([e["final"]["distance"] for e in eps])),
+            "final_distance_sem": float(np.std([e["final"]["distance"] for e in eps], ddof=1) / np.sqrt(len(eps)))
+            if len(eps) > 1 else None,
+            "initial_distance_mean": float(np.mean([e["initial"]["distance"] for e in eps])),
+            "objects_inside_mean": float(np.mean([e["final"]["n_inside"] for e in eps])),
+            "step_seconds_median": float(np.median(secs)) if secs else None,
+            "step_seconds_p90": float(np.percentile(secs, 90)) if secs else None,
+            "solver_plan_fraction": float(np.mean([s == "solver" for s in src])) if src else None,
+            "optimal_fraction": float(np.mean([s == "optimal" for s in status])) if status else None,
+            "binaries_median": float(np.median(bins)) if bins else None,
+            "fallbacks": int(sum(e["fallbacks"] for e in eps)), "errors": int(sum(e["errors"] for e in eps))}
+
+
+def control_stage(run: SortingRun, res, cl: dict, progress: bool = True) -> None:
+    """Episodes of every planner on every variation, interleaved; each saved as it finishes."""
+    from nn2mip.control.mpc import run_episode
+    from nn2mip.envs.sorting import SortingEnv
+
+    spec = run.spectrum()
+    budget = cl["model_relus"] or spec.budgets[-1]
+    if budget not in spec.budgets:
+        raise SystemExit(f"--model-relus {budget}: the spectrum has budgets {spec.budgets}")
+    model = spec.models[spec.budgets.index(budget)].float().eval()
+    region = region_of(run, cl["region_quantile"])
+    res.set("control_model", {"budget": budget, "relu_count": spec.relu_counts[spec.budgets.index(budget)],
+                              "source": spec.meta["cache"], "region": None if region is None else region.describe()})
+    for nc, npc in cl["variations"]:
+        var = f"{nc}x{npc}"
+        n = nc * npc
+        steps = max(1, int(round(cl["steps_per_object"] * n)))
+        todo = [(k, p) for k in range(cl["episodes"]) for p in cl["planners"]
+                if not res.done(f"control/{var}/{p}/{k}")]
+        if todo:
+            env = SortingEnv(n_colors=nc, n_per_color=npc)
+            t0 = time.perf_counter()
+            planners = make_planners(model, n, run, cl, region)
+            build = time.perf_counter() - t0
+            for k, p in todo:  # episode k of every planner before k + 1: load hits them alike
+                ep = run_episode(env, planners[p], steps=steps, seed=cl["seed"] + 1000 * n + k)
+                c = _compact(ep)
+                c["planner_build_seconds"] = build
+                res.put(f"control/{var}/{p}/{k}", c)
+                print(f"[{TAG}] {var} {p} episode {k}: distance {c['initial']['distance']:.0f} -> "
+                      f"{c['final']['distance']:.0f}, success {c['final']['success']}, "
+                      f"{np.median([s.get('seconds', 0) for s in c['steps']]):.2f} s/step", flush=True)
+        summ = {p: summarize([res.get(f"control/{var}/{p}/{k}") for k in range(cl["episodes"])])
+                for p in cl["planners"]}
+        paired = {}
+        if {"mip", "mppi"} <= set(cl["planners"]):  # the same seeds: episode k starts alike for both
+            d = [(res.get(f"control/{var}/mip/{k}")["final"]["distance"],
+                  res.get(f"control/{var}/mppi/{k}")["final"]["distance"]) for k in range(cl["episodes"])]
+            paired = {"mip_closer_episodes": int(sum(a < b for a, b in d)), "of": len(d)}
+        res.set("control_summary", {**res.data.get("control_summary", {}),
+                                    var: {"n_objects": n, "steps": steps, **summ, **paired}})
+
+
+def plot_control(data: dict, cl: dict, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nn2mip.experiments import save_figure
+
+    summ = data.get("control_summary", {})
+    vars_ = [f"{a}x{b}" for a, b in cl["variations"] if f"{a}x{b}" in summ]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
+    x = np.arange(len(vars_))
+    w = 0.8 / max(len(cl["planners"]), 1)
+    colors = {"mip": "tab:blue", "mppi": "tab:orange", "cem": "tab:green"}
+    for i, p in enumerate(cl["planners"]):
+        d = [summ[v][p]["final_distance_mean"] for v in vars_]
+        s = [summ[v][p]["success_rate"] for v in vars_]
+        err = [summ[v][p].get("final_distance_sem") or 0.0 for v in vars_]
+        axes[0].bar(x + i * w, d, w, yerr=err, capsize=2, label=p.upper(), color=colors.get(p))
+        axes[1].bar(x + i * w, s, w, label=p.upper(), color=colors.get(p))
+    init = [summ[v][cl["planners"][0]]["initial_distance_mean"] for v in vars_]
+    axes[0].plot(x + w * (len(cl["planners"]) - 1) / 2, init, "k_", ms=20, label="initial")
+    for ax, lab in ((axes[0], "final distance, sum over objects (mean, s.e.m.)"), (axes[1], "success rate")):
+        ax.set_xticks(x + w * (len(cl["planners"]) - 1) / 2, [f"{v}\n(N={summ[v]['n_objects']})" for v in vars_])
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7)
+    m = data.get("control_model", {})
+    fig.suptitle(f"sorting, one GNN ({m.get('relu_count')} ReLUs) trained on 2 objects; {cl['episodes']} episodes, "
+                 f"horizon {cl['horizon']}, {cl['time_limit']:g} s/step", fontsize=9)
+    save_figure(fig, path)
+
+
+def main(argv=None) -> int:
+    from nn2mip.experiments import ResultsFile
+
+    args = parse_args(argv)
+    torch.set_num_threads(1)  # the machine is shared; the models are small
+    cfg = config_of(args)
+    scale = scale_of(args)
+    suffix = "" if scale == "default" else f"_{scale}"
+    run = SortingRun(cfg, Path(args.work) / scale, force=args.force, progress=args.progress)
+    out = Path(args.results)
+    pred = ResultsFile(out / f"prediction{suffix}.json", {"scale": scale, "config": cfg.to_dict()}, force=args.force)
+    pred.set("what", "mean per-object position error (workspace units, 500 = the workspace side) after 1 and "
+                     f"{cfg.horizon} steps on held-out random-push episodes with N objects, of GNNs trained on 2 "
+                     "objects and sparsified (ours) or L1-pruned, vs the ReLUs of the shared weights")
+    prediction_stage(run, pred, args.pruning)
+    plot_prediction(pred.data, out / f"prediction{suffix}.png")
+    if args.control:
+        cl = control_settings(args)
+        # the episodes and variations are not settings of the results: a rerun with more adds to them
+        same = {k: v for k, v in cl.items() if k not in ("episodes", "variations")}
+        res = ResultsFile(out / f"control{suffix}.json", {"scale": scale, "config": cfg.to_dict(), "control": same},
+                          force=args.force)
+        res.set("episodes_summarized", cl["episodes"])
+        res.set("what", "closed-loop sorting: final sum over objects of the distance to the colour's goal centre "
+                        "and success (all objects inside their goal disc), MIP-MPC vs MPPI at the same per-step "
+                        "time limit, same seeds, same action trust region, same model for all variations")
+        res.set("machine_note", "2 CPU cores shared with other jobs (load varies); torch 1 thread")
+        res.set("scale", f"{scale}: {cl['episodes']} episodes per variation and planner (seeds "
+                         f"{cl['seed']}+1000 N+k), {cl['steps_per_object']:g} pushes per object, horizon "
+                         f"{cl['horizon']}, {cl['time_limit']:g} s per step for every planner; model trained on "
+                         f"{cfg.transitions} 2-object transitions, {cfg.epochs} epochs + {cfg.epochs_search} search + "
+                         f"{cfg.epochs_per_round} per round (the paper: 150k, 100 per round)")
+        res.set("mppi_tuning", "noise 0.05/0.1/0.2/0.3 x samples 256/1000 compared on the model cost of MPPI's "
+                               "plans at 4 random states with 4 and with 8 objects (1.5 s each): noise 0.2 with "
+                               "256 samples was best at both; the MIP's CBC cut level 0 vs default was chosen "
+                               "the same way (2 states, 4 objects, 1 s)")
+        control_stage(run, res, cl, args.progress)
+        plot_control(res.data, cl, out / f"control{suffix}.png")
+        for var, s in res.data.get("control_summary", {}).items():
+            print(f"[{TAG}] {var} (N={s['n_objects']}, {s['steps']} steps): " + "  ".join(
+                f"{p}: distance {s[p]['final_distance_mean']:.0f} success {s[p]['success_rate']:.0%} "
+                f"({s[p]['step_seconds_median']:.2f} s/step)" for p in cl["planners"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
