@@ -23,8 +23,9 @@ differ, of course).
 
 Backends: ``"process"`` (default; a local ``spawn`` process pool, so ``fn`` must be an
 importable module-level function, as for Ray), ``"ray"`` (a Ray cluster when ``ray`` is
-installed: ``pip install -e '.[scale]'``; ``ray.init()`` is called if no cluster is
-connected, which starts a local one) and ``"serial"`` (in this process, for debugging).
+installed: ``pip install -e '.[scale]'``; connect to a cluster with ``ray.init(address=...)``
+before the sweep, or a local one is started for it, with ``workers`` CPUs and the driver's
+``sys.path``, and shut down after it) and ``"serial"`` (in this process, for debugging).
 Only the driver writes files, so Ray workers need no shared filesystem.
 """
 
@@ -292,23 +293,53 @@ def _drain(pool, fn, todo, queue, suspects, inflight, finish, workers) -> bool:
     return False
 
 
+def _ray_init_kwargs(workers: int | None) -> dict:
+    """How :func:`_run_ray` starts a local cluster when none is connected: the driver's
+    ``sys.path`` for the workers (as a ``spawn`` pool's children have it, so ``fn`` imports the
+    same way on both backends), ``workers`` CPUs when given, no dashboard (it only costs start-up)."""
+    path = os.pathsep.join(p for p in [os.getcwd(), *sys.path] if p)
+    old = os.environ.get("PYTHONPATH")
+    kw = {"runtime_env": {"env_vars": {"PYTHONPATH": path + (os.pathsep + old if old else "")}},
+          "include_dashboard": False}
+    if workers:
+        kw["num_cpus"] = int(workers)
+    return kw
+
+
 def _run_ray(fn, todo: dict, finish, workers: int | None) -> None:
+    """Ray tasks, at most ``workers`` in flight. A cluster connected before (``ray.init(address=...)``)
+    is used as it is; otherwise a local one is started for this sweep and shut down after it."""
     ray = _import_ray()
-    if not ray.is_initialized():
-        ray.init()
+    started = False
+    if todo and not ray.is_initialized():
+        ray.init(**_ray_init_kwargs(workers))
+        started = True
+    try:
+        _drain_ray(ray, fn, todo, finish, workers)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _drain_ray(ray, fn, todo: dict, finish, workers: int | None) -> None:
     remote = ray.remote(_execute_in_ray)
     limit = workers or len(todo) or 1
     queue = list(todo)
     inflight = {}
-    while queue or inflight:
-        while queue and len(inflight) < limit:
-            k = queue.pop(0)
-            inflight[remote.remote(fn, todo[k])] = k
-        ready, _ = ray.wait(list(inflight), num_returns=1)
-        for ref in ready:
-            k = inflight.pop(ref)
-            try:
-                finish(k, ray.get(ref))
-            except Exception as exc:  # a dead Ray worker or a lost object
-                finish(k, {"status": "error", "result": None, "seconds": None,
-                           "error": f"{type(exc).__name__}: {exc}"})
+    try:
+        while queue or inflight:
+            while queue and len(inflight) < limit:
+                k = queue.pop(0)
+                inflight[remote.remote(fn, todo[k])] = k
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            for ref in ready:
+                k = inflight.pop(ref)
+                try:
+                    finish(k, ray.get(ref))
+                except Exception as exc:  # a dead Ray worker or a lost object
+                    finish(k, {"status": "error", "result": None, "seconds": None,
+                               "error": f"{type(exc).__name__}: {exc}"})
+    except BaseException:  # Ctrl-C: stop what is running; finished cases are on disk
+        for ref in inflight:
+            ray.cancel(ref, force=True)
+        raise

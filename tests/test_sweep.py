@@ -119,3 +119,37 @@ def test_a_record_of_another_case_under_the_key_is_not_reused(tmp_path):
     (tmp_path / f"{key}.json").write_text(json.dumps({"key": key, "case": {"i": 9}, "status": "ok", "result": 1}))
     recs = run_sweep(noisy_sum, [case], tmp_path, backend="serial", progress=False)
     assert recs[0]["case"] == case and recs[0]["result"] == noisy_sum(case)
+
+
+def torch_case(case):
+    """A seeded torch computation (its float sum depends on the thread count) plus noisy_sum."""
+    import torch
+
+    g = torch.Generator().manual_seed(1000 * case["seed"] + case["i"])
+    x, w = torch.randn(512, 64, generator=g), torch.randn(64, 64, generator=g)
+    return {"torch_value": float((x @ w).relu().sum()), "threads": torch.get_num_threads(), **noisy_sum(case)}
+
+
+@pytest.mark.slow  # starting a local Ray cluster took 15-100 s on the shared 2-core machine
+def test_ray_gives_the_process_pools_results_and_resumes(tmp_path):
+    pytest.importorskip("ray", reason="Ray is not installed (the 'scale' extra: pip install -e '.[scale]'), "
+                                      "so the ray backend is not tested here")
+    markers = tmp_path / "markers"
+    markers.mkdir()
+    cases = grid(i=list(range(4)), seed=[0, 1], marker_dir=[str(markers)])
+    proc = run_sweep(torch_case, cases, tmp_path / "proc", backend="process", workers=2, progress=False)
+    assert [r["status"] for r in proc] == ["ok"] * 8
+    # a ray run that finds 3 finished cases (e.g. of an interrupted run) computes only the other 5
+    (tmp_path / "ray").mkdir()
+    for r in proc[:3]:
+        (tmp_path / "ray" / f"{r['key']}.json").write_text((tmp_path / "proc" / f"{r['key']}.json").read_text())
+    for p in markers.iterdir():
+        p.unlink()
+    ray_recs = run_sweep(torch_case, cases, tmp_path / "ray", backend="ray", workers=2, progress=False)
+    assert [r["status"] for r in ray_recs] == ["ok"] * 8, [r["error"] for r in ray_recs]
+    assert len(os.listdir(markers)) == 5
+    assert [r["result"] for r in ray_recs] == [r["result"] for r in proc]  # bit for bit
+    assert {r["result"]["threads"] for r in ray_recs} == {1}
+    import ray
+
+    assert not ray.is_initialized()  # the local cluster it started is shut down

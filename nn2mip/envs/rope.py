@@ -55,6 +55,14 @@ class RopeEnv(PushEnv):
         return {"n_keypoints": self.n_keypoints, "n_segments": self.n_segments, "length": self.length,
                 "workspace": self.workspace, "pusher_radius": self.pusher_radius}
 
+    def center_map(self):
+        """``(C (2, obs_dim), c0 (2,))`` with ``C @ obs + c0`` the mean of the keypoints: the rope's
+        centre, linear in the observation (for :class:`nn2mip.control.region.PushRegion`)."""
+        C = np.zeros((2, self.obs_dim))
+        C[0, 0::2] = 1.0 / self.n_keypoints
+        C[1, 1::2] = 1.0 / self.n_keypoints
+        return C, np.zeros(2)
+
     # -- shapes -----------------------------------------------------------------------------
     def _sample_arc(self, rng) -> np.ndarray:
         """Centre-line points (n_segments + 1, 2) of a random arc (total turn up to +-pi)."""

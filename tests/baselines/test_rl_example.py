@@ -13,7 +13,6 @@ pytestmark = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "rl_baselines.py"
 
 
-@pytest.mark.slow  # ~12 s: the pieces have fast tests in test_rl.py, test_model_based_ppo.py, test_sweep.py
 def test_quick_cartpole_run_and_resume(tmp_path, capsys):
     main = runpy.run_path(str(EXAMPLE))["main"]
     argv = ["--quick", "--tasks", "cartpole", "--backend", "serial", "--out", str(tmp_path)]

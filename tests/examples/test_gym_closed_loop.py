@@ -1,0 +1,147 @@
+"""examples/gym_closed_loop.py and its helpers: weighted coordinates are exact (torch and MIP),
+returns are the RL returns, and a tiny CartPole run writes sane results and resumes."""
+
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import nn2mip
+from nn2mip.control.experiments import (
+    GYM_COST_WEIGHTS,
+    WeightedTask,
+    episode_return,
+    weighted_dynamics,
+    weighted_meta,
+)
+from nn2mip.models.mlp import DynamicsMLP
+
+from .conftest import load_example
+
+needs_sb3 = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
+                               reason="stable-baselines3 (the 'rl' extra) is not installed")
+
+
+def _model(history=2, seed=0):
+    torch.manual_seed(seed)
+    m = DynamicsMLP(4, 1, hidden=(12, 12), history=history).double()
+    rng = np.random.default_rng(seed)
+    m.set_normalization(rng.normal(size=m.in_dim), rng.uniform(0.5, 2, m.in_dim), rng.normal(size=4),
+                        rng.uniform(0.1, 1, 4))
+    return m.eval()
+
+
+@pytest.mark.parametrize("history", [1, 2])
+def test_weighted_dynamics_is_the_model_in_scaled_coordinates(history):
+    m = _model(history)
+    w = np.array([1.0, 0.1, 10.0, 1.0])
+    mw = weighted_dynamics(m, w)
+    rng = np.random.default_rng(1)
+    s = torch.as_tensor(rng.normal(size=(5, history, 4)))
+    a = torch.as_tensor(rng.uniform(0, 1, size=(5, history, 1)))
+    wt = torch.as_tensor(w)
+    want = m.step(s, a) * wt
+    got = mw.step(s * wt, a)
+    assert torch.allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert not torch.allclose(m.step(s * wt, a), want)  # the scaling really matters
+    assert torch.equal(m.in_std, _model(history).in_std)  # the original is untouched
+    with pytest.raises(ValueError, match="positive"):
+        weighted_dynamics(m, [1.0, 0.0, 1.0, 1.0])
+
+
+def test_weighted_dynamics_compiles_exactly():
+    """The MIP of the weighted copy computes what the torch copy computes (fixed actions)."""
+    m = _model(1, seed=3)
+    w = np.array(GYM_COST_WEIGHTS["cartpole"])
+    mw = weighted_dynamics(m, w)
+    H, s0 = 3, np.array([[0.1, -0.2, 0.05, 0.3]]) * w
+    acts = np.array([[1.0], [0.0], [1.0]])
+    prog = nn2mip.compile(mw, horizon=H, state_dim=4, action_dim=1, history=1, state_bounds=(-60, 60),
+                          action_bounds=(0, 1), action_values=[0.0, 1.0], initial=(s0, np.zeros((0, 1))))
+
+    def fix(p):
+        for v, x in zip(p.actions.ravel(), acts.ravel()):
+            p.model.add_constr(v == float(x))
+    prog.add_constraint_builder(fix)
+    sol = prog.solve(tolerances={"integer_tol": 1e-9, "infeas_tol": 1e-9})
+    assert sol.status == "optimal"
+    with torch.no_grad():
+        want = mw.rollout(torch.as_tensor(s0)[None], torch.zeros(1, 0, 1, dtype=torch.float64),
+                          torch.as_tensor(acts)[None])[0].numpy()
+    np.testing.assert_allclose(np.asarray(sol.states)[1:], want[-H:], rtol=1e-6, atol=1e-6)
+
+
+def test_weighted_task_and_meta():
+    from nn2mip.envs import make
+
+    env = make("cartpole")
+    w = np.array([2.0, 1.0, 10.0, 1.0])
+    wt = WeightedTask(env, w)
+    obs, _ = wt.reset(seed=4)
+    raw, _ = make("cartpole").reset(seed=4)
+    np.testing.assert_allclose(obs, raw * w, rtol=1e-6)
+    goal = wt.sample_goal(np.random.default_rng(0))
+    assert wt.metrics(obs, goal)["distance"] == pytest.approx(env.metrics(raw, np.zeros(4))["distance"], rel=1e-6)
+    assert wt.action_dim == 1 and wt.discrete_actions == [0.0, 1.0]  # forwarded
+    meta = weighted_meta({"data_ranges": {"obs_min": [-1, -1, -1, -1], "obs_max": [1, 2, 3, 4]}}, w)
+    assert meta["data_ranges"]["obs_max"] == [2.0, 2.0, 30.0, 4.0]
+
+
+def test_episode_return():
+    ep = {"steps": [{"distance": 0.5}, {"distance": 0.25}], "metrics": {"distance": 0.25}}
+    assert episode_return("cartpole", ep) == 2.0
+    assert episode_return("reacher", ep) == -0.75
+    assert episode_return("push_t", ep) == -0.25
+
+
+TINY = ["--quick", "--tasks", "cartpole", "--transitions", "300", "--hidden", "8,8", "--schedule", "4",
+        "--epochs", "2", "--epochs-search", "1", "--epochs-per-round", "1", "--steps", "6", "--horizon", "2",
+        "--time-limit", "0.05", "--mb-ppo-steps", "64", "--no-progress"]
+
+
+@needs_sb3
+def test_tiny_cartpole_run_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
+    mod = load_example("gym_closed_loop")
+    argv = TINY + ["--results", str(tmp_path / "res"), "--work", str(tmp_path / "work"),
+                   "--policies", str(tmp_path / "pol")]
+    assert mod.main(argv) == 0
+    js = tmp_path / "res" / "cartpole_quick.json"
+    data = json.loads(js.read_text())
+    assert (tmp_path / "res" / "cartpole_quick.png").read_bytes()[:4] == b"\x89PNG"
+    cases = data["cases"]
+    # the full model (16 ReLUs) and the sparse one: MIP (<= 64 ReLUs), MPPI and model-based PPO on each; PPO once
+    assert set(cases) == {"ppo", "mip-0-relu16", "mppi-0-relu16", "mb_ppo-0-relu16",
+                          f"mip-1-relu{data['spectrum'][1]['relus']}", f"mppi-1-relu{data['spectrum'][1]['relus']}",
+                          f"mb_ppo-1-relu{data['spectrum'][1]['relus']}"}
+    assert data["spectrum"][1]["relus"] <= 4
+    for name, c in cases.items():
+        assert len(c["returns"]) == 1 and 1 <= c["returns"][0] <= 6, name  # steps balanced, capped
+        assert c["return_mean"] == c["returns"][0]
+    assert cases["ppo"]["interactions"] >= 300
+    assert cases["mb_ppo-0-relu16"]["real_interactions"] == 300
+    assert cases["mip-0-relu16"]["errors"] == 0  # every MIP step planned
+    assert list((tmp_path / "pol").glob("cartpole_ppo_300_seed0.zip"))
+    capsys.readouterr()
+    names = set(cases)
+
+    # interrupted before the last case finished: the rerun computes that case only, trains nothing
+    del data["cases"]["mppi-1-relu" + str(data["spectrum"][1]["relus"])]
+    js.write_text(json.dumps(data))
+    calls = []
+    real = mod.mpc_case
+    monkeypatch.setattr(mod, "mpc_case", lambda *a: calls.append(a[4]) or real(*a))
+    monkeypatch.setattr(mod, "rl_case", lambda *a: pytest.fail("a finished RL case was recomputed"))
+    monkeypatch.setattr(mod, "mb_ppo_case", lambda *a: pytest.fail("a finished model-based PPO case was recomputed"))
+    assert mod.main(argv) == 0
+    out = capsys.readouterr().out
+    assert "training" not in out and "sparsifying" not in out and "collecting" not in out
+    assert calls == ["mppi"]
+    again = json.loads(js.read_text())["cases"]
+    assert set(again) == names
+    # other settings are refused, not mixed in
+    from nn2mip.experiments import ExperimentError
+
+    with pytest.raises(ExperimentError, match="other settings"):
+        mod.main(argv + ["--episodes", "2"])
