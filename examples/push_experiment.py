@@ -1,19 +1,34 @@
-"""Pushing (Push-T): MIP-MPC vs MPPI (and CEM) on sparsified dynamics models, with the
-push trust region (issue 5's pushing target; paper §4.3, Fig. 5).
+"""Pushing (Push-T): MIP-MPC vs MPPI, CEM and gradient descent on sparsified dynamics models,
+with the push trust region (issue 5's pushing target; paper §4.2-4.3, Figs. 4b and 5).
 
-Stages (each skipped when its output exists, so a run resumes where it stopped):
+Stages (each skipped when its output exists, so a run resumes where it stopped; stage 3
+also resumes inside a model, goal by goal, from ``RUN/episodes_relu*.json``):
 
 1. collect random pushes (``env.sample_action``: pushes aimed through the T) -> ``RUN/push_t.npz``
 2. train a gated ReLU DynamicsMLP on the rollout error and sparsify it in rounds
    (the spectrum's first model is the full all-ReLU one) -> ``RUN/spectrum/``
-3. closed-loop MPC for the chosen spectrum models: MIP vs MPPI (vs CEM) at the same
-   per-step wall clock, on the same goals, every planner restricted to the same
+3. closed loop (Fig. 5): every planner on ``full_models``, ``sweep_planners`` on the other
+   ``models``, same goals, same per-step wall clock, every planner restricted to the same
    :class:`~nn2mip.control.region.PushRegion` (push start near the T, bounded length, as
-   in the data) -> ``OUT/comparison.json`` (+ ``OUT/comparison.png``)
+   in the data) -> ``OUT/comparison.json``, ``OUT/comparison.png``, per-step logs
+   ``OUT/steps_relu*.json`` (seconds, status, gap, binaries, plan source, distance)
+4. open loop (Fig. 4b): the L1 cost under each model reached by each planner from the
+   closed loop's first states toward its goals -> ``OUT/open_loop.json``, ``OUT/open_loop.png``
+
+Planner settings (``Config.planner_options``) were tuned with the same effort for MPPI,
+CEM and the MIP on 5-6 goals of the 24-ReLU model (noise, temperature, samples; init
+std; warm-start planner and its share of the step): MPPI's defaults (noise 0.2 of the box)
+looked worse than small noise (0.05) with a sharp temperature (0.01) there, but on the 20
+goals of the full run the tuned MPPI (40.5 px at 24 ReLUs) is no better than session 1's
+defaults (40.9): closed-loop means over 20 goals move by +-6 px from run to run, so read
+ratios with their bootstrap intervals (``paired`` in the JSON). GD got 32 restarts. The MIP
+spends ``warm_time`` of each step on that MPPI and the rest in CBC, and returns the better
+of the two plans under the model.
 
     python examples/push_experiment.py --quick          # a few minutes, small everything
     python examples/push_experiment.py                  # 50k pushes, 3x128, 36/24/18/15 ReLUs
     python examples/push_experiment.py --until spectrum # stop after stage 2
+    python examples/push_experiment.py --skip-compare   # stage 4 only
 """
 
 from __future__ import annotations
@@ -40,22 +55,40 @@ class Config:
     # the budget's units into identities (a near-linear model, val loss 1.47 vs 0.70 full)
     lam_relu: float = 1e-5
     lam_id: float = 1e-5
-    models: tuple = (24, 18)  # relu counts compared in closed loop
-    planners: tuple = ("mip", "mppi", "cem")
+    models: tuple = (35, 24, 18, 15)  # relu counts compared in closed loop (Fig. 5) and open loop (Fig. 4b)
+    full_models: tuple = (24,)  # models every planner runs on; the others run sweep_planners only
+    planners: tuple = ("mip", "mppi", "cem", "gd")
+    sweep_planners: tuple = ("mip", "mppi")
     episodes: int = 20
     steps: int = 10
     horizon: int = 2
     time_limit: float = 1.0
     region_quantile: float = 0.95
+    # pushes must end within this of the T's centre (the data's 95% quantile is ~80): with 80,
+    # ~60% of closed-loop pushes after the first missed the T (the model, smooth across the
+    # contact boundary, predicts motion for them); with 25 every planner's push goes through
+    # the T's middle and final errors halved for MIP and MPPI alike on 6 goals (None: fitted)
+    region_end_radius: float | None = 25.0
+    openloop_goals: int = 20
+    # open loop only: the MIP also with this longer limit on full_models, to show how far the
+    # per-step incumbent is from what CBC proves given time (None: skip)
+    openloop_long_limit: float | None = 10.0
+    # tuned settings, the same effort for each (see the module doc); the MIP spends warm_time
+    # of its step on a warm-start sampler and the rest in CBC
+    planner_options: dict = field(default_factory=lambda: {
+        "mppi": {"noise": 0.05, "temperature": 0.01, "samples": 1000},
+        "cem": {},
+        "gd": {"restarts": 32},
+        "mip": {"warm_planner": "mppi", "warm_time": 0.2}})
     seed: int = 0
     workers: int = 2
     extra: dict = field(default_factory=dict)
 
     @classmethod
     def quick(cls) -> "Config":
-        return cls(transitions=2000, hidden=(48, 48), rollout=3, schedule=(24, 12), epochs_initial=8,
-                   epochs_per_round=3, models=(12,), planners=("mip", "mppi"), episodes=2, steps=3,
-                   horizon=2, time_limit=0.5)
+        return cls(openloop_long_limit=2.0, transitions=2000, hidden=(48, 48), rollout=3, schedule=(24, 12), epochs_initial=8,
+                   epochs_per_round=3, models=(12,), full_models=(12,), planners=("mip", "mppi"), episodes=2,
+                   steps=3, horizon=2, time_limit=0.5, openloop_goals=2)
 
 
 def say(msg: str) -> None:
@@ -68,9 +101,9 @@ def stage_data(cfg: Config, run: Path):
 
     path = run / "push_t.npz"
     if path.exists():
-        say(f"1/3 data: reusing {path}")
+        say(f"1/4 data: reusing {path}")
         return load_dataset(path)
-    say(f"1/3 collecting {cfg.transitions} pushes (workers={cfg.workers}) ...")
+    say(f"1/4 collecting {cfg.transitions} pushes (workers={cfg.workers}) ...")
     t0 = time.perf_counter()
     ds = collect("push_t", transitions=cfg.transitions, seed=cfg.seed, workers=cfg.workers, progress=True)
     save_dataset(path, ds.obs, ds.actions, {**ds.meta, "collect_seconds": time.perf_counter() - t0})
@@ -85,9 +118,9 @@ def stage_spectrum(cfg: Config, run: Path, ds):
 
     d = run / "spectrum"
     if (d / "spectrum.json").exists():
-        say(f"2/3 spectrum: reusing {d}")
+        say(f"2/4 spectrum: reusing {d}")
         return json.loads((d / "spectrum.json").read_text())
-    say(f"2/3 training a gated DynamicsMLP {list(cfg.hidden)} (rollout {cfg.rollout}, {cfg.epochs_initial} "
+    say(f"2/4 training a gated DynamicsMLP {list(cfg.hidden)} (rollout {cfg.rollout}, {cfg.epochs_initial} "
         f"epochs) and sparsifying to {list(cfg.schedule)} ReLUs ({cfg.epochs_per_round} epochs a round) ...")
     t0 = time.perf_counter()
     torch.manual_seed(cfg.seed)
@@ -109,63 +142,252 @@ def stage_spectrum(cfg: Config, run: Path, ds):
     return json.loads((d / "spectrum.json").read_text())
 
 
-def region_from_data(ds, env, quantile: float):
-    """The push trust region fitted to the data (see nn2mip.control.region.PushRegion.fit)."""
+def region_from_data(ds, env, quantile: float, end_radius: float | None = None):
+    """The push trust region fitted to the data (see nn2mip.control.region.PushRegion.fit);
+    ``end_radius`` replaces the fitted bound on ``|end - centre|`` when given."""
     from nn2mip.control.region import PushRegion
 
     C, c0 = env.center_map()
-    return PushRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, ds.action_dim),
-                          C, c0, quantile=quantile, workspace=env.workspace, end=True)
+    r = PushRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, ds.action_dim),
+                       C, c0, quantile=quantile, workspace=env.workspace, end=True)
+    if end_radius is not None:
+        r = PushRegion((C, c0), r.radius, r.max_push, action_low=r.action_low, action_high=r.action_high,
+                       end_radius=end_radius)
+    return r
+
+
+def _planners(cfg: Config, names, model, setup, region) -> dict:
+    """The planners of ``names`` with their ``cfg.planner_options`` (tuned settings, the MIP's
+    warm-start planner), all with the same per-step budget ``cfg.time_limit`` and region."""
+    from nn2mip.control.factory import make_planner
+
+    out = {}
+    for p in names:
+        opts = dict(cfg.planner_options.get(p, {}))
+        if p == "mip":
+            warm = opts.pop("warm_planner", None)
+            if warm is not None:  # a sampler spends warm_time of the step; CBC gets the rest
+                w_opts = dict(cfg.planner_options.get(warm, {}))
+                opts["warm_planner"] = make_planner(warm, model, setup, horizon=cfg.horizon,
+                                                    time_limit=opts.pop("warm_time"), seed=cfg.seed,
+                                                    action_region=region, **w_opts)
+        out[p] = make_planner(p, model, setup, horizon=cfg.horizon, time_limit=cfg.time_limit, seed=cfg.seed,
+                              action_region=region, **opts)
+    return out
+
+
+def _fingerprint(cfg: Config, n: int, names, use_region: bool) -> dict:
+    """What an episode log must match to be resumed (same planners, settings, goals, budget)."""
+    return _jsonable({"relu_count": n, "planners": list(names), "planner_options": cfg.planner_options,
+                      "steps": cfg.steps, "horizon": cfg.horizon, "time_limit": cfg.time_limit,
+                      "seed": cfg.seed, "region": use_region, "region_quantile": cfg.region_quantile,
+                      "region_end_radius": cfg.region_end_radius})
+
+
+def run_model(cfg: Config, env, planners: dict, log_path: Path, fingerprint: dict) -> dict:
+    """Episodes of every planner on the same goals, interleaved (goal k of each planner before
+    goal k+1, so machine load hits them alike), the log written atomically after each episode;
+    an existing log with the same ``fingerprint`` is resumed from its last finished goal."""
+    from nn2mip.control.mpc import compare, run_episode, summarize
+
+    names = list(planners)
+    payload = {"meta": fingerprint, "planners": {n: {"episodes": [], "summary": {}} for n in names},
+               "comparison": {}}
+    if log_path.exists():
+        old = json.loads(log_path.read_text())
+        if old.get("meta") == fingerprint:
+            done = min(len(old["planners"][n]["episodes"]) for n in names)
+            for n in names:
+                payload["planners"][n]["episodes"] = old["planners"][n]["episodes"][:done]
+            say(f"    resuming {log_path} after {done} goals")
+    for k in range(len(payload["planners"][names[0]]["episodes"]), cfg.episodes):
+        for n in names:
+            ep = run_episode(env, planners[n], steps=cfg.steps, seed=1000 + cfg.seed + k)
+            slot = payload["planners"][n]
+            slot["episodes"].append(ep)
+            slot["summary"] = summarize(slot["episodes"])
+        payload["comparison"] = compare(payload["planners"], names[0])
+        _write(log_path, payload)
+        say(f"    goal {k + 1}/{cfg.episodes}: " + ", ".join(
+            f"{n} {payload['planners'][n]['summary']['distance_mean']:.1f}" for n in names))
+    for n in names:
+        payload["planners"][n]["summary"] = summarize(payload["planners"][n]["episodes"])
+    payload["comparison"] = compare(payload["planners"], names[0])
+    return payload
+
+
+STEP_KEYS = ("t", "seconds", "solve_seconds", "status", "gap", "objective", "best_bound", "model_objective",
+             "warm_objective", "binaries", "relu_binaries", "warm_start", "plan_source", "fallback", "error", "distance")
+
+
+def _mip_step_stats(episodes) -> dict:
+    """Median step seconds, fraction optimal, median gap, binaries, plan sources of MIP steps."""
+    rows = [r for e in episodes for r in e["steps"] if r.get("replanned") or r.get("error")]
+    if not rows:
+        return {}
+    sec = [r["seconds"] for r in rows if r.get("seconds") is not None]
+    gaps = [r["gap"] for r in rows if r.get("gap") is not None]
+    bins = [r["binaries"] for r in rows if r.get("binaries") is not None]
+    src = [r.get("plan_source") for r in rows]
+    return {"steps": len(rows), "step_seconds_median": float(np.median(sec)) if sec else None,
+            "optimal_fraction": float(np.mean([r.get("status") == "optimal" for r in rows])),
+            "no_incumbent_fraction": float(np.mean([r.get("status") not in ("optimal", "feasible") for r in rows])),
+            "warm_start_plan_fraction": float(np.mean([x == "warm_start" for x in src])),
+            "error_fraction": float(np.mean([r.get("error") is not None for r in rows])),
+            "gap_median": float(np.median(gaps)) if gaps else None,
+            "binaries_median": float(np.median(bins)) if bins else None,
+            "relu_binaries_median": float(np.median([r["relu_binaries"] for r in rows
+                                                      if r.get("relu_binaries") is not None] or [np.nan]))}
 
 
 def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: bool, use_region: bool = True):
     from nn2mip.control.experiments import load_spectrum
-    from nn2mip.control.factory import make_planner, planner_setup
-    from nn2mip.control.mpc import run_comparison
+    from nn2mip.control.factory import planner_setup
     from nn2mip.envs import make
 
     tag = "" if use_region else "_noregion"
     path = out / f"comparison{tag}.json"
     if path.exists() and not force:
-        say(f"3/3 comparison: {path} exists (pass --force to redo it)")
+        say(f"3/4 comparison: {path} exists (pass --force to redo it)")
         return json.loads(path.read_text())
     env = make("push_t")
-    region = region_from_data(ds, env, cfg.region_quantile) if use_region else None
-    say(f"3/3 closed loop: {', '.join(cfg.planners)} on models {list(cfg.models)} ReLUs, {cfg.episodes} goals x "
+    region = region_from_data(ds, env, cfg.region_quantile, cfg.region_end_radius) if use_region else None
+    say(f"3/4 closed loop: {', '.join(cfg.planners)} on {list(cfg.full_models)} ReLUs, "
+        f"{', '.join(cfg.sweep_planners)} on the rest of {list(cfg.models)}; {cfg.episodes} goals x "
         f"{cfg.steps} pushes, horizon {cfg.horizon}, {cfg.time_limit:g} s a step; region "
         f"{region.describe() if region else None}")
     entries = {n: (m, meta) for n, m, meta in load_spectrum(run / "spectrum")}
     result = {"config": _jsonable(asdict(cfg)), "region": region.describe() if region else None,
+              "machine": _machine(),
               "data": {"transitions": int(ds.actions.shape[0] * ds.actions.shape[1]),
                        "collect_seconds": ds.meta.get("collect_seconds")},
               "spectrum": {"relu_counts": index["relu_counts"], "val_errors": index["val_errors"],
                            "train_seconds": index.get("meta", {}).get("train_seconds")},
-              "models": {}}
+              "models": {}, "rows": []}
     for n in cfg.models:
         if n not in entries:
             raise SystemExit(f"no {n}-ReLU model in the spectrum (it has {sorted(entries)}); change --models")
         model, meta = entries[n]
-        setup = planner_setup(meta, env)
-        planners = {p: make_planner(p, model, setup, horizon=cfg.horizon, time_limit=cfg.time_limit,
-                                    seed=cfg.seed, action_region=region) for p in cfg.planners}
+        names = cfg.planners if n in cfg.full_models else cfg.sweep_planners
+        planners = _planners(cfg, names, model, planner_setup(meta, env), region)
         t0 = time.perf_counter()
-        cmp = run_comparison(env, planners, episodes=cfg.episodes, steps=cfg.steps, seed=1000 + cfg.seed,
-                             out=run / f"episodes_relu{n}{tag}.json", force=True, progress=True,
-                             meta={"relu_count": n})
-        mip_steps = [r for e in cmp["planners"].get("mip", {}).get("episodes", []) for r in e["steps"]
-                     if r.get("replanned")]
-        result["models"][str(n)] = {"summary": {p: s["summary"] for p, s in cmp["planners"].items()},
-                                    "comparison": cmp["comparison"],
-                                    "mip_binaries_median": (float(np.median([r["binaries"] for r in mip_steps
-                                                                             if r.get("binaries") is not None]))
-                                                            if mip_steps else None),
-                                    "seconds": time.perf_counter() - t0,
-                                    "final_distances": {p: [e["metrics"]["distance"] for e in s["episodes"]]
-                                                        for p, s in cmp["planners"].items()}}
-        say(f"    {n} ReLUs: " + "; ".join(f"{p} mean {s['summary'].get('distance_mean', float('nan')):.1f} "
-                                           f"median {s['summary'].get('distance_median', float('nan')):.1f}"
-                                           for p, s in cmp["planners"].items()))
+        cmp = run_model(cfg, env, planners, run / f"episodes_relu{n}_h{cfg.horizon}{tag}.json",
+                        _fingerprint(cfg, n, names, use_region))
+        summ = {p: s["summary"] for p, s in cmp["planners"].items()}
+        mip_eps = cmp["planners"].get("mip", {}).get("episodes", [])
+        result["models"][str(n)] = {
+            "planners": list(names), "summary": summ, "comparison": cmp["comparison"],
+            "mip_steps": _mip_step_stats(mip_eps),
+            "ratio_mppi_over_mip": (summ["mppi"]["distance_mean"] / summ["mip"]["distance_mean"]
+                                    if {"mip", "mppi"} <= set(summ) else None),
+            "seconds": time.perf_counter() - t0,
+            "final_distances": {p: [e["metrics"]["distance"] for e in s["episodes"]]
+                                for p, s in cmp["planners"].items()}}
+        result["rows"] += [{"relus": n, "planner": p, **s} for p, s in summ.items()]
+        # per-step logs, compact (no actions/observations), for every planner
+        _write(out / f"steps_relu{n}{tag}.json",
+               {"relu_count": n, "keys": list(STEP_KEYS), "planners": {
+                   p: [[[r.get(k) for k in STEP_KEYS] for r in e["steps"]] for e in s["episodes"]]
+                   for p, s in cmp["planners"].items()}})
+        say(f"    {n} ReLUs: " + "; ".join(f"{p} mean {s.get('distance_mean', float('nan')):.1f} "
+                                           f"median {s.get('distance_median', float('nan')):.1f}"
+                                           for p, s in summ.items()))
         _write(path, result)  # after every model, so a late crash keeps the finished ones
+    return result
+
+
+def stage_openloop(cfg: Config, run: Path, out: Path, ds, force: bool) -> dict:
+    """Fig. 4b: the trajectory-optimisation cost under each model reached by each planner from
+    the same states toward the same goals (the closed loop's first step), at the same
+    horizon, budget and region; the MIP's own gap and status alongside."""
+    from nn2mip.control.experiments import load_spectrum, problems
+    from nn2mip.control.factory import planner_setup
+    from nn2mip.control.rollout import evaluate
+    from nn2mip.envs import make
+
+    path = out / "open_loop.json"
+    if path.exists() and not force:
+        say(f"4/4 open loop: {path} exists (pass --force to redo it)")
+        return json.loads(path.read_text())
+    env = make("push_t")
+    region = region_from_data(ds, env, cfg.region_quantile, cfg.region_end_radius)
+    entries = {n: (m, meta) for n, m, meta in load_spectrum(run / "spectrum")}
+    say(f"4/4 open loop: {', '.join(cfg.planners)} on {list(cfg.models)} ReLUs, {cfg.openloop_goals} problems, "
+        f"horizon {cfg.horizon}, {cfg.time_limit:g} s a plan")
+    res = {"config": _jsonable(asdict(cfg)), "machine": _machine(), "horizon": cfg.horizon,
+           "time_limit": cfg.time_limit, "goals": cfg.openloop_goals, "norm": "l1", "rows": []}
+    for n in cfg.models:
+        model, meta = entries[n]
+        setup = planner_setup(meta, env)
+        planners = _planners(cfg, cfg.planners, model, setup, region)
+        if cfg.openloop_long_limit and n in cfg.full_models and "mip" in cfg.planners:
+            long_cfg = Config(**{**asdict(cfg), "time_limit": cfg.openloop_long_limit})
+            planners[f"mip_{cfg.openloop_long_limit:g}s"] = _planners(long_cfg, ("mip",), model, setup, region)["mip"]
+        for k, (hist, goal) in enumerate(problems(env, cfg.openloop_goals, setup["history"], 1000 + cfg.seed)):
+            for name, p in planners.items():
+                p.reset()
+                t0 = time.perf_counter()
+                try:
+                    plan = p.plan(hist, goal)
+                    obj, err = float(evaluate(model, *hist, plan[None], p.cost, goal)[0]), None
+                except Exception as exc:  # recorded; one failed solve does not end the sweep
+                    obj, err = None, f"{type(exc).__name__}: {exc}"
+                st = p.last_stats or {}
+                res["rows"].append({"relus": n, "planner": name, "problem": k, "objective": obj,
+                                    "seconds": time.perf_counter() - t0, "status": st.get("status"),
+                                    "gap": st.get("gap"), "best_bound": st.get("best_bound"),
+                                    "binaries": st.get("binaries"), "plan_source": st.get("plan_source"),
+                                    "error": err})
+        say(f"    {n} ReLUs: " + ", ".join(
+            f"{p} {np.mean([r['objective'] for r in res['rows'] if r['relus'] == n and r['planner'] == p and r['objective'] is not None]):.1f}"
+            for p in planners))
+        _write(path, res)
+    return res
+
+
+def _machine() -> dict:
+    import os
+    import platform
+
+    return {"cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg()), "python": platform.python_version(),
+            "note": "2 CPU cores shared with other jobs (load 2-7); every planner of a model ran interleaved, "
+                    "goal by goal, so load hits them alike"}
+
+
+def paired(final_distances: dict, ref: str = "mip", other: str = "mppi", boot: int = 2000, seed: int = 0) -> dict:
+    """Paired (same goals) comparison of final distances: ``other``'s mean over ``ref``'s with
+    a 95% bootstrap interval over goals, and the fraction of goals where ``ref`` ends closer."""
+    a, b = np.asarray(final_distances[ref], float), np.asarray(final_distances[other], float)
+    k = min(len(a), len(b))
+    a, b = a[:k], b[:k]
+    idx = np.random.default_rng(seed).integers(0, k, (boot, k))
+    ratios = b[idx].mean(1) / a[idx].mean(1)
+    return {"goals": k, f"ratio_{other}_over_{ref}": float(b.mean() / a.mean()),
+            "ratio_ci95": [float(np.quantile(ratios, 0.025)), float(np.quantile(ratios, 0.975))],
+            f"{ref}_closer_fraction": float(np.mean(a < b - 1e-6)), "tie_fraction": float(np.mean(np.abs(a - b) <= 1e-6))}
+
+
+def add_paired(result: dict) -> dict:
+    """``result["paired"][relus][planner]``: :func:`paired` of each planner against the MIP."""
+    result["paired"] = {m: {p: paired(v["final_distances"], "mip", p) for p in v["final_distances"] if p != "mip"}
+                        for m, v in result["models"].items() if "mip" in v["final_distances"]}
+    # issue 5's targets, measured here: at the best model (lowest MIP final error), MPPI's
+    # final error over MIP's >= 2; the MIP's median step seconds and optimal fraction at <= 24 ReLUs
+    with_both = {m: v for m, v in result["models"].items() if {"mip", "mppi"} <= set(v["summary"])}
+    if with_both:
+        best = min(with_both, key=lambda m: with_both[m]["summary"]["mip"]["distance_mean"])
+        small = [v["mip_steps"] for m, v in with_both.items() if int(m) <= 24 and v.get("mip_steps")]
+        ratio = with_both[best]["ratio_mppi_over_mip"]
+        result["targets"] = {
+            "best_model_relus": int(best), "ratio_mppi_over_mip_at_best": ratio,
+            "ratio_ci95_at_best": result["paired"][best]["mppi"]["ratio_ci95"],
+            "two_x_met": bool(ratio >= 2.0),
+            "ratio_mppi_over_mip_by_model": {m: v["ratio_mppi_over_mip"] for m, v in with_both.items()},
+            "mip_step_seconds_median_le24": {m: v["mip_steps"]["step_seconds_median"] for m, v in with_both.items()
+                                             if int(m) <= 24},
+            "mip_optimal_fraction_le24": (float(np.average([x["optimal_fraction"] for x in small],
+                                                           weights=[x["steps"] for x in small])) if small else None),
+            "horizon": result["config"]["horizon"], "time_limit": result["config"]["time_limit"]}
     return result
 
 
@@ -178,30 +400,61 @@ def _write(path: Path, result: dict) -> None:
 
 
 def plot(result: dict, out: Path, name: str = "comparison.png") -> None:
+    """Final error per model and planner (bars: means; dots: goals) and, with more than one
+    model, final error against the number of ReLUs (Fig. 5) next to it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from nn2mip.fileio import atomic_path
+
     models = sorted(result["models"], key=int)
     planners = list(result["config"]["planners"])
-    fig, ax = plt.subplots(1, 1, figsize=(5, 3.5))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    ax = axes[0]
     width = 0.8 / len(planners)
     for j, p in enumerate(planners):
-        vals = [result["models"][m]["final_distances"][p] for m in models]
         pos = np.arange(len(models)) + (j - (len(planners) - 1) / 2) * width
-        ax.bar(pos, [np.mean(v) for v in vals], width, label=f"{p} (mean)", alpha=0.7)
-        ax.scatter(np.repeat(pos, [len(v) for v in vals]), np.concatenate(vals), s=6, color="k", zorder=3)
+        got = [(x, result["models"][m]["final_distances"][p]) for x, m in zip(pos, models)
+               if p in result["models"][m]["final_distances"]]
+        if not got:
+            continue
+        xs, vals = zip(*got)
+        ax.bar(xs, [np.mean(v) for v in vals], width, label=p, alpha=0.7)
+        ax.scatter(np.repeat(xs, [len(v) for v in vals]), np.concatenate(vals), s=5, color="k", zorder=3)
     ax.set_xticks(np.arange(len(models)), [f"{m} ReLUs" for m in models])
-    ax.set_ylabel("final mean keypoint distance")
+    ax.set_ylabel("final mean keypoint distance (px)")
     c = result["config"]
     region = "push region" if result.get("region") else "no action region"
-    ax.set_title(f"Push-T, H={c['horizon']}, {c['time_limit']:g} s/step, {c['episodes']} goals, {region}",
-                 fontsize=9)
-    ax.legend(fontsize=8)
+    ax.set_title(f"Push-T closed loop, H={c['horizon']}, {c['time_limit']:g} s/step, {c['episodes']} goals x "
+                 f"{c['steps']} pushes, {region}", fontsize=8)
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    for p in planners:
+        xs = [int(m) for m in models if p in result["models"][m]["final_distances"]]
+        if xs:
+            ys = [np.mean(result["models"][str(x)]["final_distances"][p]) for x in xs]
+            se = [np.std(result["models"][str(x)]["final_distances"][p]) /
+                  np.sqrt(len(result["models"][str(x)]["final_distances"][p])) for x in xs]
+            ax.errorbar(xs, ys, yerr=se, marker="o", capsize=3, label=p)
+    ax.set_xlabel("ReLUs in the model")
+    ax.set_ylabel("final distance (mean +- s.e.)")
+    ax.set_title("final error vs ReLUs (Fig. 5, pushing)", fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / name, dpi=90)
+    with atomic_path(out / name, force=True, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)
+
+
+def plot_openloop(res: dict, out: Path) -> None:
+    """Mean cost under the model vs ReLUs per planner (Fig. 4b), and MIP gaps."""
+    from nn2mip.control.experiments import plot_vs_relus
+
+    plot_vs_relus(res["rows"], "objective", out / "open_loop.png", "L1 cost under the model (mean)",
+                  f"Push-T open loop, H={res['horizon']}, {res['time_limit']:g} s, {res['goals']} problems",
+                  force=True)
 
 
 def _jsonable(x):
@@ -221,9 +474,16 @@ def main(argv=None) -> dict:
     ap.add_argument("--quick", action="store_true", help="small data, model and episodes (a few minutes)")
     ap.add_argument("--run", default=None, help="working directory (default runs/push_exp[_quick])")
     ap.add_argument("--out", default=None, help="results directory (default results/push[/quick])")
-    ap.add_argument("--until", choices=("data", "spectrum", "compare"), default="compare")
+    ap.add_argument("--until", choices=("data", "spectrum", "compare", "openloop"), default="openloop")
+    ap.add_argument("--skip-compare", action="store_true", help="go straight to the open loop (stage 4)")
     ap.add_argument("--models", default=None, help="comma-separated ReLU counts to compare, e.g. 24,18")
     ap.add_argument("--planners", default=None, help="comma-separated planners, e.g. mip,mppi,cem")
+    ap.add_argument("--full-models", default=None, help="ReLU counts on which every planner runs (the others: "
+                    "--sweep-planners)")
+    ap.add_argument("--sweep-planners", default=None, help="planners on the other models, e.g. mip,mppi")
+    ap.add_argument("--openloop-goals", type=int, default=None)
+    ap.add_argument("--end-radius", type=float, default=None,
+                    help="pushes end within this of the T's centre (default 25; 0: the data's quantile)")
     ap.add_argument("--episodes", type=int, default=None)
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--horizon", type=int, default=None)
@@ -238,7 +498,13 @@ def main(argv=None) -> dict:
         cfg.models = tuple(int(v) for v in args.models.split(","))
     if args.planners:
         cfg.planners = tuple(args.planners.split(","))
-    for k in ("episodes", "steps", "horizon", "time_limit"):
+    if args.full_models:
+        cfg.full_models = tuple(int(v) for v in args.full_models.split(","))
+    if args.sweep_planners:
+        cfg.sweep_planners = tuple(args.sweep_planners.split(","))
+    if args.end_radius is not None:
+        cfg.region_end_radius = args.end_radius or None
+    for k in ("episodes", "steps", "horizon", "time_limit", "openloop_goals"):
         if getattr(args, k) is not None:
             setattr(cfg, k, getattr(args, k))
     run = Path(args.run or ("runs/push_exp_quick" if args.quick else "runs/push_exp"))
@@ -250,10 +516,18 @@ def main(argv=None) -> dict:
     index = stage_spectrum(cfg, run, ds)
     if args.until == "spectrum":
         return index
-    result = stage_compare(cfg, run, out, ds, index, args.force, use_region=not args.no_region)
-    tag = "_noregion" if args.no_region else ""
-    plot(result, out, f"comparison{tag}.png")
-    say(f"wrote {out / f'comparison{tag}.json'} and {out / f'comparison{tag}.png'}")
+    result = {}
+    if not args.skip_compare:
+        result = stage_compare(cfg, run, out, ds, index, args.force, use_region=not args.no_region)
+        tag = "_noregion" if args.no_region else ""
+        _write(out / f"comparison{tag}.json", add_paired(result))
+        plot(result, out, f"comparison{tag}.png")
+        say(f"wrote {out / f'comparison{tag}.json'} and {out / f'comparison{tag}.png'}")
+    if args.until == "openloop" and not args.no_region:
+        res = stage_openloop(cfg, run, out, ds, args.force)
+        plot_openloop(res, out)
+        say(f"wrote {out / 'open_loop.json'} and {out / 'open_loop.png'}")
+        result = {**result, "open_loop": res}
     return result
 
 

@@ -27,7 +27,8 @@ choice is recorded in ``last_stats["plan_source"]`` (``"solver"`` or ``"warm_sta
 ``last_stats`` after each plan: seconds (wall, set_initial + solve), solve_seconds,
 status (the solver's), objective (MIP), model_objective (the cost of the returned plan by
 a torch rollout: equal to the MIP's for l1/linf, the true squared distance for l2sq),
-best_bound, gap, binaries, relu_binaries, warm_start (its source), plan_source.
+best_bound, gap, binaries, relu_binaries, warm_start (its source), warm_objective (the warm
+start's cost under the model: how much the solver improved on it), plan_source.
 """
 
 from __future__ import annotations
@@ -144,6 +145,12 @@ class MIPPlanner(Planner):
             else:
                 v.lb, v.ub = g, g
 
+    def reset(self) -> None:
+        """Forget the previous plan, the warm-start planner's too (so episodes are independent)."""
+        super().reset()
+        if self.warm_planner is not None and hasattr(self.warm_planner, "reset"):
+            self.warm_planner.reset()
+
     def binaries(self) -> int:
         """Number of binary variables in the program now."""
         return int(self.program.model.num_int)
@@ -171,6 +178,8 @@ class MIPPlanner(Planner):
                 warm, source = cand, "mppi"
         if warm is not None and self.action_values is not None:
             warm = self.action_values[np.abs(warm[..., None] - self.action_values).argmin(-1)]
+        warm_cost = (None if warm is None else
+                     float(evaluate(self.model, states, actions, np.asarray(warm, float)[None], self.cost, goal)[0]))
         # the solver's own overrun (start-up, final LP) is learnt from past steps and taken
         # off the limit, so a step's wall clock stays near time_limit (fair comparisons)
         limit = max(self.time_limit - (time.perf_counter() - t0) - self._overrun, 0.05)
@@ -180,7 +189,8 @@ class MIPPlanner(Planner):
         stats = {"planner": self.name, "status": sol.status, "objective": _f(sol.objective),
                  "best_bound": _f(sol.best_bound), "gap": _f(sol.gap), "solve_seconds": _f(sol.seconds),
                  "binaries": self.binaries(),
-                 "relu_binaries": int(sum(getattr(prog, "binaries_per_step", []) or [])), "warm_start": source}
+                 "relu_binaries": int(sum(getattr(prog, "binaries_per_step", []) or [])), "warm_start": source,
+                 "warm_objective": warm_cost}
         if sol.status == "infeasible":
             self.last_stats = {**stats, "seconds": time.perf_counter() - t0}
             extra = (f" (terminal_tolerance={self.terminal_tolerance}: the goal may be out of reach in "
@@ -220,13 +230,14 @@ class MIPPlanner(Planner):
     def _satisfies_constraints(self, states, actions, plan, goal, tol: float = 1e-6) -> bool:
         """Whether ``plan`` meets the program's constraints (state bounds, trust region, goal
         constraint) under the torch model: only then may it stand in for a solver incumbent."""
-        pred = predict(self.model, states, actions, plan)[1:]
+        full = predict(self.model, states, actions, plan)  # (H+1, S): y_0 (observed) .. y_H
+        pred = full[1:]
         scale = tol * (1 + np.abs(self.state_high - self.state_low))
         ok = np.all(pred >= self.state_low - scale) and np.all(pred <= self.state_high + scale)
         if self.trust_region is not None:
             ok = ok and np.all(pred >= self.trust_region[0] - scale) and np.all(pred <= self.trust_region[1] + scale)
         if self.action_region is not None:
-            ok = ok and float(np.max(self.action_region.violation(pred[:-1], plan))) <= 1e-6 * (
+            ok = ok and float(np.max(self.action_region.violation(full[:-1], plan))) <= 1e-6 * (
                 1 + float(np.max(self.action_high - self.action_low)))
         if self.terminal_tolerance is not None:
             ok = ok and np.all(np.abs(pred[-1] - goal) <= self.terminal_tolerance + scale)

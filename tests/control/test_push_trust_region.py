@@ -164,3 +164,34 @@ class _NoBox:
         if name == "action_box":
             raise AttributeError(name)
         return getattr(self.r, name)
+
+
+def test_mip_warm_start_check_uses_the_state_each_action_is_taken_in():
+    """``_satisfies_constraints`` checks action t against predicted state t (0..H-1): at H=3
+    it used to compare 2 states with 3 actions (a broadcast error on every plan). An
+    in-region warm start passes; one whose later push leaves the region fails."""
+    model, y = lure_model(), start_state()
+    goal = y + np.tile([150.0, 0.0], 4)
+    p = make_planner("mip", model, setup(), horizon=3, time_limit=5.0, action_region=REGION)
+    hist = (y[None], np.zeros((0, A)))
+    plan = p.plan(hist, goal)
+    assert p.last_stats["status"] == "optimal"
+    assert p._satisfies_constraints(hist[0], hist[1], plan, goal)
+    bad = plan.copy()
+    pred = predict(model, y[None], np.zeros((0, A)), plan)
+    bad[2, 0] = REGION.center(pred[2])[0] + REGION.radius[0] + 30.0  # push 3 starts outside
+    bad[2, 2] = bad[2, 0]
+    assert not p._satisfies_constraints(hist[0], hist[1], bad, goal)
+    # the solver improved on (or kept) its warm start: the plan costs no more under the model
+    assert p.last_stats["warm_objective"] is not None
+    assert p.last_stats["model_objective"] <= p.last_stats["warm_objective"] + 1e-6
+
+
+def test_mip_reset_resets_its_warm_start_planner():
+    model, y = lure_model(), start_state()
+    goal = y + np.tile([150.0, 0.0], 4)
+    p = make_planner("mip", model, setup(), horizon=2, time_limit=2.0, action_region=REGION)
+    p.plan((y[None], np.zeros((0, A))), goal)
+    assert p.warm_planner.previous is not None
+    p.reset()
+    assert p.warm_planner.previous is None and p.previous is None
