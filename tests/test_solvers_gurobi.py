@@ -286,6 +286,19 @@ def test_mip_planner_on_gurobi_equals_brute_force():
         assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
 
 
+
+def test_mip_planner_too_big_for_the_licence_fails_when_built():
+    """A planner whose MIP exceeds the free licence raises once, at construction, not at every step."""
+    from nn2mip.control import MIPPlanner
+
+    if not _restricted_licence():
+        pytest.skip("this Gurobi licence is not size-limited")
+    net = random_net(3, [4, 64, 64, 3], scale=0.5)
+    with pytest.raises(SolverError, match="variables"):
+        MIPPlanner(net, horizon=10, state_dim=3, action_dim=1, state_bounds=(-3.0, 3.0),
+                   action_low=-1.0, action_high=1.0, solver="gurobi")
+
+
 # ---------------------------------------------------------------------- exact squared L2 (MIQP)
 def _value(expr, x):
     if isinstance(expr, mip.Var):

@@ -86,10 +86,11 @@ def _progress(it, desc, on):
 
 def open_loop(entries, env, planners=("mip", "mppi", "cem", "gd"), *, horizon: int = 5, goals: int = 10,
               time_limit: float = 1.0, cost: Cost | None = None, solver: str = "cbc", seed: int = 0,
-              progress: bool = True) -> dict:
+              progress: bool = True, action_region=None) -> dict:
     """Rows ``{relus, planner, problem, objective, seconds, status, gap}``: each planner's plan
     scored by the same cost under the same model (the MIP's ``objective`` is its plan's
-    torch-rollout cost, ``mip_objective`` the solver's)."""
+    torch-rollout cost, ``mip_objective`` the solver's). ``action_region`` (e.g. a
+    :class:`~nn2mip.control.region.PushRegion`) restricts every planner's actions alike."""
     cost = cost or Cost()
     rows = []
     for relus, model, meta in _progress(entries, "models", progress):
@@ -97,7 +98,7 @@ def open_loop(entries, env, planners=("mip", "mppi", "cem", "gd"), *, horizon: i
         probs = problems(env, goals, setup["history"], seed)
         for name in planners:
             p = make_planner(name, model, setup, horizon=horizon, time_limit=time_limit, cost=cost,
-                             solver=solver, seed=seed)
+                             solver=solver, seed=seed, action_region=action_region)
             for k, (hist, goal) in enumerate(probs):
                 p.reset()
                 t0 = time.perf_counter()
@@ -117,10 +118,12 @@ def open_loop(entries, env, planners=("mip", "mppi", "cem", "gd"), *, horizon: i
 
 def closed_loop(entries, env, planners=("mip", "mppi", "cem", "gd"), *, horizon: int = 5, episodes: int = 20,
                 steps: int = 10, time_limit: float = 1.0, cost: Cost | None = None, solver: str = "cbc",
-                seed: int = 0, isolate: bool = False, on_result=None, progress: bool = True) -> dict:
+                seed: int = 0, isolate: bool = False, on_result=None, progress: bool = True,
+                action_region=None) -> dict:
     """Per (model, planner): MPC episodes from the same seeds and goals; rows hold the
     :func:`~nn2mip.control.mpc.summarize` dict plus ``relus`` and ``planner``.
-    ``on_result(result_so_far)`` is called after every (model, planner) pair (for saving)."""
+    ``on_result(result_so_far)`` is called after every (model, planner) pair (for saving);
+    ``action_region`` restricts every planner's actions alike (see :func:`open_loop`)."""
     from nn2mip.control.mpc import run_episodes
 
     cost = cost or Cost()
@@ -130,7 +133,7 @@ def closed_loop(entries, env, planners=("mip", "mppi", "cem", "gd"), *, horizon:
         setup = planner_setup(meta, env)
         for name in planners:
             p = make_planner(name, model, setup, horizon=horizon, time_limit=time_limit, cost=cost,
-                             solver=solver, seed=seed, isolate=isolate)
+                             solver=solver, seed=seed, isolate=isolate, action_region=action_region)
             res = run_episodes(env, p, episodes=episodes, steps=steps, seed=seed, progress=False)
             result["rows"].append({"relus": relus, "planner": name, **res["summary"]})
             result["logs"].append({"relus": relus, "planner": name, "episodes": res["episodes"]})

@@ -113,6 +113,10 @@ class MIPPlanner(Planner):
         self.last_solution = None  # the program's Solution of the last solve
         self._overrun = 0.0  # seconds a step ran past time_limit, averaged (see _plan)
         self.program.add_constraint_builder(self._builder)
+        # a model too big for a size-limited Gurobi licence fails here, once, instead of at
+        # every MPC step (where the loop would log it and fall back each time)
+        from nn2mip.solvers import check_fits
+        check_fits(self.program.model, solver)
 
     # ---- the cost and extra constraints, re-run by the program after every rebuild ----
     def _builder(self, prog):

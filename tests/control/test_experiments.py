@@ -46,6 +46,25 @@ def test_open_loop_mip_is_never_worse(tmp_path):
     assert "mip" in table(rows, "objective")
 
 
+def test_action_region_reaches_every_planner(tmp_path, monkeypatch):
+    """open_loop / closed_loop hand ``action_region`` to make_planner for every planner."""
+    from nn2mip.control import experiments
+
+    seen, real = [], experiments.make_planner
+
+    def spy(name, *args, action_region=None, **kwargs):  # record the region, build without one
+        seen.append((name, action_region))
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(experiments, "make_planner", spy)
+    entries = load_spectrum(_spectrum(tmp_path))[2:]  # the 0-ReLU model: fast
+    region, env = object(), make_env("toy-point")
+    open_loop(entries, env, ("mppi",), horizon=1, goals=1, time_limit=0.02, progress=False, action_region=region)
+    experiments.closed_loop(entries, env, ("mppi", "gd"), horizon=1, episodes=1, steps=1, time_limit=0.02,
+                            progress=False, action_region=region)
+    assert seen == [("mppi", region), ("mppi", region), ("gd", region)]
+
+
 def _run_example(name, argv):
     spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
