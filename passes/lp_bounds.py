@@ -84,7 +84,14 @@ class _HighspyLP:
         self.h.changeColsCost(len(cols), cols, sense * np.asarray(coefs, float))
         self._last = cols
         self.h.setOptionValue("time_limit", max(float(time_left), 1e-3))
-        self.h.run()
+        if self.h.run() == self._hs.HighsStatus.kError and self.h.getModelStatus() == self._hs.HighsModelStatus.kNotset:
+            # HiGHS refuses threads=1 once its process-wide scheduler was started with another
+            # count (any earlier highspy solve in this process): every LP would fail and the
+            # pass would silently tighten nothing. Take the scheduler as it is.
+            self.h.setOptionValue("threads", 0)
+            if self.h.run() == self._hs.HighsStatus.kError:
+                raise SolverError("HiGHS (highspy) refused to solve the bound-tightening LP; "
+                                  "use LpBounds(solver='cbc')")
         if self.h.getModelStatus() != self._hs.HighsModelStatus.kOptimal:
             return None
         return sense * self.h.getInfo().objective_function_value

@@ -102,3 +102,21 @@ def test_skip_proven_unstable_does_fewer_lps_and_is_sound(gen):
 def test_unknown_solver_is_a_clear_error():
     with pytest.raises(SolverError, match="unknown"):
         LpBounds(solver="gurobi-lp")
+
+
+def test_lp_bounds_still_tighten_after_another_highspy_solve_in_the_process():
+    """HiGHS starts one scheduler per process; a solve with the default thread count before
+    LpBounds (which asks for one thread) used to make every LP fail, so nothing tightened."""
+    import highspy
+
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 2)
+    h.addCols(1, np.array([1.0]), np.array([0.0]), np.array([1.0]), 0, np.zeros(1, np.int32),
+              np.zeros(0, np.int32), np.zeros(0))
+    h.run()
+    net, g = _deep_net()
+    g, _ = PassManager(default_passes()).run(g)
+    lp = LpBounds()
+    _, changed = lp.run(g.copy())
+    assert changed and lp.stats["tightened"] > 0
