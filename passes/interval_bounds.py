@@ -35,6 +35,20 @@ def widen(lb: np.ndarray, ub: np.ndarray):
     return lb - _OUTWARD * (1.0 + np.abs(lb)), ub + _OUTWARD * (1.0 + np.abs(ub))
 
 
+def node_interval(graph: Graph, n: str):
+    """Interval bounds ``(lo, hi)`` of node ``n`` (affine or act) from its parents' current
+    bounds, widened outward for rounding; the node's own bounds are not used."""
+    d = graph.node(n)
+    if d["op"] == "affine":
+        lo, hi = d["bias"].copy(), d["bias"].copy()
+        for p in graph.parents(n):
+            pl, pu = interval_affine(graph.weight(p, n), graph.node(p)["lb"], graph.node(p)["ub"])
+            lo, hi = lo + pl, hi + pu
+        return widen(lo, hi)
+    (p,) = graph.parents(n)
+    return activation_bounds(d["kinds"], graph.node(p)["lb"], graph.node(p)["ub"])
+
+
 def propagate(graph: Graph, reset: bool = False) -> bool:
     """Annotate every non-input node with interval bounds; return whether any tightened.
 
@@ -46,16 +60,7 @@ def propagate(graph: Graph, reset: bool = False) -> bool:
         d = graph.node(n)
         if d["op"] == "input":
             continue
-        if d["op"] == "affine":
-            lo = d["bias"].copy()
-            hi = d["bias"].copy()
-            for p in graph.parents(n):
-                pl, pu = interval_affine(graph.weight(p, n), graph.node(p)["lb"], graph.node(p)["ub"])
-                lo, hi = lo + pl, hi + pu
-            lo, hi = widen(lo, hi)
-        else:
-            (p,) = graph.parents(n)
-            lo, hi = activation_bounds(d["kinds"], graph.node(p)["lb"], graph.node(p)["ub"])
+        lo, hi = node_interval(graph, n)
         if not reset:
             lo, hi = np.maximum(lo, d["lb"]), np.minimum(hi, d["ub"])
         # tightening counts as a change only beyond a relative tolerance; inf - inf is no change

@@ -35,8 +35,8 @@ from typing import ClassVar
 import numpy as np
 
 from nn2mip.errors import SolverError
-from nn2mip.ir import ID, RELU, Graph, activation_bounds
-from nn2mip.passes.interval_bounds import interval_affine, propagate, widen
+from nn2mip.ir import ID, RELU, Graph
+from nn2mip.passes.interval_bounds import node_interval, propagate
 from nn2mip.pipeline import Pass
 
 SOLVERS = ("highspy", "cbc", "highs")
@@ -252,17 +252,8 @@ class LpBounds(Pass):
 
     def _interval(self, graph: Graph, n: str) -> bool:
         """Intersect ``n``'s bounds with the interval bounds of its (tightened) parents."""
-        d = graph.node(n)
-        if d["op"] == "affine":
-            lo, hi = d["bias"].copy(), d["bias"].copy()
-            for p in graph.parents(n):
-                pl, pu = interval_affine(graph.weight(p, n), graph.node(p)["lb"], graph.node(p)["ub"])
-                lo, hi = lo + pl, hi + pu
-            lo, hi = widen(lo, hi)
-        else:
-            (p,) = graph.parents(n)
-            lo, hi = activation_bounds(d["kinds"], graph.node(p)["lb"], graph.node(p)["ub"])
-        return _intersect(d, lo, hi)
+        lo, hi = node_interval(graph, n)
+        return _intersect(graph.node(n), lo, hi)
 
     def _add_act(self, lp, graph: Graph, n: str, col: dict) -> np.ndarray:
         d = graph.node(n)

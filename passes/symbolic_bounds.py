@@ -43,8 +43,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from nn2mip.ir import ID, RELU, Graph, activation_bounds
-from nn2mip.passes.interval_bounds import interval_affine, widen
+from nn2mip.ir import ID, RELU, Graph
+from nn2mip.passes.interval_bounds import interval_affine, node_interval
 from nn2mip.pipeline import Pass
 
 _OUTWARD = 1e-9
@@ -244,16 +244,7 @@ def propagate_symbolic(graph: Graph, forms: LinearForms | None = None, free_boun
         d = graph.node(n)
         if d["op"] == "input":
             continue
-        # interval bounds from the (already tightened) parents
-        if d["op"] == "affine":
-            lo, hi = d["bias"].copy(), d["bias"].copy()
-            for p in graph.parents(n):
-                pl, pu = interval_affine(graph.weight(p, n), graph.node(p)["lb"], graph.node(p)["ub"])
-                lo, hi = lo + pl, hi + pu
-            lo, hi = widen(lo, hi)
-        else:
-            (p,) = graph.parents(n)
-            lo, hi = activation_bounds(d["kinds"], graph.node(p)["lb"], graph.node(p)["ub"])
+        lo, hi = node_interval(graph, n)  # from the (already tightened) parents
         lo, hi = np.maximum(lo, d["lb"]), np.minimum(hi, d["ub"])
         rows = _rows_needing(graph, n, lo, hi) if d["op"] == "affine" else np.zeros(0, int)
         if n in outputs:
