@@ -9,6 +9,8 @@ systems (nn2mip.control.toy) that need no ``--model``.
 
 from __future__ import annotations
 
+import argparse
+
 import torch
 
 from nn2mip.control.factory import PLANNER_NAMES
@@ -32,8 +34,11 @@ def add_parser(subparsers):
     p.add_argument("--terminal-weight", type=float, default=0.0)
     p.add_argument("--solver", default="cbc", help="MIP solver: cbc, highs, gurobi")
     p.add_argument("--gap", type=float, default=1e-4)
-    p.add_argument("--solver-process", action="store_true", help="run the planner in a worker process: a "
-                   "solver crash is logged, the episode goes on and the worker restarts")
+    p.add_argument("--solver-process", action=argparse.BooleanOptionalAction, default=None,
+                   help="run the planner in a worker process: a solver crash (CBC has died here with SIGSEGV/"
+                   "SIGABRT in a heuristic, once hanging after the abort) is logged, the episode goes on with the "
+                   "shifted plan and the worker restarts; a hung solve is killed after max(60 s, 10 x "
+                   "--time-limit). Default: on for the MIP planner, off for the samplers")
     p.add_argument("--trust-region", action="store_true", help="keep MIP-predicted states in the data's box")
     p.add_argument("--warm-start", choices=("mppi", "shift", "none"), default="mppi",
                    help="MIP warm start: the cheaper of a quick MPPI plan and the shifted previous plan "
@@ -101,7 +106,7 @@ def run(args) -> int:
     run_meta = {"task": args.task, "model": args.model, "planner": args.planner, "horizon": args.horizon,
                 "time_limit": args.time_limit, "norm": args.norm, "solver": args.solver, "seed": args.seed,
                 "steps": steps, "replan_every": args.replan_every, "trust_region": args.trust_region,
-                "solver_process": args.solver_process, "retighten": not args.no_retighten,
+                "solver_process": {n: _isolated(n, args) for n in names}, "retighten": not args.no_retighten,
                 "warm_start": args.warm_start}
     if args.gif:
         check_writable(args.gif, args.force)
@@ -141,10 +146,15 @@ def run(args) -> int:
     return 0
 
 
+def _isolated(name: str, args) -> bool:
+    """Whether planner ``name`` runs in a worker process (``--[no-]solver-process``; default: the MIP only)."""
+    return name == "mip" if args.solver_process is None else bool(args.solver_process)
+
+
 def _planner(name, model, setup, args, kw):
     from nn2mip.control.factory import make_planner
 
-    if args.solver_process:
+    if _isolated(name, args):
         # the whole planner lives in one worker process, restarted after a crash
         from nn2mip.control.isolated import IsolatedPlanner
         return IsolatedPlanner(make_planner, name, model, setup, timeout=max(60.0, 10 * args.time_limit), **kw)

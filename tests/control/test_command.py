@@ -58,3 +58,19 @@ def test_control_command_no_retighten(tmp_path):
                  "--horizon", "2", "--time-limit", "1", "-o", str(out), "--no-progress"]) == 0
     res = json.loads(out.read_text())
     assert res["meta"]["retighten"] is False and res["summary"]["optimal_fraction"] == 1.0
+
+
+def test_mip_planner_solves_in_a_worker_process_by_default(tmp_path):
+    """A CBC crash or hang must not end an MPC run: the MIP planner runs in a worker process
+    unless --no-solver-process; the samplers run in-process."""
+    out = tmp_path / "r.json"
+    assert main(["control", "toy-pwa", "--planner", "mip,random", "--episodes", "1", "--steps", "2", "--horizon", "2",
+                 "--time-limit", "1", "-o", str(out), "--no-progress"]) == 0
+    res = json.loads(out.read_text())
+    meta = res.get("meta") or res["planners"]["mip"]["meta"]
+    assert meta["solver_process"] == {"mip": True, "random": False}
+    out2 = tmp_path / "r2.json"
+    assert main(["control", "toy-pwa", "--planner", "mip", "--no-solver-process", "--episodes", "1", "--steps", "2",
+                 "--horizon", "2", "--time-limit", "1", "-o", str(out2), "--no-progress"]) == 0
+    res2 = json.loads(out2.read_text())
+    assert res2["meta"]["solver_process"] == {"mip": False} and res2["summary"]["optimal_fraction"] == 1.0
