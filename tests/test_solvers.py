@@ -75,7 +75,8 @@ def test_isolated_maximisation_keeps_its_sense(solver):
 @pytest.mark.parametrize("solver", ["cbc", "highs"])
 @pytest.mark.parametrize("ext", [".mps", ".lp"])
 def test_export_round_trip_through_highspy(tmp_path, solver, ext):
-    highspy = pytest.importorskip("highspy")
+    import highspy  # a dependency of nn2mip: its absence is a failure, not a skip
+
     prog = small_plan(solver)
     sol = prog.solve()
     assert sol.status == "optimal"

@@ -1,6 +1,5 @@
 """Model-based PPO on CartPole: the learned-model environment and PPO inside it."""
 
-import importlib.util
 
 import numpy as np
 import pytest
@@ -61,8 +60,6 @@ def test_bad_inputs():
         env.step(2)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
-                    reason="stable-baselines3 (the 'rl' extra) is not installed")
 def test_ppo_in_the_model_then_in_the_real_env(tmp_path):
     from nn2mip.baselines.rl import evaluate_policy, load_policy
 

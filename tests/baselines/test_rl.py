@@ -1,6 +1,5 @@
 """RL baselines: the RL view of the tasks, training at a tiny budget, evaluation in the MPC format."""
 
-import importlib.util
 import sys
 
 import numpy as np
@@ -81,8 +80,6 @@ def test_ppo_rollouts_fit_the_budget():
     assert _rollout_length(5000) <= 2048
 
 
-needs_sb3 = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
-                               reason="stable-baselines3 (the 'rl' extra) is not installed")
 
 
 def test_sac_on_cartpole_is_a_clear_error():
@@ -90,7 +87,6 @@ def test_sac_on_cartpole_is_a_clear_error():
         train_rl("cartpole", "sac", budget=64, progress=False)
 
 
-@needs_sb3
 def test_ppo_cartpole_trains_saves_loads_and_evaluates(tmp_path):
     policy = train_rl("cartpole", "ppo", budget=256, seed=0, progress=False, out_dir=tmp_path)
     assert policy.num_timesteps == 256 and policy.nn2mip_info["interactions"] == 256
@@ -111,7 +107,6 @@ def test_ppo_cartpole_trains_saves_loads_and_evaluates(tmp_path):
         [[r["action"] for r in e["steps"]] for e in res["episodes"]]
 
 
-@needs_sb3
 def test_sac_push_t_evaluates_like_an_mpc_planner():
     policy = train_rl("push_t", "sac", budget=120, seed=1, progress=False, batch_size=32)
     assert policy.num_timesteps == 120
@@ -138,7 +133,6 @@ def test_default_settings_follow_the_task():
     assert env.obs_scale == 400.0 and env.settings.reward_scale == 1.0
 
 
-@needs_sb3
 @pytest.mark.slow  # ~15 s: two worker processes import torch and stable-baselines3
 def test_rl_sweep_is_identical_on_process_and_serial(tmp_path):
     from nn2mip.baselines import run_case

@@ -1,14 +1,8 @@
 """examples/rl_baselines.py --quick on CartPole: cases, resume, summary and plot."""
 
-import importlib.util
 import json
 import runpy
 from pathlib import Path
-
-import pytest
-
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
-                                reason="stable-baselines3 (the 'rl' extra) is not installed")
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "rl_baselines.py"
 

@@ -27,7 +27,8 @@ def run_cli(args, capsys):
 
 
 def highs_optimum(path):
-    highspy = pytest.importorskip("highspy")
+    import highspy
+
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     assert h.readModel(str(path)) == highspy.HighsStatus.kOk
@@ -60,7 +61,8 @@ def test_export_without_initial_leaves_the_state_free(ckpt, tmp_path, capsys):
                                "-o", out], capsys)
     assert rc == 0, err
     assert "initial state free" in stdout
-    highspy = pytest.importorskip("highspy")
+    import highspy
+
     h = highspy.Highs()
     h.setOptionValue("output_flag", False)
     assert h.readModel(str(out)) == highspy.HighsStatus.kOk

@@ -7,8 +7,7 @@ import torch
 
 from nn2mip.control import CEM, MPPI, Cost, MIPPlanner
 from nn2mip.control.rollout import evaluate, predict
-
-models = pytest.importorskip("nn2mip.models.mlp")
+from nn2mip.models import mlp as models
 
 
 def _model():

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from nn2mip.control.experiments import load_spectrum, make_env, open_loop, table
+from nn2mip.models import mlp
+from nn2mip.sparsify import spectrum as spectrum_mod
 
-mlp = pytest.importorskip("nn2mip.models.mlp")
-spectrum_mod = pytest.importorskip("nn2mip.sparsify.spectrum")
 ROOT = Path(__file__).resolve().parents[2]
 
 

@@ -141,7 +141,6 @@ def test_mip_closed_loop_reaches_goal():
 
 
 def test_highs_backend_gives_the_same_plan():
-    pytest.importorskip("highsbox")
     hist = (np.array([[-2.0]]), np.zeros((0, 1)))
     a, b = mip(solver="highs"), mip(solver="cbc")
     pa, pb = a.plan(hist, [0.3]), b.plan(hist, [0.3])

@@ -1,7 +1,6 @@
 """examples/gym_closed_loop.py and its helpers: weighted coordinates are exact (torch and MIP),
 returns are the RL returns, and a tiny CartPole run writes sane results and resumes."""
 
-import importlib.util
 import json
 
 import numpy as np
@@ -19,9 +18,6 @@ from nn2mip.control.experiments import (
 from nn2mip.models.mlp import DynamicsMLP
 
 from .conftest import load_example
-
-needs_sb3 = pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
-                               reason="stable-baselines3 (the 'rl' extra) is not installed")
 
 
 def _model(history=2, seed=0):
@@ -101,7 +97,6 @@ TINY = ["--quick", "--tasks", "cartpole", "--transitions", "300", "--hidden", "8
         "--time-limit", "0.05", "--mb-ppo-steps", "64", "--no-progress"]
 
 
-@needs_sb3
 def test_tiny_cartpole_run_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
     mod = load_example("gym_closed_loop")
     argv = TINY + ["--results", str(tmp_path / "res"), "--work", str(tmp_path / "work"),

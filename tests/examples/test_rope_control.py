@@ -1,10 +1,8 @@
 """examples/rope_control.py --quick: rope MIP vs MPPI with the push trust region, beside PPO."""
 
-import importlib.util
 import json
 
 import numpy as np
-import pytest
 
 from .conftest import load_example
 
@@ -20,8 +18,6 @@ def test_rope_center_map_is_the_keypoint_mean():
         np.testing.assert_allclose(C @ obs + c0, obs.reshape(-1, 2).mean(0), rtol=1e-12)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("stable_baselines3") is None,
-                    reason="stable-baselines3 (the 'rl' extra) is not installed")
 def test_quick_rope_run(tmp_path):
     mod = load_example("rope_control")
     argv = ["--quick", "--results", str(tmp_path / "res"), "--work", str(tmp_path / "work"),
