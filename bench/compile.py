@@ -38,24 +38,12 @@ import torch
 from torch import nn
 
 import nn2mip
+from nn2mip.sparsify import FixedGate as Gate  # per-unit kinds, as the sparsifier makes
 
 SIZES = [12, 256, 256, 256, 8]
 STATE, ACTION = 8, 4
 
 
-class Gate(nn.Module):
-    """Per-unit kinds (0 relu, 1 id, 2 zero), as the sparsifier produces."""
-
-    def __init__(self, kinds):
-        super().__init__()
-        self.register_buffer("kinds", torch.as_tensor(kinds, dtype=torch.int64))
-
-    def forward(self, x):
-        k = self.kinds
-        return torch.where(k == 0, torch.relu(x), torch.where(k == 1, x, torch.zeros_like(x)))
-
-    def nn2mip_unit_kinds(self):
-        return self.kinds.tolist()
 
 
 def make_model(relus: int | None, seed: int = 0) -> nn.Sequential:

@@ -10,24 +10,12 @@ from torch import nn
 import nn2mip
 from nn2mip.ir import Graph
 from nn2mip.passes import IntervalBounds, LpBounds, StableRelu, SymbolicBounds, bound_passes
+from nn2mip.sparsify import FixedGate as Gate  # per-unit kinds, as the sparsifier makes
 
 TOL = 1e-9
 SOLVE_TOL = {"integer_tol": 1e-9, "infeas_tol": 1e-9}
 
 
-class Gate(nn.Module):
-    """Per-unit kinds: 0 ReLU, 1 identity, 2 zero."""
-
-    def __init__(self, kinds):
-        super().__init__()
-        self.register_buffer("kinds", torch.as_tensor(kinds, dtype=torch.int64))
-
-    def forward(self, x):
-        k = self.kinds
-        return torch.where(k == 0, torch.relu(x), torch.where(k == 1, x, torch.zeros_like(x)))
-
-    def nn2mip_unit_kinds(self):
-        return self.kinds.tolist()
 
 
 def mixed_net(seed, widths):

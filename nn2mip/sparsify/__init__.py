@@ -6,7 +6,7 @@
 * :func:`prune_l1`: L1-norm channel pruning (Li et al. 2016) at the same ReLU counts.
 """
 
-from nn2mip.sparsify.gates import GatedActivation, gates_of, relu_count
+from nn2mip.sparsify.gates import FixedGate, GatedActivation, gates_of, relu_count
 from nn2mip.sparsify.modules import PrunedMLP, SparseMLP
 from nn2mip.sparsify.prune import prune_l1
 from nn2mip.sparsify.rounds import fix_round, freeze_kinds, sparsify
@@ -20,6 +20,6 @@ from nn2mip.sparsify.training import (
            weight_regularizer,
 )
 
-__all__ = ["GatedActivation", "SparseMLP", "PrunedMLP", "sparsify", "prune_l1", "Spectrum", "SparsifyError",
+__all__ = ["GatedActivation", "FixedGate", "SparseMLP", "PrunedMLP", "sparsify", "prune_l1", "Spectrum", "SparsifyError",
            "gates_of", "relu_count", "count_relus", "fix_round", "freeze_kinds", "fit", "evaluate", "mse_loss",
            "gate_regularizer", "weight_regularizer"]

@@ -41,6 +41,23 @@ def _kind_code(kind) -> int:
     return code
 
 
+class FixedGate(nn.Module):
+    """Per-unit activations of fixed kinds (0 ReLU, 1 identity, 2 zero): what a sparsified
+    layer computes, without the learned gate. Compiles like :class:`GatedActivation`
+    (through ``nn2mip_unit_kinds``); handy to build a sparse network by hand or in tests."""
+
+    def __init__(self, kinds):
+        super().__init__()
+        self.register_buffer("kinds", torch.as_tensor(np.asarray(kinds), dtype=torch.int64))
+
+    def forward(self, x):
+        k = self.kinds
+        return torch.where(k == RELU, torch.relu(x), torch.where(k == ID, x, torch.zeros_like(x)))
+
+    def nn2mip_unit_kinds(self) -> np.ndarray:
+        return self.kinds.cpu().numpy()
+
+
 class GatedActivation(nn.Module):
     """Per-unit choice of ReLU / identity / zero, relaxed with Gumbel-softmax.
 

@@ -17,21 +17,7 @@ from torch import nn
 from nn2mip.frontends.torch_sequential import lower as lower_sequential
 from nn2mip.ir import Graph
 from nn2mip.pipeline import random_points
-
-
-class Gate(nn.Module):
-    """A per-unit activation: kind 0 = ReLU, 1 = identity, 2 = zero (the sparsifier's gates)."""
-
-    def __init__(self, kinds):
-        super().__init__()
-        self.register_buffer("kinds", torch.as_tensor(np.asarray(kinds), dtype=torch.int64))
-
-    def nn2mip_unit_kinds(self):
-        return self.kinds.numpy()
-
-    def forward(self, x):
-        k = self.kinds
-        return torch.where(k == 0, torch.relu(x), torch.where(k == 1, x, torch.zeros_like(x)))
+from nn2mip.sparsify import FixedGate as Gate  # per-unit kinds, as the sparsifier makes
 
 
 def _kinds(rng, size, mode):
