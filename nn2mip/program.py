@@ -571,27 +571,10 @@ class Program(_Base):
         H, n, m, h = self.H, self.n, self.m, self.h
         model = self.model = make_model(self.solver, self.name)
         init = self.initial
-        # bounds of the window entries known before step 0
-        S_lo, S_hi, S_vars = [], [], []
-        for k in range(h):
-            if init is not None and self.bounds_through_time:
-                lo = hi = init[0][k]
-            else:
-                lo, hi = self.slo, self.shi
-            S_lo.append(np.array(lo, float))
-            S_hi.append(np.array(hi, float))
-            S_vars.append(np.array([model.add_var(name=f"s{k - h + 1}_{i}".replace("-", "m"), lb=_inf(lo[i]),
-                                                  ub=_inf(hi[i])) for i in range(n)], dtype=object))
-        A_lo, A_hi, A_vars = [], [], []
-        for k in range(h - 1):
-            if init is not None and self.bounds_through_time:
-                lo = hi = init[1][k]
-            else:
-                lo, hi = self.alo, self.ahi
-            A_lo.append(np.array(lo, float))
-            A_hi.append(np.array(hi, float))
-            A_vars.append(np.array([model.add_var(name=f"u{k - h + 1}_{i}".replace("-", "m"), lb=_inf(lo[i]),
-                                                  ub=_inf(hi[i])) for i in range(m)], dtype=object))
+        # the window entries known before step 0: fixed by the initial window, else in the box
+        fixed = init is not None and self.bounds_through_time
+        S_lo, S_hi, S_vars = self._window_vars("s", init[0] if fixed else None, (self.slo, self.shi), h)
+        A_lo, A_hi, A_vars = self._window_vars("u", init[1] if fixed else None, (self.alo, self.ahi), h - 1)
         self._choice = []  # per decision step: list of (action var, binaries, values)
         tight = self.action_bounds_at
         for t in range(H):
@@ -656,6 +639,20 @@ class Program(_Base):
         self.past_states = np.stack(S_vars[:h - 1]) if h > 1 else np.empty((0, n), dtype=object)
         self.past_actions = np.stack(A_vars[:h - 1]) if h > 1 else np.empty((0, m), dtype=object)
         self.state_bounds_per_step = (np.stack(S_lo[h - 1:]), np.stack(S_hi[h - 1:]))
+
+    def _window_vars(self, letter: str, values, box, count: int):
+        """Bounds and variables of the ``count`` past window entries (``s`` states or ``u``
+        actions, named ``s0_i``, ``sm1_i``, ...): each fixed to its row of ``values``, or
+        inside ``box`` when ``values`` is None. Returns lists ``(lo, hi, vars)``."""
+        los, his, vars_ = [], [], []
+        for k in range(count):
+            lo, hi = (values[k], values[k]) if values is not None else box
+            los.append(np.array(lo, float))
+            his.append(np.array(hi, float))
+            tag = f"{letter}{k - self.h + 1}".replace("-", "m")
+            vars_.append(np.array([self.model.add_var(name=f"{tag}_{i}", lb=_inf(lo[i]), ub=_inf(hi[i]))
+                                   for i in range(len(lo))], dtype=object))
+        return los, his, vars_
 
     @staticmethod
     def _constrain_outputs(g: Graph, lo, hi) -> None:
