@@ -75,6 +75,21 @@ class _Sampler(Planner):
             probs = 0.5 * probs + 0.5 * onehot
         return probs
 
+    def _discrete_search(self, states, actions, goal, warm, t0, refit):
+        """Rounds of categorical sampling over ``action_values``: ``refit(probs, costs, idx)``
+        returns the next probabilities and the index of the round's cheapest plan; the
+        cheapest plan seen is returned (shared by MPPI and CEM)."""
+        probs = self._initial_probs(warm)
+        best, best_cost, n, rounds = None, np.inf, 0, 0
+        for rounds in self._rounds():
+            plans, idx = self._sample_discrete(probs, self.samples)
+            c = self._score(states, actions, goal, plans)
+            n += len(plans)
+            probs, i = refit(probs, c, idx)
+            if float(c[i]) < best_cost:
+                best, best_cost = plans[i].clone(), float(c[i])
+        return self._finish(best, best_cost, rounds + 1, t0, n)
+
     def _finish(self, best, best_cost, rounds, t0, evaluated):
         self.last_stats = {"planner": self.name, "seconds": time.perf_counter() - t0,
                            "objective": float(best_cost), "status": "feasible",
@@ -143,20 +158,13 @@ class MPPI(_Sampler):
     def _plan(self, states, actions, goal):
         t0 = time.perf_counter()
         warm = self.warm_start()
-        best, best_cost, n, rounds = None, np.inf, 0, 0
         if self.action_values is not None:
-            probs = self._initial_probs(warm)
-            for rounds in self._rounds():
-                plans, idx = self._sample_discrete(probs, self.samples)
-                c = self._score(states, actions, goal, plans)
-                n += len(plans)
+            def refit(probs, c, idx):
                 w = self._weights(c)
                 onehot = torch.nn.functional.one_hot(idx, probs.shape[-1]).to(self.dtype)
-                probs = 0.9 * (w[:, None, None, None] * onehot).sum(0) + 0.1 / probs.shape[-1]
-                i = int(torch.argmin(c))
-                if float(c[i]) < best_cost:
-                    best, best_cost = plans[i].clone(), float(c[i])
-            return self._finish(best, best_cost, rounds + 1, t0, n)
+                return 0.9 * (w[:, None, None, None] * onehot).sum(0) + 0.1 / probs.shape[-1], int(torch.argmin(c))
+            return self._discrete_search(states, actions, goal, warm, t0, refit)
+        best, best_cost, n, rounds = None, np.inf, 0, 0
         mean = (torch.as_tensor(warm, dtype=self.dtype) if warm is not None
                 else ((self._lo + self._hi) / 2).expand(self.horizon, -1).clone())
         std = self.noise * (self._hi - self._lo)
@@ -200,21 +208,14 @@ class CEM(_Sampler):
     def _plan(self, states, actions, goal):
         t0 = time.perf_counter()
         warm = self.warm_start()
-        best, best_cost, n, rounds = None, np.inf, 0, 0
         if self.action_values is not None:
-            probs = self._initial_probs(warm)
-            for rounds in self._rounds():
-                plans, idx = self._sample_discrete(probs, self.samples)
-                c = self._score(states, actions, goal, plans)
-                n += len(plans)
+            def refit(probs, c, idx):
                 el = torch.topk(c, self.elites, largest=False).indices
                 freq = torch.nn.functional.one_hot(idx[el], probs.shape[-1]).to(self.dtype).mean(0)
                 probs = self.momentum * probs + (1 - self.momentum) * freq
-                probs = 0.98 * probs + 0.02 / probs.shape[-1]  # never rule a value out for good
-                i = int(el[0])
-                if float(c[i]) < best_cost:
-                    best, best_cost = plans[i].clone(), float(c[i])
-            return self._finish(best, best_cost, rounds + 1, t0, n)
+                return 0.98 * probs + 0.02 / probs.shape[-1], int(el[0])  # never rule a value out for good
+            return self._discrete_search(states, actions, goal, warm, t0, refit)
+        best, best_cost, n, rounds = None, np.inf, 0, 0
         width = self._hi - self._lo
         mean = (torch.as_tensor(warm, dtype=self.dtype) if warm is not None
                 else ((self._lo + self._hi) / 2).expand(self.horizon, -1).clone())
