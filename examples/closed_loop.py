@@ -14,44 +14,34 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import torch
 
 from nn2mip.control.costs import Cost
-from nn2mip.control.experiments import closed_loop, load_spectrum, make_env, plot_vs_relus, table
-from nn2mip.fileio import atomic_path, check_writable
+from nn2mip.control.experiments import (
+    add_spectrum_arguments,
+    closed_loop,
+    make_env,
+    plot_vs_relus,
+    spectrum_run,
+    table,
+)
+from nn2mip.fileio import atomic_path
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("spectrum", help="spectrum directory (nn2mip sparsify -o DIR)")
-    ap.add_argument("-o", "--output", required=True, help="output prefix: PREFIX.json and PREFIX.png")
-    ap.add_argument("--task", help="task name (default: the spectrum's metadata)")
-    ap.add_argument("--planners", default="mip,mppi,cem,gd")
-    ap.add_argument("--horizon", type=int, default=5)
+    add_spectrum_arguments(ap)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--time-limit", type=float, default=1.0, help="seconds per re-plan, every planner")
-    ap.add_argument("--norm", choices=("l1", "linf", "l2sq"), default="l1")
-    ap.add_argument("--max-relus", type=int, default=None, help="skip models with more ReLUs")
-    ap.add_argument("--solver", default="cbc")
     ap.add_argument("--solver-process", action="store_true", help="MIP solves in a child process")
-    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="2 episodes x 3 steps, horizon 3, 0.1 s, <= 3 models")
-    ap.add_argument("--force", action="store_true")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    out_json, out_png = f"{args.output}.json", f"{args.output}.png"
-    check_writable(out_json, args.force)
-    check_writable(out_png, args.force)
-    entries = load_spectrum(args.spectrum)
-    if args.max_relus is not None:
-        entries = [e for e in entries if e[0] <= args.max_relus]
+    entries, task, out_json, out_png = spectrum_run(args, quick_models=3)
     if args.quick:
         args.episodes, args.steps, args.horizon, args.time_limit = 2, 3, 3, 0.1
-        entries = entries[-3:]
-    task = args.task or entries[0][2].get("task")
     if task is None:
         print("the spectrum's metadata names no task; pass --task", file=sys.stderr)
         return 2
@@ -77,10 +67,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from nn2mip.errors import Nn2mipError
+    from nn2mip.errors import run_script
 
-    try:
-        sys.exit(main())
-    except (Nn2mipError, FileExistsError, FileNotFoundError) as exc:
-        print(f"{Path(__file__).name}: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    run_script(main, __file__)

@@ -307,10 +307,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from nn2mip.errors import Nn2mipError
+    from nn2mip.errors import run_script
 
-    try:
-        sys.exit(main())
-    except (Nn2mipError, FileExistsError, FileNotFoundError) as exc:
-        print(f"{Path(__file__).name}: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    run_script(main, __file__)

@@ -51,3 +51,16 @@ class RegistryError(Nn2mipError, KeyError):
 
     def __str__(self) -> str:  # KeyError quotes its message; keep it readable
         return str(self.args[0]) if self.args else ""
+
+
+def run_script(main, script: str) -> None:
+    """``sys.exit(main())`` for an example script: an nn2mip error, or a refused overwrite /
+    missing file, becomes one line ``SCRIPT: error: ...`` on stderr and exit code 2."""
+    import sys
+    from pathlib import Path
+
+    try:
+        sys.exit(main())
+    except (Nn2mipError, FileExistsError, FileNotFoundError) as exc:
+        print(f"{Path(script).name}: error: {exc}", file=sys.stderr)
+        sys.exit(2)

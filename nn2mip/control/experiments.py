@@ -53,6 +53,38 @@ def load_spectrum(directory) -> list[tuple[int, object, dict]]:
     return out
 
 
+def add_spectrum_arguments(ap) -> None:
+    """The arguments ``examples/open_loop.py`` and ``examples/closed_loop.py`` share."""
+    ap.add_argument("spectrum", help="spectrum directory (nn2mip sparsify -o DIR)")
+    ap.add_argument("-o", "--output", required=True, help="output prefix: PREFIX.json and PREFIX.png")
+    ap.add_argument("--task", help="task name (default: the spectrum's metadata)")
+    ap.add_argument("--planners", default="mip,mppi,cem,gd")
+    ap.add_argument("--horizon", type=int, default=5)
+    ap.add_argument("--norm", choices=("l1", "linf", "l2sq"), default="l1")
+    ap.add_argument("--max-relus", type=int, default=None, help="skip models with more ReLUs (MIP too slow)")
+    ap.add_argument("--solver", default="cbc")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--force", action="store_true")
+
+
+def spectrum_run(args, quick_models: int):
+    """Check the outputs are writable and load the spectrum for a script built on
+    :func:`add_spectrum_arguments`: ``(entries, task, out_json, out_png)``; ``--quick`` keeps
+    the ``quick_models`` sparsest models. ``task`` is None when neither ``--task`` nor the
+    spectrum's metadata names one."""
+    from nn2mip.fileio import check_writable
+
+    out_json, out_png = f"{args.output}.json", f"{args.output}.png"
+    check_writable(out_json, args.force)
+    check_writable(out_png, args.force)
+    entries = load_spectrum(args.spectrum)
+    if args.max_relus is not None:
+        entries = [e for e in entries if e[0] <= args.max_relus]
+    if args.quick:
+        entries = entries[-quick_models:]  # the sparsest models: the ones a MIP can solve quickly
+    return entries, args.task or entries[0][2].get("task"), out_json, out_png
+
+
 def make_env(task: str):
     """The simulator of ``task`` (nn2mip.envs.make, or a toy system of nn2mip.control.toy)."""
     if task in TOY_TASKS:
