@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nn2mip.experiments import ResultsFile, TaskRun, save_figure, say, task_config
+from nn2mip.experiments import ResultsFile, TaskRun, int_list, save_figure, say, task_config
 
 TAG = "gym"
 DEFAULTS = {  # per task: steps per episode, MPC horizon, MIP state-bound margin
@@ -94,21 +94,17 @@ def parse_args(argv=None):
     return args
 
 
-def _ints(text):
-    return tuple(int(v) for v in text.split(",") if v.strip())
-
-
 def config(task, args):
-    return task_config(task, True, transitions=args.transitions, hidden=_ints(args.hidden),
-                       schedule=_ints(args.schedule), epochs=args.epochs, epochs_search=args.epochs_search,
+    return task_config(task, True, transitions=args.transitions, hidden=int_list(args.hidden),
+                       schedule=int_list(args.schedule), epochs=args.epochs, epochs_search=args.epochs_search,
                        epochs_per_round=args.epochs_per_round, test_episodes=20 if args.quick else 100,
                        seed=args.seed)
 
 
 def settings_of(task, args) -> dict:
     d = DEFAULTS[task]
-    return {"task": task, "quick": args.quick, "transitions": args.transitions, "hidden": list(_ints(args.hidden)),
-            "schedule": list(_ints(args.schedule)), "epochs": args.epochs, "epochs_search": args.epochs_search,
+    return {"task": task, "quick": args.quick, "transitions": args.transitions, "hidden": list(int_list(args.hidden)),
+            "schedule": list(int_list(args.schedule)), "epochs": args.epochs, "epochs_search": args.epochs_search,
             "epochs_per_round": args.epochs_per_round, "planners": args.planners.split(","),
             "mip_max_relus": args.mip_max_relus, "episodes": args.episodes, "steps": args.steps or d["steps"],
             "horizon": args.horizon or d["horizon"], "time_limit": args.time_limit,
@@ -225,7 +221,7 @@ def run_task(task, args) -> dict:
             res.put(algo, rl_case(task, algo, st, args))
             say(TAG, f"{task} {algo}: return {res.get(algo)['return_mean']:.4g}")
     for i, (relus, model, meta) in enumerate(entries):
-        if args.models is not None and i not in _ints(args.models):  # a subset of the cases, not a setting
+        if args.models is not None and i not in int_list(args.models):  # a subset of the cases, not a setting
             continue
         for planner in st["planners"]:
             name = f"{planner}-{i}-relu{relus}"

@@ -32,6 +32,8 @@ import torch
 from nn2mip.experiments import (
     ResultsFile,
     TaskRun,
+    add_run_arguments,
+    int_list,
     save_figure,
     say,
     scale_note,
@@ -62,17 +64,8 @@ def parse_args(argv=None):
                    help="a GNN spectrum from examples/sorting.py --save DIR: add sorting's prediction errors")
     p.add_argument("--sorting-objects", default="2,1",
                    help="test episodes' colours,objects-per-colour for --sorting-spectrum (default 2,1)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1, help="data collection processes")
-    p.add_argument("--results", default="results/prediction", help="results folder (default results/prediction)")
-    p.add_argument("--work", default="runs/experiments", help="cache of data, checkpoints and spectra")
-    p.add_argument("--force", action="store_true", help="recompute cached stages and finished cases")
-    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
+    add_run_arguments(p, "results/prediction")
     return p.parse_args(argv)
-
-
-def _ints(text):
-    return None if text is None else tuple(int(v) for v in text.split(",") if v.strip())
 
 
 def configs(args) -> list:
@@ -84,8 +77,8 @@ def configs(args) -> list:
         tasks.remove("sorting")
     if args.data and len(tasks) != 1:
         sys.exit(f"--data holds one task's trajectories; name that task alone with --tasks (got {tasks})")
-    return [task_config(t, args.quick, transitions=args.transitions, schedule=_ints(args.schedule),
-                        hidden=_ints(args.hidden), horizon=args.horizon, epochs=args.epochs,
+    return [task_config(t, args.quick, transitions=args.transitions, schedule=int_list(args.schedule),
+                        hidden=int_list(args.hidden), horizon=args.horizon, epochs=args.epochs,
                         epochs_per_round=args.epochs_per_round, epochs_search=args.epochs_search,
                         seed=args.seed, workers=args.workers, data=args.data)
             for t in tasks]

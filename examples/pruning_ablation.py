@@ -42,6 +42,8 @@ import torch
 from nn2mip.experiments import (
     ResultsFile,
     TaskRun,
+    add_run_arguments,
+    int_list,
     jsonable,
     save_figure,
     say,
@@ -80,21 +82,11 @@ def parse_args(argv=None):
     p.add_argument("--region-quantile", type=float, default=0.0,
                    help="pushing: restrict the planned pushes to the data's push trust region "
                         "(nn2mip.control.region.PushRegion, this quantile of the data, e.g. 0.95; default 0: "
-                        "no region -- with a region the MIP planner's warm-start check fails on every step "
-                        "at present, see examples/README.md)")
+                        "no region)")
     p.add_argument("--sorting-sizes", help="sorting: SortingConfig overrides, e.g. transitions=60000,epochs=30,"
                                            "schedule=64/32/16/8 (default its defaults; quick its quick sizes)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1, help="data collection processes")
-    p.add_argument("--results", default="results/pruning", help="results folder (default results/pruning)")
-    p.add_argument("--work", default="runs/experiments", help="cache of data, checkpoints and spectra")
-    p.add_argument("--force", action="store_true", help="recompute cached stages and finished cases")
-    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
+    add_run_arguments(p, "results/pruning")
     return p.parse_args(argv)
-
-
-def _ints(text):
-    return None if text is None else tuple(int(v) for v in text.split(",") if v.strip())
 
 
 def closed_loop_settings(args) -> dict:
@@ -253,8 +245,8 @@ def main(argv=None) -> int:
         for t, why in skipped.items():
             print(f"{t}: {why}")
         raise SystemExit("no task left to compare: name MLP tasks with --tasks (e.g. push_t,rope)")
-    cfgs = [task_config(t, args.quick, transitions=args.transitions, schedule=_ints(args.schedule),
-                        hidden=_ints(args.hidden), horizon=args.horizon, epochs=args.epochs,
+    cfgs = [task_config(t, args.quick, transitions=args.transitions, schedule=int_list(args.schedule),
+                        hidden=int_list(args.hidden), horizon=args.horizon, epochs=args.epochs,
                         epochs_per_round=args.epochs_per_round, epochs_search=args.epochs_search,
                         seed=args.seed, workers=args.workers) for t in tasks]
     scale = scale_of(args)

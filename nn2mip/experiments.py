@@ -34,6 +34,22 @@ class ExperimentError(Nn2mipError, RuntimeError):
     """An experiment that cannot go on as asked (e.g. cached results of other settings)."""
 
 
+def int_list(text):
+    """``"36,24,18"`` -> ``(36, 24, 18)``; None stays None (a command-line list of ints)."""
+    return None if text is None else tuple(int(v) for v in text.split(",") if v.strip())
+
+
+def add_run_arguments(p, results: str) -> None:
+    """The arguments every cached experiment script shares: seed, collection workers, the
+    results folder (default ``results``), the cache folder, --force and --no-progress."""
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1, help="data collection processes")
+    p.add_argument("--results", default=results, help=f"results folder (default {results})")
+    p.add_argument("--work", default="runs/experiments", help="cache of data, checkpoints and spectra")
+    p.add_argument("--force", action="store_true", help="recompute cached stages and finished cases")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
+
+
 def say(tag: str, msg: str) -> None:
     print(f"[{tag}] {msg}", flush=True)
 
