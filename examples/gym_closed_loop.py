@@ -37,7 +37,8 @@ from nn2mip.experiments import ResultsFile, TaskRun, int_list, save_figure, say,
 
 TAG = "gym"
 DEFAULTS = {  # per task: steps per episode, MPC horizon, MIP state-bound margin
-    "cartpole": dict(steps=200, horizon=10, margin=0.5),
+    # CartPole-v1's own limit: at 200 steps every method balanced to the cap (results/closed_loop/cartpole.json)
+    "cartpole": dict(steps=500, horizon=10, margin=0.5),
     "reacher": dict(steps=50, horizon=5, margin=0.5),
     "rope": dict(steps=5, horizon=2, margin=0.1, region_quantile=0.95),  # examples/rope_control.py
 }
@@ -63,7 +64,7 @@ def parse_args(argv=None):
     p.add_argument("--planners", default="mip,mppi")
     p.add_argument("--mip-max-relus", type=int, default=64, help="no MIP on models with more ReLUs (full model)")
     p.add_argument("--episodes", type=int, help="episodes per method (default 5)")
-    p.add_argument("--steps", type=int, help="steps per episode (default: cartpole 200, reacher 50)")
+    p.add_argument("--steps", type=int, help="steps per episode (default: cartpole 500, CartPole-v1's limit; reacher 50)")
     p.add_argument("--horizon", type=int, help="MPC horizon (default: cartpole 10, reacher 5)")
     p.add_argument("--time-limit", type=float, help="seconds per re-plan, MIP and MPPI alike (default 0.3)")
     p.add_argument("--margin", type=float,

@@ -48,3 +48,67 @@ def save_gif(frames, path, fps: int = 4, force: bool = False):
         raise ValueError("no frames to write: the env's render() returned nothing")
     with atomic_path(path, force=force, suffix=".gif") as tmp:
         imgs[0].save(tmp, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+
+
+def frame_indices(n_frames: int, panels: int) -> list[int]:
+    """``panels`` frame indices spread evenly from the first frame to the last (start,
+    intermediate ones, final), without repeats when the episode is shorter than ``panels``."""
+    if n_frames < 1:
+        raise ValueError("no frames to show: the episode rendered nothing")
+    if panels < 2:
+        raise ValueError(f"panels must be >= 2 (start and final); got {panels}")
+    return sorted({int(round(x)) for x in np.linspace(0, n_frames - 1, panels)})
+
+
+def plot_frames(frames, path, distances=None, panels: int = 4, title: str | None = None,
+                note: str | None = None, force: bool = False):
+    """A qualitative episode figure (the paper's Fig. 5): rendered frames at the start, in
+    between and at the end, each titled with its step and distance to the goal, beside the
+    distance-to-goal curve of every step.
+
+    Args:
+        frames: RGB uint8 images, ``frames[0]`` before the first action (``run_episode(frames=[])``);
+            the env's renderer draws the goal into them.
+        path: the PNG to write (atomically; an existing file needs ``force``).
+        distances: distance to the goal after each frame (``len(frames)`` values), or None.
+        panels: how many frames to show (start and final included).
+        title, note: the figure's title, and a small line under the frames (e.g. what the goal looks like).
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames = [f for f in frames if f is not None]
+    idx = frame_indices(len(frames), panels)
+    if distances is not None and len(distances) != len(frames):
+        raise ValueError(f"{len(distances)} distances for {len(frames)} frames: give one per frame "
+                         "(the initial distance first)")
+    extra = 1 if distances is not None else 0
+    fig, axes = plt.subplots(1, len(idx) + extra, figsize=(2.6 * (len(idx) + extra), 3.0),
+                             gridspec_kw={"width_ratios": [1] * len(idx) + [1.2] * extra})
+    axes = np.atleast_1d(axes)
+    for ax, i in zip(axes, idx):
+        ax.imshow(np.asarray(frames[i], dtype=np.uint8))
+        ax.set_xticks([])
+        ax.set_yticks([])
+        label = "start" if i == 0 else ("final" if i == len(frames) - 1 else "")
+        d = "" if distances is None or distances[i] is None else f", d={distances[i]:.3g}"
+        ax.set_title(f"step {i}{' (' + label + ')' if label else ''}{d}", fontsize=8)
+    if extra:
+        ax = axes[-1]
+        ax.plot(range(len(distances)), [np.nan if d is None else d for d in distances], "o-", ms=3)
+        ax.plot(idx, [np.nan if distances[i] is None else distances[i] for i in idx], "o", color="tab:red",
+                ms=6, mfc="none", label="shown")
+        ax.set_xlabel("step")
+        ax.set_ylabel("distance to goal")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    if note:
+        fig.text(0.01, 0.01, note, fontsize=7, ha="left", va="bottom")
+    fig.tight_layout(rect=(0, 0.05 if note else 0, 1, 1))
+    with atomic_path(path, force=force, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    return idx
