@@ -214,6 +214,9 @@ class _Base:
         self._counts = (0, 0)
         self._objective_spec = None
         self.cost_info = None
+        #: backend options applied at every solve, so they survive rebuilds (``set_initial``
+        #: re-tightening): e.g. ``{"cuts": 0}`` for CBC; see :meth:`solve`
+        self.solver_options: dict = {}
 
     # -- building
     def _record_counts(self):
@@ -287,7 +290,7 @@ class _Base:
 
     def solve(self, solver: str | None = None, time_limit: float | None = None, gap: float | None = None,
               warm_start=None, isolate: bool = False, tolerances: dict | None = None,
-              threads: int | None = None, verbose: bool = False) -> Solution:
+              threads: int | None = None, verbose: bool = False, solver_options: dict | None = None) -> Solution:
         """Solve and return a :class:`Solution`; solver failures become a status, not an exception.
 
         Args:
@@ -300,6 +303,14 @@ class _Base:
             isolate: solve in a child process (a fresh interpreter); a crash gives status "error".
             tolerances: solver tolerances, e.g. ``{"integer_tol": 1e-9, "infeas_tol": 1e-9}``.
             threads: solver threads.
+            solver_options: backend options for this solve, over ``prog.solver_options`` (which
+                every solve applies, so they outlive rebuilds). CBC: python-mip ``Model``
+                attributes (``cuts``, ``cut_passes``, ``clique``, ``preprocess``, ``emphasis``,
+                ``max_nodes``, ``seed``, ``opt_tol``, ...) and raw CBC parameters as
+                ``"cbc:NAME"`` (``{"cbc:heur": "off"}``); HiGHS: its option names; Gurobi: its
+                parameter names. An unknown name raises SolverError naming the valid ones
+                (:func:`nn2mip.solver_options.check_solver_options`). Options stay set on the current
+                backend model.
         """
         if solver is not None and solver.lower() != self.solver:
             solver_info(solver)
@@ -311,8 +322,10 @@ class _Base:
                 self._rebuild()
         start = self._start(warm_start) if warm_start is not None else None
         self.model.verbose = 1 if verbose else 0
+        options = {**(self.solver_options or {}), **(solver_options or {})}
         res = solve_model(self.model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
-                          threads=threads, isolate=isolate, solver=self.solver, quadratic=self._quadratic())
+                          threads=threads, isolate=isolate, solver=self.solver, quadratic=self._quadratic(),
+                          options=options)
         return self._solution(res)
 
     def _solution(self, res: SolveResult) -> Solution:  # pragma: no cover - overridden

@@ -23,6 +23,9 @@ solves a model with a time limit, a relative gap and a warm start, in-process or
 ``isolate=True`` — in a child process (a fresh interpreter), so a solver crash (CBC once died with
 SIGSEGV in its RINS heuristic on a 40-binary big-M model) becomes status ``"error"``
 instead of killing the caller.
+
+Backend options (``solve_model(..., options=)``, ``Program.solve(solver_options=)``) pass
+through by each backend's own names; :mod:`nn2mip.solver_options` checks and applies them.
 """
 
 from __future__ import annotations
@@ -174,7 +177,7 @@ class SolveResult:
         return abs(self.objective - self.best_bound) / max(abs(self.objective), 1e-10)
 
 
-def _set_params(model: mip.Model, time_limit, gap, tolerances, threads):
+def _set_params(model: mip.Model, time_limit, gap, tolerances, threads, options=None):
     if gap is not None:
         model.max_mip_gap = float(gap)
     for key, val in (tolerances or {}).items():
@@ -183,6 +186,10 @@ def _set_params(model: mip.Model, time_limit, gap, tolerances, threads):
         setattr(model, key, float(val))
     if threads is not None:
         model.threads = int(threads)
+    if options:
+        from nn2mip.solver_options import apply_solver_options
+
+        apply_solver_options(model, options)
 
 
 @contextlib.contextmanager
@@ -229,7 +236,8 @@ def _collect(model: mip.Model, status: str) -> SolveResult:
 
 
 def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tolerances=None,
-                threads=None, isolate: bool = False, solver: str = "cbc", quadratic=None) -> SolveResult:
+                threads=None, isolate: bool = False, solver: str = "cbc", quadratic=None,
+                options: dict | None = None) -> SolveResult:
     """Solve ``model`` and return a :class:`SolveResult`; never raises on solver failure.
 
     Args:
@@ -243,23 +251,28 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
             (:mod:`nn2mip.solvers_gurobi`); the child process rebuilds the model on it.
         quadratic: an exact objective replacing the model's, ``minimize sum w * (expr - target)**2``
             over ``[(expr, target, w), ...]`` (e.g. squared L2 to a goal); gurobipy only.
+        options: backend options (:func:`nn2mip.solver_options.check_solver_options` lists the names per backend),
+            e.g. ``{"cuts": 0, "cbc:heur": "off"}`` for CBC; checked before anything is solved.
 
-    Raises SolverError (not a status) for what a retry cannot fix: a refused warm start or
-    tolerance, or a model larger than a size-limited Gurobi licence allows.
+    Raises SolverError (not a status) for what a retry cannot fix: a refused warm start,
+    tolerance or option, or a model larger than a size-limited Gurobi licence allows.
     """
     t0 = time.perf_counter()
+    from nn2mip.solver_options import check_solver_options
+
+    options = check_solver_options(solver, options, model)
     if quadratic and not _through_gurobipy(model, solver):
         raise SolverError(f"a quadratic objective needs solver='gurobi' through gurobipy (pip install gurobipy); "
                           f"{solver!r} solves linear models here: use the tangent-plane l2sq cost instead")
     if isolate:
-        res = _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic)
+        res = _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic, options)
     elif _through_gurobipy(model, solver):
         from nn2mip import solvers_gurobi
 
         res = solvers_gurobi.solve(model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
-                                   threads=threads, quadratic=quadratic)
+                                   threads=threads, quadratic=quadratic, options=options)
     else:
-        _set_params(model, time_limit, gap, tolerances, threads)
+        _set_params(model, time_limit, gap, tolerances, threads, options)
         if start:
             try:
                 model.start = list(start)
@@ -291,12 +304,13 @@ def _child_main(job_path: str) -> None:
             if job["quadratic"]:
                 solvers_gurobi.set_quadratic_objective(g, job["quadratic"])
             res = solvers_gurobi.optimize(g, time_limit=job["time_limit"], gap=job["gap"], start=job["start"],
-                                          tolerances=job["tolerances"], threads=job["threads"], rows=job["num_rows"])
+                                          tolerances=job["tolerances"], threads=job["threads"], rows=job["num_rows"],
+                                          options=job["options"])
             msg = res.message
         else:
             m.read(job["model"])
             m.sense = job["sense"]  # MPS carries no objective sense: a maximisation would be minimised
-            _set_params(m, job["time_limit"], job["gap"], job["tolerances"], job["threads"])
+            _set_params(m, job["time_limit"], job["gap"], job["tolerances"], job["threads"], job["options"])
             if job["start"]:
                 vars_ = m.vars
                 m.start = [(vars_[i], v) for i, v in job["start"]]
@@ -320,7 +334,8 @@ def _quadratic_terms(quadratic):
     return solvers_gurobi.quadratic_terms(quadratic)
 
 
-def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic=None) -> SolveResult:
+def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic=None,
+                    options=None) -> SolveResult:
     """Solve in a fresh interpreter (not a fork: the solver's state stays out of it, and a
     script without an ``if __name__ == "__main__"`` guard is not re-run as with spawn)."""
     import pickle
@@ -337,6 +352,7 @@ def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, 
         job = {"model": path, "solver": solver, "sense": model.sense, "const": model.objective_const,
                "num_cols": model.num_cols, "num_int": model.num_int, "num_rows": model.num_rows,
                "time_limit": time_limit, "gap": gap, "tolerances": tolerances, "threads": threads,
+               "options": options or {},
                "start": [(index[v.idx], float(val)) for v, val in (start or [])],
                "quadratic": _quadratic_terms(quadratic), "result": os.path.join(tmp, "result.pkl")}
         job_path = os.path.join(tmp, "job.pkl")

@@ -124,15 +124,16 @@ def read(path, sense: str, const: float, num_cols: int, num_int: int, names=None
 
 
 def solve(model: mip.Model, *, time_limit=None, gap=None, start=None, tolerances=None, threads=None,
-          quadratic=None):
+          quadratic=None, options=None):
     """Solve the python-mip ``model`` with gurobipy; ``start`` is a list of ``(Var, value)``,
-    ``quadratic`` an exact objective replacing the model's (see :func:`quadratic_terms`)."""
+    ``quadratic`` an exact objective replacing the model's (see :func:`quadratic_terms`),
+    ``options`` Gurobi parameters by name (e.g. ``{"MIPFocus": 2}``)."""
     g = to_gurobipy(model)
     if quadratic:
         set_quadratic_objective(g, quadratic_terms(quadratic))
     cols = [(v.idx, float(val)) for v, val in (start or [])]
     return optimize(g, time_limit=time_limit, gap=gap, start=cols, tolerances=tolerances, threads=threads,
-                    verbose=bool(model.verbose), rows=model.num_rows)
+                    verbose=bool(model.verbose), rows=model.num_rows, options=options)
 
 
 def quadratic_terms(terms) -> list:
@@ -251,18 +252,20 @@ def _from_mps(model):
 
 
 def optimize(g, *, time_limit=None, gap=None, start=None, tolerances=None, threads=None, verbose=False,
-             rows=None):
-    """Solve the gurobipy model ``g``; ``start`` is a list of ``(column, value)``.
+             rows=None, options=None):
+    """Solve the gurobipy model ``g``; ``start`` is a list of ``(column, value)``, ``options``
+    Gurobi parameters by name.
 
     Returns a :class:`~nn2mip.solvers.SolveResult`. A size-limited licence that the model
-    exceeds, or a parameter Gurobi refuses, raises SolverError; everything else the solver
-    does becomes a status.
+    exceeds, or a parameter Gurobi refuses (unknown name or bad value), raises SolverError;
+    everything else the solver does becomes a status.
     """
     from nn2mip.solvers import SolveResult
 
     gp = gurobipy_module()
     GRB = gp.GRB
     _set_params(g, time_limit, gap, tolerances, threads, verbose)
+    _set_options(g, options)
     if start:
         xs = g.getVars()
         for col, val in start:
@@ -300,6 +303,27 @@ def _set_params(g, time_limit, gap, tolerances, threads, verbose):
         except gp.GurobiError as exc:  # e.g. IntFeasTol below Gurobi's minimum of 1e-9
             raise SolverError(f"Gurobi refused {name}={val} ({exc}); Gurobi's tolerances lie in [1e-9, 1e-2] "
                               "(IntFeasTol up to 0.1)") from exc
+
+
+def _set_options(g, options) -> None:
+    """Gurobi parameters by name; an unknown name or a refused value is a SolverError naming it."""
+    if not options:
+        return
+    gp = gurobipy_module()
+    for name, val in options.items():
+        try:
+            g.setParam(name, val)
+        except gp.GurobiError as exc:
+            if exc.errno == gp.GRB.ERROR_UNKNOWN_PARAMETER or "unknown parameter" in str(exc).lower():
+                import difflib
+
+                names = [n for n in dir(gp.GRB.Param) if not n.startswith("_")]
+                near = difflib.get_close_matches(name, names, n=3, cutoff=0.6)
+                hint = f" (did you mean {', '.join(map(repr, near))}?)" if near else ""
+                raise SolverError(f"unknown solver option {name!r} for gurobi: not a Gurobi parameter{hint}; "
+                                  "see Gurobi's parameter reference (e.g. MIPFocus, Heuristics, Cuts, Presolve)") \
+                    from exc
+            raise SolverError(f"Gurobi refused option {name}={val!r} ({exc})") from exc
 
 
 def _size_message(g, rows) -> str:

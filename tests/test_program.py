@@ -268,3 +268,30 @@ def test_a_solver_switch_keeps_fixed_inputs_and_a_direct_objective():
     assert a.status == b.status == "optimal"
     np.testing.assert_allclose([a.objective, b.objective], [want, want], rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(b.inputs, x, atol=1e-9)
+
+
+def test_solver_options_survive_the_retightening_rebuild_and_keep_exactness():
+    """``prog.solver_options`` is applied at every solve, so a ``set_initial`` rebuild (a new
+    mip.Model) keeps it; the optimum and the torch forward pass are unchanged by it."""
+    net = dyn_net(seed=3, hidden=6)
+    goal = np.array([0.5, -0.5, 0.2])
+    ref = compile_dyn(net, initial=np.zeros(N), horizon=2)
+    ref.minimize_distance(goal)
+    prog = compile_dyn(net, initial=np.zeros(N), horizon=2)
+    prog.minimize_distance(goal)
+    prog.solver_options = {"cuts": 0, "preprocess": 0, "cbc:heur": "off"}
+    for y0 in (np.zeros(N), np.array([0.3, -0.2, 0.1])):
+        ref.set_initial(y0)
+        old = prog.model
+        prog.set_initial(y0)
+        assert prog.model is not old and prog.model.cuts == -1  # a fresh model: not set until the solve
+        a, b = ref.solve(gap=0.0, time_limit=20), prog.solve(gap=0.0, time_limit=20)
+        assert (prog.model.cuts, prog.model.preprocess) == (0, 0)
+        assert a.status == b.status == "optimal"
+        assert b.objective == pytest.approx(a.objective, abs=1e-6)
+        np.testing.assert_allclose(b.states, torch_rollout(net, y0, b.actions), atol=1e-6)
+    # per-call options go over the program's, for that solve
+    prog.solve(solver_options={"cuts": 1})
+    assert prog.model.cuts == 1 and prog.solver_options["cuts"] == 0
+    with pytest.raises(Nn2mipError, match="unknown solver option 'cutz'"):
+        prog.solve(solver_options={"cutz": 1})

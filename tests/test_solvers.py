@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 import nn2mip
-from nn2mip import solvers
+from nn2mip import solver_options, solvers
 from nn2mip.errors import SolverError
 
 
@@ -145,3 +145,88 @@ def test_no_cyclic_gc_holds_the_collector_off_and_restores_it():
         assert not gc.isenabled()  # a caller that disabled it keeps it disabled
     finally:
         gc.enable()
+
+
+# ---------------------------------------------------------------------- solver options
+def test_cbc_options_reach_the_model_and_keep_the_optimum():
+    ref = small_plan().solve()
+    prog = small_plan()
+    sol = prog.solve(solver_options={"cuts": 0, "preprocess": 0, "emphasis": "optimality", "seed": 7,
+                                     "cbc:heur": "off"})
+    m = prog.model
+    assert (m.cuts, m.preprocess, m.seed) == (0, 0, 7)
+    assert m.emphasis == solvers.mip.SearchEmphasis.OPTIMALITY
+    assert sol.status == ref.status == "optimal"
+    assert sol.objective == pytest.approx(ref.objective, abs=1e-6)
+
+
+def test_cbc_option_values_are_converted():
+    opts = solver_options.check_solver_options("cbc", {"cuts": "0", "emphasis": 2, "round_int_vars": "off",
+                                               "opt_tol": "1e-7", "cbc:rins": False})
+    assert opts == {"cuts": 0, "emphasis": solvers.mip.SearchEmphasis.OPTIMALITY, "round_int_vars": False,
+                    "opt_tol": 1e-7, "cbc:rins": "off"}
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"cut": 0}, r"unknown solver option 'cut' for cbc.*did you mean 'cuts'.*valid: cuts, cut_passes"),
+    ({"cbc:heurx": "off"}, r"'cbc:heurx'.*CBC does not know the parameter 'heurx'"),
+    ({"cuts": "lots"}, r"'cuts' \(cbc\): 'lots' is not a valid value"),
+    ({"emphasis": "fast"}, r"'emphasis' \(cbc\): 'fast' is not a valid value"),
+    ({"max_seconds": 3}, r"'max_seconds' \(cbc\): set it with solve's time_limit="),
+])
+def test_bad_cbc_options_are_clear_errors_before_solving(options, match):
+    prog = small_plan()
+    with pytest.raises(SolverError, match=match):
+        prog.solve(solver_options=options)
+    with pytest.raises(SolverError, match=match):  # the child process is never started
+        prog.solve(solver_options=options, isolate=True)
+
+
+def test_options_travel_to_the_isolated_solve():
+    prog = small_plan()
+    assert prog.solve(isolate=True).status == "optimal"
+    # a cutoff below the optimum leaves no solution: only if the option reached the child
+    sol = prog.solve(isolate=True, solver_options={"cutoff": -1e6})
+    assert sol.status in ("infeasible", "no_solution")
+
+
+def test_highs_options_reach_highs():
+    if not solvers.available("highs"):
+        pytest.skip("HiGHS (highsbox) is not installed")
+    prog = small_plan("highs")
+    ref = small_plan("highs").solve()
+    sol = prog.solve(solver_options={"mip_heuristic_effort": 0.2, "presolve": "off", "random_seed": 3})
+    s = prog.model.solver
+    assert s._get_double_option_value("mip_heuristic_effort") == pytest.approx(0.2)
+    assert s._get_int_option_value("random_seed") == 3
+    assert sol.objective == pytest.approx(ref.objective, abs=1e-6)
+    with pytest.raises(SolverError, match=r"unknown solver option 'mip_heuristic_efort' for highs"):
+        prog.solve(solver_options={"mip_heuristic_efort": 0.2})
+    with pytest.raises(SolverError, match=r"'random_seed' \(highs\): 'x' is not a valid int"):
+        prog.solve(solver_options={"random_seed": "x"})
+    with pytest.raises(SolverError, match="gap="):
+        prog.solve(solver_options={"mip_rel_gap": 0.1})
+
+
+def test_gurobi_options_reach_gurobi():
+    if not solvers.available("gurobi") or solvers.backend("gurobi") != "CBC":
+        pytest.skip("gurobipy with a licence is not available")
+    from nn2mip import solvers_gurobi
+
+    prog = small_plan()
+    ref = prog.solve()
+    g = solvers_gurobi.to_gurobipy(prog.model)
+    res = solvers_gurobi.optimize(g, options={"MIPFocus": 2, "Heuristics": 0.0})
+    assert (g.Params.MIPFocus, g.Params.Heuristics) == (2, 0.0)
+    assert res.objective == pytest.approx(ref.objective, abs=1e-6)
+    assert prog.solve(solver="gurobi", solver_options={"MIPFocus": 1}).objective == pytest.approx(ref.objective,
+                                                                                                   abs=1e-6)
+    with pytest.raises(SolverError, match=r"unknown solver option 'MIPFocs' for gurobi.*did you mean 'MIPFocus'"):
+        prog.solve(solver="gurobi", solver_options={"MIPFocs": 1})
+    with pytest.raises(SolverError, match="Gurobi refused option MIPFocus=9"):
+        prog.solve(solver="gurobi", solver_options={"MIPFocus": 9})
+
+
+def test_solver_options_must_be_a_dict():
+    with pytest.raises(SolverError, match="dict"):
+        solver_options.check_solver_options("cbc", [("cuts", 0)])

@@ -34,6 +34,10 @@ def add_parser(subparsers):
     p.add_argument("--terminal-weight", type=float, default=0.0)
     p.add_argument("--solver", default="cbc", help="MIP solver: cbc, highs, gurobi")
     p.add_argument("--gap", type=float, default=1e-4)
+    p.add_argument("--solver-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="MIP solver option, repeatable: CBC's python-mip attributes (cuts=0, preprocess=0, "
+                   "emphasis=optimality, max_nodes=..., seed=...) or raw CBC parameters (cbc:heur=off); HiGHS "
+                   "option names; Gurobi parameter names (MIPFocus=2). Unknown names fail before any episode")
     p.add_argument("--solver-process", action=argparse.BooleanOptionalAction, default=None,
                    help="run the planner in a worker process: a solver crash (CBC has died here with SIGSEGV/"
                    "SIGABRT in a heuristic, once hanging after the abort) is logged, the episode goes on with the "
@@ -95,10 +99,15 @@ def run(args) -> int:
     env, model, meta = load_task(args.task, args.model)
     setup = planner_setup(meta, env)
     cost = Cost(args.norm, terminal_weight=args.terminal_weight)
+    solver_options = parse_solver_options(args.solver_option)
     kw = dict(horizon=args.horizon, time_limit=args.time_limit, cost=cost, solver=args.solver, seed=args.seed,
               gap=args.gap, trust_region=args.trust_region, retighten=not args.no_retighten,
               warm_start=None if args.warm_start == "none" else args.warm_start)
-    planners = {n: _planner(n, model, setup, args, kw) for n in names}
+    if "mip" in names and solver_options:  # a typo fails here, before any episode (and the worker starts)
+        from nn2mip.solver_options import check_solver_options
+        check_solver_options(args.solver, solver_options)
+    planners = {n: _planner(n, model, setup, args, {**kw, "solver_options": solver_options} if n == "mip" else kw)
+                for n in names}
     steps = args.steps
     if steps is None:
         from nn2mip.envs import spec
@@ -107,7 +116,7 @@ def run(args) -> int:
                 "time_limit": args.time_limit, "norm": args.norm, "solver": args.solver, "seed": args.seed,
                 "steps": steps, "replan_every": args.replan_every, "trust_region": args.trust_region,
                 "solver_process": {n: _isolated(n, args) for n in names}, "retighten": not args.no_retighten,
-                "warm_start": args.warm_start}
+                "warm_start": args.warm_start, "solver_options": solver_options}
     if args.gif:
         check_writable(args.gif, args.force)
     frames = [] if args.gif else None
@@ -144,6 +153,34 @@ def run(args) -> int:
         save_gif(frames, args.gif, force=args.force)
         print(f"gif: {args.gif}")
     return 0
+
+
+def parse_solver_options(items) -> dict:
+    """``["cuts=0", "cbc:heur=off", "MIPFocus=2"]`` -> ``{"cuts": 0, "cbc:heur": "off", "MIPFocus": 2}``:
+    values that read as integers or floats become numbers, ``true``/``false`` booleans, the rest
+    stay strings (the backend converts them to each option's type)."""
+    from nn2mip.errors import Nn2mipError
+
+    out = {}
+    for item in items or ():
+        key, sep, val = str(item).partition("=")
+        key, val = key.strip(), val.strip()
+        if not sep or not key:
+            raise Nn2mipError(f"--solver-option {item!r}: write KEY=VALUE, e.g. --solver-option cuts=0")
+        out[key] = _value(val)
+    return out
+
+
+def _value(text: str):
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
 
 
 def _isolated(name: str, args) -> bool:

@@ -56,6 +56,10 @@ class MIPPlanner(Planner):
             there is an incumbent even at the first step), ``"shift"`` (the shifted previous
             plan only) or None.
         isolate: solve in a child process (survives solver crashes; slower).
+        solver_options: backend options for every solve, e.g. ``{"cuts": 0, "cbc:heur": "off"}``
+            for CBC (names per backend: :func:`nn2mip.solver_options.check_solver_options`); checked
+            here, once, so a typo fails when the planner is built; they survive the per-step
+            re-tightening rebuilds (``Program.solver_options``).
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
         action_region: a :class:`~nn2mip.control.region.PushRegion` (or any object with its
             ``add_to_mip`` / ``violation`` / ``project_plan`` methods) constraining the actions.
@@ -68,7 +72,7 @@ class MIPPlanner(Planner):
     def __init__(self, model, *, state_bounds, time_limit: float = 1.0, gap: float = 1e-4,
                  solver: str = "cbc", retighten: bool = True, warm_start: str | None = "mppi",
                  warm_planner=None, trust_region=None, terminal_tolerance: float | None = None,
-                 action_region=None,
+                 action_region=None, solver_options: dict | None = None,
                  isolate: bool = False, compile_options: dict | None = None, compile_model=None, **kw):
         super().__init__(model, **kw)
         if warm_start not in (None, "shift", "mppi"):
@@ -109,13 +113,17 @@ class MIPPlanner(Planner):
             action_values=None if self.action_values is None else list(self.action_values),
             solver=solver, **(compile_options or {}))  # built on the solving backend: no rebuild at solve
         self.compile_seconds = time.perf_counter() - t0
+        from nn2mip.solver_options import check_solver_options
+        from nn2mip.solvers import check_fits
+
+        self.solver_options = check_solver_options(solver, solver_options, self.program.model)
+        self.program.solver_options = dict(self.solver_options)  # applied at every solve, after rebuilds
         self._goal_vars = None
         self.last_solution = None  # the program's Solution of the last solve
         self._overrun = 0.0  # seconds a step ran past time_limit, averaged (see _plan)
         self.program.add_constraint_builder(self._builder)
         # a model too big for a size-limited Gurobi licence fails here, once, instead of at
         # every MPC step (where the loop would log it and fall back each time)
-        from nn2mip.solvers import check_fits
         check_fits(self.program.model, solver)
 
     # ---- the cost and extra constraints, re-run by the program after every rebuild ----

@@ -74,3 +74,22 @@ def test_mip_planner_solves_in_a_worker_process_by_default(tmp_path):
                  "--horizon", "2", "--time-limit", "1", "-o", str(out2), "--no-progress"]) == 0
     res2 = json.loads(out2.read_text())
     assert res2["meta"]["solver_process"] == {"mip": False} and res2["summary"]["optimal_fraction"] == 1.0
+
+
+def test_control_command_solver_options(tmp_path, capsys):
+    from nn2mip.commands.control import parse_solver_options
+
+    assert parse_solver_options(["cuts=0", "cbc:heur=off", "opt_tol=1e-7", "round_int_vars=false"]) == {
+        "cuts": 0, "cbc:heur": "off", "opt_tol": 1e-7, "round_int_vars": False}
+    out = tmp_path / "r.json"
+    assert main(["control", "toy-pwa", "--planner", "mip", "--episodes", "1", "--steps", "2", "--horizon", "2",
+                 "--time-limit", "1", "--solver-option", "cuts=0", "--solver-option", "preprocess=0",
+                 "--no-solver-process", "-o", str(out), "--no-progress"]) == 0
+    res = json.loads(out.read_text())
+    assert res["meta"]["solver_options"] == {"cuts": 0, "preprocess": 0}
+    assert res["summary"]["optimal_fraction"] == 1.0
+    bad = tmp_path / "bad.json"
+    assert main(["control", "toy-pwa", "--planner", "mip", "--solver-option", "cutz=0", "-o", str(bad)]) == 2
+    assert "unknown solver option 'cutz'" in capsys.readouterr().err and not bad.exists()
+    assert main(["control", "toy-pwa", "--planner", "mip", "--solver-option", "cuts", "-o", str(bad)]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err

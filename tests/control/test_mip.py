@@ -169,3 +169,23 @@ def test_time_out_without_incumbent_returns_the_warm_start():
     q.program.solve = lambda **kw: NoSolution()
     with pytest.raises(PlanningError, match="no feasible warm start"):
         q.plan(hist, [1.5])
+
+
+def test_solver_options_reach_cbc_every_step_and_keep_the_plan():
+    from nn2mip.errors import SolverError
+
+    model = pwa_model()
+    cost = Cost("l1")
+    plain = mip(model, action_values=VALUES, cost=cost)
+    tuned = mip(model, action_values=VALUES, cost=cost, solver_options={"cuts": 0, "cbc:heur": "off"})
+    rng = np.random.default_rng(5)
+    for _ in range(3):  # each plan rebuilds the program (retighten): the options must follow
+        hist = (np.array([[rng.uniform(-2.5, 2.5)]]), np.zeros((0, 1)))
+        goal = rng.uniform(-2.5, 2.5, 1)
+        plain.plan(hist, goal)
+        tuned.plan(hist, goal)
+        assert tuned.program.model.cuts == 0
+        assert tuned.last_stats["status"] == "optimal"
+        assert tuned.last_stats["model_objective"] == pytest.approx(plain.last_stats["model_objective"], abs=1e-6)
+    with pytest.raises(SolverError, match="unknown solver option 'cut' for cbc"):  # at build time
+        mip(model, action_values=VALUES, solver_options={"cut": 0})
