@@ -17,6 +17,18 @@ runs MIP-MPC episodes with every model at every budget (``nn2mip.control.mpc.run
     python examples/pruning_ablation.py --quick
     python examples/pruning_ablation.py --quick --closed-loop
     python examples/pruning_ablation.py                # the paper's sizes (hours)
+    python examples/pruning_ablation.py --tasks push_t --spectrum runs/push_exp/spectrum \
+        --data runs/push_exp/push_t.npz --name push_exp --closed-loop --protocol push_experiment
+
+``--spectrum DIR --data FILE`` takes "ours" from an existing spectrum (its first model the
+full all-ReLU one; ``examples/prediction_accuracy.py`` documents the mode) and L1-prunes
+that same full model, fine-tuning with the spectrum's own epochs per round, loss weights,
+learning rate, batch size and rollout length. ``--protocol push_experiment`` runs the
+closed loop exactly as ``examples/push_experiment.py`` does (its ``Config``: the MIP with
+its MPPI warm start, horizon 2, 1 s a step, the push region with end radius 25, 10 pushes
+per goal, goal k seeded 1000 + seed + k, both methods interleaved goal by goal), 20 goals
+by default, in passes of 10 goals over all budgets, so an interrupted run has the first 10
+goals of every budget; each budget's episode log (``--work``) resumes goal by goal.
 
 Sorting (``--tasks sorting``) runs the GNN chain of ``examples/sorting_control.py``
 (``nn2mip.control.sorting_run.SortingRun``: 2-object data, a gated InteractionGNN, our
@@ -34,6 +46,8 @@ at the same settings; finished cases are skipped on a rerun (``--force`` recompu
 from __future__ import annotations
 
 import argparse
+import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -47,8 +61,6 @@ from nn2mip.experiments import (
     jsonable,
     save_figure,
     say,
-    scale_note,
-    scale_of,
     suffix_of,
     task_config,
 )
@@ -83,6 +95,14 @@ def parse_args(argv=None):
                    help="pushing: restrict the planned pushes to the data's push trust region "
                         "(nn2mip.control.region.PushRegion, this quantile of the data, e.g. 0.95; default 0: "
                         "no region)")
+    p.add_argument("--protocol", choices=("mpc", "push_experiment"), default="mpc",
+                   help="closed loop: mpc (nn2mip.control.mpc.run_comparison with the settings above) or "
+                        "push_experiment (examples/push_experiment.py's protocol and planners; push_t only)")
+    p.add_argument("--spectrum", metavar="DIR",
+                   help="'ours' from this existing spectrum (first model the full one); L1 prunes that full model. "
+                        "Needs --data, one MLP task")
+    p.add_argument("--data", help="the training data of --spectrum (nn2mip collect / push_experiment.py)")
+    p.add_argument("--name", help="results file pruning_NAME.json/png (default: pruning[_scale])")
     p.add_argument("--sorting-sizes", help="sorting: SortingConfig overrides, e.g. transitions=60000,epochs=30,"
                                            "schedule=64/32/16/8 (default its defaults; quick its quick sizes)")
     add_run_arguments(p, "results/pruning")
@@ -99,8 +119,7 @@ def closed_loop_settings(args) -> dict:
 
 def run_task(cfg, args, res: ResultsFile) -> None:
     """Prediction errors of both spectra (and closed loop with ``--closed-loop``) for one task."""
-    scale = scale_of(args)
-    run = TaskRun(cfg, Path(args.work) / cfg.task / scale, force=args.force, progress=args.progress, tag=TAG)
+    run = _prediction_script().make_run(cfg, args, TAG)
     for method, get in {"ours": run.spectrum, "l1_prune": run.pruned}.items():
         spec = get()
         source = spec.meta["cache"]
@@ -121,7 +140,9 @@ def run_task(cfg, args, res: ResultsFile) -> None:
             del res.data["cases"][n]
         if stale:
             res.save()
-    if args.closed_loop and cfg.task in closed_loop_settings(args)["tasks"]:
+    if args.closed_loop and args.protocol == "push_experiment":
+        closed_loop_push(cfg, args, run, res)
+    elif args.closed_loop and cfg.task in closed_loop_settings(args)["tasks"]:
         closed_loop(cfg, args, run, res)
     if run.seconds:  # wall seconds of the stages computed (not loaded) in this run
         res.set("seconds", {**res.data.get("seconds", {}), cfg.task: run.seconds})
@@ -156,6 +177,93 @@ def closed_loop(cfg, args, run: TaskRun, res: ResultsFile) -> None:
                        "region": None if region is None else region.describe(),
                        "summary": {m: slot["summary"] for m, slot in cmp["planners"].items()},
                        "comparison": cmp["comparison"]})
+
+
+PASS = 10  # goals per pass over all budgets (push_experiment protocol)
+
+
+def closed_loop_push(cfg, args, run: TaskRun, res: ResultsFile) -> None:
+    """MIP-MPC with ours and the L1 model at each budget, with examples/push_experiment.py's
+    protocol (its Config, planners and push region) on the same goals, interleaved goal by goal.
+
+    Passes of ``PASS`` goals over all budgets; each budget's episodes are logged under the run
+    directory after every goal and resumed from there (``push_experiment.run_model``).
+    """
+    from dataclasses import asdict, replace
+
+    from nn2mip.control.factory import planner_setup
+    from nn2mip.envs import make
+
+    if cfg.task != "push_t":
+        raise SystemExit(f"--protocol push_experiment is the pushing protocol; {cfg.task} has none "
+                         "(use --protocol mpc)")
+    pe = _load_example("push_experiment")
+    pcfg = pe.Config(seed=args.seed)
+    for key, val in (("episodes", args.episodes), ("steps", args.steps), ("horizon", args.mpc_horizon),
+                     ("time_limit", args.time_limit)):
+        if val is not None:
+            pcfg = replace(pcfg, **{key: val})
+    env = make(cfg.task)
+    region = pe.region_from_data(run.data(), env, pcfg.region_quantile, pcfg.region_end_radius)
+    ours, l1 = run.spectrum(), run.pruned()
+    sources = {"ours": ours.meta["cache"], "l1_prune": l1.meta["cache"]}
+    methods = ("ours", "l1_prune")
+    settings = {"protocol": "push_experiment", **{k: v for k, v in asdict(pcfg).items()
+                                                   if k in ("steps", "horizon", "time_limit", "region_quantile",
+                                                            "region_end_radius", "planner_options", "seed")}}
+    say(TAG, f"closed loop ({settings['protocol']} protocol): MIP-MPC with ours and L1 at {list(cfg.schedule)} "
+             f"ReLU budgets, {pcfg.episodes} goals x {pcfg.steps} pushes, H={pcfg.horizon}, {pcfg.time_limit:g} s a "
+             f"step, region {region.describe()}")
+    for target in sorted({*range(PASS, pcfg.episodes, PASS), pcfg.episodes}):
+        for budget in cfg.schedule:
+            name = f"{cfg.task}/closed_loop/relu{budget}"
+            old = res.data["cases"].get(name)
+            if old and old.get("settings") == jsonable(settings) and old.get("sources") == sources \
+                    and old.get("goals", 0) >= target:
+                continue
+            models = {"ours": ours.models[ours.budgets.index(budget)], "l1_prune": l1.models[l1.budgets.index(budget)]}
+            planners = {m: pe._planners(pcfg, ("mip",), models[m], planner_setup(run.meta_of(models[m]), env),
+                                        region)["mip"] for m in methods}
+            counts = {m: int(n) for m, n in zip(methods, (ours.relu_counts[ours.budgets.index(budget)],
+                                                          l1.relu_counts[l1.budgets.index(budget)]))}
+            fingerprint = {**pe._fingerprint(pcfg, budget, methods, True), "sources": sources, "relu_counts": counts}
+            say(TAG, f"{name}: goals up to {target} (ours {counts['ours']} ReLUs, L1 {counts['l1_prune']}) ...")
+            t0 = time.perf_counter()
+            cmp = pe.run_model(replace(pcfg, episodes=target), env, planners, run.root / f"closed_loop_relu{budget}.json",
+                               fingerprint)
+            final = {m: [e["metrics"]["distance"] for e in cmp["planners"][m]["episodes"]] for m in methods}
+            res.put(name, {"task": cfg.task, "budget": budget, "relu_counts": counts, "settings": settings,
+                           "sources": sources, "region": region.describe(), "goals": len(final["ours"]),
+                           "summary": {m: cmp["planners"][m]["summary"] for m in methods},
+                           "final_distances": final, "paired": pe.paired(final, "ours", "l1_prune"),
+                           "mip_steps": {m: pe._mip_step_stats(cmp["planners"][m]["episodes"]) for m in methods},
+                           "seconds_this_run": time.perf_counter() - t0})
+            p = res.get(name)["paired"]
+            say(TAG, f"{name}: {p['goals']} goals, final distance ours {np.mean(final['ours']):.1f}, L1 "
+                     f"{np.mean(final['l1_prune']):.1f} (L1/ours {p['ratio_l1_prune_over_ours']:.2f}, 95% CI "
+                     f"{p['ratio_ci95'][0]:.2f}-{p['ratio_ci95'][1]:.2f})")
+    res.set("closed_loop_machine", {"load_average_at_end": list(os.getloadavg()), "cpus": os.cpu_count(),
+                                    "note": "2 CPU cores shared with other engineers' jobs; both methods interleaved "
+                                            "goal by goal, so load hits them alike"})
+
+
+def _load_example(name: str):
+    """Import ``examples/<name>.py`` (a sibling script, not a package) as a module."""
+    import importlib.util
+    import sys
+
+    key = f"_example_{name}"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, Path(__file__).resolve().parent / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[key] = mod  # dataclasses of the module look themselves up here
+        spec.loader.exec_module(mod)
+    return sys.modules[key]
+
+
+def _prediction_script():
+    """examples/prediction_accuracy.py: its SpectrumRun / make_run / spectrum_config, shared with this script."""
+    return _load_example("prediction_accuracy")
 
 
 def push_region(run: TaskRun, env, quantile: float):
@@ -216,8 +324,13 @@ def plot(data: dict, tasks, path) -> None:
                 continue
             b = [e["budget"] for e in loops[task]]
             for method, (col, label) in styles.items():
-                ax.plot(b, [e["summary"][method].get("distance_mean") for e in loops[task]], "o-", color=col,
-                        label=label)
+                y = [e["summary"][method].get("distance_mean") for e in loops[task]]
+                # standard errors over goals where the per-goal distances are recorded (push_experiment protocol)
+                se = [np.std(e["final_distances"][method]) / np.sqrt(len(e["final_distances"][method]))
+                      if e.get("final_distances") else 0.0 for e in loops[task]]
+                goals = loops[task][0].get("goals")
+                ax.errorbar(b, y, yerr=se, fmt="o-", color=col, capsize=3,
+                            label=label + (f" (mean +- s.e., {goals} goals)" if goals else ""))
             start = loops[task][0]["summary"]["ours"].get("initial_distance_mean")
             if start is not None:
                 ax.axhline(start, color="gray", lw=1, ls=":", label="initial distance")
@@ -245,16 +358,23 @@ def main(argv=None) -> int:
         for t, why in skipped.items():
             print(f"{t}: {why}")
         raise SystemExit("no task left to compare: name MLP tasks with --tasks (e.g. push_t,rope)")
-    cfgs = [task_config(t, args.quick, transitions=args.transitions, schedule=int_list(args.schedule),
-                        hidden=int_list(args.hidden), horizon=args.horizon, epochs=args.epochs,
-                        epochs_per_round=args.epochs_per_round, epochs_search=args.epochs_search,
-                        seed=args.seed, workers=args.workers) for t in tasks]
-    scale = scale_of(args)
-    suffix = suffix_of(scale)
+    if args.spectrum:
+        if len(tasks) != 1:
+            raise SystemExit(f"--spectrum is one task's models; name that task alone with --tasks (got {tasks})")
+        cfgs = [_prediction_script().spectrum_config(tasks[0], args)]
+    elif args.data:
+        raise SystemExit("--data goes with --spectrum (the spectrum's training data)")
+    else:
+        cfgs = [task_config(t, args.quick, transitions=args.transitions, schedule=int_list(args.schedule),
+                            hidden=int_list(args.hidden), horizon=args.horizon, epochs=args.epochs,
+                            epochs_per_round=args.epochs_per_round, epochs_search=args.epochs_search,
+                            seed=args.seed, workers=args.workers) for t in tasks]
+    scale = _prediction_script().run_scale(args)
+    suffix = f"_{args.name}" if args.name else suffix_of(scale)
     settings = {"scale": scale, "tasks": {c.task: c.to_dict() for c in cfgs}}
     out = Path(args.results)
     res = ResultsFile(out / f"pruning{suffix}.json", settings, force=args.force)
-    res.set("scale", scale_note(scale))
+    res.set("scale", _prediction_script().note_of(scale))
     res.set("not_covered", {**NOT_COVERED, **skipped})
     res.set("what", "prediction error on held-out test episodes (RMSE over state dimensions, % of each dimension's "
                     "training-data range, median over windows) of our sparsifier vs L1 channel pruning at the same "

@@ -3,6 +3,7 @@
 import json
 
 from .conftest import TINY, load_example
+from .test_prediction_accuracy import _trained_stages
 
 
 def test_pruning_ablation_compares_both_methods_at_the_same_budgets(tmp_path, shared_work):
@@ -53,3 +54,44 @@ def test_pruning_ablation_closed_loop_runs_mip_mpc_with_both_models(tmp_path, sh
     # both planners start from the same state and goal
     assert cl["summary"]["ours"]["initial_distance_mean"] == cl["summary"]["l1_prune"]["initial_distance_mean"]
     assert data["table"][0]["closed_loop_final_distance"].keys() == {"ours", "l1_prune"}
+
+
+def test_pruning_ablation_on_an_existing_spectrum_prunes_its_full_model_and_runs_the_push_protocol(tmp_path,
+                                                                                                   shared_work):
+    """--spectrum/--data: 'ours' is the given spectrum, L1 prunes its full model exactly as the trained
+    chain does (same numbers); --protocol push_experiment runs push_experiment.py's planners and region."""
+    mod = load_example("pruning_ablation")
+    assert mod.main(TINY + ["--tasks", "push_t", "--results", str(tmp_path / "trained"),
+                            "--work", str(shared_work)]) == 0
+    trained = json.loads((tmp_path / "trained" / "pruning_quick.json").read_text())["cases"]
+    data, spec = _trained_stages(shared_work)
+    work = tmp_path / "work"
+    argv = ["--quick", "--horizon", "4", "--epochs-per-round", "1", "--no-progress", "--tasks", "push_t",
+            "--spectrum", str(spec), "--data", str(data), "--name", "given", "--results", str(tmp_path / "given"),
+            "--work", str(work), "--closed-loop", "--protocol", "push_experiment", "--episodes", "1", "--steps", "1",
+            "--time-limit", "0.5"]
+    assert mod.main(argv) == 0
+    res = json.loads((tmp_path / "given" / "pruning_given.json").read_text())
+    assert (tmp_path / "given" / "pruning_given.png").read_bytes()[:4] == b"\x89PNG"
+    cases = res["cases"]
+    # ours is the given spectrum; L1 pruning of its (gated, all-ReLU) full model reproduces the trained chain's
+    for name, e in trained.items():
+        assert cases[name]["percentiles_pct"] == e["percentiles_pct"], name
+        assert cases[name]["relu_count"] == e["relu_count"], name
+    for b in (12, 6):
+        cl = cases[f"push_t/closed_loop/relu{b}"]
+        assert cl["goals"] == 1 and cl["settings"]["protocol"] == "push_experiment"
+        assert cl["settings"]["horizon"] == 2 and cl["settings"]["time_limit"] == 0.5  # Config's H, our limit
+        assert cl["settings"]["planner_options"]["mip"]["warm_planner"] == "mppi"  # the MIP as push_experiment runs it
+        assert cl["region"]["end_radius"] == [25.0, 25.0]
+        assert cl["relu_counts"]["l1_prune"] == b and cl["relu_counts"]["ours"] <= b
+        s = {m: cl["summary"][m] for m in ("ours", "l1_prune")}
+        assert s["ours"]["initial_distance_mean"] == s["l1_prune"]["initial_distance_mean"] > 0  # same goal
+        assert all(v["errors"] == 0 and v["distance_mean"] >= 0 for v in s.values())
+        assert cl["paired"]["goals"] == 1
+        assert (work / "push_t" / "spectrum" / f"closed_loop_relu{b}.json").exists()  # the resumable episode log
+    # a rerun finds every case done: nothing is planned again
+    before = (tmp_path / "given" / "pruning_given.json").read_text()
+    assert mod.main(argv) == 0
+    after = json.loads((tmp_path / "given" / "pruning_given.json").read_text())
+    assert after["cases"] == json.loads(before)["cases"]
