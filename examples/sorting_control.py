@@ -12,7 +12,10 @@ Stages (each cached under ``--work``; a rerun resumes, finished episodes are not
    on the same seeds, both restricted to the same action trust region
    (:class:`~nn2mip.control.sorting_region.SortingRegion`: every push goes at one of the
    objects, as in the data), cost the sum over objects of the L1 distance to the colour's
-   goal -> ``control[_scale].json/png``.
+   goal -> ``control[_scale].json/png``. Per variation the paired comparison of the final
+   distances on the same starts (:func:`paired_comparison`: MIP closer in k of n, mean and
+   s.e.m. of the difference, sign test) and, per push, the model check (:func:`model_check`:
+   the cost the model predicted for the push the planner chose vs the simulator's).
 
     python examples/sorting_control.py --quick     # a smoke run (< 1 min)
     python examples/sorting_control.py             # default sizes (see --help; about an hour on 2 cores)
@@ -27,6 +30,9 @@ Planner settings, and why (measured on this machine, 2 shared cores):
   default cut level, 36-136 binaries (N = 4-8) gave no incumbent or a poor one within ~1 s
   (the MIP then returned its small-MPPI warm start), while without cuts N = 4 solved to
   proven optimality in 0.6-0.8 s;
+* horizon 2 at 1.5 s (``results/sorting/horizon2``) is worse for both planners: for N >= 3 CBC
+  beat its small-MPPI warm start on 21, 17, 1, 0, 0 % of steps (N = 3, 4, 6, 6, 8), so the
+  "MIP" was mostly that warm start, with less time than the full MPPI;
 * the action trust region (:class:`~nn2mip.control.sorting_region.SortingRegion`) for both:
   without it the optimisers choose pushes the model mispredicts (the gap between the model's
   and the simulator's cost grows, and MPPI's pushes often miss every object);
@@ -79,6 +85,9 @@ def parse_args(argv=None):
     p.add_argument("--no-region", dest="region", action="store_false", help="no action trust region")
     p.add_argument("--pruning", action="store_true", help="also L1-prune the GNN and evaluate it")
     p.add_argument("--no-control", dest="control", action="store_false", help="stop after the prediction stage")
+    p.add_argument("--no-prediction", dest="prediction", action="store_false",
+                   help="skip the prediction stage (closed loop only, e.g. another control protocol in its own "
+                        "--results folder beside the default one)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--results", default="results/sorting", help="results folder (default results/sorting)")
     p.add_argument("--work", default="runs/experiments/sorting", help="cache of data and models")
@@ -229,14 +238,12 @@ def make_planners(model, n_objects: int, run: SortingRun, cl: dict, region):
             # make_planner's MIP, from the subclass whose warm-start check handles the region
             dims = {k: setup[k] for k in ("state_dim", "action_dim", "history", "action_low", "action_high",
                                           "action_values")}
+            # CBC's cut level (python-mip Model.cuts), applied at every solve (it outlives the
+            # re-tightening rebuilds); cuts 0 found better incumbents within 1 s here (see the docstring)
+            opts = {} if cl["mip"].get("cuts") is None else {"cuts": int(cl["mip"]["cuts"])}
             out[name] = region_checked_mip_class()(
                 model, state_bounds=setup["state_bounds"], solver="cbc", warm_start=cl["mip"]["warm_start"],
-                compile_model=model, compile_options=setup["model_options"], **dims, **kw)
-            if cl["mip"].get("cuts") is not None:
-                # CBC's cut level (python-mip Model.cuts), set again after every re-tightening rebuild;
-                # cuts 0 found better incumbents within 1 s on these models (see the docstring)
-                level = int(cl["mip"]["cuts"])
-                out[name].program.add_constraint_builder(lambda prog: setattr(prog.model, "cuts", level))
+                compile_model=model, compile_options=setup["model_options"], solver_options=opts, **dims, **kw)
             continue
         if name == "mppi":
             kw.update(samples=cl["mppi"]["samples"], noise=cl["mppi"]["noise"])
@@ -255,10 +262,52 @@ def _round(x, digits: int = 3):
     return x
 
 
+class _Recording:
+    """``env`` that keeps every observation ``reset`` and ``step`` return (the states the planner
+    acted in), for :func:`model_check`; everything else is the env's own."""
+
+    def __init__(self, env):
+        self.env, self.observations = env, []
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        self.observations = [np.asarray(obs, float)]
+        return obs, info
+
+    def step(self, action):
+        out = self.env.step(action)
+        self.observations.append(np.asarray(out[0], float))
+        return out
+
+
+def model_check(model, observations, actions, goal) -> list[dict]:
+    """Per executed push: the planning cost (L1 to the goal) before it, after it as the model
+    predicts from the true state, and after it in the simulator.
+
+    ``l1_real - l1_model`` is the model's optimism about the push the planner chose. An exact
+    optimiser of the model may pick pushes the model overrates (the optimiser's curse), so its
+    gains under the model need not survive the simulator; this measures whether they do (on 2x1
+    at horizon 1 they did: the MIP's pushes had the larger real gain and the smaller optimism).
+    """
+    from nn2mip.control.rollout import predict
+
+    goal = np.asarray(goal, float)
+    out = []
+    for t, a in enumerate(actions):
+        s, nxt = observations[t], observations[t + 1]
+        pred = predict(model, s[None], np.zeros((0, len(a))), np.asarray(a, float)[None])[1]
+        out.append({"l1_before": float(np.abs(s - goal).sum()), "l1_model": float(np.abs(pred - goal).sum()),
+                    "l1_real": float(np.abs(nxt - goal).sum())})
+    return out
+
+
 def _compact(ep: dict) -> dict:
     """What the results keep of an episode log (the full logs would be megabytes)."""
     keep = ("t", "seconds", "status", "gap", "plan_source", "warm_start", "warm_objective", "binaries",
-            "model_objective",
+            "model_objective", "action", "l1_before", "l1_model", "l1_real",
             "distance", "fallback", "error")
     return _round({"seed": ep["seed"], "initial": ep["initial_metrics"], "final": ep["metrics"],
                    "fallbacks": ep["fallbacks"], "errors": ep["errors"], "seconds": ep["seconds"],
@@ -270,6 +319,8 @@ def summarize(eps: list[dict]) -> dict:
     src = [s.get("plan_source") for e in eps for s in e["steps"] if s.get("plan_source")]
     status = [s.get("status") for e in eps for s in e["steps"] if s.get("status")]
     bins = [s["binaries"] for e in eps for s in e["steps"] if s.get("binaries") is not None]
+    chk = np.array([[s["l1_before"], s["l1_model"], s["l1_real"]] for e in eps for s in e["steps"]
+                    if s.get("l1_real") is not None]).reshape(-1, 3)
     return {"episodes": len(eps), "success_rate": float(np.mean([bool(e["final"]["success"]) for e in eps])),
             "final_distance_mean": float(np.mean([e["final"]["distance"] for e in eps])),
             "final_distance_median": float(np.median([e["final"]["distance"] for e in eps])),
@@ -282,7 +333,37 @@ def summarize(eps: list[dict]) -> dict:
             "solver_plan_fraction": float(np.mean([s == "solver" for s in src])) if src else None,
             "optimal_fraction": float(np.mean([s == "optimal" for s in status])) if status else None,
             "binaries_median": float(np.median(bins)) if bins else None,
-            "fallbacks": int(sum(e["fallbacks"] for e in eps)), "errors": int(sum(e["errors"] for e in eps))}
+            "fallbacks": int(sum(e["fallbacks"] for e in eps)), "errors": int(sum(e["errors"] for e in eps)),
+            # per push (episodes run with the model check): L1 gain the model predicted, the gain
+            # in the simulator, and the model's optimism (real - predicted cost after the push)
+            **({"checked_steps": len(chk), "model_gain_mean": float(np.mean(chk[:, 0] - chk[:, 1])),
+                "real_gain_mean": float(np.mean(chk[:, 0] - chk[:, 2])),
+                "optimism_mean": float(np.mean(chk[:, 2] - chk[:, 1])),
+                "optimism_median": float(np.median(chk[:, 2] - chk[:, 1]))} if len(chk) else {})}
+
+
+def paired_comparison(mip, mppi) -> dict:
+    """Per-episode comparison of final distances on the same seeds (episode k starts alike for both).
+
+    ``mip_closer_episodes`` of ``of``; the mean and s.e.m. of ``mip - mppi`` (negative: the MIP
+    ends closer); the two-sided exact sign-test p-value of the closer counts (ties dropped), the
+    chance of a split at least this uneven if neither planner were better. The paired s.e.m. is
+    the one to read: both planners fail on the same hard starts, which inflates the unpaired s.e.m.
+    """
+    from math import comb
+
+    a, b = np.asarray(mip, float), np.asarray(mppi, float)
+    if a.shape != b.shape or a.ndim != 1 or len(a) == 0:
+        raise ValueError(f"paired_comparison needs two equal-length 1-D lists of final distances, got "
+                         f"{a.shape} and {b.shape}")
+    diff = a - b
+    wins, losses = int(np.sum(diff < 0)), int(np.sum(diff > 0))
+    m = wins + losses
+    k = min(wins, losses)
+    p = min(1.0, 2.0 * sum(comb(m, i) for i in range(k + 1)) / 2.0 ** m) if m else 1.0
+    return {"mip_closer_episodes": wins, "of": len(diff), "difference_mean": float(diff.mean()),
+            "difference_sem": float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else None,
+            "sign_test_p": float(p)}
 
 
 def control_stage(run: SortingRun, res, cl: dict, progress: bool = True) -> None:
@@ -305,12 +386,15 @@ def control_stage(run: SortingRun, res, cl: dict, progress: bool = True) -> None
         todo = [(k, p) for k in range(cl["episodes"]) for p in cl["planners"]
                 if not res.done(f"control/{var}/{p}/{k}")]
         if todo:
-            env = SortingEnv(n_colors=nc, n_per_color=npc)
+            env = _Recording(SortingEnv(n_colors=nc, n_per_color=npc))
             t0 = time.perf_counter()
             planners = make_planners(model, n, run, cl, region)
             build = time.perf_counter() - t0
             for k, p in todo:  # episode k of every planner before k + 1: load hits them alike
                 ep = run_episode(env, planners[p], steps=steps, seed=cl["seed"] + 1000 * n + k)
+                acts = [r["action"] for r in ep["steps"]]
+                for r, m in zip(ep["steps"], model_check(model, env.observations, acts, ep["goal"])):
+                    r.update(m)
                 c = _compact(ep)
                 c["planner_build_seconds"] = build
                 res.put(f"control/{var}/{p}/{k}", c)
@@ -323,7 +407,7 @@ def control_stage(run: SortingRun, res, cl: dict, progress: bool = True) -> None
         if {"mip", "mppi"} <= set(cl["planners"]):  # the same seeds: episode k starts alike for both
             d = [(res.get(f"control/{var}/mip/{k}")["final"]["distance"],
                   res.get(f"control/{var}/mppi/{k}")["final"]["distance"]) for k in range(cl["episodes"])]
-            paired = {"mip_closer_episodes": int(sum(a < b for a, b in d)), "of": len(d)}
+            paired = paired_comparison([a for a, _ in d], [b for _, b in d])
         res.set("control_summary", {**res.data.get("control_summary", {}),
                                     var: {"n_objects": n, "steps": steps, **summ, **paired}})
 
@@ -371,12 +455,14 @@ def main(argv=None) -> int:
     suffix = "" if scale == "default" else f"_{scale}"
     run = SortingRun(cfg, Path(args.work) / scale, force=args.force, progress=args.progress)
     out = Path(args.results)
-    pred = ResultsFile(out / f"prediction{suffix}.json", {"scale": scale, "config": cfg.to_dict()}, force=args.force)
-    pred.set("what", "mean per-object position error (workspace units, 500 = the workspace side) after 1 and "
-                     f"{cfg.horizon} steps on held-out random-push episodes with N objects, of GNNs trained on 2 "
-                     "objects and sparsified (ours) or L1-pruned, vs the ReLUs of the shared weights")
-    prediction_stage(run, pred, args.pruning)
-    plot_prediction(pred.data, out / f"prediction{suffix}.png")
+    if args.prediction:
+        pred = ResultsFile(out / f"prediction{suffix}.json", {"scale": scale, "config": cfg.to_dict()},
+                           force=args.force)
+        pred.set("what", "mean per-object position error (workspace units, 500 = the workspace side) after 1 and "
+                         f"{cfg.horizon} steps on held-out random-push episodes with N objects, of GNNs trained on "
+                         "2 objects and sparsified (ours) or L1-pruned, vs the ReLUs of the shared weights")
+        prediction_stage(run, pred, args.pruning)
+        plot_prediction(pred.data, out / f"prediction{suffix}.png")
     if args.control:
         cl = control_settings(args)
         # the episodes and variations are not settings of the results: a rerun with more adds to them
@@ -397,12 +483,18 @@ def main(argv=None) -> int:
                                "plans at 4 random states with 4 and with 8 objects (1.5 s each): noise 0.2 with "
                                "256 samples was best at both; the MIP's CBC cut level 0 vs default was chosen "
                                "the same way (2 states, 4 objects, 1 s)")
+        res.set("model_check", "per push (steps l1_before/l1_model/l1_real; summaries model_gain_mean, "
+                               "real_gain_mean, optimism_mean = mean of l1_real - l1_model): the planning cost "
+                               "(L1 to the goal) before the push, after it as the model predicts from the true "
+                               "state, and after it in the simulator; episodes run before the check have none")
         control_stage(run, res, cl, args.progress)
         plot_control(res.data, cl, out / f"control{suffix}.png")
         for var, s in res.data.get("control_summary", {}).items():
             print(f"[{TAG}] {var} (N={s['n_objects']}, {s['steps']} steps): " + "  ".join(
                 f"{p}: distance {s[p]['final_distance_mean']:.0f} success {s[p]['success_rate']:.0%} "
-                f"({s[p]['step_seconds_median']:.2f} s/step)" for p in cl["planners"]))
+                f"({s[p]['step_seconds_median']:.2f} s/step)" for p in cl["planners"])
+                + (f"  paired: MIP closer in {s['mip_closer_episodes']}/{s['of']}, MIP - MPPI "
+                   f"{s['difference_mean']:.0f} +- {s['difference_sem'] or 0:.0f}" if "difference_mean" in s else ""))
     return 0
 
 

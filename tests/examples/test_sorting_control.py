@@ -2,6 +2,9 @@
 
 import json
 
+import numpy as np
+import pytest
+
 from .conftest import load_example
 
 
@@ -19,6 +22,22 @@ def test_sorting_control_quick_runs_both_planners_and_resumes(tmp_path):
             s = summ[var][p]
             assert s["episodes"] == 1 and s["errors"] == 0
             assert s["final_distance_mean"] > 0 and 0.0 <= s["success_rate"] <= 1.0
+        # the paired comparison agrees with the episodes it summarizes
+        d = [data["cases"][f"control/{var}/{p}/0"]["final"]["distance"] for p in ("mip", "mppi")]
+        assert summ[var]["of"] == 1 and summ[var]["mip_closer_episodes"] == int(d[0] < d[1])
+        assert summ[var]["difference_mean"] == pytest.approx(d[0] - d[1])
+        # the model check of every push: the real cost after push t is the cost before push t + 1,
+        # and it is the L1 of the state whose L2 sum is the step's distance (L2 <= L1 <= sqrt 2 L2)
+        for p in ("mip", "mppi"):
+            steps = data["cases"][f"control/{var}/{p}/0"]["steps"]
+            assert all(len(st["action"]) == 4 for st in steps)
+            for a, b in zip(steps, steps[1:]):
+                assert b["l1_before"] == pytest.approx(a["l1_real"], abs=2e-3)
+            for st in steps:
+                assert st["distance"] - 2e-3 <= st["l1_real"] <= np.sqrt(2) * st["distance"] + 2e-3
+            gain = np.mean([st["l1_before"] - st["l1_model"] for st in steps])
+            assert summ[var][p]["checked_steps"] == len(steps)
+            assert summ[var][p]["model_gain_mean"] == pytest.approx(gain, abs=1e-2)
         # same seed, same start for both planners
         assert summ[var]["mip"]["initial_distance_mean"] == summ[var]["mppi"]["initial_distance_mean"]
     # every MIP step respected the time budget within reason and its plans stayed in the trust region
@@ -39,6 +58,29 @@ def test_sorting_control_quick_runs_both_planners_and_resumes(tmp_path):
     assert more["control_summary"]["2x1"]["mip"]["episodes"] == 2
     assert more["cases"]["control/2x1/mip/0"] == after["cases"]["control/2x1/mip/0"]
     assert "control/2x1/mppi/1" in more["cases"]
+    # --no-prediction: another protocol in its own folder, closed loop only (the cached model)
+    other = tmp_path / "other"
+    assert mod.main(argv[:argv.index("--results")] + ["--results", str(other), "--work", str(tmp_path / "work"),
+                                                      "--no-progress", "--variations", "2x1", "--horizon", "2",
+                                                      "--no-prediction"]) == 0
+    assert not (other / "prediction_quick.json").exists() and not (other / "prediction_quick.png").exists()
+    h2 = json.loads((other / "control_quick.json").read_text())
+    assert h2["settings"]["control"]["horizon"] == 2 and set(h2["control_summary"]) == {"2x1"}
+
+
+def test_paired_comparison_counts_sem_and_sign_test():
+    pc = load_example("sorting_control").paired_comparison
+    # diffs -1, -1, -1, +5, 0 (a tie): 3 MIP wins, 1 loss; sign test over 4 untied: 2 (1 + 4) / 16
+    r = pc([1.0, 2.0, 3.0, 10.0, 7.0], [2.0, 3.0, 4.0, 5.0, 7.0])
+    assert r["mip_closer_episodes"] == 3 and r["of"] == 5
+    assert r["difference_mean"] == pytest.approx(0.4)
+    assert r["difference_sem"] == pytest.approx(np.std([-1, -1, -1, 5, 0], ddof=1) / np.sqrt(5))
+    assert r["sign_test_p"] == pytest.approx(10 / 16)
+    # ten wins of ten: 2 / 2^10; an even split: 1
+    assert pc(np.zeros(10), np.ones(10))["sign_test_p"] == pytest.approx(2 / 1024)
+    assert pc([0.0, 1.0], [1.0, 0.0])["sign_test_p"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="equal-length"):
+        pc([1.0, 2.0], [1.0])
 
 
 def test_pruning_ablation_sorting_rows_compare_both_methods(tmp_path):
