@@ -191,9 +191,7 @@ def test_options_travel_to_the_isolated_solve():
 
 
 def test_highs_options_reach_highs():
-    if not solvers.available("highs"):
-        pytest.skip("HiGHS (highsbox) is not installed")
-    prog = small_plan("highs")
+    prog = small_plan("highs")  # HiGHS (highsbox) is a core dependency: no skip
     ref = small_plan("highs").solve()
     sol = prog.solve(solver_options={"mip_heuristic_effort": 0.2, "presolve": "off", "random_seed": 3})
     s = prog.model.solver
@@ -206,25 +204,6 @@ def test_highs_options_reach_highs():
         prog.solve(solver_options={"random_seed": "x"})
     with pytest.raises(SolverError, match="gap="):
         prog.solve(solver_options={"mip_rel_gap": 0.1})
-
-
-def test_gurobi_options_reach_gurobi():
-    if not solvers.available("gurobi") or solvers.backend("gurobi") != "CBC":
-        pytest.skip("gurobipy with a licence is not available")
-    from nn2mip import solvers_gurobi
-
-    prog = small_plan()
-    ref = prog.solve()
-    g = solvers_gurobi.to_gurobipy(prog.model)
-    res = solvers_gurobi.optimize(g, options={"MIPFocus": 2, "Heuristics": 0.0})
-    assert (g.Params.MIPFocus, g.Params.Heuristics) == (2, 0.0)
-    assert res.objective == pytest.approx(ref.objective, abs=1e-6)
-    assert prog.solve(solver="gurobi", solver_options={"MIPFocus": 1}).objective == pytest.approx(ref.objective,
-                                                                                                   abs=1e-6)
-    with pytest.raises(SolverError, match=r"unknown solver option 'MIPFocs' for gurobi.*did you mean 'MIPFocus'"):
-        prog.solve(solver="gurobi", solver_options={"MIPFocs": 1})
-    with pytest.raises(SolverError, match="Gurobi refused option MIPFocus=9"):
-        prog.solve(solver="gurobi", solver_options={"MIPFocus": 9})
 
 
 def test_solver_options_must_be_a_dict():

@@ -384,3 +384,22 @@ def test_minimize_distance_exact_l2sq_through_program_solve():
         prog.solve(solver="cbc")
     with pytest.raises(nn2mip.ShapeError, match="exact=True"):
         prog.minimize_distance(goal, norm="l1", exact=True)
+
+
+def test_gurobi_options_reach_gurobi():
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(3, 8), nn.ReLU(), nn.Linear(8, 2)).double()
+    prog = nn2mip.compile(net, horizon=3, state_dim=2, action_dim=1, state_bounds=(-5, 5), action_bounds=(-1, 1),
+                          initial=np.array([0.4, -0.2]))
+    prog.minimize_distance(np.array([1.0, 0.5]), norm="l1")
+    ref = prog.solve()
+    g = solvers_gurobi.to_gurobipy(prog.model)
+    res = solvers_gurobi.optimize(g, options={"MIPFocus": 2, "Heuristics": 0.0})
+    assert (g.Params.MIPFocus, g.Params.Heuristics) == (2, 0.0)
+    assert res.objective == pytest.approx(ref.objective, abs=1e-6)
+    assert prog.solve(solver="gurobi", solver_options={"MIPFocus": 1}).objective == pytest.approx(ref.objective,
+                                                                                                   abs=1e-6)
+    with pytest.raises(SolverError, match=r"unknown solver option 'MIPFocs' for gurobi.*did you mean 'MIPFocus'"):
+        prog.solve(solver="gurobi", solver_options={"MIPFocs": 1})
+    with pytest.raises(SolverError, match="Gurobi refused option MIPFocus=9"):
+        prog.solve(solver="gurobi", solver_options={"MIPFocus": 9})
