@@ -29,6 +29,23 @@ of the two plans under the model.
     python examples/push_experiment.py                  # 50k pushes, 3x128, 36/24/18/15 ReLUs
     python examples/push_experiment.py --until spectrum # stop after stage 2
     python examples/push_experiment.py --skip-compare   # stage 4 only
+
+Levers of issue 5 (each its own ``--run`` / ``--out``; see results/push/session3_*):
+``--horizon 3 --time-limit 2`` (longer horizon / budget, the same for every planner;
+``--warm-time`` the MIP's MPPI share), ``--planner-options '{"mppi": {...}}'`` (re-tune the
+samplers at a new horizon; 8-goal pilots barely tell settings apart: the same planner's mean
+moves by up to ~1.8x between runs),
+``--region-quantile`` / ``--max-push`` / ``--end-radius`` (a tighter push region), and a
+better model: ``--transitions 100000 --extend-data runs/push_exp/push_t.npz`` (50k new pushes)
+with ``--polish-from runs/push_exp/spectrum --polish-epochs 20`` (the sparse models trained on,
+kinds frozen: ~1 min a model) or a new spectrum ``--hidden 256,256,256 --epochs-polish 10``
+(measured here at 25-90 s an epoch on 2 shared cores, over an hour: not run to the end).
+Two read-only modes on finished runs:
+
+    python examples/push_experiment.py --diagnose --run RUN --out OUT --models 24 --horizon 3 --time-limit 2
+        # replays the episode logs: model one-step error, stuck pushes, predicted vs real gain
+    python examples/push_experiment.py --summarize results/push/session3_*/comparison.json --out results/push/session3_levers
+        # MPPI/MIP ratio with its 95% interval per run -> levers.json, levers.png
 """
 
 from __future__ import annotations
@@ -51,6 +68,10 @@ class Config:
     schedule: tuple = (36, 24, 18, 15)
     epochs_initial: int = 30
     epochs_per_round: int = 10
+    batch_size: int = 128
+    epochs_polish: int = 0  # per round, the saved sparse model trained on with its kinds frozen
+    # collect only ``transitions`` minus this dataset's pushes (seed + 1) and train on both
+    extend_data: str | None = None
     # small ReLU/ID penalties: with the demo's lam_relu 2e-3 the search turned all but 0-2 of
     # the budget's units into identities (a near-linear model, val loss 1.47 vs 0.70 full)
     lam_relu: float = 1e-5
@@ -69,6 +90,8 @@ class Config:
     # contact boundary, predicts motion for them); with 25 every planner's push goes through
     # the T's middle and final errors halved for MIP and MPPI alike on 6 goals (None: fitted)
     region_end_radius: float | None = 25.0
+    # replaces the fitted bound on the push vector |end - start| per coordinate (None: fitted)
+    region_max_push: float | None = None
     openloop_goals: int = 20
     # open loop only: the MIP also with this longer limit on full_models, to show how far the
     # per-step incumbent is from what CBC proves given time (None: skip)
@@ -103,10 +126,24 @@ def stage_data(cfg: Config, run: Path):
     if path.exists():
         say(f"1/4 data: reusing {path}")
         return load_dataset(path)
-    say(f"1/4 collecting {cfg.transitions} pushes (workers={cfg.workers}) ...")
+    base = load_dataset(cfg.extend_data, task="push_t") if cfg.extend_data else None
+    have = 0 if base is None else base.transitions
+    if have >= cfg.transitions:
+        raise SystemExit(f"--extend-data {cfg.extend_data} already holds {have} pushes >= --transitions "
+                         f"{cfg.transitions}: raise --transitions or drop --extend-data")
+    seed = cfg.seed + (1 if base is not None else 0)  # new pushes, not a copy of the base's
+    say(f"1/4 collecting {cfg.transitions - have} pushes (seed {seed}, workers={cfg.workers})"
+        + (f" to add to {cfg.extend_data}'s {have}" if base is not None else "") + " ...")
     t0 = time.perf_counter()
-    ds = collect("push_t", transitions=cfg.transitions, seed=cfg.seed, workers=cfg.workers, progress=True)
-    save_dataset(path, ds.obs, ds.actions, {**ds.meta, "collect_seconds": time.perf_counter() - t0})
+    ds = collect("push_t", transitions=cfg.transitions - have, seed=seed, workers=cfg.workers, progress=True)
+    obs, actions, meta = ds.obs, ds.actions, {**ds.meta, "collect_seconds": time.perf_counter() - t0}
+    if base is not None:
+        if base.obs.shape[1:] != obs.shape[1:]:
+            raise SystemExit(f"--extend-data {cfg.extend_data} has episodes of shape {base.obs.shape[1:]}, the new "
+                             f"ones {obs.shape[1:]}: collect with the same episode length")
+        obs, actions = np.concatenate([base.obs, obs]), np.concatenate([base.actions, actions])
+        meta["extends"] = {"path": str(cfg.extend_data), "transitions": have, "seed": base.meta.get("seed")}
+    save_dataset(path, obs, actions, meta)
     say(f"    {ds.obs.shape[0]} episodes in {time.perf_counter() - t0:.0f} s")
     return load_dataset(path)
 
@@ -133,7 +170,7 @@ def stage_spectrum(cfg: Config, run: Path, ds):
 
     spectrum = sparsify(gated, train_w, val_w, schedule=list(cfg.schedule), epochs_initial=cfg.epochs_initial,
                         epochs_per_round=cfg.epochs_per_round, lam_relu=cfg.lam_relu, lam_id=cfg.lam_id, lam_reg=3e-4,
-                        lr=1e-3, loss_fn=rollout_loss, batch_size=128, progress=True, seed=cfg.seed,
+                        lr=1e-3, loss_fn=rollout_loss, batch_size=cfg.batch_size, epochs_polish=cfg.epochs_polish, progress=True, seed=cfg.seed,
                         on_round=on_round)
     seconds = time.perf_counter() - t0
     spectrum.save(d, meta={"train_seconds": seconds, "config": _jsonable(asdict(cfg))},
@@ -142,17 +179,60 @@ def stage_spectrum(cfg: Config, run: Path, ds):
     return json.loads((d / "spectrum.json").read_text())
 
 
-def region_from_data(ds, env, quantile: float, end_radius: float | None = None):
+def stage_polish(cfg: Config, run: Path, ds, source: Path, epochs: int, lr: float = 5e-4) -> dict:
+    """Lever a, the cheap way: the sparse models of the spectrum in ``source`` trained on for
+    ``epochs`` more epochs on RUN's (larger) data, their unit kinds frozen (same ReLUs, so
+    the MIP is the same size), rollout loss as in stage 2 -> ``RUN/spectrum/``. The full
+    model is copied unchanged. Validation errors before and after are in ``spectrum.json``
+    (the validation split mixes episodes the source models may have trained on, which favours
+    "before"). Skipped when ``RUN/spectrum`` exists."""
+    import copy
+
+    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.sparsify import Spectrum
+    from nn2mip.sparsify.training import evaluate, fit
+    from nn2mip.train import checkpoint_meta, rollout_loss, split_windows
+
+    d = run / "spectrum"
+    if (d / "spectrum.json").exists():
+        say(f"2/4 spectrum: reusing {d}")
+        return json.loads((d / "spectrum.json").read_text())
+    src = json.loads((Path(source) / "spectrum.json").read_text())
+    entries = load_spectrum(source)
+    train_w, val_w = split_windows(ds, 1, cfg.rollout, seed=cfg.seed)
+    spec, t0, rounds = Spectrum(meta={"polished_from": str(source), "polish_epochs": epochs, "polish_lr": lr}), \
+        time.perf_counter(), []
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    for k, (n, model, _meta) in enumerate(entries):
+        model = copy.deepcopy(model)
+        before = evaluate(model, val_w, rollout_loss)
+        if k > 0:  # the sparse ones; kinds are frozen in a saved spectrum, only weights move
+            fit(model, train_w, epochs, lr=lr, loss_fn=rollout_loss, lam_reg=3e-4, batch_size=cfg.batch_size,
+                generator=gen)
+            model.eval()
+        after = evaluate(model, val_w, rollout_loss)
+        rounds.append({"relus": n, "val_error_before": before, "val_error_after": after})
+        say(f"    {n} ReLUs: val {before:.4g} -> {after:.4g} ({time.perf_counter() - t0:.0f} s)")
+        spec.add(model, src["budgets"][k], after)
+    spec.meta["rounds"] = rounds
+    spec.save(d, meta={"train_seconds": time.perf_counter() - t0, "config": _jsonable(asdict(cfg))},
+              meta_fn=lambda m: checkpoint_meta(m, ds, None))
+    return json.loads((d / "spectrum.json").read_text())
+
+
+def region_from_data(ds, env, quantile: float, end_radius: float | None = None, max_push: float | None = None):
     """The push trust region fitted to the data (see nn2mip.control.region.PushRegion.fit);
-    ``end_radius`` replaces the fitted bound on ``|end - centre|`` when given."""
+    ``end_radius`` and ``max_push`` replace the fitted bounds on ``|end - centre|`` and
+    ``|end - start|`` when given."""
     from nn2mip.control.region import PushRegion
 
     C, c0 = env.center_map()
     r = PushRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, ds.action_dim),
                        C, c0, quantile=quantile, workspace=env.workspace, end=True)
-    if end_radius is not None:
-        r = PushRegion((C, c0), r.radius, r.max_push, action_low=r.action_low, action_high=r.action_high,
-                       end_radius=end_radius)
+    if end_radius is not None or max_push is not None:
+        r = PushRegion((C, c0), r.radius, r.max_push if max_push is None else max_push, action_low=r.action_low,
+                       action_high=r.action_high, end_radius=r.end_radius if end_radius is None else end_radius)
     return r
 
 
@@ -181,7 +261,9 @@ def _fingerprint(cfg: Config, n: int, names, use_region: bool) -> dict:
     return _jsonable({"relu_count": n, "planners": list(names), "planner_options": cfg.planner_options,
                       "steps": cfg.steps, "horizon": cfg.horizon, "time_limit": cfg.time_limit,
                       "seed": cfg.seed, "region": use_region, "region_quantile": cfg.region_quantile,
-                      "region_end_radius": cfg.region_end_radius})
+                      "region_end_radius": cfg.region_end_radius,
+                      # only when set, so logs written before the option existed still resume
+                      **({"region_max_push": cfg.region_max_push} if cfg.region_max_push is not None else {})})
 
 
 def run_model(cfg: Config, env, planners: dict, log_path: Path, fingerprint: dict) -> dict:
@@ -251,7 +333,8 @@ def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: boo
         say(f"3/4 comparison: {path} exists (pass --force to redo it)")
         return json.loads(path.read_text())
     env = make("push_t")
-    region = region_from_data(ds, env, cfg.region_quantile, cfg.region_end_radius) if use_region else None
+    region = (region_from_data(ds, env, cfg.region_quantile, cfg.region_end_radius, cfg.region_max_push)
+              if use_region else None)
     say(f"3/4 closed loop: {', '.join(cfg.planners)} on {list(cfg.full_models)} ReLUs, "
         f"{', '.join(cfg.sweep_planners)} on the rest of {list(cfg.models)}; {cfg.episodes} goals x "
         f"{cfg.steps} pushes, horizon {cfg.horizon}, {cfg.time_limit:g} s a step; region "
@@ -310,7 +393,7 @@ def stage_openloop(cfg: Config, run: Path, out: Path, ds, force: bool) -> dict:
         say(f"4/4 open loop: {path} exists (pass --force to redo it)")
         return json.loads(path.read_text())
     env = make("push_t")
-    region = region_from_data(ds, env, cfg.region_quantile, cfg.region_end_radius)
+    region = region_from_data(ds, env, cfg.region_quantile, cfg.region_end_radius, cfg.region_max_push)
     entries = {n: (m, meta) for n, m, meta in load_spectrum(run / "spectrum")}
     say(f"4/4 open loop: {', '.join(cfg.planners)} on {list(cfg.models)} ReLUs, {cfg.openloop_goals} problems, "
         f"horizon {cfg.horizon}, {cfg.time_limit:g} s a plan")
@@ -342,6 +425,131 @@ def stage_openloop(cfg: Config, run: Path, out: Path, ds, force: bool) -> dict:
             f"{p} {np.mean([r['objective'] for r in res['rows'] if r['relus'] == n and r['planner'] == p and r['objective'] is not None]):.1f}"
             for p in planners))
         _write(path, res)
+    return res
+
+
+def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) -> dict:
+    """Why a better plan under the model need not end closer: each planner's executed pushes
+    replayed in the simulator (same seed, goal and actions, so the same states) with the
+    model's one-step prediction of each. Per planner: the model's one-step error (mean
+    keypoint px), the fraction of pushes that moved the T less than ``stuck_px`` and what
+    the model predicted for those, and the predicted vs realised one-step decrease of the
+    goal distance (an optimiser that exploits model error shows predicted >> realised).
+    ``replay_mismatch``: largest difference between the replayed and logged final states.
+    ``reference`` (e.g. the spectrum's full model): its one-step error on the same pushes."""
+    from nn2mip.control.rollout import predict
+
+    def kp(a, b):
+        return float(np.linalg.norm((np.asarray(a) - np.asarray(b)).reshape(-1, 2), axis=1).mean())
+
+    out = {}
+    for name, slot in planners.items():
+        rows, mismatch = [], 0.0
+        for ep in slot["episodes"]:
+            obs, _ = env.reset(seed=ep["seed"])
+            goal = np.asarray(ep["goal"], float)
+            env.set_goal(goal)
+            obs = np.asarray(obs, float)
+            for rec in ep["steps"]:
+                a = np.asarray(rec["action"], float)
+                pred = predict(model, obs[None], np.zeros((0, a.size)), a[None])[1]
+                nxt = np.asarray(env.step(a)[0], float)
+                d0 = env.metrics(obs, goal)["distance"]
+                ref = (kp(predict(reference, obs[None], np.zeros((0, a.size)), a[None])[1], nxt)
+                       if reference is not None else np.nan)
+                rows.append({"error": kp(pred, nxt), "reference_error": ref, "moved": kp(nxt, obs), "predicted_move": kp(pred, obs),
+                             "predicted_gain": d0 - env.metrics(pred, goal)["distance"],
+                             "gain": d0 - env.metrics(nxt, goal)["distance"]})
+                obs = nxt
+            mismatch = max(mismatch, float(np.abs(obs - np.asarray(ep["final_obs"], float)).max()))
+        if not rows:
+            continue
+        col = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+        stuck = col["moved"] < stuck_px
+        out[name] = {"pushes": len(rows), "one_step_error_mean": float(col["error"].mean()),
+                     "one_step_error_median": float(np.median(col["error"])),
+                     "reference_one_step_error_mean": float(col["reference_error"].mean()) if reference is not None else None,
+                     "stuck_fraction": float(stuck.mean()),
+                     "predicted_move_when_stuck_mean": float(col["predicted_move"][stuck].mean()) if stuck.any() else None,
+                     "predicted_gain_mean": float(col["predicted_gain"].mean()), "gain_mean": float(col["gain"].mean()),
+                     "replay_mismatch": mismatch}
+    return out
+
+
+def stage_diagnose(cfg: Config, run: Path, out: Path, use_region: bool = True) -> dict:
+    """:func:`diagnose` on the episode logs of ``cfg.models`` in ``run`` -> ``OUT/model_error.json``."""
+    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.envs import make
+
+    env, tag = make("push_t"), "" if use_region else "_noregion"
+    loaded = list(load_spectrum(run / "spectrum"))
+    entries = {n: m for n, m, _ in loaded}
+    full_n, full = loaded[0][0], loaded[0][1]  # the spectrum's first model: the all-ReLU one
+    res = {"config": _jsonable(asdict(cfg)), "stuck_px": 1.0, "reference_relus": full_n, "models": {}}
+    for n in cfg.models:
+        log = run / f"episodes_relu{n}_h{cfg.horizon}{tag}.json"
+        if not log.exists():
+            raise SystemExit(f"{log}: no episode log to diagnose; run the comparison (stage 3) first")
+        res["models"][str(n)] = diagnose(env, entries[n], json.loads(log.read_text())["planners"],
+                                          reference=full)
+        say(f"    {n} ReLUs: " + "; ".join(f"{p} error {v['one_step_error_mean']:.1f} px (full model "
+                                           f"{v['reference_one_step_error_mean']:.1f}), stuck {v['stuck_fraction']:.0%}, "
+                                           f"gain predicted {v['predicted_gain_mean']:.1f} / real {v['gain_mean']:.1f}"
+                                           for p, v in res["models"][str(n)].items()))
+    _write(out / f"model_error{tag}.json", res)
+    return res
+
+
+def summarize_levers(paths, out: Path) -> dict:
+    """One row per comparison JSON of ``paths`` (runs of this script with different levers):
+    its protocol (horizon, budget, region, MPPI settings, model) and, per model, MIP and MPPI
+    mean final error with the paired MPPI/MIP ratio and its 95% interval -> ``OUT/levers.json``
+    and ``OUT/levers.png`` (the ratios with their intervals; issue 5's target is 2)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nn2mip.fileio import atomic_path
+
+    rows = []
+    for p in map(Path, paths):
+        r = json.loads(p.read_text())
+        c = r["config"]
+        for m, v in r["models"].items():
+            fd = v["final_distances"]
+            if not {"mip", "mppi"} <= set(fd):
+                continue
+            pr = paired(fd, "mip", "mppi")
+            rows.append({"run": p.parent.name, "relus": int(m), "hidden": c.get("hidden"),
+                         "transitions": c.get("transitions"), "horizon": c["horizon"], "time_limit": c["time_limit"],
+                         "region_quantile": c.get("region_quantile"), "region_end_radius": c.get("region_end_radius"),
+                         "region_max_push": c.get("region_max_push"), "mppi_options": c["planner_options"].get("mppi"),
+                         "mip_options": c["planner_options"].get("mip"), "goals": pr["goals"],
+                         "mip_mean": float(np.mean(fd["mip"][:pr["goals"]])),
+                         "mppi_mean": float(np.mean(fd["mppi"][:pr["goals"]])),
+                         "ratio_mppi_over_mip": pr["ratio_mppi_over_mip"], "ratio_ci95": pr["ratio_ci95"],
+                         "mip_closer_fraction": pr["mip_closer_fraction"],
+                         "mip_optimal_fraction": (v.get("mip_steps") or {}).get("optimal_fraction")})
+    res = {"machine": _machine(), "target_ratio": 2.0, "rows": rows}
+    _write(out / "levers.json", res)
+    if rows:
+        fig, ax = plt.subplots(figsize=(9, 0.45 * len(rows) + 1.2))
+        y = np.arange(len(rows))
+        ratio = np.array([r["ratio_mppi_over_mip"] for r in rows])
+        ci = np.array([r["ratio_ci95"] for r in rows])
+        ax.errorbar(ratio, y, xerr=[ratio - ci[:, 0], ci[:, 1] - ratio], fmt="o", capsize=3)
+        ax.axvline(1.0, color="grey", lw=0.8)
+        ax.axvline(2.0, color="red", lw=0.8, ls="--", label="target 2x")
+        ax.set_yticks(y, [f"{r['run'].removeprefix('session3_')}: {r['relus']} ReLUs, H={r['horizon']}, "
+                          f"{r['time_limit']:g} s, {r['goals']} goals" for r in rows], fontsize=7)
+        ax.invert_yaxis()  # the first run on top
+        ax.set_xlabel("MPPI / MIP final keypoint error (paired, 95% bootstrap interval)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        with atomic_path(out / "levers.png", force=True, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=90, bbox_inches="tight")  # long run labels
+        plt.close(fig)
     return res
 
 
@@ -469,13 +677,50 @@ def _jsonable(x):
     return x
 
 
-def main(argv=None) -> dict:
+def config_from_args(args) -> Config:
+    """The :class:`Config` of parsed command-line ``args`` (defaults, or --quick's, overridden)."""
+    cfg = Config.quick() if args.quick else Config()
+    if args.models:
+        cfg.models = tuple(int(v) for v in args.models.split(","))
+    if args.planners:
+        cfg.planners = tuple(args.planners.split(","))
+    if args.full_models:
+        cfg.full_models = tuple(int(v) for v in args.full_models.split(","))
+    if args.sweep_planners:
+        cfg.sweep_planners = tuple(args.sweep_planners.split(","))
+    if args.end_radius is not None:
+        cfg.region_end_radius = args.end_radius or None
+    for k in ("episodes", "steps", "horizon", "time_limit", "openloop_goals", "transitions", "extend_data",
+              "epochs_initial", "epochs_per_round", "epochs_polish", "batch_size", "region_quantile"):
+        if getattr(args, k) is not None:
+            setattr(cfg, k, getattr(args, k))
+    for k in ("hidden", "schedule"):
+        if getattr(args, k):
+            setattr(cfg, k, tuple(int(v) for v in getattr(args, k).split(",")))
+    if args.max_push is not None:
+        cfg.region_max_push = args.max_push
+    if args.planner_options:
+        extra = json.loads(args.planner_options)
+        cfg.planner_options = {k: {**cfg.planner_options.get(k, {}), **extra.get(k, {})}
+                               for k in {*cfg.planner_options, *extra}}
+    if args.warm_time is not None:
+        mip_opts = {**cfg.planner_options["mip"], "warm_time": args.warm_time}
+        cfg.planner_options = {**cfg.planner_options, "mip": mip_opts}
+    return cfg
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line (see the module doc)."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="small data, model and episodes (a few minutes)")
     ap.add_argument("--run", default=None, help="working directory (default runs/push_exp[_quick])")
     ap.add_argument("--out", default=None, help="results directory (default results/push[/quick])")
     ap.add_argument("--until", choices=("data", "spectrum", "compare", "openloop"), default="openloop")
     ap.add_argument("--skip-compare", action="store_true", help="go straight to the open loop (stage 4)")
+    ap.add_argument("--summarize", nargs="+", default=None, metavar="JSON",
+                    help="only tabulate and plot comparison JSONs of earlier runs -> OUT/levers.json, levers.png")
+    ap.add_argument("--diagnose", action="store_true", help="only replay the episode logs of RUN with the model's "
+                    "one-step predictions (model error, stuck pushes) -> OUT/model_error.json")
     ap.add_argument("--models", default=None, help="comma-separated ReLU counts to compare, e.g. 24,18")
     ap.add_argument("--planners", default=None, help="comma-separated planners, e.g. mip,mppi,cem")
     ap.add_argument("--full-models", default=None, help="ReLU counts on which every planner runs (the others: "
@@ -489,31 +734,50 @@ def main(argv=None) -> dict:
     ap.add_argument("--horizon", type=int, default=None)
     ap.add_argument("--time-limit", type=float, default=None)
     ap.add_argument("--force", action="store_true", help="redo the comparison even if its JSON exists")
+    # the model (stages 1-2; only used when RUN has no data / spectrum yet)
+    ap.add_argument("--transitions", type=int, default=None, help="pushes to train on (default 50000)")
+    ap.add_argument("--extend-data", default=None, help="an existing push_t dataset: collect only the missing "
+                    "pushes (seed + 1) and train on both")
+    ap.add_argument("--hidden", default=None, help="hidden widths, e.g. 256,256,256 (default 128,128,128)")
+    ap.add_argument("--schedule", default=None, help="ReLU budgets of the sparsification rounds, e.g. 36,24,18")
+    ap.add_argument("--epochs-initial", type=int, default=None)
+    ap.add_argument("--epochs-per-round", type=int, default=None)
+    ap.add_argument("--batch-size", type=int, default=None)
+    ap.add_argument("--polish-from", default=None, help="instead of stage 2: train this spectrum's sparse models "
+                    "on RUN's data for --polish-epochs more epochs, kinds frozen")
+    ap.add_argument("--polish-epochs", type=int, default=20)
+    ap.add_argument("--epochs-polish", type=int, default=None,
+                    help="epochs each sparse model is trained on with its unit kinds frozen (default 0)")
+    # planners and region (stage 3)
+    ap.add_argument("--warm-time", type=float, default=None,
+                    help="seconds of the MIP's step spent on its MPPI warm start (default 0.2)")
+    ap.add_argument("--planner-options", default=None,
+                    help='JSON merged into each planner\'s tuned options, e.g. \'{"mppi": {"noise": 0.1}}\'')
+    ap.add_argument("--region-quantile", type=float, default=None,
+                    help="data quantile the push region is fitted to (default 0.95; smaller: tighter)")
+    ap.add_argument("--max-push", type=float, default=None,
+                    help="max |end - start| per coordinate of a push (default: the data's quantile)")
     ap.add_argument("--no-region", action="store_true",
                     help="ablation: planners free to push anywhere (writes comparison_noregion.json)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> dict:
+    args = parser().parse_args(argv)
     torch.set_num_threads(1)
-    cfg = Config.quick() if args.quick else Config()
-    if args.models:
-        cfg.models = tuple(int(v) for v in args.models.split(","))
-    if args.planners:
-        cfg.planners = tuple(args.planners.split(","))
-    if args.full_models:
-        cfg.full_models = tuple(int(v) for v in args.full_models.split(","))
-    if args.sweep_planners:
-        cfg.sweep_planners = tuple(args.sweep_planners.split(","))
-    if args.end_radius is not None:
-        cfg.region_end_radius = args.end_radius or None
-    for k in ("episodes", "steps", "horizon", "time_limit", "openloop_goals"):
-        if getattr(args, k) is not None:
-            setattr(cfg, k, getattr(args, k))
+    cfg = config_from_args(args)
     run = Path(args.run or ("runs/push_exp_quick" if args.quick else "runs/push_exp"))
     out = Path(args.out or ("results/push/quick" if args.quick else "results/push"))
+    if args.summarize:
+        return summarize_levers(args.summarize, out)
+    if args.diagnose:  # reads RUN's spectrum and episode logs only: no data collection here
+        return stage_diagnose(cfg, run, out, use_region=not args.no_region)
     run.mkdir(parents=True, exist_ok=True)
     ds = stage_data(cfg, run)
     if args.until == "data":
         return {}
-    index = stage_spectrum(cfg, run, ds)
+    index = (stage_polish(cfg, run, ds, Path(args.polish_from), args.polish_epochs) if args.polish_from
+             else stage_spectrum(cfg, run, ds))
     if args.until == "spectrum":
         return index
     result = {}

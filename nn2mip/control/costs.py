@@ -9,6 +9,13 @@ rollouts and the MIP version written on a python-mip model, with the same meanin
   evenly spaced points, an outer approximation (a lower bound, exact at the breakpoints).
 
 ``y_0`` (the current state) is not charged: no action changes it.
+
+Optionally an action term ``action_weight * sum_t sum_(i,j) |u_t[i] - u_t[j]|`` over
+``action_diff`` pairs (for pushing ``((2, 0), (3, 1))``: the L1 length of each push, so a
+planner prefers short pushes, where the data are dense), or ``sum_t sum_i |u_t[i]|`` when
+``action_diff`` is None. It needs the actions: ``torch(states, goal, actions)`` and
+``add_to_mip(..., actions=...)``; a caller that passes none gets an error, never a cost
+silently without its action term.
 """
 
 from __future__ import annotations
@@ -29,6 +36,8 @@ class Cost:
     step_weights: object = 1.0
     terminal_weight: float = 0.0
     breakpoints: int = 17  # tangent planes per entry for l2sq in the MIP
+    action_weight: float = 0.0
+    action_diff: tuple | None = None  # pairs (i, j): charge |u[i] - u[j]|; None: |u[i]| for every i
 
     def __post_init__(self):
         if self.norm not in NORMS:
@@ -51,26 +60,42 @@ class Cost:
             return diff.abs().amax(-1)
         return (diff * diff).sum(-1)
 
-    def torch(self, states: torch.Tensor, goal) -> torch.Tensor:
-        """Cost of predicted ``states (B, H+1, S)`` (``states[:, 0]`` is the current state) -> ``(B,)``."""
+    def torch(self, states: torch.Tensor, goal, actions: torch.Tensor | None = None) -> torch.Tensor:
+        """Cost of predicted ``states (B, H+1, S)`` (``states[:, 0]`` is the current state) -> ``(B,)``;
+        ``actions (B, H, A)`` are needed when ``action_weight`` is set."""
         horizon = states.shape[1] - 1
         g = torch.as_tensor(np.asarray(goal, float), dtype=states.dtype)
         w = torch.as_tensor(self.weights(horizon), dtype=states.dtype)
-        return (self.distance(states[:, 1:] - g) * w).sum(-1)
+        out = (self.distance(states[:, 1:] - g) * w).sum(-1)
+        if self.action_weight:
+            if actions is None:
+                raise ValueError(f"this Cost has action_weight={self.action_weight:g} but its caller passed no "
+                                 "actions (Cost.torch(states, goal, actions)); pass them, or set action_weight=0")
+            out = out + self.action_weight * self._action_terms(torch.as_tensor(actions, dtype=states.dtype))
+        return out
 
-    def numpy(self, states, goal) -> float:
-        """Cost of one state trajectory ``(H+1, S)``."""
+    def _action_terms(self, actions: torch.Tensor) -> torch.Tensor:
+        """``sum_t sum |u_t[i] - u_t[j]|`` (or ``sum |u_t[i]|``) of ``actions (B, H, A)`` -> ``(B,)``."""
+        if self.action_diff is None:
+            return actions.abs().sum((-1, -2))
+        i, j = (list(x) for x in zip(*self.action_diff))
+        return (actions[..., i] - actions[..., j]).abs().sum((-1, -2))
+
+    def numpy(self, states, goal, actions=None) -> float:
+        """Cost of one state trajectory ``(H+1, S)`` (and its actions ``(H, A)``)."""
         t = torch.as_tensor(np.asarray(states, float)[None], dtype=torch.float64)
-        return float(self.torch(t, goal)[0])
+        a = None if actions is None else torch.as_tensor(np.asarray(actions, float)[None], dtype=torch.float64)
+        return float(self.torch(t, goal, a)[0])
 
     # ---- MIP --------------------------------------------------------------------------
-    def add_to_mip(self, model, states, goal_vars, diff_bounds=None):
+    def add_to_mip(self, model, states, goal_vars, diff_bounds=None, actions=None):
         """Write this cost on ``model`` (a ``mip.Model``) as a linear objective.
 
         ``states``: ``(H+1, S)`` array of mip variables/expressions; ``goal_vars``: ``S``
         variables whose bounds hold the goal (so a new goal only moves those bounds);
         ``diff_bounds``: ``(lo, hi)`` of ``y - g`` per entry, needed for ``l2sq``'s
-        breakpoints. Returns the objective expression (already set as minimised).
+        breakpoints; ``actions``: ``(H, A)`` variables, needed when ``action_weight`` is set.
+        Returns the objective expression (already set as minimised).
         """
         import mip
 
@@ -104,6 +129,20 @@ class Cost:
                         # d^2 >= 2 a d - a^2: the tangent of d^2 at a
                         model += q >= 2.0 * a * diffs[i] - a * a
                     terms.append(w[t - 1] * q)
+        if self.action_weight:
+            if actions is None:
+                raise ValueError(f"this Cost has action_weight={self.action_weight:g} but the MIP caller passed no "
+                                 "action variables (add_to_mip(..., actions=prog.actions)); pass them, or set "
+                                 "action_weight=0")
+            pairs = (self.action_diff if self.action_diff is not None
+                     else [(i, None) for i in range(actions.shape[1])])
+            for t in range(actions.shape[0]):
+                for k, (i, j) in enumerate(pairs):
+                    d = actions[t, i] - (actions[t, j] if j is not None else 0.0)
+                    e = model.add_var(lb=0.0, name=f"cost_act_{t}_{k}")
+                    model += e >= d
+                    model += e >= -d
+                    terms.append(self.action_weight * e)
         obj = mip.xsum(terms)
         model.objective = mip.minimize(obj)
         return obj

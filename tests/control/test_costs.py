@@ -73,3 +73,30 @@ def test_same_cost_as_the_compilers(norm):
     states, goal = rng.normal(size=(5, 3)), rng.normal(size=3)
     c = Cost(norm, step_weights=[0.5, 1.0, 2.0, 1.5], terminal_weight=3.0)
     assert c.numpy(states, goal) == pytest.approx(costs.exact_cost(states[1:], goal, norm, c.weights(4)))
+
+
+@pytest.mark.parametrize("diff", [((2, 0), (3, 1)), None])
+def test_action_term_by_hand_and_in_the_mip(diff):
+    """The push-length (or |u|) term: set by hand, the same in the MIP at fixed actions, and
+    a caller that passes no actions gets an error instead of a cost without the term."""
+    states, goal = _states(), [0.0, 1.0]
+    acts = np.array([[10.0, 20.0, 13.0, 16.0], [0.0, 0.0, -5.0, 0.0], [1.0, 1.0, 1.0, 1.0]])
+    c = Cost("l1", action_weight=0.5, action_diff=diff)
+    # push lengths |end - start|_1 per step: 3+4, 5+0, 0; or |u|_1 per step: 59, 5, 4
+    term = (7 + 5 + 0) if diff else (59 + 5 + 4)
+    base = Cost("l1").numpy(states, goal)
+    assert c.numpy(states, goal, acts) == pytest.approx(base + 0.5 * term)
+    with pytest.raises(ValueError, match="passed no actions"):
+        c.numpy(states, goal)
+    m = mip.Model(solver_name="CBC")
+    m.verbose = 0
+    svars = np.array([[m.add_var(lb=v, ub=v) for v in row] for row in states], dtype=object)
+    avars = np.array([[m.add_var(lb=v, ub=v) for v in row] for row in acts], dtype=object)
+    gvars = [m.add_var(lb=v, ub=v) for v in goal]
+    with pytest.raises(ValueError, match="no action variables"):
+        c.add_to_mip(m, svars, gvars)
+    c.add_to_mip(m, svars, gvars, actions=avars)
+    assert m.optimize() == mip.OptimizationStatus.OPTIMAL
+    assert m.objective_value == pytest.approx(c.numpy(states, goal, acts), abs=1e-6)
+    # without the weight nothing changes: the callers that pass no actions keep working
+    assert Cost("l1").numpy(states, goal, acts) == pytest.approx(base)

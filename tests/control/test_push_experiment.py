@@ -72,3 +72,152 @@ def test_paired_ratio_interval_and_targets():
     t = px.add_paired(result)["targets"]
     assert t["best_model_relus"] == 24 and t["two_x_met"] and t["mip_optimal_fraction_le24"] == 0.25
     assert set(t["mip_step_seconds_median_le24"]) == {"24"}
+
+
+def test_command_line_options_reach_the_config():
+    args = px.parser().parse_args([
+        "--horizon", "3", "--time-limit", "2", "--warm-time", "0.4", "--hidden", "256,256,256",
+        "--schedule", "36,24,18", "--transitions", "100000", "--extend-data", "base.npz", "--batch-size", "256",
+        "--max-push", "60", "--region-quantile", "0.8", "--planner-options", '{"mppi": {"noise": 0.1}, "cem": {"elites": 9}}'])
+    cfg = px.config_from_args(args)
+    assert (cfg.horizon, cfg.time_limit, cfg.hidden, cfg.schedule) == (3, 2.0, (256, 256, 256), (36, 24, 18))
+    assert (cfg.transitions, cfg.extend_data, cfg.batch_size) == (100000, "base.npz", 256)
+    assert (cfg.region_max_push, cfg.region_quantile) == (60.0, 0.8)
+    # merged into the tuned options, not replacing them; the MIP keeps its warm-start planner
+    assert cfg.planner_options["mppi"] == {"noise": 0.1, "temperature": 0.01, "samples": 1000}
+    assert cfg.planner_options["mip"] == {"warm_planner": "mppi", "warm_time": 0.4}
+    assert cfg.planner_options["cem"] == {"elites": 9}
+    default = px.config_from_args(px.parser().parse_args([]))
+    assert default == px.Config()  # no option given: the committed protocol, unchanged
+    # a new option changes the resume fingerprint only when set (old logs still resume)
+    assert "region_max_push" not in px._fingerprint(default, 24, ("mip",), True)
+    assert px._fingerprint(cfg, 24, ("mip",), True)["region_max_push"] == 60.0
+
+
+def test_region_from_data_overrides_only_what_is_given():
+    from nn2mip.data import Dataset
+    from nn2mip.envs import make
+
+    env = make("push_t")
+    rng = np.random.default_rng(0)
+    obs = np.tile(np.asarray(env.reset(seed=0)[0], float)[None, None], (20, 3, 1)) + rng.normal(0, 1, (20, 3, 8))
+    centre = obs[:, :-1].reshape(-1, 8) @ env.center_map()[0].T
+    start = centre + rng.uniform(-50, 50, centre.shape)
+    actions = np.concatenate([start, start + rng.uniform(-80, 80, start.shape)], -1).reshape(20, 2, 4)
+    ds = Dataset(obs, actions, {"task": "push_t"})
+    fitted = px.region_from_data(ds, env, 0.95)
+    both = px.region_from_data(ds, env, 0.95, end_radius=25.0, max_push=30.0)
+    push_only = px.region_from_data(ds, env, 0.95, max_push=30.0)
+    assert np.all(both.end_radius == 25.0) and np.all(both.max_push == 30.0)
+    assert np.allclose(both.radius, fitted.radius)
+    assert np.allclose(push_only.end_radius, fitted.end_radius) and np.all(push_only.max_push == 30.0)
+    # the overridden region is what the planners get: a long push is cut to max_push
+    a = both.project(obs[0, 0], np.array([*(centre[0] - 40.0), *(centre[0] + 40.0)]))
+    assert np.all(np.abs(a[2:] - a[:2]) <= 30.0 + 1e-9) and np.all(np.abs(a[2:] - centre[0]) <= 25.0 + 1e-9)
+    assert np.max(np.abs(a[2:] - a[:2])) == 30.0  # the push bound binds, not just the end box
+
+
+def test_stage_data_extends_a_dataset_with_new_pushes_only(tmp_path, monkeypatch):
+    import nn2mip.envs.collect as collect_mod
+    from nn2mip.data import Dataset, load_dataset, save_dataset
+
+    rng = np.random.default_rng(1)
+    base = tmp_path / "base.npz"
+    save_dataset(base, rng.normal(size=(3, 11, 8)), rng.normal(size=(3, 10, 4)), {"task": "push_t", "seed": 0})
+    calls = []
+
+    def fake_collect(task, transitions, seed, **kw):
+        calls.append((task, transitions, seed))
+        n = transitions // 10
+        return Dataset(np.full((n, 11, 8), 7.0, np.float32), np.full((n, 10, 4), 7.0, np.float32),
+                       {"task": task, "seed": seed})
+
+    monkeypatch.setattr(collect_mod, "collect", fake_collect)
+    cfg = px.Config(transitions=50, extend_data=str(base))
+    ds = px.stage_data(cfg, tmp_path / "run")
+    assert calls == [("push_t", 20, 1)]  # only the missing 20 pushes, with another seed
+    assert ds.obs.shape == (5, 11, 8) and np.all(ds.obs[3:] == 7.0)
+    assert np.allclose(ds.obs[:3], load_dataset(base).obs)
+    assert ds.meta["extends"]["transitions"] == 30
+    assert px.stage_data(cfg, tmp_path / "run").obs.shape == (5, 11, 8) and len(calls) == 1  # reused
+    import pytest
+    with pytest.raises(SystemExit, match="already holds 30 pushes"):
+        px.stage_data(px.Config(transitions=30, extend_data=str(base)), tmp_path / "run2")
+
+
+def test_diagnose_replays_the_logged_pushes_and_scores_the_model_on_them():
+    import torch
+
+    from nn2mip.envs import make
+
+    class NoMotion(torch.nn.Module):  # predicts that no push moves the T
+        def forward(self, x):
+            return x[..., :8]
+
+    env = make("push_t")
+    episodes, moved = [], []
+    for seed in (3, 4):
+        obs, _ = env.reset(seed=seed)
+        goal = env.sample_goal(np.random.default_rng(seed))
+        env.set_goal(goal)
+        rng, steps = np.random.default_rng(seed), []
+        for _ in range(3):
+            a = env.sample_action(rng)
+            nxt = env.step(a)[0]
+            moved.append(np.linalg.norm((np.asarray(nxt) - obs).reshape(4, 2), axis=1).mean())
+            steps.append({"action": list(map(float, a))})
+            obs = np.asarray(nxt, float)
+        episodes.append({"seed": seed, "goal": list(map(float, goal)), "steps": steps, "final_obs": list(obs)})
+    out = px.diagnose(env, NoMotion(), {"p": {"episodes": episodes}}, reference=NoMotion())["p"]
+    assert out["pushes"] == 6 and out["replay_mismatch"] < 1e-9  # the replay reproduces the logged states
+    assert np.isclose(out["one_step_error_mean"], np.mean(moved))  # error of "no motion" = the real motion
+    assert np.isclose(out["reference_one_step_error_mean"], out["one_step_error_mean"])
+    assert out["predicted_gain_mean"] == 0.0 and np.isclose(out["stuck_fraction"], np.mean(np.array(moved) < 1.0))
+    assert max(moved) > 1.0  # the random pushes do move the T, so the test can fail
+
+
+def test_summarize_levers_tabulates_paired_ratios_of_several_runs(tmp_path):
+    def run(name, mip, mppi, horizon):
+        p = tmp_path / name / "comparison.json"
+        p.parent.mkdir()
+        p.write_text(json.dumps({"config": {**px._jsonable(vars(px.Config(horizon=horizon)))}, "models": {
+            "24": {"final_distances": {"mip": mip, "mppi": mppi}, "mip_steps": {"optimal_fraction": 0.5}},
+            "18": {"final_distances": {"mppi": mppi}}}}))  # no MIP here: no row
+        return p
+
+    paths = [run("a", [10.0, 20.0], [20.0, 40.0], 2), run("b", [10.0, 30.0], [10.0, 30.0], 3)]
+    res = px.summarize_levers(paths, tmp_path / "out")
+    assert [(r["run"], r["relus"], r["horizon"]) for r in res["rows"]] == [("a", 24, 2), ("b", 24, 3)]
+    assert res["rows"][0]["ratio_mppi_over_mip"] == 2.0 and res["rows"][1]["ratio_mppi_over_mip"] == 1.0
+    assert res["rows"][0]["mip_optimal_fraction"] == 0.5
+    assert (tmp_path / "out" / "levers.png").stat().st_size > 0
+    assert json.loads((tmp_path / "out" / "levers.json").read_text())["rows"] == res["rows"]
+
+
+def test_stage_polish_trains_the_sparse_models_on_and_keeps_their_units(tmp_path):
+    import torch
+
+    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.sparsify.gates import gates_of
+
+    rng = np.random.default_rng(0)
+    obs = np.cumsum(rng.normal(size=(40, 6, 8)), axis=1)
+    actions = rng.uniform(0, 500, size=(40, 5, 4))
+    save_dataset(tmp_path / "d.npz", obs, actions, {"task": "push_t"})
+    ds = load_dataset(tmp_path / "d.npz")
+    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1)
+    px.stage_spectrum(cfg, tmp_path / "src", ds)
+    index = px.stage_polish(cfg, tmp_path / "dst", ds, tmp_path / "src" / "spectrum", epochs=2)
+    src, dst = load_spectrum(tmp_path / "src" / "spectrum"), load_spectrum(tmp_path / "dst" / "spectrum")
+    assert [n for n, _, _ in dst] == [n for n, _, _ in src] and index["relu_counts"] == [n for n, _, _ in src]
+    (_, full0, _), (_, sp0, _) = src
+    (_, full1, _), (_, sp1, _) = dst
+    assert all(torch.equal(a, b) for a, b in zip(full0.state_dict().values(), full1.state_dict().values()))
+    assert not all(torch.equal(a, b) for a, b in zip(sp0.state_dict().values(), sp1.state_dict().values()))
+    kinds = [g.eval_kinds().tolist() for _, g in gates_of(sp0)]
+    kinds1 = [g.eval_kinds().tolist() for _, g in gates_of(sp1)]
+    assert kinds == kinds1  # same ReLUs: the MIP keeps its size
+    rounds = index["meta"]["rounds"]
+    assert rounds[0]["val_error_before"] == rounds[0]["val_error_after"]  # the full model is not trained
+    assert np.isfinite(rounds[1]["val_error_after"])
