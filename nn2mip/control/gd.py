@@ -67,11 +67,11 @@ class GradientDescent(Planner):
         best, best_cost, k = None, np.inf, 0
         while True:
             plans = self._lo + width * z
-            c = self.cost.torch(rollout(self.model, states, actions, plans), goal)
+            c = self.cost.torch(rollout(self.model, states, actions, plans), goal, plans)
             with torch.no_grad():
                 cand = self._round(plans) if self.action_values is not None else plans
                 cc = c if self.action_values is None else self.cost.torch(
-                    rollout(self.model, states, actions, cand), goal)
+                    rollout(self.model, states, actions, cand), goal, cand)
                 i = int(torch.argmin(cc))
                 if float(cc[i]) < best_cost:
                     best, best_cost = cand[i].detach().clone(), float(cc[i])

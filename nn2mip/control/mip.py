@@ -134,7 +134,7 @@ class MIPPlanner(Planner):
         model, states, s = prog.model, prog.states, self.state_dim
         self._goal_vars = [model.add_var(name=f"goal_{i}", lb=0.0, ub=0.0) for i in range(s)]
         width = self.state_high - self.state_low
-        self.cost.add_to_mip(model, states, self._goal_vars, diff_bounds=(-width, width))
+        self.cost.add_to_mip(model, states, self._goal_vars, diff_bounds=(-width, width), actions=prog.actions)
         if self.trust_region is not None:
             lo, hi = self.trust_region
             for t in range(1, self.horizon + 1):

@@ -48,7 +48,7 @@ def evaluate(model, states_hist, actions_hist, plans, cost, goal) -> np.ndarray:
         if acts.ndim == 2:
             acts = acts.unsqueeze(0)
         states = rollout(model, states_hist, actions_hist, acts)
-        return cost.torch(states, goal).double().numpy()
+        return cost.torch(states, goal, acts).double().numpy()
 
 
 def predict(model, states_hist, actions_hist, plan) -> np.ndarray:

@@ -42,7 +42,7 @@ class _Sampler(Planner):
 
     def _score(self, states, actions, goal, plans: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
-            return self.cost.torch(rollout(self.model, states, actions, plans), goal)
+            return self.cost.torch(rollout(self.model, states, actions, plans), goal, plans)
 
     def _rounds(self):
         """Yield round numbers until the iteration count or the time budget is spent."""

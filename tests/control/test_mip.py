@@ -189,3 +189,32 @@ def test_solver_options_reach_cbc_every_step_and_keep_the_plan():
         assert tuned.last_stats["model_objective"] == pytest.approx(plain.last_stats["model_objective"], abs=1e-6)
     with pytest.raises(SolverError, match="unknown solver option 'cut' for cbc"):  # at build time
         mip(model, action_values=VALUES, solver_options={"cut": 0})
+
+
+def test_action_cost_reaches_every_planner_and_the_mip_stays_exact():
+    """An action term in the cost (e.g. push length) is charged by the MIP, the samplers, GD
+    and evaluate alike: the MIP's plan is still the brute-force optimum of the full cost, and
+    a heavy action weight makes the optimum shorter."""
+    model = pwa_model()
+    cost = Cost("l1", action_weight=0.4)
+    p = mip(model, action_values=VALUES, cost=cost)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        y0, goal = rng.uniform(-2.5, 2.5), rng.uniform(-2.5, 2.5, 1)
+        hist = (np.array([[y0]]), np.zeros((0, 1)))
+        plan = p.plan(hist, goal)
+        best, _ = brute_force(model, hist, goal, cost)
+        assert p.last_stats["status"] == "optimal"
+        assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
+        plain = evaluate(model, *hist, plan[None], Cost("l1"), goal)[0]
+        assert best == pytest.approx(plain + 0.4 * np.abs(plan).sum(), abs=1e-6)
+    hist, goal = (np.array([[0.0]]), np.zeros((0, 1))), np.array([2.5])
+    heavy = mip(model, action_values=VALUES, cost=Cost("l1", action_weight=50.0)).plan(hist, goal)
+    assert np.abs(heavy).sum() == 0.0  # every action costs more than any state gain
+    plans = torch.as_tensor(np.array(list(itertools.product(VALUES, repeat=H))).reshape(-1, H, 1))
+    box = dict(horizon=H, state_dim=1, action_dim=1, action_low=[-1.0], action_high=[1.0])
+    for sampler in (MPPI(model, cost=cost, **box), CEM(model, cost=cost, **box)):
+        scored = sampler._score(*hist, goal, plans.to(sampler.dtype)).double().numpy()
+        np.testing.assert_allclose(scored, evaluate(model, *hist, plans.numpy(), cost, goal), rtol=1e-5, atol=1e-5)
+    gd = GradientDescent(model, cost=Cost("l1", action_weight=50.0), **box).plan(hist, goal)
+    assert np.abs(gd).max() < 0.05  # the action term's gradient drives every action to 0
