@@ -92,7 +92,7 @@ def _takes_features(model) -> bool:
 
 
 def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: float | None = 1.0,
-                 cost: Cost | None = None, solver: str = "cbc", isolate: bool = False, seed: int = 0,
+                 cost: Cost | dict | None = None, solver: str = "cbc", isolate: bool = False, seed: int = 0,
                  gap: float = 1e-4, trust_region: bool = False, warm_start: str | None = "mppi",
                  retighten: bool = True, action_region=None, **extra):
     """A planner by name (``mip``, ``mppi``, ``cem``, ``gd``, ``random``) with a per-step time budget.
@@ -101,7 +101,9 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
     predicted states to the data's per-dimension box. ``action_region`` (a
     :class:`~nn2mip.control.region.PushRegion`) restricts every planner's actions alike:
     linear rows in the MIP; for the samplers and GD, actions scored and returned projected
-    onto the region (:class:`~nn2mip.control.region.RegionPlanner`).
+    onto the region (:class:`~nn2mip.control.region.RegionPlanner`). ``cost`` may be a dict of
+    :class:`~nn2mip.control.costs.Cost` fields (so JSON settings can carry it, e.g.
+    ``{"norm": "l1", "action_weight": 0.1, "action_diff": [[2, 0], [3, 1]]}``: push length).
     """
     from nn2mip.control import PLANNERS
 
@@ -119,7 +121,7 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
             model = WithFeatures(model, opts["features"])
     kw = {k: setup[k] for k in ("state_dim", "action_dim", "history", "action_low", "action_high",
                                 "action_values")}
-    kw.update(horizon=horizon, cost=cost or Cost())
+    kw.update(horizon=horizon, cost=cost_from(cost))
     if name == "mip":
         if "state_bounds" not in setup:
             raise Nn2mipError("the MIP planner needs state bounds: the checkpoint's metadata has no data_ranges; "
@@ -135,3 +137,22 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
     inner = PLANNERS[name](ProjectedModel(model, action_region, kw["history"]), time_budget=time_limit, seed=seed,
                            **kw, **extra)
     return RegionPlanner(inner, action_region, model)
+
+
+def cost_from(spec) -> Cost:
+    """A :class:`~nn2mip.control.costs.Cost` from a Cost, None (the default L1 cost) or a dict
+    of its fields (JSON-friendly: ``action_diff`` as a list of pairs)."""
+    if spec is None:
+        return Cost()
+    if isinstance(spec, Cost):
+        return spec
+    if not isinstance(spec, dict):
+        raise Nn2mipError(f"cost must be a Cost or a dict of its fields, got {type(spec).__name__}")
+    fields = {f for f in Cost.__dataclass_fields__}
+    unknown = sorted(set(spec) - fields)
+    if unknown:
+        raise Nn2mipError(f"unknown cost field(s) {', '.join(unknown)}; a cost has {', '.join(sorted(fields))}")
+    spec = dict(spec)
+    if spec.get("action_diff") is not None:
+        spec["action_diff"] = tuple(tuple(int(i) for i in pair) for pair in spec["action_diff"])
+    return Cost(**spec)

@@ -55,3 +55,16 @@ def test_with_features_binds_the_second_argument():
 
     m = WithFeatures(Needs(), np.ones((2, 3)))
     assert m(torch.zeros(4, 2)).tolist() == [[6.0]] * 4
+
+
+def test_cost_from_a_json_dict_reaches_every_planner():
+    from nn2mip.control import Cost
+
+    s = planner_setup(META)
+    spec = {"norm": "l1", "action_weight": 0.5, "action_diff": [[0, 0]]}  # |u0 - u0| = 0: a valid pair
+    for name in ("mip", "mppi"):
+        p = make_planner(name, pwa_model(), s, horizon=2, time_limit=0.05, cost={"norm": "linf", "action_weight": 0.5})
+        assert p.cost == Cost("linf", action_weight=0.5)
+    assert make_planner("mppi", pwa_model(), s, horizon=2, cost=spec).cost.action_diff == ((0, 0),)
+    with pytest.raises(Nn2mipError, match="unknown cost field.*action_wieght"):
+        make_planner("mppi", pwa_model(), s, horizon=2, cost={"action_wieght": 1.0})
