@@ -35,7 +35,9 @@ Levers of issue 5 (each its own ``--run`` / ``--out``; see results/push/session3
 ``--warm-time`` the MIP's MPPI share), ``--planner-options '{"mppi": {...}}'`` (re-tune the
 samplers at a new horizon; 8-goal pilots barely tell settings apart: the same planner's mean
 moves by up to ~1.8x between runs),
-``--region-quantile`` / ``--max-push`` / ``--end-radius`` (a tighter push region), and a
+a push-length cost for every planner (``--planner-options '{"mip": {"cost": {"norm": "l1",
+"action_weight": 0.1, "action_diff": [[2, 0], [3, 1]]}}, "mppi": {"cost": {...the same}}}'``; the MIP's
+warm-start MPPI takes mppi's options), ``--region-quantile`` / ``--max-push`` / ``--end-radius`` (a tighter push region), and a
 better model: ``--transitions 100000 --extend-data runs/push_exp/push_t.npz`` (50k new pushes)
 with ``--polish-from runs/push_exp/spectrum --polish-epochs 20`` (the sparse models trained on,
 kinds frozen: ~1 min a model) or a new spectrum ``--hidden 256,256,256 --epochs-polish 10``
