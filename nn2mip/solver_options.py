@@ -129,22 +129,28 @@ def _cbc_option(key: str, val, solver: str):
             if isinstance(val, str) and not val.strip().lstrip("-").isdigit():
                 return kind[val.strip().upper()]
             return kind(int(val))
-        if kind is bool:
-            if isinstance(val, str):
-                low = val.strip().lower()
-                if low not in ("1", "0", "true", "false", "on", "off", "yes", "no"):
-                    raise ValueError(val)
-                return low in ("1", "true", "on", "yes")
-            return bool(val)
-        if kind is int:
-            f = float(val)
-            if f != int(f):
-                raise ValueError(val)
-            return int(f)
-        return float(val)
+        return _as_type(kind, val)
     except (ValueError, KeyError, TypeError):
         raise SolverError(f"solver option {key!r} ({solver}): {val!r} is not a valid value; {key} is the {what}") \
             from None
+
+
+def _as_type(kind, val):
+    """``val`` as ``kind`` (bool, int, float or str), strings included ("off", "2", "1e-3");
+    ValueError when it is not one (an int must be whole; a bool a yes/no word or 0/1)."""
+    if kind is bool:
+        if isinstance(val, str):
+            low = val.strip().lower()
+            if low not in ("1", "0", "true", "false", "on", "off", "yes", "no"):
+                raise ValueError(val)
+            return low in ("1", "true", "on", "yes")
+        return bool(val)
+    if kind is int:
+        f = float(val)
+        if f != int(f):
+            raise ValueError(val)
+        return int(f)
+    return kind(val)
 
 
 def _probe_cbc_parameter(name: str, value: str, key: str) -> None:
@@ -216,21 +222,7 @@ def _highs_option(key: str, val, model):
                           "list, e.g. mip_heuristic_effort, presolve, mip_detect_symmetry, random_seed)")
     kind = _HIGHS_TYPES.get(int(t[0]), "string")
     try:
-        if kind == "bool":
-            if isinstance(val, str):
-                low = val.strip().lower()
-                if low not in ("1", "0", "true", "false", "on", "off", "yes", "no"):
-                    raise ValueError(val)
-                return low in ("1", "true", "on", "yes")
-            return bool(val)
-        if kind == "int":
-            f = float(val)
-            if f != int(f):
-                raise ValueError(val)
-            return int(f)
-        if kind == "double":
-            return float(val)
-        return str(val)
+        return _as_type({"bool": bool, "int": int, "double": float}.get(kind, str), val)
     except (ValueError, TypeError):
         raise SolverError(f"solver option {key!r} (highs): {val!r} is not a valid {kind}") from None
 

@@ -57,7 +57,8 @@ def test_prediction_accuracy_refuses_results_of_other_settings(tmp_path, shared_
         _run(mod, tmp_path, shared_work, "--seed", "1")
 
 
-def test_prediction_accuracy_adds_a_saved_sorting_gnn_spectrum(tmp_path):
+def _save_tiny_gnn_spectrum(path):
+    """A one-model spectrum of a tiny gated InteractionGNN, saved at ``path`` (and returned)."""
     import torch
 
     from nn2mip.models.gnn import InteractionGNN
@@ -67,7 +68,12 @@ def test_prediction_accuracy_adds_a_saved_sorting_gnn_spectrum(tmp_path):
     gnn = InteractionGNN(edge_hidden=(8,), pusher_hidden=(8,), node_hidden=(8,), effect_dim=4, gated=True).eval()
     spec = Spectrum()
     spec.add(gnn, 10_000, 1.0)
-    spec.save(tmp_path / "spec")
+    spec.save(path)
+    return spec
+
+
+def test_prediction_accuracy_adds_a_saved_sorting_gnn_spectrum(tmp_path):
+    spec = _save_tiny_gnn_spectrum(tmp_path / "spec")
     mod = load_example("prediction_accuracy")
     argv = ["--quick", "--tasks", "sorting", "--sorting-spectrum", str(tmp_path / "spec"), "--horizon", "3",
             "--results", str(tmp_path / "res"), "--no-progress"]
@@ -143,16 +149,7 @@ def test_prediction_accuracy_spectrum_mode_names_what_it_needs(tmp_path, shared_
 
 
 def test_prediction_accuracy_sorting_per_number_of_objects(tmp_path):
-    import torch
-
-    from nn2mip.models.gnn import InteractionGNN
-    from nn2mip.sparsify import Spectrum
-
-    torch.manual_seed(0)
-    gnn = InteractionGNN(edge_hidden=(8,), pusher_hidden=(8,), node_hidden=(8,), effect_dim=4, gated=True).eval()
-    spec = Spectrum()
-    spec.add(gnn, 10_000, 1.0)
-    spec.save(tmp_path / "spec")
+    _save_tiny_gnn_spectrum(tmp_path / "spec")
     mod = load_example("prediction_accuracy")
     argv = ["--quick", "--tasks", "sorting", "--sorting-spectrum", str(tmp_path / "spec"), "--horizon", "3",
             "--sorting-n", "2,4", "--name", "multi", "--results", str(tmp_path / "res"), "--no-progress"]

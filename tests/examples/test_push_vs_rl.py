@@ -13,8 +13,6 @@ import pytest
 
 from .conftest import load_example
 
-pytest.importorskip("stable_baselines3")
-
 GOALS = 2
 
 
