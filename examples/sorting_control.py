@@ -36,6 +36,12 @@ Planner settings, and why (measured on this machine, 2 shared cores):
 * the action trust region (:class:`~nn2mip.control.sorting_region.SortingRegion`) for both:
   without it the optimisers choose pushes the model mispredicts (the gap between the model's
   and the simulator's cost grows, and MPPI's pushes often miss every object);
+* the MIP planner runs in a worker process (``--solver-process``, the default; as in
+  ``nn2mip control``): CBC crashed now and then in long runs (SIGSEGV in RINS, SIGABRT in
+  malloc, once a hang at 0 % CPU), and one crash killed a whole run; now it costs one step
+  (the error is logged, the shifted plan applied, a fresh worker built, which takes seconds).
+  ``--no-solver-process`` plans in-process; both solve the same MIPs, so the results file
+  resumes under either;
 * MPPI: 256 samples per round, noise 0.2 of the box, as many rounds as fit in the step (the
   best of noise 0.05/0.1/0.2/0.3 x 256/1000 samples on the model cost at 4 states, N = 4, 8).
 """
@@ -83,6 +89,10 @@ def parse_args(argv=None):
                                                            "no cuts, better incumbents in short time limits)")
     p.add_argument("--region-quantile", type=float, default=0.95, help="trust region quantile of the data's pushes")
     p.add_argument("--no-region", dest="region", action="store_false", help="no action trust region")
+    p.add_argument("--solver-process", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the MIP planner in a worker process (default on, as in `nn2mip control`): a CBC "
+                        "crash or hang costs one step (logged, the shifted plan is applied, a fresh worker starts), "
+                        "not the run. Not a setting of the results: a rerun with either resumes the same file")
     p.add_argument("--pruning", action="store_true", help="also L1-prune the GNN and evaluate it")
     p.add_argument("--no-control", dest="control", action="store_false", help="stop after the prediction stage")
     p.add_argument("--no-prediction", dest="prediction", action="store_false",
@@ -219,10 +229,13 @@ def region_of(run: SortingRun, quantile: float | None):
                              quantile=quantile, workspace=float(ds.meta.get("workspace", 500.0)))
 
 
-def make_planners(model, n_objects: int, run: SortingRun, cl: dict, region):
+def make_planners(model, n_objects: int, run: SortingRun, cl: dict, region, solver_process: bool = False):
+    """The planners of ``cl["planners"]`` for N objects; with ``solver_process`` the MIP one is an
+    :class:`~nn2mip.control.isolated.IsolatedPlanner` (call ``close`` on it when done)."""
     from nn2mip.control.costs import Cost
     from nn2mip.control.factory import make_planner
-    from nn2mip.control.sorting_region import region_checked_mip_class
+    from nn2mip.control.isolated import IsolatedPlanner
+    from nn2mip.control.sorting_region import sorting_mip_planner
 
     ws = float(run.data().meta.get("workspace", 500.0))
     lo, hi = position_bounds(run)
@@ -241,9 +254,16 @@ def make_planners(model, n_objects: int, run: SortingRun, cl: dict, region):
             # CBC's cut level (python-mip Model.cuts), applied at every solve (it outlives the
             # re-tightening rebuilds); cuts 0 found better incumbents within 1 s here (see the docstring)
             opts = {} if cl["mip"].get("cuts") is None else {"cuts": int(cl["mip"]["cuts"])}
-            out[name] = region_checked_mip_class()(
-                model, state_bounds=setup["state_bounds"], solver="cbc", warm_start=cl["mip"]["warm_start"],
-                compile_model=model, compile_options=setup["model_options"], solver_options=opts, **dims, **kw)
+            mip_kw = dict(state_bounds=setup["state_bounds"], solver="cbc", warm_start=cl["mip"]["warm_start"],
+                          compile_model=model, compile_options=setup["model_options"], solver_options=opts, **dims,
+                          **kw)
+            if solver_process:
+                # the same planner, built in a worker from picklable arguments; the timeout
+                # catches a hung CBC (seen once at 0 % CPU), as `nn2mip control` does
+                out[name] = IsolatedPlanner(sorting_mip_planner, model, timeout=max(60.0, 10 * cl["time_limit"]),
+                                            **mip_kw)
+            else:
+                out[name] = sorting_mip_planner(model, **mip_kw)
             continue
         if name == "mppi":
             kw.update(samples=cl["mppi"]["samples"], noise=cl["mppi"]["noise"])
@@ -334,6 +354,9 @@ def summarize(eps: list[dict]) -> dict:
             "optimal_fraction": float(np.mean([s == "optimal" for s in status])) if status else None,
             "binaries_median": float(np.median(bins)) if bins else None,
             "fallbacks": int(sum(e["fallbacks"] for e in eps)), "errors": int(sum(e["errors"] for e in eps)),
+            # planner workers that died (a CBC crash, a hang killed), --solver-process episodes only
+            **({"worker_deaths": int(sum(e["solver_process"]["worker_deaths"] for e in eps if "solver_process" in e))}
+               if any("solver_process" in e for e in eps) else {}),
             # per push (episodes run with the model check): L1 gain the model predicted, the gain
             # in the simulator, and the model's optimism (real - predicted cost after the push)
             **({"checked_steps": len(chk), "model_gain_mean": float(np.mean(chk[:, 0] - chk[:, 1])),
@@ -366,8 +389,10 @@ def paired_comparison(mip, mppi) -> dict:
             "sign_test_p": float(p)}
 
 
-def control_stage(run: SortingRun, res, cl: dict, progress: bool = True) -> None:
-    """Episodes of every planner on every variation, interleaved; each saved as it finishes."""
+def control_stage(run: SortingRun, res, cl: dict, progress: bool = True, solver_process: bool = False) -> None:
+    """Episodes of every planner on every variation, interleaved; each saved as it finishes.
+
+    ``solver_process``: the MIP planner runs in a worker process (:func:`make_planners`)."""
     from nn2mip.control.mpc import run_episode
     from nn2mip.envs.sorting import SortingEnv
 
@@ -388,19 +413,28 @@ def control_stage(run: SortingRun, res, cl: dict, progress: bool = True) -> None
         if todo:
             env = _Recording(SortingEnv(n_colors=nc, n_per_color=npc))
             t0 = time.perf_counter()
-            planners = make_planners(model, n, run, cl, region)
+            planners = make_planners(model, n, run, cl, region, solver_process=solver_process)
             build = time.perf_counter() - t0
-            for k, p in todo:  # episode k of every planner before k + 1: load hits them alike
-                ep = run_episode(env, planners[p], steps=steps, seed=cl["seed"] + 1000 * n + k)
-                acts = [r["action"] for r in ep["steps"]]
-                for r, m in zip(ep["steps"], model_check(model, env.observations, acts, ep["goal"])):
-                    r.update(m)
-                c = _compact(ep)
-                c["planner_build_seconds"] = build
-                res.put(f"control/{var}/{p}/{k}", c)
-                print(f"[{TAG}] {var} {p} episode {k}: distance {c['initial']['distance']:.0f} -> "
-                      f"{c['final']['distance']:.0f}, success {c['final']['success']}, "
-                      f"{np.median([s.get('seconds', 0) for s in c['steps']]):.2f} s/step", flush=True)
+            try:
+                for k, p in todo:  # episode k of every planner before k + 1: load hits them alike
+                    restarts = getattr(planners[p], "restarts", None)
+                    ep = run_episode(env, planners[p], steps=steps, seed=cl["seed"] + 1000 * n + k)
+                    acts = [r["action"] for r in ep["steps"]]
+                    for r, m in zip(ep["steps"], model_check(model, env.observations, acts, ep["goal"])):
+                        r.update(m)
+                    c = _compact(ep)
+                    c["planner_build_seconds"] = build
+                    if restarts is not None:  # an isolated planner: how often its worker died this episode
+                        c["solver_process"] = {"worker_deaths": planners[p].restarts - restarts}
+                    res.put(f"control/{var}/{p}/{k}", c)
+                    print(f"[{TAG}] {var} {p} episode {k}: distance {c['initial']['distance']:.0f} -> "
+                          f"{c['final']['distance']:.0f}, success {c['final']['success']}, "
+                          f"{np.median([s.get('seconds', 0) for s in c['steps']]):.2f} s/step"
+                          + (f", {c['errors']} planner errors" if c["errors"] else ""), flush=True)
+            finally:
+                for pl in planners.values():
+                    if hasattr(pl, "close"):
+                        pl.close()
         summ = {p: summarize([res.get(f"control/{var}/{p}/{k}") for k in range(cl["episodes"])])
                 for p in cl["planners"]}
         paired = {}
@@ -466,6 +500,7 @@ def main(argv=None) -> int:
     if args.control:
         cl = control_settings(args)
         # the episodes and variations are not settings of the results: a rerun with more adds to them
+        # (nor is --solver-process, which is not in cl: the same solves, in another process)
         same = {k: v for k, v in cl.items() if k not in ("episodes", "variations")}
         res = ResultsFile(out / f"control{suffix}.json", {"scale": scale, "config": cfg.to_dict(), "control": same},
                           force=args.force)
@@ -487,7 +522,7 @@ def main(argv=None) -> int:
                                "real_gain_mean, optimism_mean = mean of l1_real - l1_model): the planning cost "
                                "(L1 to the goal) before the push, after it as the model predicts from the true "
                                "state, and after it in the simulator; episodes run before the check have none")
-        control_stage(run, res, cl, args.progress)
+        control_stage(run, res, cl, args.progress, solver_process=args.solver_process)
         plot_control(res.data, cl, out / f"control{suffix}.png")
         for var, s in res.data.get("control_summary", {}).items():
             print(f"[{TAG}] {var} (N={s['n_objects']}, {s['steps']} steps): " + "  ".join(

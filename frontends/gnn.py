@@ -273,18 +273,12 @@ def instance_binaries(graph: Graph) -> dict:
     Units are grouped by their node-name prefix (``edge{j}>{i}/``, ``push{i}/``,
     ``node{i}/``); units of nodes that passes renamed count as ``other``.
     """
-    from nn2mip.ir import RELU
-
     out = {"edge": 0, "pusher": 0, "node": 0, "other": 0}
     for n in graph.topo():
-        d = graph.node(n)
-        if d["op"] != "act":
+        if graph.node(n)["op"] != "act":
             continue
-        (p,) = graph.parents(n)
-        lb, ub = graph.node(p)["lb"], graph.node(p)["ub"]
-        # unstable or unbounded ReLUs: exactly what Summary.binaries counts
-        finite = np.isfinite(lb) & np.isfinite(ub)
-        count = int(((d["kinds"] == RELU) & (~finite | ((lb < 0) & (ub > 0)))).sum())
+        # ReLUs with lb < 0 < ub (nn2mip.ir.binary_relus): what Summary.binaries and emit count
+        count = int(graph.binary_relus(n)[0].sum())
         key = "edge" if n.startswith("edge") else "pusher" if n.startswith("push") else \
             "node" if n.startswith("node") else "other"
         out[key] += count
@@ -303,7 +297,9 @@ def binaries_table(models, ns=range(2, 9), pos_bounds=None, features=None, passe
 
     Returns:
         rows ``{"relus", "n_objects", "edges", "relu_units", "binaries", "upper_bound"}``
-        (``relus`` = ReLUs of the shared weights, ``upper_bound`` = binaries without bounds);
+        (``relus`` = ReLUs of the shared weights; ``binaries`` = ``Summary.binaries``, the ReLU
+        units with ``lb < 0 < ub`` (:func:`nn2mip.ir.binary_relus`), which is what the emitted MIP
+        holds when every such unit has finite bounds; ``upper_bound`` = binaries without bounds);
         :func:`format_binaries_table` prints them.
     """
     from nn2mip.models.gnn import InteractionGNN

@@ -19,9 +19,11 @@ out of the rows, and lets ID units reuse their parent's variable instead of a co
       x+ <= x - l (1 - a),   x+ >= x,   x+ <= u a,   x+ >= 0
 
   A ReLU unit with ``l >= 0`` (``u <= 0``) is emitted as the identity (zero) without a
-  binary, whether or not the stable-ReLU pass relabelled it. An infinite bound on an
-  unstable unit raises :class:`~nn2mip.errors.MissingBoundsError` naming the node and
-  units — there is never a silent big-M constant.
+  binary, whether or not the stable-ReLU pass relabelled it, and whatever its other bound.
+  An infinite bound on an unstable unit raises :class:`~nn2mip.errors.MissingBoundsError`
+  naming the node and units — there is never a silent big-M constant. Which units need a
+  binary is :func:`nn2mip.ir.binary_relus`, the definition ``Graph.summary`` counts too;
+  :func:`check_emittable` raises the same error before emitting anything.
 
 Rows are built with ``mip.LinExpr(variables=..., coeffs=...)`` in bulk (about 3x faster
 than ``xsum`` over a generator, DESIGN.md section 3).
@@ -36,7 +38,7 @@ import mip
 import numpy as np
 
 from nn2mip.errors import MissingBoundsError, ShapeError
-from nn2mip.ir import ID, RELU, Graph
+from nn2mip.ir import ID, RELU, Graph, binary_relus
 
 
 @dataclass
@@ -256,15 +258,12 @@ def _emit_act(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str
     c[ident] = cp[ident]
     const_relu = relu & ~is_var
     c[const_relu] = np.maximum(cp[const_relu], 0.0)
-    unstable = relu & is_var & ~(lo >= 0) & ~(u <= 0)
-    bad = unstable & ~(np.isfinite(lo) & np.isfinite(u))
-    if bad.any():
-        idx = np.flatnonzero(bad)
-        raise MissingBoundsError(
-            f"node {name!r}{' (' + prefix.rstrip('_') + ')' if prefix else ''}: ReLU units "
-            f"{idx[:10].tolist()}{'...' if idx.size > 10 else ''} ({idx.size} in all) have an infinite "
-            f"pre-activation bound (from {p!r}); big-M needs finite bounds. Pass input_bounds=(lo, hi) "
-            "(or state_bounds= / action_bounds=) so the bound passes can propagate them")
+    # the one definition (nn2mip.ir.binary_relus) of a ReLU that needs a binary: lb < 0 < ub;
+    # a constant pre-activation (no variable) was evaluated above and needs none
+    needs, unbounded = binary_relus(kinds, lo, u)
+    unstable = needs & is_var
+    if (unbounded & is_var).any():
+        raise _missing_bounds(name, p, np.flatnonzero(unbounded & is_var), prefix)
     units = np.flatnonzero(unstable)
     if units.size:
         xs, bins, bases = [], [], []
@@ -294,6 +293,25 @@ def _emit_act(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str
         rec.n_binaries += k
     # ZERO units and ReLUs with u <= 0 stay the constant 0 (V None, c 0)
     return V, c
+
+
+def _missing_bounds(name: str, parent: str, idx: np.ndarray, prefix: str = "") -> MissingBoundsError:
+    return MissingBoundsError(
+        f"node {name!r}{' (' + prefix.rstrip('_') + ')' if prefix else ''}: ReLU units "
+        f"{idx[:10].tolist()}{'...' if idx.size > 10 else ''} ({idx.size} in all) may take both signs and have "
+        f"an infinite pre-activation bound (from {parent!r}); big-M needs finite bounds. Pass "
+        "input_bounds=(lo, hi) (or state_bounds= / action_bounds=) so the bound passes can propagate them")
+
+
+def check_emittable(graph: Graph) -> None:
+    """Raise :class:`~nn2mip.errors.MissingBoundsError` before any emission if a ReLU unit that
+    needs a binary (:func:`nn2mip.ir.binary_relus`: ``lb < 0 < ub``) has an infinite bound,
+    naming the first such node, its units and the fix; what :func:`emit` would raise midway."""
+    for n in graph.topo():
+        if graph.op(n) == "act":
+            _, bad = graph.binary_relus(n)
+            if bad.any():
+                raise _missing_bounds(n, graph.parents(n)[0], np.flatnonzero(bad))
 
 
 #: node op -> emitter; extend it to teach emit a new op

@@ -61,6 +61,24 @@ def activation_bounds(kinds: np.ndarray, lb: np.ndarray, ub: np.ndarray):
     return out_lb, out_ub
 
 
+def binary_relus(kinds: np.ndarray, lb: np.ndarray, ub: np.ndarray):
+    """Which units of an activation layer need a big-M binary, given its pre-activation bounds.
+
+    The one definition the summary, the GNN binaries table and emission share. Returns
+    ``(needs, unbounded)``, boolean per unit:
+
+    * ``needs``: a ReLU unit that is not provably stable, i.e. ``lb < 0 < ub``. A ReLU with
+      ``lb >= 0`` is the identity and one with ``ub <= 0`` the constant 0, whatever the other
+      bound (infinite included): emission gives them no binary. A NaN bound proves nothing, so
+      such a unit counts as unstable.
+    * ``unbounded``: the units of ``needs`` with an infinite (or NaN) bound: big-M cannot emit
+      them (:func:`nn2mip.emit.check_emittable` raises, naming the node and the fix).
+    """
+    lb, ub = np.asarray(lb, float), np.asarray(ub, float)
+    needs = (np.asarray(kinds) == RELU) & ~(lb >= 0) & ~(ub <= 0)
+    return needs, needs & ~(np.isfinite(lb) & np.isfinite(ub))
+
+
 def apply_activation(kinds: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Evaluate an activation layer on a batch ``x`` of shape (N, size)."""
     return np.where(kinds == RELU, np.maximum(x, 0.0), np.where(kinds == ID, x, 0.0))
@@ -77,14 +95,16 @@ class Summary:
     relu: int
     id: int
     zero: int
-    unstable_relu: int  # RELU units whose pre-activation bounds straddle 0: one binary each
-    unbounded_relu: int  # RELU units with an infinite bound: emission would refuse them
+    unstable_relu: int  # RELU units with finite pre-activation bounds lb < 0 < ub: one binary each
+    unbounded_relu: int  # RELU units with lb < 0 < ub and an infinite bound: emission refuses them
     nonzeros: int
     before: "Summary | None" = field(default=None, repr=False)
     title: str = ""
 
     @property
     def binaries(self) -> int:
+        """ReLU units that need a binary (:func:`binary_relus`): lb < 0 < ub. With no
+        ``unbounded_relu`` this is the number of binaries emission creates."""
         return self.unstable_relu + self.unbounded_relu
 
     def _rows(self):
@@ -190,6 +210,11 @@ class Graph:
     def parents(self, name: str) -> list[str]:
         return list(self.nx.predecessors(name))
 
+    def binary_relus(self, name: str):
+        """:func:`binary_relus` of act node ``name`` with its parent's bounds: ``(needs, unbounded)``."""
+        (p,) = self.parents(name)
+        return binary_relus(self.nx.nodes[name]["kinds"], self.nx.nodes[p]["lb"], self.nx.nodes[p]["ub"])
+
     def children(self, name: str) -> list[str]:
         return list(self.nx.successors(name))
 
@@ -282,7 +307,9 @@ class Graph:
     def lint(self, require_bounds: bool = False) -> None:
         """Check the invariants; raise :class:`IRLintError` naming the first broken one.
 
-        With ``require_bounds`` every ReLU unit must have finite pre-activation bounds.
+        With ``require_bounds`` the graph must be emittable: every ReLU unit that needs a
+        binary (:func:`binary_relus`: ``lb < 0 < ub``) has finite pre-activation bounds. A ReLU
+        proven stable on one side (``lb >= 0`` or ``ub <= 0``) may keep an infinite other bound.
         """
         g = self.nx
         if not nx.is_directed_acyclic_graph(g):
@@ -324,12 +351,11 @@ class Graph:
                 if np.shape(d["kinds"]) != (size,):
                     raise IRLintError(f"activation {n!r}: kinds shape {np.shape(d['kinds'])}")
                 if require_bounds:
-                    relu = d["kinds"] == RELU
                     p = g.nodes[preds[0]]
-                    bad = relu & ~(np.isfinite(p["lb"]) & np.isfinite(p["ub"]))
+                    _, bad = binary_relus(d["kinds"], p["lb"], p["ub"])
                     if bad.any():
                         raise IRLintError(f"activation {n!r}: ReLU units {np.flatnonzero(bad)[:10].tolist()} "
-                                          "have infinite pre-activation bounds")
+                                          "have infinite pre-activation bounds (and may take both signs)")
         for n in self.outputs:
             if n not in g:
                 raise IRLintError(f"output {n!r} is not a node")
@@ -348,14 +374,12 @@ class Graph:
             elif d["op"] == "act":
                 k = d["kinds"]
                 (p,) = g.predecessors(n)
-                lb, ub = g.nodes[p]["lb"], g.nodes[p]["ub"]
-                r = k == RELU
-                relu += int(r.sum())
+                needs, inf = binary_relus(k, g.nodes[p]["lb"], g.nodes[p]["ub"])
+                relu += int((k == RELU).sum())
                 idn += int((k == ID).sum())
                 zero += int((k == ZERO).sum())
-                finite = np.isfinite(lb) & np.isfinite(ub)
-                unbounded += int((r & ~finite).sum())
-                unstable += int((r & finite & (lb < 0) & (ub > 0)).sum())
+                unbounded += int(inf.sum())
+                unstable += int((needs & ~inf).sum())
         s = Summary(nodes=g.number_of_nodes(), inputs=self.input_size, outputs=self.output_size,
                     affine_units=affine, relu=relu, id=idn, zero=zero, unstable_relu=unstable,
                     unbounded_relu=unbounded, nonzeros=nnz, title=title or f"graph {self.name!r}")

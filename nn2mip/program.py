@@ -56,10 +56,10 @@ import mip
 import numpy as np
 
 from nn2mip import costs as _costs
-from nn2mip.emit import EmitRecord, emit, safe_name
+from nn2mip.emit import EmitRecord, check_emittable, emit, safe_name
 from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
 from nn2mip.fileio import check_writable
-from nn2mip.ir import RELU, Graph
+from nn2mip.ir import Graph
 from nn2mip.solvers import SolveResult, backend, make_model, no_cyclic_gc, solve_model, solver_info
 
 WRITE_FORMATS = (".mps", ".lp", ".mps.gz")
@@ -937,7 +937,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                 raise ShapeError(f"{key}= needs horizon=; for a plain network pass input_bounds=(lo, hi)")
         graph = lower(model, input_bounds=input_bounds, frontend=frontend, passes=passes, debug=debug,
                       **lower_options)
-        _check_emittable(graph)
+        check_emittable(graph)  # fail here, naming the node, not midway through emit
         return NetworkProgram(graph, solver=solver, name=name or "net")
     if input_bounds is not None:
         raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")
@@ -957,21 +957,6 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
                    bounds_through_time=btt, retighten_passes=step_passes, solver=solver, name=name or "plan")
-
-
-def _check_emittable(graph: Graph) -> None:
-    """Raise MissingBoundsError early, naming the first unstable ReLU node with infinite bounds."""
-    for n in graph.topo():
-        d = graph.node(n)
-        if d["op"] != "act":
-            continue
-        (p,) = graph.parents(n)
-        lb, ub = graph.node(p)["lb"], graph.node(p)["ub"]
-        bad = (d["kinds"] == RELU) & ~(lb >= 0) & ~(ub <= 0) & ~(np.isfinite(lb) & np.isfinite(ub))
-        if bad.any():
-            raise MissingBoundsError(
-                f"node {n!r}: ReLU units {np.flatnonzero(bad)[:10].tolist()} have infinite pre-activation bounds; "
-                "pass input_bounds=(lo, hi) to nn2mip.compile so the bound passes can make them finite")
 
 
 __all__ = ["compile_program", "Program", "NetworkProgram", "Solution", "write_model", "safe_name"]

@@ -153,3 +153,60 @@ def test_cbc_fast_rows_equal_the_api_rows():
     assert names0 == names1
     np.testing.assert_allclose(y0, y1, atol=1e-8)
     np.testing.assert_allclose(y0, np.maximum(W @ x + g.node("lin")["bias"], 0), atol=1e-8)
+
+
+# ReLU pre-activation bounds (lb, ub), one case per unit, and whether the unit needs a binary
+# (lb < 0 < ub) -- the one definition (nn2mip.ir.binary_relus) every count must follow
+INF = np.inf
+EMITTABLE_CASES = [((-1.0, 1.0), 1), ((0.5, 2.0), 0), ((-2.0, -0.5), 0), ((0.0, INF), 0), ((-INF, 0.0), 0),
+                   ((0.5, INF), 0), ((-INF, -1.0), 0), ((0.0, 0.0), 0), ((-3.0, 0.25), 1)]
+UNBOUNDED_CASES = [((-1.0, INF), 1), ((-INF, 1.0), 1), ((-INF, INF), 1), ((np.nan, 1.0), 1)]
+
+
+def every_case_graph(cases, extra_kinds=("id", "zero")):
+    """One act layer whose ReLU units have the pre-activation bounds of ``cases``, plus ID and
+    ZERO units with infinite bounds (never a binary)."""
+    n = len(cases) + len(extra_kinds)
+    g = Graph("cases")
+    g.add_input("x", 1, -1.0, 1.0)
+    g.add_affine("h", {"x": np.ones((n, 1))}, np.zeros(n))
+    lb = [c[0][0] for c in cases] + [-INF] * len(extra_kinds)
+    ub = [c[0][1] for c in cases] + [INF] * len(extra_kinds)
+    g.node("h")["lb"], g.node("h")["ub"] = np.array(lb), np.array(ub)
+    g.add_activation("act", "h", ["relu"] * len(cases) + list(extra_kinds))
+    g.set_outputs(["act"])
+    return g
+
+
+def test_summary_gnn_table_and_emission_agree_on_every_relu_case():
+    from nn2mip.emit import check_emittable
+    from nn2mip.frontends.gnn import instance_binaries
+
+    g = every_case_graph(EMITTABLE_CASES)
+    want = sum(c[1] for c in EMITTABLE_CASES)
+    s = g.summary()
+    assert (s.binaries, s.unstable_relu, s.unbounded_relu) == (want, want, 0)
+    assert sum(instance_binaries(g).values()) == want
+    check_emittable(g)
+    g.lint(require_bounds=True)  # a ReLU stable on one side may keep an infinite other bound
+    m = make_model("cbc")
+    rec = EmitRecord()
+    emit(g, m, [np.array([m.add_var(lb=-1.0, ub=1.0)], dtype=object)], record=rec)
+    assert rec.n_binaries == m.num_int == want
+    assert [int(j) for j in rec.binaries["act"][0]] == [i for i, c in enumerate(EMITTABLE_CASES) if c[1]]
+
+    # a ReLU that may take both signs with an infinite (or unknown) bound needs a binary that
+    # big-M cannot write: counted as unbounded, and every check refuses it naming node and units
+    g = every_case_graph(EMITTABLE_CASES + UNBOUNDED_CASES)
+    bad = list(range(len(EMITTABLE_CASES), len(EMITTABLE_CASES) + len(UNBOUNDED_CASES)))
+    s = g.summary()
+    assert (s.binaries, s.unstable_relu, s.unbounded_relu) == (want + len(bad), want, len(bad))
+    assert sum(instance_binaries(g).values()) == want + len(bad)
+    for check in (check_emittable,
+                  lambda g: emit(g, (m := make_model("cbc")), [np.array([m.add_var(lb=-1.0, ub=1.0)], dtype=object)])):
+        with pytest.raises(MissingBoundsError, match=r"node 'act'.*units \[" + ", ".join(map(str, bad)) + r"\]"):
+            check(g)
+    with pytest.raises(MissingBoundsError, match="input_bounds"):
+        check_emittable(g)
+    with pytest.raises(nn2mip.errors.IRLintError, match="infinite pre-activation"):
+        g.lint(require_bounds=True)

@@ -103,3 +103,18 @@ def test_meta_is_a_dict_copied_with_the_graph():
     c = g.copy()
     c.meta["x"] = 1
     assert g.meta == {"unsound_bounds": True} and c.meta["unsound_bounds"] is True
+
+
+def test_binary_relus_is_lb_below_zero_below_ub():
+    from nn2mip.ir import binary_relus
+
+    inf = np.inf
+    lb = np.array([-1.0, 0.0, -2.0, 0.0, -inf, -1.0, -inf, -inf, np.nan, -1.0, -1.0])
+    ub = np.array([1.0, inf, 0.0, 0.0, 0.0, inf, 1.0, inf, 1.0, 1.0, 1.0])
+    kinds = np.array([RELU] * 9 + [ID, ZERO])
+    needs, unbounded = binary_relus(kinds, lb, ub)
+    assert needs.tolist() == [True, False, False, False, False, True, True, True, True, False, False]
+    assert unbounded.tolist() == [False, False, False, False, False, True, True, True, True, False, False]
+    g = _net()
+    IntervalBounds().run(g)
+    assert [m.tolist() for m in g.binary_relus("a")] == [[True, False, False], [False, False, False]]

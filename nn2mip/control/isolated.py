@@ -86,6 +86,11 @@ class IsolatedPlanner:
         for k, v in msg[1].items():
             setattr(self, k, v)
 
+    @property
+    def pid(self) -> int | None:
+        """The worker's process id (None between a crash and the next call's restart)."""
+        return None if self._proc is None else self._proc.pid
+
     def _kill(self):
         if self._proc is not None and self._proc.is_alive():
             self._proc.kill()

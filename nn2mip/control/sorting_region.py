@@ -55,6 +55,11 @@ class SortingRegion:
         self.C = np.tile(np.eye(2), self.n_objects) / self.n_objects
         self.c0 = np.zeros(2)
 
+    def __getstate__(self):
+        # the MIP's selector binaries (add_to_mip) belong to one process's model: a copy sent
+        # to a worker (IsolatedPlanner) leaves them behind
+        return {k: v for k, v in self.__dict__.items() if k != "selectors"}
+
     @classmethod
     def fit(cls, states, actions, n_objects: int, quantile: float = 0.95, workspace: float = 500.0,
             data_objects: int | None = None) -> "SortingRegion":
@@ -196,6 +201,14 @@ def _upper(expr) -> float:
     for v, a in expr.expr.items():
         total += a * (v.ub if a > 0 else v.lb)
     return total
+
+
+def sorting_mip_planner(model, **kwargs):
+    """``region_checked_mip_class()(model, **kwargs)``: the sorting MIP planner from picklable
+    arguments, a module-level factory that :class:`~nn2mip.control.isolated.IsolatedPlanner`
+    can send to its worker process (the class itself is made inside a function and so cannot
+    be pickled)."""
+    return region_checked_mip_class()(model, **kwargs)
 
 
 def region_checked_mip_class():

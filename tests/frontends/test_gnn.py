@@ -1,5 +1,6 @@
 """The GNN frontend: the lowered IR computes exactly the torch GNN, for any N, per instance."""
 
+import mip
 import numpy as np
 import pytest
 import torch
@@ -288,3 +289,33 @@ def test_compiled_horizon_reproduces_the_torch_rollout():
         ref = m.rollout(torch.tensor(y0)[None, None], None, torch.tensor(acts)[None]).numpy()[0]
     np.testing.assert_allclose(sol.states[1:], ref, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(prog.rollout(acts)[1:], ref, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("passes", ["default", "interval"])
+def test_binaries_table_equals_the_binaries_of_the_emitted_mip(passes):
+    """What summary() prints for N objects is what the MIP holds: the binary variables of the
+    compiled network, for N = 2, 3; also with interval bounds only (no stable-ReLU pass), where
+    provably stable units keep the ReLU kind and get no binary."""
+    from nn2mip.frontends.gnn import _xy_bounds
+    from nn2mip.passes import IntervalBounds
+
+    m = small_gnn(seed=5, gated=True)
+    rng = np.random.default_rng(0)
+    for gate in m.gates():
+        kinds = rng.integers(0, 3, size=gate.num_units)
+        for k in (RELU, ID, ZERO):
+            gate.fix(np.flatnonzero(kinds == k), k)
+    pos = ([-0.3, -0.15], [0.3, 0.15])  # narrow enough that interval bounds prove some units stable
+    pl = "default" if passes == "default" else [IntervalBounds(reset=True)]
+    rows = binaries_table(m, ns=(2, 3), pos_bounds=pos, passes=pl)
+    stable_relus = 0
+    for r in rows:
+        n = r["n_objects"]
+        prog = nn2mip.compile(m, input_bounds=_xy_bounds(pos, m.input_dim(n, 1)), n_objects=n, passes=pl)
+        n_binary = sum(v.var_type == mip.BINARY for v in prog.model.vars)
+        assert 0 < r["binaries"] == n_binary == prog.record.n_binaries <= r["relu_units"]
+        g = lower_for(m, n, pos, passes=pl)
+        stable_relus += sum(int(((g.node(a)["kinds"] == RELU) & ~g.binary_relus(a)[0]).sum())
+                            for a in g.nx if g.op(a) == "act")
+    # the interval-only lowering keeps stable ReLUs as ReLUs (the case the counts must skip)
+    assert (stable_relus > 0) == (passes == "interval")
