@@ -12,8 +12,13 @@ PPO trained inside each learned model, evaluated in the real CartPole-v1 (Append
 
 The score is the episode **return** (CartPole: steps balanced, at most ``--steps``; Reacher:
 minus the summed fingertip-to-target distance over ``--steps`` steps, Reacher's ``reward_dist``).
-The planners minimise a weighted L1 distance to the zero state
-(``nn2mip.control.experiments.GYM_COST_WEIGHTS``) in weighted coordinates, exactly.
+The planners minimise a weighted L1 distance to the zero state in weighted coordinates, exactly
+(the task's ``planning_weights`` where it has them, Reacher; else
+``nn2mip.control.experiments.GYM_COST_WEIGHTS``). On Reacher the learned models hold the target
+fixed (:func:`hold_constant_outputs`: it never moves, but a model trained with unit output scale on
+a zero-variance delta drifts it by about 0.07 per step), and reference cases run beside the planners:
+``random`` (uniform random torques) and ``mppi_true`` (MPPI on the true simulator: the ceiling of
+a perfect model, at a fixed sample count rather than the time limit).
 
     python examples/gym_closed_loop.py --quick                 # a smoke run, about a minute
     python examples/gym_closed_loop.py                         # the committed scale (see --help)
@@ -39,7 +44,8 @@ TAG = "gym"
 DEFAULTS = {  # per task: steps per episode, MPC horizon, MIP state-bound margin
     # CartPole-v1's own limit: at 200 steps every method balanced to the cap (results/closed_loop/cartpole.json)
     "cartpole": dict(steps=500, horizon=10, margin=0.5),
-    "reacher": dict(steps=50, horizon=5, margin=0.5),
+    # H=10 (0.2 s): MPPI on the true simulator reaches -1.6 at H=10 vs -5.6 at H=5 (ReacherTask.planning_weights)
+    "reacher": dict(steps=50, horizon=10, margin=0.5),
     "rope": dict(steps=5, horizon=2, margin=0.1, region_quantile=0.95),  # examples/rope_control.py
 }
 FULL = dict(transitions=50_000, hidden="128,128", schedule="32,16,8", epochs=30, epochs_search=5,
@@ -47,6 +53,8 @@ FULL = dict(transitions=50_000, hidden="128,128", schedule="32,16,8", epochs=30,
 QUICK = dict(transitions=1_000, hidden="32,32", schedule="8,4", epochs=5, epochs_search=2, epochs_per_round=2,
              episodes=1, steps=15, horizon=3, time_limit=0.1, mb_ppo_steps=256)
 RL_ALGOS = {"cartpole": ("ppo",), "reacher": ("ppo", "sac"), "rope": ("ppo",)}
+REFERENCES = {"reacher": ("random", "mppi_true")}  # cases without a learned model (see the module docstring)
+TRUE_MPPI = dict(samples=64, iterations=2)  # MPPI on the true simulator (reference_case)
 
 
 def parse_args(argv=None):
@@ -104,7 +112,11 @@ def config(task, args):
 
 def settings_of(task, args) -> dict:
     d = DEFAULTS[task]
-    return {"task": task, "quick": args.quick, "transitions": args.transitions, "hidden": list(int_list(args.hidden)),
+    extra = {}
+    if task == "reacher":  # how the planners see Reacher (CartPole's settings stay as they were)
+        env = _task_env(task)
+        extra = {"cost_weights": cost_weights(task, env).tolist(), "held_constant_dims": list(env.constant_dims)}
+    return {**extra, "task": task, "quick": args.quick, "transitions": args.transitions, "hidden": list(int_list(args.hidden)),
             "schedule": list(int_list(args.schedule)), "epochs": args.epochs, "epochs_search": args.epochs_search,
             "epochs_per_round": args.epochs_per_round, "planners": args.planners.split(","),
             "mip_max_relus": args.mip_max_relus, "episodes": args.episodes, "steps": args.steps or d["steps"],
@@ -142,22 +154,120 @@ def push_region(task, data, quantile):
                           C, c0, quantile=quantile, workspace=env.workspace, end=True)
 
 
+def _task_env(task):
+    from nn2mip.envs import make
+
+    return make(task)
+
+
+def cost_weights(task, env) -> np.ndarray:
+    """The planners' per-dimension cost weights: the task's ``planning_weights`` (Reacher), else
+    ``GYM_COST_WEIGHTS`` (CartPole), else ones (rope: the plain keypoint distance)."""
+    from nn2mip.control.experiments import GYM_COST_WEIGHTS
+
+    if getattr(env, "planning_weights", None) is not None:
+        return np.asarray(env.planning_weights, float)
+    return np.asarray(GYM_COST_WEIGHTS.get(task, np.ones(env.obs_dim)), float)
+
+
+def hold_constant_outputs(model, dims):
+    """A copy of a residual :class:`~nn2mip.models.mlp.DynamicsMLP` whose outputs ``dims`` equal
+    their inputs exactly (``y_{t+1}[d] = y_t[d]``: output scale and offset 0 there).
+
+    For entries the task says never change (Reacher's target). Training fits the output scale to
+    the data's deltas and replaces a zero spread by 1 (``set_normalization``'s ``min_std``), so the
+    network's small errors there become raw-unit drift: 0.07 per step on a target in +-0.2, which
+    corrupts the fingertip-minus-target prediction a planner minimises. The copy compiles like any
+    model (the MIP's rows for ``dims`` are then the skip edge alone).
+    """
+    import copy
+
+    if not dims:
+        return model
+    if not getattr(model, "residual", False):
+        raise ValueError("hold_constant_outputs needs a residual model (y_{t+1} = y_t + delta); this one is not")
+    out = copy.deepcopy(model).eval()
+    idx = torch.as_tensor(list(dims), dtype=torch.long)
+    with torch.no_grad():
+        out.out_std[idx] = 0.0
+        out.out_mean[idx] = 0.0
+    return out
+
+
+class RandomActions:
+    """Uniform random actions from the task's ``sample_action`` (a reference, not a planner)."""
+
+    name = "random"
+
+    def __init__(self, env, seed=0):
+        self.env, self.seed = env, int(seed)
+        self.history, self.action_dim, self.action_values = 1, env.action_dim, None
+        self.action_low, self.action_high = env.action_low, env.action_high
+        self.last_stats = {}
+        self.reset()
+
+    def reset(self):
+        self.rng = np.random.default_rng([self.seed, 1])
+
+    def plan(self, history, goal):
+        return np.asarray(self.env.sample_action(self.rng), float).reshape(1, -1)
+
+
+def reference_case(task, name, st):
+    """A case without a learned model: ``random`` torques, or MPPI on the true simulator
+    (``mppi_true``, :class:`~nn2mip.envs.gym_tasks.SimulatorModel`) at the planners' horizon.
+
+    The simulator costs about 0.6 ms per sampled step here (Python per row), so ``mppi_true``
+    samples ``TRUE_MPPI`` (64 sequences x 2 rounds, about 0.8 s per step at H=10) instead of the
+    time budget: a ceiling of what a perfect model reaches, not a same-time competitor."""
+    from nn2mip.control.costs import Cost
+    from nn2mip.control.experiments import WeightedTask
+    from nn2mip.control.mpc import run_episodes
+    from nn2mip.control.sampling import MPPI
+    from nn2mip.envs.gym_tasks import SimulatorModel
+
+    raw = _task_env(task)
+    w = cost_weights(task, raw)
+    env = WeightedTask(raw, w)
+    if name == "random":
+        p = RandomActions(raw, st["seed"])
+    else:
+        p = MPPI(SimulatorModel(raw, w), state_dim=raw.obs_dim, action_dim=raw.action_dim, history=1,
+                 action_low=raw.action_low, action_high=raw.action_high, horizon=st["horizon"], cost=Cost("l1"),
+                 seed=st["seed"], **TRUE_MPPI)
+    t0 = time.perf_counter()
+    res = run_episodes(env, p, episodes=st["episodes"], steps=st["steps"], seed=st["seed"], progress=False)
+    return _summary(task, res["episodes"], {"planner": name, "seconds": time.perf_counter() - t0})
+
+
 def mpc_case(task, relus, model, meta, planner, st, region=None, isolate=False):
     """MPC episodes of one (model, planner) in weighted coordinates; returns the case entry."""
     from nn2mip.control.costs import Cost
-    from nn2mip.control.experiments import GYM_COST_WEIGHTS, WeightedTask, weighted_dynamics, weighted_meta
+    from nn2mip.control.experiments import WeightedTask, weighted_dynamics, weighted_meta
     from nn2mip.control.factory import make_planner, planner_setup
     from nn2mip.control.mpc import run_episodes
-    from nn2mip.envs import make
 
-    w = GYM_COST_WEIGHTS.get(task, np.ones(model.obs_dim))  # rope: the plain keypoint distance
-    env = WeightedTask(make(task), w)
+    raw = _task_env(task)
+    w = cost_weights(task, raw)
+    model = hold_constant_outputs(model, getattr(raw, "constant_dims", ()))
+    env = WeightedTask(raw, w)
     setup = planner_setup(weighted_meta(meta, w), env, margin=st["margin"])
-    p = make_planner(planner, weighted_dynamics(model, w), setup, horizon=st["horizon"],
-                     time_limit=st["time_limit"], cost=Cost("l1"), seed=st["seed"], action_region=region,
-                     isolate=isolate and planner == "mip")
+    kw = dict(horizon=st["horizon"], time_limit=st["time_limit"], cost=Cost("l1"), seed=st["seed"],
+              action_region=region)
+    if isolate and planner == "mip":
+        # one long-lived worker (as `nn2mip control`), not a process per solve
+        # (Program.solve(isolate=True): ~1 s of spawning per step, 4x a 0.25 s step)
+        from nn2mip.control.isolated import IsolatedPlanner
+        p = IsolatedPlanner(make_planner, planner, weighted_dynamics(model, w), setup,
+                            timeout=max(60.0, 10 * st["time_limit"]), **kw)
+    else:
+        p = make_planner(planner, weighted_dynamics(model, w), setup, **kw)
     t0 = time.perf_counter()
-    res = run_episodes(env, p, episodes=st["episodes"], steps=st["steps"], seed=st["seed"], progress=False)
+    try:
+        res = run_episodes(env, p, episodes=st["episodes"], steps=st["steps"], seed=st["seed"], progress=False)
+    finally:
+        if hasattr(p, "close"):
+            p.close()
     return _summary(task, res["episodes"], {"relus": relus, "planner": planner, "seconds": time.perf_counter() - t0,
                                             "solver_process": bool(isolate and planner == "mip")})
 
@@ -217,10 +327,10 @@ def run_task(task, args) -> dict:
     region = push_region(task, run.data(), st["region_quantile"]) if st["region_quantile"] else None
     if region is not None:
         res.set("region", region.describe())
-    for algo in RL_ALGOS[task]:
-        if not res.done(algo):
-            res.put(algo, rl_case(task, algo, st, args))
-            say(TAG, f"{task} {algo}: return {res.get(algo)['return_mean']:.4g}")
+    for name in REFERENCES.get(task, ()):
+        if not res.done(name):
+            res.put(name, reference_case(task, name, st))
+            say(TAG, f"{task} {name}: return {res.get(name)['return_mean']:.4g}")
     for i, (relus, model, meta) in enumerate(entries):
         if args.models is not None and i not in int_list(args.models):  # a subset of the cases, not a setting
             continue
@@ -238,6 +348,10 @@ def run_task(task, args) -> dict:
             name = f"mb_ppo-{i}-relu{relus}"
             res.put(name, mb_ppo_case(relus, model, st, cfg.transitions))
             say(TAG, f"{task} {name}: return {res.get(name)['return_mean']:.4g}")
+    for algo in RL_ALGOS[task]:  # last: a policy trained elsewhere meanwhile is picked up, not retrained
+        if not res.done(algo):
+            res.put(algo, rl_case(task, algo, st, args))
+            say(TAG, f"{task} {algo}: return {res.get(algo)['return_mean']:.4g}")
     plot(res.data, task, Path(args.results) / f"{stem}.png")
     return res.data
 
@@ -249,7 +363,8 @@ def _what(task) -> str:
     return (f"episode return: {ret}; MIP and MPPI re-plan every step with `time_limit` seconds each on every "
             "spectrum model (MIP only up to `mip_max_relus` ReLUs); the dynamics data and every RL method use "
             "`transitions` environment interactions, RL `rl_budget` (model-based PPO: plus `mb_ppo_steps` steps "
-            "in the model)")
+            "in the model)" + ("; references: `random` torques and `mppi_true` (MPPI on the true simulator, same horizon, "
+                     "64 samples x 2 rounds per step); the learned models hold `held_constant_dims` (the target) fixed" if task in REFERENCES else ""))
 
 
 def plot(data: dict, task: str, path) -> None:
@@ -260,7 +375,8 @@ def plot(data: dict, task: str, path) -> None:
 
     cases = data["cases"]
     fig, ax = plt.subplots(figsize=(5.6, 3.6))
-    colors = {"mip": "tab:red", "mppi": "tab:blue", "mb_ppo": "tab:purple", "ppo": "tab:green", "sac": "tab:orange"}
+    colors = {"mip": "tab:red", "mppi": "tab:blue", "mb_ppo": "tab:purple", "ppo": "tab:green", "sac": "tab:orange",
+              "random": "tab:gray", "mppi_true": "black"}
     style = {"mip": ("o", 10), "mppi": ("s", 6), "mb_ppo": ("^", 4)}  # sizes: equal values stay visible
     for planner in ("mip", "mppi", "mb_ppo"):
         pts = sorted((c["relus"], c["return_mean"], c["return_std"]) for c in cases.values()
@@ -274,6 +390,9 @@ def plot(data: dict, task: str, path) -> None:
         if algo in cases:
             ax.axhline(cases[algo]["return_mean"], ls="--", color=colors[algo],
                        label=f"{algo} ({cases[algo].get('interactions')} steps)")
+    for ref, label in (("random", "random torques"), ("mppi_true", "MPPI, true simulator")):
+        if ref in cases:
+            ax.axhline(cases[ref]["return_mean"], ls=":", color=colors[ref], label=label)
     ax.set_xscale("symlog", linthresh=1)
     ticks = sorted({c["relus"] for c in cases.values() if "relus" in c})
     ax.set_xticks(ticks)

@@ -181,9 +181,10 @@ GYM_COST_WEIGHTS = {
     # x, x_dot, theta, theta_dot: the pole angle dominates (12 degrees = 0.21 rad ends an
     # episode, the cart may use +-2.4), velocities damp
     "cartpole": (1.0, 0.1, 10.0, 1.0),
-    # cos q0, cos q1, sin q0, sin q1, target x, y, joint velocities, fingertip - target x, y:
-    # only the fingertip's distance to the target counts, velocities a little (damping)
-    "reacher": (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 0.01, 0.01, 1.0, 1.0),
+    # Reacher-v5: cos q0, cos q1, sin q0, sin q1, target x, y, joint velocities, fingertip -
+    # target x, y: only the fingertip's distance counts (ReacherTask.planning_weights says why
+    # the velocities get 1e-3: at 0.01 they cost more than the distance and the arm stays still)
+    "reacher": (1e-3,) * 8 + (1.0, 1.0),
 }
 
 

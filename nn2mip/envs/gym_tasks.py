@@ -9,19 +9,24 @@ The wrappers give the same flat float observations and actions as the pymunk tas
   reports it), so random-data episodes have a fixed length; gymnasium's
   "step after terminated" warning is silenced because that is intended here.
 - **Reacher-v5** (10 observations) and **Reacher-v4** (11): ``Box(-1, 1, 2)`` torques.
-  The target is part of the observation, so ``metrics`` needs no goal.
+  The target is part of the observation, so ``metrics`` needs no goal. ``planning_weights``
+  are the per-dimension weights of an MPC cost that reaches (the fingertip-minus-target
+  entries; almost nothing on the joint velocities, see there), and ``constant_dims`` the
+  target's entries, which never change within an episode (a learned model should hold them).
 
 Both offer ``set_state(obs)`` (MPC itself only needs the current observation), and
 ``render()`` draws the state with numpy (gymnasium's own renderers need pygame or an
 OpenGL context, which headless machines lack).
 The wrapped environment is ``gymnasium.make(id).unwrapped`` (no time limit: episode
-length is the caller's choice, as for the other tasks).
+length is the caller's choice, as for the other tasks). :class:`SimulatorModel` is the
+simulator itself behind nn2mip's dynamics-model contract: an oracle model for the planners.
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from nn2mip.envs.base import Canvas, TaskEnv
 
@@ -168,6 +173,30 @@ class ReacherTask(GymTask):
         w[8:] = 1.0
         return w
 
+    @property
+    def constant_dims(self) -> tuple:
+        """Entries that never change within an episode: the target (it never moves) and v4's
+        fingertip-minus-target z (always 0)."""
+        return (4, 5) if self.version == 5 else (4, 5, 10)
+
+    @property
+    def planning_weights(self) -> np.ndarray:
+        """Positive per-dimension weights of the planners' L1 cost (goal: the zero vector).
+
+        The fingertip-minus-target entries carry the cost (1); everything else 1e-3 (the
+        weighted-coordinates trick needs positive weights). Why so little on the joint
+        velocities: the arm is fast (full torque reaches 36 rad/s in 10 steps of 0.02 s), so a
+        velocity weight of 0.01 costs more than the fingertip distance (at most about 0.4) and
+        a planner keeps the arm still. Measured, MPPI on the true simulator (:class:`SimulatorModel`),
+        seeds 0-3, 50 steps, return = -sum of distances: velocity weight 0.01 and horizon 5
+        -11.8 (uniform random actions -10.2, zero torque -13.1); 1e-3, H=5 -5.6; 1e-3, H=10 -1.6.
+        """
+        w = np.full(self.obs_dim, 1e-3)
+        w[8:10] = 1.0
+        if self.obs_dim == 11:
+            w[10] = 1e-3  # v4's z entry: always 0
+        return w
+
     def set_state(self, obs) -> np.ndarray:
         """Set joint angles, target and joint velocities from an observation."""
         o = np.asarray(obs, dtype=np.float64).reshape(self.obs_dim)
@@ -175,6 +204,14 @@ class ReacherTask(GymTask):
         qvel = np.array([o[6], o[7], 0.0, 0.0])
         self.env.set_state(qpos, qvel)
         return np.asarray(self.env._get_obs(), dtype=np.float32)
+
+    def transition(self, obs, action) -> np.ndarray:
+        """The next observation from ``obs`` under ``action`` (clipped to the box): ``set_state``
+        and the physics of ``step`` without its checks and reward (float64; for
+        :class:`SimulatorModel`, which calls it once per sampled row)."""
+        self.set_state(obs)
+        self.env.do_simulation(np.clip(action, -1.0, 1.0), self.env.frame_skip)
+        return np.asarray(self.env._get_obs(), dtype=np.float64)
 
     def render(self):
         """An RGB image of the two-link arm (top view, +-0.25 m) and the target."""
@@ -196,3 +233,38 @@ class ReacherTask(GymTask):
         dist = np.linalg.norm(obs[..., 8:], axis=-1)
         out = {"distance": dist, "success": dist < self.success_threshold}
         return {k: (v.item() if np.ndim(v) == 0 else v) for k, v in out.items()}
+
+
+class SimulatorModel(torch.nn.Module):
+    """A gym task's simulator as a dynamics model: ``forward(x)`` maps rows
+    ``concat(y_t, u_t)`` (history 1, nn2mip's flat-window contract) to ``y_{t+1}`` by
+    ``set_state(y_t)`` and ``step(u_t)`` on a private copy of ``task`` (one row at a time).
+
+    With ``weights`` it acts in coordinates ``y' = w * y`` (as
+    :func:`nn2mip.control.experiments.weighted_dynamics`). It is the oracle for the planners
+    (what MPC reaches with a perfect model) and for checks of the cost; it is not
+    differentiable and has no MIP (only the samplers can use it).
+    """
+
+    def __init__(self, task: GymTask, weights=None):
+        super().__init__()
+        if not hasattr(task, "set_state"):
+            raise TypeError(f"SimulatorModel needs a task with set_state; {type(task).__name__} has none")
+        self.sim = type(task)(render_mode=None, **task.env_kwargs())
+        self.obs_dim, self.action_dim, self.history = task.obs_dim, task.action_dim, 1
+        self.w = np.ones(self.obs_dim) if weights is None else np.asarray(weights, float).reshape(self.obs_dim)
+        if not np.all(self.w > 0):
+            raise ValueError(f"SimulatorModel: weights must be positive; got {weights}")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        rows = x.detach().double().cpu().numpy().reshape(-1, self.obs_dim + self.action_dim)
+        out = np.empty((len(rows), self.obs_dim))
+        fast = getattr(self.sim, "transition", None)  # Reacher: no per-row checks (about half the time)
+        for i, r in enumerate(rows):
+            s, a = r[:self.obs_dim] / self.w, np.clip(r[self.obs_dim:], self.sim.action_low, self.sim.action_high)
+            if fast is not None:
+                out[i] = fast(s, a)
+            else:
+                self.sim.set_state(s)
+                out[i], *_ = self.sim.step(a)
+        return torch.as_tensor(out * self.w, dtype=x.dtype)

@@ -140,3 +140,106 @@ def test_tiny_cartpole_run_writes_results_and_resumes(tmp_path, capsys, monkeypa
 
     with pytest.raises(ExperimentError, match="other settings"):
         mod.main(argv + ["--episodes", "2"])
+
+
+def _reacher_model(seed=0):
+    torch.manual_seed(seed)
+    m = DynamicsMLP(10, 2, hidden=(8, 8), history=1).double()
+    rng = np.random.default_rng(seed)
+    # as training leaves a zero-spread delta (the target's): unit output scale there
+    m.set_normalization(rng.normal(size=m.in_dim) * 0.1, rng.uniform(0.5, 2, m.in_dim), np.zeros(10),
+                        np.r_[rng.uniform(0.01, 0.1, 4), 0.0, 0.0, rng.uniform(0.5, 2, 2), rng.uniform(0.01, 0.1, 2)])
+    return m.eval()
+
+
+def test_hold_constant_outputs_keeps_the_target_and_compiles_exactly():
+    from nn2mip.envs import make
+
+    mod = load_example("gym_closed_loop")
+    env = make("reacher")
+    m = _reacher_model()
+    assert float(m.out_std[4]) == 1.0  # the zero spread became 1: the model can drift the target
+    hold = mod.hold_constant_outputs(m, env.constant_dims)
+    assert float(m.out_std[4]) == 1.0  # the original is untouched
+    rng = np.random.default_rng(2)
+    s = torch.as_tensor(rng.normal(size=(6, 1, 10)) * 0.2)
+    a = torch.as_tensor(rng.uniform(-1, 1, size=(6, 5, 2)))
+    with torch.no_grad():
+        drift = m.rollout(s, torch.zeros(6, 0, 2, dtype=torch.float64), a)[:, :, 4:6] - s[:, :, 4:6]
+        kept = hold.rollout(s, torch.zeros(6, 0, 2, dtype=torch.float64), a)
+    assert drift.abs().max() > 1e-3  # the unheld model moves the target ...
+    assert torch.equal(kept[:, :, 4:6], s[:, :, 4:6].expand(-1, 5, -1))  # ... the held one never
+    # the other outputs are the original model's for one step from the same state
+    with torch.no_grad():
+        one = m.step(s, a[:, :1])
+        one_held = hold.step(s, a[:, :1])
+    keep = [i for i in range(10) if i not in (4, 5)]
+    assert torch.equal(one[:, keep], one_held[:, keep])
+
+    # the MIP of the held, weighted model computes what torch computes (fixed actions)
+    w = env.planning_weights
+    mw = weighted_dynamics(hold, w)
+    H, s0 = 3, np.array([[0.9, 0.2, 0.4, 0.98, 0.1, -0.05, 3.0, -2.0, 0.12, 0.07]]) * w
+    acts = rng.uniform(-1, 1, size=(H, 2))
+    prog = nn2mip.compile(mw, horizon=H, state_dim=10, action_dim=2, history=1, state_bounds=(-5, 5),
+                          action_bounds=(-1, 1), initial=(s0, np.zeros((0, 2))))
+
+    def fix(p):
+        for v, x in zip(p.actions.ravel(), acts.ravel()):
+            p.model.add_constr(v == float(x))
+    prog.add_constraint_builder(fix)
+    sol = prog.solve(tolerances={"integer_tol": 1e-9, "infeas_tol": 1e-9})
+    assert sol.status == "optimal"
+    with torch.no_grad():
+        want = mw.rollout(torch.as_tensor(s0)[None], torch.zeros(1, 0, 2, dtype=torch.float64),
+                          torch.as_tensor(acts)[None])[0].numpy()
+    np.testing.assert_allclose(np.asarray(sol.states)[1:], want[-H:], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(sol.states)[1:, 4:6], np.repeat(s0[:, 4:6], H, 0), atol=1e-8)  # solver tolerance
+    with pytest.raises(ValueError, match="residual"):
+        mod.hold_constant_outputs(DynamicsMLP(10, 2, hidden=(4,), residual=False), (4, 5))
+    assert mod.hold_constant_outputs(m, ()) is m
+
+
+def test_cost_weights_per_task():
+    from nn2mip.envs import make
+
+    mod = load_example("gym_closed_loop")
+    # CartPole: the table, as before; Reacher: the task's own (no weight above 1e-3 beside the fingertip)
+    np.testing.assert_array_equal(mod.cost_weights("cartpole", make("cartpole")), GYM_COST_WEIGHTS["cartpole"])
+    r = make("reacher")
+    np.testing.assert_array_equal(mod.cost_weights("reacher", r), r.planning_weights)
+    assert mod.DEFAULTS["cartpole"] == dict(steps=500, horizon=10, margin=0.5)
+    st = mod.settings_of("cartpole", mod.parse_args(["--tasks", "cartpole"]))
+    assert "cost_weights" not in st and "held_constant_dims" not in st  # CartPole's results files still match
+    st = mod.settings_of("reacher", mod.parse_args(["--tasks", "reacher"]))
+    assert st["held_constant_dims"] == [4, 5] and st["horizon"] == 10
+
+
+@pytest.mark.slow  # about 110 s on 2 loaded cores (SAC and a child process per MIP solve); CI keeps the two above
+def test_tiny_reacher_run_has_references_and_held_models(tmp_path):
+    mod = load_example("gym_closed_loop")
+    argv = ["--quick", "--tasks", "reacher", "--transitions", "300", "--hidden", "8,8", "--schedule", "4",
+            "--epochs", "2", "--epochs-search", "1", "--epochs-per-round", "1", "--steps", "5", "--horizon", "2",
+            "--time-limit", "0.05", "--no-progress", "--results", str(tmp_path / "res"),
+            # a 2-epoch model leaves the data box within 2 steps: wide bounds keep its MIP feasible; and CBC once
+            # aborted (double free) on such an infeasible MIP and hung, so the solves run in a child process
+            "--margin", "5", "--solver-process",
+            "--work", str(tmp_path / "work"), "--policies", str(tmp_path / "pol")]
+    assert mod.main(argv) == 0
+    data = json.loads((tmp_path / "res" / "reacher_quick.json").read_text())
+    cases, st = data["cases"], data["settings"]
+    n = data["spectrum"][1]["relus"]
+    assert set(cases) == {"random", "mppi_true", "ppo", "sac", "mip-0-relu16", "mppi-0-relu16", f"mip-1-relu{n}",
+                          f"mppi-1-relu{n}"}
+    assert st["held_constant_dims"] == [4, 5] and st["cost_weights"][8:] == [1.0, 1.0]
+    for name, c in cases.items():
+        assert len(c["returns"]) == 1 and -5 * 0.5 < c["returns"][0] < 0, name  # 5 distances, each below 0.5
+    assert cases[f"mip-1-relu{n}"]["errors"] == 0
+    assert (tmp_path / "res" / "reacher_quick.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_shared_reacher_weights_are_the_tasks_planning_weights():
+    # one table must not keep the velocity weight that kept the arm still (0.01)
+    from nn2mip.envs import make
+
+    np.testing.assert_array_equal(GYM_COST_WEIGHTS["reacher"], make("reacher").planning_weights)
