@@ -33,8 +33,13 @@ as the paper reports no SAC result for CartPole.
   the task's action box (SB3 clips PPO's Gaussian samples to the space, and SAC squashes
   with tanh, so both need a unit box to explore sensibly).
 
-**Saved policies** are SB3 zip files (``<task>_<algo>_<budget>_seed<seed>.zip``) with a JSON sidecar
-(task, algo, settings, budget). :func:`load_policy` reads them with SB3's own loader
+**Sorting variations.** The observation has one position per object, so its size is fixed
+by the variation (``n_colors`` x ``n_per_color``, the task's ``env_kwargs``) and a policy is
+trained per variation, as in the paper; :func:`task_tag` names it (``sorting2x2``) in the
+saved file's name, so the variations' policies never collide.
+
+**Saved policies** are SB3 zip files (``<task>_<algo>_<budget>_seed<seed>.zip``, ``<task>`` being
+:func:`task_tag`) with a JSON sidecar (task, algo, settings, budget). :func:`load_policy` reads them with SB3's own loader
 (``PPO.load`` / ``SAC.load``); SB3 loads the tensors with ``torch.load(weights_only=True)``
 but deserialises some hyperparameters with cloudpickle, so load only zip files you made
 yourself (they are the user's own artifacts, like the results directory).
@@ -59,7 +64,7 @@ from nn2mip.errors import Nn2mipError
 from nn2mip.fileio import atomic_path, check_writable
 
 __all__ = ["RLBaselineError", "MissingExtraError", "RLSettings", "TASK_SETTINGS", "ALGOS", "RLTaskEnv",
-           "PolicyPlanner", "train_rl", "evaluate_policy", "save_policy", "load_policy", "sb3"]
+           "PolicyPlanner", "train_rl", "evaluate_policy", "save_policy", "load_policy", "sb3", "task_tag"]
 
 ALGOS = ("ppo", "sac")
 
@@ -317,7 +322,7 @@ def train_rl(task: str, algo: str, budget: int | None = None, seed: int = 0, pro
     algo = algo.lower()
     s = _settings(name, settings)
     budget = int(budget if budget is not None else _default_budget(name))
-    paths = _policy_paths(out_dir, name, algo, seed, budget) if out_dir is not None else None
+    paths = _policy_paths(out_dir, task_tag(name, env_kwargs), algo, seed, budget) if out_dir is not None else None
     if paths is not None:
         for p in paths:
             check_writable(p, force)
@@ -327,6 +332,9 @@ def train_rl(task: str, algo: str, budget: int | None = None, seed: int = 0, pro
     model.nn2mip_info = {"task": name, "algo": algo, "seed": seed, "budget": budget,
                          "interactions": int(model.num_timesteps), "train_seconds": time.perf_counter() - t0,
                          "settings": asdict(replace(s, obs_scale=env.obs_scale)), "env_kwargs": dict(env_kwargs or {}),
+                         # hyperparameters other than SB3's defaults (for the record; not used when loading)
+                         "algo_kwargs": {k: v if isinstance(v, (int, float, str, bool, type(None))) else repr(v)
+                                         for k, v in algo_kwargs.items()},
                          "sb3_version": sb3().__version__}
     if paths is not None:
         save_policy(model, paths[0], force=force)
@@ -337,6 +345,17 @@ def _default_budget(name: str) -> int:
     from nn2mip.envs import spec
 
     return spec(name).transitions
+
+
+def task_tag(task: str, env_kwargs: dict | None = None) -> str:
+    """The task's name in saved file names: the task itself, or for sorting with its variation
+    (``sorting2x1``, ``sorting3x2``; defaults those of :class:`~nn2mip.envs.sorting.SortingEnv`),
+    whose observation size differs, so each variation has its own policy."""
+    name = _task_name(task)
+    if name != "sorting":
+        return name
+    kw = env_kwargs or {}
+    return f"sorting{int(kw.get('n_colors', 2))}x{int(kw.get('n_per_color', 1))}"
 
 
 def _policy_paths(out_dir, name, algo, seed, budget) -> tuple[Path, Path]:
@@ -426,19 +445,21 @@ def run_case(case: dict) -> dict:
     Case keys: ``task``, ``algo``, ``seed``; optional ``budget`` (default: the task's
     dataset size), ``episodes`` (10), ``eval_seed`` (0: the MPC runs' seeds and goals),
     ``policy_dir`` (save the SB3 zip there; an unfinished case that is run again overwrites
-    its own file), ``settings`` and ``algo_kwargs``. Returns the training info, the
+    its own file), ``settings``, ``env_kwargs`` (the task's, e.g. a sorting variation's
+    ``{"n_colors": 2, "n_per_color": 2}``) and ``algo_kwargs``. Returns the training info, the
     evaluation summary and per-episode final metrics (JSON-able).
     """
     unknown = set(case) - {"task", "algo", "seed", "budget", "episodes", "eval_seed", "policy_dir", "settings",
-                           "algo_kwargs"}
+                           "env_kwargs", "algo_kwargs"}
     if unknown:
         raise RLBaselineError(f"unknown RL case key(s) {sorted(unknown)}")
     policy = train_rl(case["task"], case["algo"], budget=case.get("budget"), seed=int(case.get("seed", 0)),
-                      progress=False, settings=case.get("settings"), **(case.get("algo_kwargs") or {}))
+                      progress=False, settings=case.get("settings"), env_kwargs=case.get("env_kwargs"),
+                      **(case.get("algo_kwargs") or {}))
     if case.get("policy_dir"):
         i = policy.nn2mip_info
-        save_policy(policy, Path(case["policy_dir"]) / policy_filename(i["task"], i["algo"], i["seed"], i["budget"]),
-                    force=True)
+        save_policy(policy, Path(case["policy_dir"]) / policy_filename(task_tag(i["task"], i["env_kwargs"]), i["algo"],
+                                                                       i["seed"], i["budget"]), force=True)
     res = evaluate_policy(case["task"], policy, episodes=int(case.get("episodes", 10)),
                           seed=int(case.get("eval_seed", 0)), progress=False)
     return {"info": policy.nn2mip_info, "summary": res["summary"], "episodes": _episode_rows(res)}

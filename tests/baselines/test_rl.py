@@ -149,3 +149,54 @@ def test_rl_sweep_is_identical_on_process_and_serial(tmp_path):
 def test_unknown_setting_is_named():
     with pytest.raises(RLBaselineError, match="episode_stepz"):
         train_rl("cartpole", "ppo", budget=8, progress=False, settings={"episode_stepz": 3})
+
+
+def test_sorting_view_per_variation_observation_reward_and_success():
+    from nn2mip.baselines.rl import task_tag
+
+    task = make("sorting", n_colors=3, n_per_color=2)
+    env = RLTaskEnv(task, RLSettings(episode_steps=12, goal_in_obs=True, obs_scale=None, reward_scale=1.0))
+    obs, _ = env.reset(seed=7)
+    assert env.observation_space.shape == (24,) and obs.shape == (24,) and env.obs_scale == 500.0
+    goal = task.goal.copy()
+    np.testing.assert_allclose(goal, task.goal_centers[task.colors].reshape(-1))
+    np.testing.assert_allclose(obs * 500.0, np.concatenate([task._observe(), goal]), rtol=1e-6)
+    # a push from a corner to a corner touches nothing: the reward is minus the unchanged distance
+    obs, r, term, trunc, _ = env.step(np.array([-1.0, -1.0, -0.9, -1.0]))
+    assert r == pytest.approx(-task.metrics(obs[:12] * 500.0, goal)["distance"], rel=1e-5)
+    assert r == pytest.approx(-task.metrics(task._observe(), goal)["distance"], rel=1e-5) and not term
+    # every object inside its colour's goal disc: the episode ends on the next push
+    task.set_state(goal + np.tile([-25.0, 0.0, 25.0, 0.0], 3))  # two discs side by side per goal
+    obs, r, term, trunc, _ = env.step(np.array([-1.0, -1.0, -0.9, -1.0]))
+    assert term and not trunc and r == pytest.approx(-6 * 25.0, rel=1e-3)
+    assert task_tag("sorting", {"n_colors": 3, "n_per_color": 2}) == "sorting3x2"
+    assert task_tag("sorting") == "sorting2x1" and task_tag("push_t", {"n_colors": 3}) == "push_t"
+
+
+def test_sorting_policy_is_saved_per_variation_and_evaluated_on_it(tmp_path):
+    kw = {"n_colors": 2, "n_per_color": 2}
+    train_rl("sorting", "ppo", budget=64, seed=0, progress=False, out_dir=tmp_path, settings={"episode_steps": 8},
+             env_kwargs=kw)
+    assert (tmp_path / "sorting2x2_ppo_64_seed0.zip").exists() and not (tmp_path / "sorting_ppo_64_seed0.zip").exists()
+    loaded = load_policy(tmp_path / "sorting2x2_ppo_64_seed0.zip")
+    assert loaded.nn2mip_info["env_kwargs"] == kw and loaded.observation_space.shape == (16,)
+    res = evaluate_policy("sorting", loaded, episodes=2, seed=4000, progress=False)  # the 2x2 env, from the sidecar
+    assert res["summary"]["length_mean"] <= 8
+    env = make("sorting", **kw)
+    for k, e in enumerate(res["episodes"]):
+        obs, _ = env.reset(seed=4000 + k)
+        assert len(e["final_obs"]) == 8
+        assert e["initial_metrics"]["distance"] == pytest.approx(env.metrics(obs, env.goal)["distance"], abs=1e-9)
+
+
+def test_rl_case_on_a_sorting_variation_records_its_env_and_hyperparameters(tmp_path):
+    from nn2mip.baselines import run_case
+
+    case = {"task": "sorting", "algo": "sac", "seed": 0, "budget": 48, "episodes": 1, "eval_seed": 3000,
+            "policy_dir": str(tmp_path), "settings": {"episode_steps": 6}, "env_kwargs": {"n_colors": 3},
+            "algo_kwargs": {"train_freq": 2, "batch_size": 16}}
+    out = run_case(case)
+    assert out["info"]["env_kwargs"] == {"n_colors": 3} and out["info"]["algo_kwargs"]["train_freq"] == 2
+    assert (tmp_path / "sorting3x1_sac_48_seed0.zip").exists()
+    ep = out["episodes"][0]
+    assert ep["seed"] == 3000 and ep["length"] <= 6 and len(ep["metrics"]["object_distances"]) == 3
