@@ -52,7 +52,7 @@ FULL = dict(transitions=50_000, hidden="128,128", schedule="32,16,8", epochs=30,
             epochs_per_round=10, episodes=5, time_limit=0.3, mb_ppo_steps=50_000)
 QUICK = dict(transitions=1_000, hidden="32,32", schedule="8,4", epochs=5, epochs_search=2, epochs_per_round=2,
              episodes=1, steps=15, horizon=3, time_limit=0.1, mb_ppo_steps=256)
-RL_ALGOS = {"cartpole": ("ppo",), "reacher": ("ppo", "sac"), "rope": ("ppo",)}
+RL_ALGOS = {"cartpole": ("ppo",), "reacher": ("ppo", "sac"), "rope": ("ppo", "sac")}
 REFERENCES = {"reacher": ("random", "mppi_true")}  # cases without a learned model (see the module docstring)
 TRUE_MPPI = dict(samples=64, iterations=2)  # MPPI on the true simulator (reference_case)
 
