@@ -37,8 +37,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -346,14 +344,9 @@ def plot(result: dict, path: Path) -> None:
 
 
 def machine() -> dict:
-    import torch
+    from nn2mip.baselines.rl import machine_info
 
-    from nn2mip.baselines.rl import sb3
-
-    return {"platform": platform.platform(), "cpus": os.cpu_count(), "load_average_at_start": list(os.getloadavg()),
-            "python": platform.python_version(), "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
-            "stable_baselines3": sb3().__version__,
-            "note": "2 CPU cores shared with other jobs (load 3-5); training and policies on CPU, one torch thread"}
+    return machine_info("2 CPU cores shared with other jobs (load 3-5); training and policies on CPU, one torch thread")
 
 
 def main(argv=None) -> int:

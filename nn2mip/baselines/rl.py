@@ -64,9 +64,20 @@ from nn2mip.errors import Nn2mipError
 from nn2mip.fileio import atomic_path, check_writable
 
 __all__ = ["RLBaselineError", "MissingExtraError", "RLSettings", "TASK_SETTINGS", "ALGOS", "RLTaskEnv",
-           "PolicyPlanner", "train_rl", "evaluate_policy", "save_policy", "load_policy", "sb3", "task_tag"]
+           "PolicyPlanner", "train_rl", "evaluate_policy", "save_policy", "load_policy", "sb3", "task_tag", "machine_info"]
 
 ALGOS = ("ppo", "sac")
+
+
+def machine_info(note: str) -> dict:
+    """:func:`nn2mip.experiments.machine` plus the load at start, stable-baselines3's version and
+    ``note`` (how the cores were shared): the ``machine`` entry of the RL results files."""
+    import os
+
+    from nn2mip.experiments import machine
+
+    return {**machine(), "load_average_at_start": list(os.getloadavg()), "stable_baselines3": sb3().__version__,
+            "note": note}
 
 
 class RLBaselineError(Nn2mipError, ValueError):

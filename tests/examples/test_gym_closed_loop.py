@@ -29,6 +29,21 @@ def _model(history=2, seed=0):
     return m.eval()
 
 
+def solve_with_fixed_actions(prog, model, s0, acts):
+    """Solve ``prog`` with its actions fixed to ``acts``; its states must equal the torch rollout."""
+    def fix(p):
+        for v, x in zip(p.actions.ravel(), acts.ravel()):
+            p.model.add_constr(v == float(x))
+    prog.add_constraint_builder(fix)
+    sol = prog.solve(tolerances={"integer_tol": 1e-9, "infeas_tol": 1e-9})
+    assert sol.status == "optimal"
+    with torch.no_grad():
+        want = model.rollout(torch.as_tensor(s0)[None], torch.zeros(1, 0, acts.shape[1], dtype=torch.float64),
+                             torch.as_tensor(acts)[None])[0].numpy()
+    np.testing.assert_allclose(np.asarray(sol.states)[1:], want[-len(acts):], rtol=1e-6, atol=1e-6)
+    return sol
+
+
 @pytest.mark.parametrize("history", [1, 2])
 def test_weighted_dynamics_is_the_model_in_scaled_coordinates(history):
     m = _model(history)
@@ -57,16 +72,7 @@ def test_weighted_dynamics_compiles_exactly():
     prog = nn2mip.compile(mw, horizon=H, state_dim=4, action_dim=1, history=1, state_bounds=(-60, 60),
                           action_bounds=(0, 1), action_values=[0.0, 1.0], initial=(s0, np.zeros((0, 1))))
 
-    def fix(p):
-        for v, x in zip(p.actions.ravel(), acts.ravel()):
-            p.model.add_constr(v == float(x))
-    prog.add_constraint_builder(fix)
-    sol = prog.solve(tolerances={"integer_tol": 1e-9, "infeas_tol": 1e-9})
-    assert sol.status == "optimal"
-    with torch.no_grad():
-        want = mw.rollout(torch.as_tensor(s0)[None], torch.zeros(1, 0, 1, dtype=torch.float64),
-                          torch.as_tensor(acts)[None])[0].numpy()
-    np.testing.assert_allclose(np.asarray(sol.states)[1:], want[-H:], rtol=1e-6, atol=1e-6)
+    solve_with_fixed_actions(prog, mw, s0, acts)
 
 
 def test_weighted_task_and_meta():
@@ -184,16 +190,7 @@ def test_hold_constant_outputs_keeps_the_target_and_compiles_exactly():
     prog = nn2mip.compile(mw, horizon=H, state_dim=10, action_dim=2, history=1, state_bounds=(-5, 5),
                           action_bounds=(-1, 1), initial=(s0, np.zeros((0, 2))))
 
-    def fix(p):
-        for v, x in zip(p.actions.ravel(), acts.ravel()):
-            p.model.add_constr(v == float(x))
-    prog.add_constraint_builder(fix)
-    sol = prog.solve(tolerances={"integer_tol": 1e-9, "infeas_tol": 1e-9})
-    assert sol.status == "optimal"
-    with torch.no_grad():
-        want = mw.rollout(torch.as_tensor(s0)[None], torch.zeros(1, 0, 2, dtype=torch.float64),
-                          torch.as_tensor(acts)[None])[0].numpy()
-    np.testing.assert_allclose(np.asarray(sol.states)[1:], want[-H:], rtol=1e-6, atol=1e-6)
+    sol = solve_with_fixed_actions(prog, mw, s0, acts)
     np.testing.assert_allclose(np.asarray(sol.states)[1:, 4:6], np.repeat(s0[:, 4:6], H, 0), atol=1e-8)  # solver tolerance
     with pytest.raises(ValueError, match="residual"):
         mod.hold_constant_outputs(DynamicsMLP(10, 2, hidden=(4,), residual=False), (4, 5))
