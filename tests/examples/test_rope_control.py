@@ -28,8 +28,8 @@ def test_quick_rope_run(tmp_path):
     assert data["settings"]["region_quantile"] == 0.95 and data["region"]["radius"][0] > 0
     cases = data["cases"]
     sparse = data["spectrum"][1]["relus"]
-    assert set(cases) == {"ppo", "mip-0-relu32", "mppi-0-relu32", f"mip-1-relu{sparse}", f"mppi-1-relu{sparse}"}
-    assert cases["ppo"]["interactions"] >= 64
+    assert set(cases) == {"ppo", "sac", "mip-0-relu32", "mppi-0-relu32", f"mip-1-relu{sparse}", f"mppi-1-relu{sparse}"}
+    assert cases["ppo"]["interactions"] >= 64 and cases["sac"]["interactions"] >= 64
     for name, c in cases.items():
         # the return is minus the final mean keypoint distance (workspace 500)
         assert len(c["returns"]) == 1 and -800 < c["returns"][0] < 0, name
