@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 GENERATOR = "examples/push_vs_rl.py"
+# how the machine was shared (the results' machine entry)
+NOTE = "2 CPU cores shared with other jobs; the policies run on CPU, one thread"
 HERE = Path(__file__).resolve().parent
 
 
@@ -224,24 +226,16 @@ def plot(result: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def machine() -> dict:
-    from nn2mip.baselines.rl import machine_info
-
-    return machine_info("2 CPU cores shared with other jobs; the policies run on CPU, one thread")
-
-
 def main(argv=None) -> int:
     import torch
 
-    from nn2mip.baselines.rl import MissingExtraError, load_policy, sb3
+    from nn2mip.baselines.rl import load_policy, machine_info, sb3_missing
     from nn2mip.fileio import FileExistsNoForceError, atomic_path, check_writable
 
     args = parse(argv)
     torch.set_num_threads(1)
-    try:
-        sb3()
-    except MissingExtraError as exc:
-        print(exc, file=sys.stderr)
+    if (missing := sb3_missing()) is not None:
+        print(missing, file=sys.stderr)
         return 2
     suffix = "_quick" if args.quick else ""
     out = Path(args.out)
@@ -292,7 +286,7 @@ def main(argv=None) -> int:
     result = {
         "generator": GENERATOR, "command": " ".join(["python", GENERATOR] + list(argv if argv is not None
                                                                                  else sys.argv[1:])),
-        "quick": args.quick, "machine": machine(), "seconds": time.perf_counter() - t0,
+        "quick": args.quick, "machine": machine_info(NOTE), "seconds": time.perf_counter() - t0,
         "scale": {"goals": cfg.episodes, "pushes_per_goal": cfg.steps, "episode_seeds": episode_seeds(cfg),
                   "config_seed": cfg.seed, "early_stop": "on the task's success, as in push_experiment",
                   "policy_actions": "deterministic", "bootstrap": args.boot},

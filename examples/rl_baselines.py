@@ -173,16 +173,14 @@ def main(argv=None) -> int:
     import torch
 
     from nn2mip.baselines import run_case
-    from nn2mip.baselines.rl import MissingExtraError, sb3
+    from nn2mip.baselines.rl import sb3_missing
     from nn2mip.fileio import atomic_path
     from nn2mip.sweep import run_sweep
 
     args = parse(argv)
     torch.set_num_threads(1)
-    try:
-        sb3()
-    except MissingExtraError as exc:
-        print(exc, file=sys.stderr)
+    if (missing := sb3_missing()) is not None:
+        print(missing, file=sys.stderr)
         return 2
     out = Path(args.out)
     suffix = "_quick" if args.quick else ""

@@ -44,6 +44,8 @@ from pathlib import Path
 import numpy as np
 
 GENERATOR = "examples/sorting_vs_rl.py"
+# how the machine was shared (the results' machine entry)
+NOTE = "2 CPU cores shared with other jobs (load 3-5); training and policies on CPU, one torch thread"
 HERE = Path(__file__).resolve().parent
 PLANNERS = ("mip", "mppi")
 
@@ -343,24 +345,16 @@ def plot(result: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def machine() -> dict:
-    from nn2mip.baselines.rl import machine_info
-
-    return machine_info("2 CPU cores shared with other jobs (load 3-5); training and policies on CPU, one torch thread")
-
-
 def main(argv=None) -> int:
     import torch
 
-    from nn2mip.baselines.rl import MissingExtraError, sb3
+    from nn2mip.baselines.rl import machine_info, sb3_missing
     from nn2mip.fileio import FileExistsNoForceError, atomic_path, check_writable
 
     args = parse(argv)
     torch.set_num_threads(1)
-    try:
-        sb3()
-    except MissingExtraError as exc:
-        print(exc, file=sys.stderr)
+    if (missing := sb3_missing()) is not None:
+        print(missing, file=sys.stderr)
         return 2
     args.budget = args.budget or (256 if args.quick else 60_000)
     variations = [f"{a}x{b}" for a, b in map(parse_variation, (args.variations or ("2x1" if args.quick else
@@ -402,7 +396,7 @@ def main(argv=None) -> int:
     result = {
         "generator": GENERATOR, "command": " ".join(["python", GENERATOR] + list(argv if argv is not None
                                                                                  else sys.argv[1:])),
-        "quick": args.quick, "machine": machine(), "seconds": time.perf_counter() - t0, "algos": algos,
+        "quick": args.quick, "machine": machine_info(NOTE), "seconds": time.perf_counter() - t0, "algos": algos,
         "scale": {"episodes": episodes, "variations": variations, "policy_seed": args.policy_seed,
                   "episode_seeds": "control seed + 1000 N + k (sorting_control's)", "control_seed": control["seed"],
                   "pushes": f"round({control['steps_per_object']:g} N), early stop on success, as sorting_control",

@@ -64,7 +64,8 @@ from nn2mip.errors import Nn2mipError
 from nn2mip.fileio import atomic_path, check_writable
 
 __all__ = ["RLBaselineError", "MissingExtraError", "RLSettings", "TASK_SETTINGS", "ALGOS", "RLTaskEnv",
-           "PolicyPlanner", "train_rl", "evaluate_policy", "save_policy", "load_policy", "sb3", "task_tag", "machine_info"]
+           "PolicyPlanner", "train_rl", "evaluate_policy", "save_policy", "load_policy", "sb3", "sb3_missing", "task_tag",
+           "machine_info"]
 
 ALGOS = ("ppo", "sac")
 
@@ -96,6 +97,16 @@ def sb3():
         raise MissingExtraError("the RL baselines need stable-baselines3, which is not installed; install "
                                 "the 'rl' extra: pip install -e '.[rl]'") from exc
     return stable_baselines3
+
+
+def sb3_missing() -> str | None:
+    """For scripts: None when stable-baselines3 imports, else the message naming the ``rl`` extra
+    (the script prints it and exits with 2)."""
+    try:
+        sb3()
+    except MissingExtraError as exc:
+        return str(exc)
+    return None
 
 
 @dataclass(frozen=True)
