@@ -74,10 +74,16 @@ class Config:
     epochs_polish: int = 0  # per round, the saved sparse model trained on with its kinds frozen
     # collect only ``transitions`` minus this dataset's pushes (seed + 1) and train on both
     extend_data: str | None = None
+    # the collected pushes drawn uniformly from the push region fitted to extend_data (the
+    # pushes planners can choose), not aimed through the T; the comparison then uses that region
+    region_data: bool = False
     # small ReLU/ID penalties: with the demo's lam_relu 2e-3 the search turned all but 0-2 of
     # the budget's units into identities (a near-linear model, val loss 1.47 vs 0.70 full)
     lam_relu: float = 1e-5
     lam_id: float = 1e-5
+    # "object": the model reads keypoints and push relative to the T's centre
+    # (PushTEnv.object_frame_map, translation invariant); "world": raw coordinates
+    frame: str = "world"
     models: tuple = (35, 24, 18, 15)  # relu counts compared in closed loop (Fig. 5) and open loop (Fig. 4b)
     full_models: tuple = (24,)  # models every planner runs on; the others run sweep_planners only
     planners: tuple = ("mip", "mppi", "cem", "gd")
@@ -134,11 +140,24 @@ def stage_data(cfg: Config, run: Path):
         raise SystemExit(f"--extend-data {cfg.extend_data} already holds {have} pushes >= --transitions "
                          f"{cfg.transitions}: raise --transitions or drop --extend-data")
     seed = cfg.seed + (1 if base is not None else 0)  # new pushes, not a copy of the base's
+    env_kw, region = {}, None
+    if cfg.region_data:
+        if base is None:
+            raise SystemExit("--region-data samples the new pushes from the push region fitted to --extend-data's "
+                             "pushes: give --extend-data")
+        from nn2mip.envs import make
+        region = region_from_data(base, make("push_t"), cfg.region_quantile, cfg.region_end_radius,
+                                  cfg.region_max_push).describe()
+        env_kw = {"sample_region": {k: region[k] for k in ("radius", "max_push", "end_radius")}}
     say(f"1/4 collecting {cfg.transitions - have} pushes (seed {seed}, workers={cfg.workers})"
-        + (f" to add to {cfg.extend_data}'s {have}" if base is not None else "") + " ...")
+        + (f" to add to {cfg.extend_data}'s {have}" if base is not None else "")
+        + (f", uniform in the push region {env_kw['sample_region']}" if region else "") + " ...")
     t0 = time.perf_counter()
-    ds = collect("push_t", transitions=cfg.transitions - have, seed=seed, workers=cfg.workers, progress=True)
+    ds = collect("push_t", transitions=cfg.transitions - have, seed=seed, workers=cfg.workers, progress=True,
+                 **env_kw)
     obs, actions, meta = ds.obs, ds.actions, {**ds.meta, "collect_seconds": time.perf_counter() - t0}
+    if region is not None:  # the comparison uses this region, not one refitted to the mixed data
+        meta.update(collection="PushTEnv.sample_region_push (uniform in the push region)", planning_region=region)
     if base is not None:
         if base.obs.shape[1:] != obs.shape[1:]:
             raise SystemExit(f"--extend-data {cfg.extend_data} has episodes of shape {base.obs.shape[1:]}, the new "
@@ -163,7 +182,11 @@ def stage_spectrum(cfg: Config, run: Path, ds):
         f"epochs) and sparsifying to {list(cfg.schedule)} ReLUs ({cfg.epochs_per_round} epochs a round) ...")
     t0 = time.perf_counter()
     torch.manual_seed(cfg.seed)
-    gated = DynamicsMLP(ds.obs_dim, ds.action_dim, hidden=cfg.hidden, history=1, gated=True)
+    input_map = None
+    if cfg.frame == "object":
+        from nn2mip.envs import make
+        input_map = make("push_t", **ds.meta.get("env_kwargs", {})).object_frame_map(history=1)
+    gated = DynamicsMLP(ds.obs_dim, ds.action_dim, hidden=cfg.hidden, history=1, gated=True, input_map=input_map)
     fit_normalization(gated, ds.split(0.1, seed=cfg.seed)[0])
     train_w, val_w = split_windows(ds, 1, cfg.rollout, seed=cfg.seed)
 
@@ -230,6 +253,10 @@ def region_from_data(ds, env, quantile: float, end_radius: float | None = None, 
     from nn2mip.control.region import PushRegion
 
     C, c0 = env.center_map()
+    if "planning_region" in ds.meta:  # --region-data: the region the extension's pushes were drawn from
+        rec = ds.meta["planning_region"]
+        return PushRegion((C, c0), rec["radius"], rec["max_push"], action_low=0.0, action_high=env.workspace,
+                          end_radius=rec["end_radius"])
     r = PushRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, ds.action_dim),
                        C, c0, quantile=quantile, workspace=env.workspace, end=True)
     if end_radius is not None or max_push is not None:
@@ -696,6 +723,9 @@ def config_from_args(args) -> Config:
               "epochs_initial", "epochs_per_round", "epochs_polish", "batch_size", "region_quantile"):
         if getattr(args, k) is not None:
             setattr(cfg, k, getattr(args, k))
+    if args.frame is not None:
+        cfg.frame = args.frame
+    cfg.region_data = cfg.region_data or args.region_data
     for k in ("hidden", "schedule"):
         if getattr(args, k):
             setattr(cfg, k, tuple(int(v) for v in getattr(args, k).split(",")))
@@ -740,7 +770,13 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--transitions", type=int, default=None, help="pushes to train on (default 50000)")
     ap.add_argument("--extend-data", default=None, help="an existing push_t dataset: collect only the missing "
                     "pushes (seed + 1) and train on both")
+    ap.add_argument("--region-data", action="store_true",
+                    help="with --extend-data: draw the new pushes uniformly from the push region fitted to the "
+                    "base data (where the planners act) instead of aiming them through the T")
     ap.add_argument("--hidden", default=None, help="hidden widths, e.g. 256,256,256 (default 128,128,128)")
+    ap.add_argument("--frame", choices=("world", "object"), default=None,
+                    help="model inputs in world coordinates (default) or relative to the T's centre "
+                    "(translation invariant; a linear input map, exact in the MIP)")
     ap.add_argument("--schedule", default=None, help="ReLU budgets of the sparsification rounds, e.g. 36,24,18")
     ap.add_argument("--epochs-initial", type=int, default=None)
     ap.add_argument("--epochs-per-round", type=int, default=None)

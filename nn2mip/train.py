@@ -135,11 +135,26 @@ def fit_normalization(model, dataset: Dataset) -> None:
     obs = dataset.obs.reshape(-1, dataset.obs_dim).astype(np.float64)
     act = dataset.actions.reshape(-1, dataset.action_dim).astype(np.float64)
     h = model.history
-    in_mean = np.concatenate([np.tile(obs.mean(0), h), np.tile(act.mean(0) if act.size else np.zeros(0), h)])
-    in_std = np.concatenate([np.tile(obs.std(0), h), np.tile(act.std(0) if act.size else np.zeros(0), h)])
+    if getattr(model, "input_map", None) is not None:  # statistics of the features P x the network reads
+        feats = _window_inputs(dataset, h) @ model.input_map.detach().cpu().double().numpy().T
+        in_mean, in_std = feats.mean(0), feats.std(0)
+    else:
+        in_mean = np.concatenate([np.tile(obs.mean(0), h), np.tile(act.mean(0) if act.size else np.zeros(0), h)])
+        in_std = np.concatenate([np.tile(obs.std(0), h), np.tile(act.std(0) if act.size else np.zeros(0), h)])
     nxt = dataset.obs[:, 1:].reshape(-1, dataset.obs_dim).astype(np.float64)
     target = nxt - dataset.obs[:, :-1].reshape(-1, dataset.obs_dim) if model.residual else nxt
     model.set_normalization(in_mean, in_std, target.mean(0), target.std(0))
+
+
+def _window_inputs(dataset: Dataset, history: int) -> np.ndarray:
+    """Every flat model input ``(y_{t-h+1..t}, u_{t-h+1..t})`` of the dataset, ``(N, h (S + A))`` float64."""
+    obs, act = dataset.obs.astype(np.float64), dataset.actions.astype(np.float64)
+    E, T = act.shape[0], act.shape[1]
+    if T < history:
+        raise DatasetError(f"episodes of {T} steps are shorter than the model's history {history}")
+    rows = [np.concatenate([obs[:, t - history + 1:t + 1].reshape(E, -1), act[:, t - history + 1:t + 1].reshape(E, -1)],
+                           axis=1) for t in range(history - 1, T)]
+    return np.concatenate(rows, axis=0)
 
 
 def _as_dataset(dataset):
@@ -152,7 +167,7 @@ def train_dynamics(dataset, model=None, hidden=(256, 256, 256), history: int = 1
                    epochs: int = 200, lr: float = 5e-4, batch_size: int = 256, val_fraction: float = 0.1,
                    patience: int = 20, residual: bool = True, seed: int = 0, progress: bool = True,
                    device="cpu", grad_clip: float | None = 10.0, fit_norm: bool | None = None,
-                   eval_horizon: int = 10, loss_fn=rollout_loss):
+                   eval_horizon: int = 10, loss_fn=rollout_loss, input_map=None):
     """Train a dynamics model on the ``rollout``-step simulation error; return ``(best model, report)``.
 
     Args:
@@ -169,6 +184,8 @@ def train_dynamics(dataset, model=None, hidden=(256, 256, 256), history: int = 1
         eval_horizon: horizon of the validation prediction errors in the report.
         loss_fn: the training objective ``loss_fn(model, batch)`` (default :func:`rollout_loss`);
             early stopping always uses :func:`rollout_loss`.
+        input_map: for a new model, its fixed linear input features (``DynamicsMLP``'s
+            ``input_map``, e.g. ``env.object_frame_map(history)``).
 
     Returns:
         ``(model, report)``: the model (eval mode, on ``device``) with the best validation
@@ -186,7 +203,10 @@ def train_dynamics(dataset, model=None, hidden=(256, 256, 256), history: int = 1
                            f"{ds.episodes}")
     torch.manual_seed(seed)
     if model is None:
-        model = DynamicsMLP(ds.obs_dim, ds.action_dim, hidden=hidden, history=history, residual=residual)
+        model = DynamicsMLP(ds.obs_dim, ds.action_dim, hidden=hidden, history=history, residual=residual,
+                            input_map=input_map)
+    elif input_map is not None:
+        raise ValueError("input_map is for a new model; a given model keeps its own (DynamicsMLP(input_map=...))")
     elif (model.obs_dim, model.action_dim) != (ds.obs_dim, ds.action_dim):
         raise DatasetError(f"the model maps {model.obs_dim} states and {model.action_dim} actions, the dataset has "
                            f"{ds.obs_dim} and {ds.action_dim}")

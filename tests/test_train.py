@@ -172,3 +172,28 @@ def test_sparsifier_trains_a_dynamics_mlp_on_the_rollout_loss(tmp_path):
     spectrum.save(tmp_path / "spec")
     back = Spectrum.load(tmp_path / "spec")
     assert [type(m).__name__ for m in back.models] == ["DynamicsMLP"] * len(spectrum.models)
+
+
+def test_cli_train_object_frame_for_a_pushing_task(tmp_path, monkeypatch, capsys):
+    """``--frame object`` trains a model on the task's object frame (translation invariant);
+    a task without one is refused with the fix."""
+    from nn2mip.cli import main
+    from nn2mip.envs import make
+
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(100, 400, (4, 6, 8)).astype(np.float32)
+    meta = {"task": "push_t", "env_kwargs": make("push_t").env_kwargs(), "discrete_actions": None,
+            "action_low": [0.0] * 4, "action_high": [500.0] * 4}
+    data = save_dataset(tmp_path / "push.npz", obs, rng.uniform(0, 500, (4, 5, 4)).astype(np.float32), meta)
+    out = tmp_path / "push.pt"
+    monkeypatch.setattr(sys, "argv", ["nn2mip"])
+    assert main(["train", str(data), "--hidden", "6", "--rollout", "2", "--epochs", "1", "--frame", "object",
+                 "--no-progress", "-o", str(out)]) == 0
+    model, _ = load_checkpoint(out)
+    np.testing.assert_allclose(model.input_map.numpy(), make("push_t").object_frame_map(1), atol=1e-7)
+    lin = _linear_dataset(E=4, T=6)
+    lin_path = save_dataset(tmp_path / "lin.npz", lin.obs, lin.actions, lin.meta)
+    assert main(["train", str(lin_path), "--frame", "object", "--epochs", "1", "--no-progress",
+                 "-o", str(tmp_path / "lin.pt")]) == 2
+    err = capsys.readouterr().err
+    assert "--frame world" in err and not (tmp_path / "lin.pt").exists()

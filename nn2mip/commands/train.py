@@ -42,6 +42,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--patience", type=int, default=None,
                    help="stop after this many epochs without a better validation loss (default 20; 5 with --quick)")
     p.add_argument("--val-fraction", type=float, default=0.1, help="fraction of episodes held out (default 0.1)")
+    p.add_argument("--frame", choices=("world", "object"), default="world",
+                   help="model inputs as recorded (default) or relative to the object's centre: translation "
+                        "invariant, a linear input map that the MIP keeps exact (pushing tasks: push_t, rope)")
     p.add_argument("--no-residual", dest="residual", action="store_false", help="predict y_{t+1}, not y_{t+1} - y_t")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
@@ -52,6 +55,27 @@ def add_parser(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def _object_frame(dataset, history: int):
+    """The dataset's task's ``object_frame_map``, or an error that names the tasks that have one."""
+    from nn2mip.envs import make
+
+    task = dataset.meta.get("task")
+    if task is None:
+        raise TrainArgumentError("--frame object needs the dataset's task (meta 'task'), and this dataset has "
+                                 "none: collect it with `nn2mip collect`, or use --frame world")
+    from nn2mip.errors import RegistryError
+
+    try:
+        env = make(task, **dataset.meta.get("env_kwargs", {}))
+    except RegistryError as exc:
+        raise TrainArgumentError(f"--frame object: {exc}; use --frame world") from None
+    try:
+        return env.object_frame_map(history)
+    except (AttributeError, NotImplementedError):
+        raise TrainArgumentError(f"--frame object: task {task!r} has no object frame (pushing tasks with keypoint "
+                                 "observations do: push_t, rope); use --frame world") from None
 
 
 def run(args) -> int:
@@ -75,7 +99,8 @@ def run(args) -> int:
     dataset = load_dataset(args.data)
     print(f"dataset {args.data}: task {dataset.meta.get('task')!r}, {dataset.episodes} episodes, "
           f"{dataset.transitions} transitions, obs {dataset.obs_dim}, action {dataset.action_dim}")
-    model, report = train_dynamics(dataset, hidden=args.hidden, history=args.history, rollout=args.rollout,
+    input_map = _object_frame(dataset, args.history) if args.frame == "object" else None
+    model, report = train_dynamics(dataset, input_map=input_map, hidden=args.hidden, history=args.history, rollout=args.rollout,
                                    epochs=epochs, lr=args.lr, batch_size=args.batch_size,
                                    val_fraction=args.val_fraction, patience=patience, residual=args.residual,
                                    seed=args.seed, progress=args.progress, device=args.device,

@@ -192,7 +192,7 @@ def weighted_dynamics(model, weights):
     """A copy of a :class:`~nn2mip.models.mlp.DynamicsMLP` acting in coordinates ``y' = w * y``.
 
     ``M'(w * y, u) = w * M(y, u)`` exactly: the input normalisation of every history state
-    and the output normalisation are scaled by ``w`` (the residual adds ``w * y_t``), so the
+    (or, with an input map ``P``, its columns) and the output normalisation are scaled by ``w`` (the residual adds ``w * y_t``), so the
     copy lowers, compiles and rolls out like the original. Weights must be positive.
     """
     w = np.asarray(weights, float).reshape(-1)
@@ -201,9 +201,15 @@ def weighted_dynamics(model, weights):
     out = copy.deepcopy(model).eval()
     wt = torch.as_tensor(w, dtype=out.in_mean.dtype)
     with torch.no_grad():
-        for start, stop in out.input_layout()["states"]:
-            out.in_mean[start:stop] *= wt
-            out.in_std[start:stop] *= wt
+        if getattr(out, "input_map", None) is not None:  # features P x = (P D^-1) x' with x' = D x
+            scale = torch.ones(out.in_dim, dtype=out.input_map.dtype)
+            for start, stop in out.input_layout()["states"]:
+                scale[start:stop] = wt.to(scale.dtype)
+            out.input_map /= scale
+        else:
+            for start, stop in out.input_layout()["states"]:
+                out.in_mean[start:stop] *= wt
+                out.in_std[start:stop] *= wt
         out.out_mean *= wt
         out.out_std *= wt
     return out

@@ -178,6 +178,22 @@ class PushEnv(TaskEnv):
         self.last_push: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- scene ---------------------------------------------------------------------------------
+    def object_frame_map(self, history: int = 1) -> np.ndarray:
+        """The :func:`~nn2mip.models.mlp.relative_input_map` of this task: every keypoint and
+        both push points relative to the object's centre (``center_map``), for a
+        ``DynamicsMLP(..., input_map=...)`` that cannot depend on where the object is (the
+        physics does not: the plane has no walls). Needs an observation of ``(x, y)``
+        keypoint pairs and a ``center_map`` (Push-T, rope)."""
+        from nn2mip.models.mlp import relative_input_map
+
+        if not hasattr(self, "center_map") or self.obs_dim % 2:
+            raise NotImplementedError(f"{self.name}: an object frame needs (x, y) keypoint observations and "
+                                      "a center_map(); use the world frame")
+        C, _ = self.center_map()
+        return relative_input_map(self.obs_dim, 4, history, C,
+                                  state_points=[(2 * i, 2 * i + 1) for i in range(self.obs_dim // 2)],
+                                  action_points=[(0, 1), (2, 3)])
+
     def _new_space(self) -> None:
         # A fresh space per episode: chipmunk's results depend on the whole call history,
         # so rebuilding makes an episode depend on its seed only (worker-count independence).

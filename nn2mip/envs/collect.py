@@ -11,6 +11,7 @@ of the episode length (``meta["transitions"]`` is the actual count).
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing as mp
 import sys
@@ -33,7 +34,7 @@ def episode_seed(seed: int, episode: int) -> int:
 
 
 def _env(task: str, env_kw: dict):
-    key = (task, tuple(sorted(env_kw.items())))
+    key = (task, json.dumps(env_kw, sort_keys=True, default=str))  # values may be dicts or lists
     if key not in _ENV_CACHE:
         _ENV_CACHE.clear()  # one task per worker at a time
         _ENV_CACHE[key] = make(task, render_mode=None, **env_kw)

@@ -23,15 +23,31 @@ BAR = (120.0, 30.0)
 STEM = (30.0, 90.0)
 
 
+def _check_sample_region(region: dict) -> dict:
+    keys = ("radius", "max_push", "end_radius")
+    try:
+        out = {k: np.broadcast_to(np.asarray(region[k], float), (2,)).copy() for k in keys}
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"sample_region must give {', '.join(keys)} (a number or 2 per key, as "
+                         f"PushRegion.describe() does); got {region!r}") from None
+    if any(np.any(~np.isfinite(v) | (v <= 0)) for v in out.values()):
+        raise ValueError(f"sample_region bounds must be positive and finite; got {region!r}")
+    if np.any(out["end_radius"] - out["max_push"] > out["radius"]):
+        raise ValueError("sample_region: no start lies within radius of the centre and max_push of every end: "
+                         "raise radius or max_push")
+    return out
+
+
 class PushTEnv(PushEnv):
     """The T-pushing task; see the module docstring. Extra keyword arguments go to :class:`PushEnv`."""
 
     name = "push_t"
 
     def __init__(self, scale: float = 1.0, success_threshold: float = 15.0, init_margin: float = 150.0,
-                 edge_margin: float = 80.0, **kw):
+                 edge_margin: float = 80.0, sample_region: dict | None = None, **kw):
         super().__init__(**kw)
         self.edge_margin = float(edge_margin)
+        self.sample_region = None if sample_region is None else _check_sample_region(sample_region)
         self.scale = float(scale)
         self.success_threshold = float(success_threshold)
         self.init_margin = float(init_margin)
@@ -138,7 +154,11 @@ class PushTEnv(PushEnv):
 
     def sample_action(self, rng) -> np.ndarray:
         """A push aimed at a random point of the T from a random side (about nine in ten touch
-        it), resampled when it would push the T towards the workspace's edge."""
+        it), resampled when it would push the T towards the workspace's edge. With
+        ``sample_region``, a push drawn from the planners' push region instead
+        (:meth:`sample_region_push`)."""
+        if self.sample_region is not None:
+            return self.sample_region_push(rng)
         kp = self._observe().reshape(4, 2)
         center = np.array(self.body.local_to_world(self.body.center_of_gravity))
 
@@ -149,6 +169,30 @@ class PushTEnv(PushEnv):
             return kp[i] + rng.uniform() * (kp[j] - kp[i]), np.array([np.cos(phi), np.sin(phi)]), center
 
         return self._sample_push(rng, pick, margin=self.edge_margin)
+
+    def sample_region_push(self, rng, tries: int = 20) -> np.ndarray:
+        """A push uniform in the planners' push region ``sample_region`` (``radius``,
+        ``max_push``, ``end_radius``: :class:`~nn2mip.control.region.PushRegion`'s bounds per
+        coordinate around the keypoints' mean ``center_map``): the end uniform within
+        ``end_radius`` of the centre, the start uniform where it is within ``radius`` of the
+        centre and ``max_push`` of the end. Data drawn so cover exactly the pushes a planner
+        may choose (random data aimed through the T mostly do not: their pushes end up to
+        ~80 past the centre, the planners' within 25). Resampled while the push would move
+        the centre closer than ``edge_margin`` to the workspace's edge."""
+        reg = self.sample_region
+        C, c0 = self.center_map()
+        c = C @ self._observe().astype(np.float64) + c0
+        lo_ws, hi_ws = self.edge_margin, self.workspace - self.edge_margin
+        for _ in range(tries):
+            end = c + rng.uniform(-1.0, 1.0, 2) * reg["end_radius"]
+            lo = np.maximum(c - reg["radius"], end - reg["max_push"])
+            hi = np.minimum(c + reg["radius"], end + reg["max_push"])
+            start = rng.uniform(lo, hi)
+            action = np.clip(np.concatenate([start, end]), 0.0, self.workspace)
+            moved = c + (end - start)
+            if np.all(moved >= lo_ws) and np.all(moved <= hi_ws):
+                return action
+        return action
 
     def metrics(self, obs, goal) -> dict:
         """Mean keypoint distance, position/angle error and success of ``obs`` (batched: (..., 8))."""

@@ -6,13 +6,19 @@ Input layout (the compiler relies on it)::
 
 states oldest first, then actions oldest first. The network is
 
-    x_n   = (x - in_mean) / in_std                       input normalisation (buffers)
+    f     = P x            (input_map=P)  or  x            optional fixed linear features
+    x_n   = (f - in_mean) / in_std                       input normalisation (buffers)
     z     = Linear -> act -> ... -> Linear (x_n)          act: nn.ReLU or a gated unit per layer
     delta = z * out_std + out_mean                        output normalisation (buffers)
     y_{t+1} = y_t + delta   (residual=True)   or   delta   (residual=False)
 
-``nn2mip_lower`` folds both normalisations into the first and last affine layers and
-expresses the residual as a skip edge, so the IR (and the MIP) works in raw units.
+``nn2mip_lower`` folds the input map and both normalisations into the first and last
+affine layers and expresses the residual as a skip edge, so the IR (and the MIP) works in
+raw units.
+
+An input map makes a model see what the physics depends on: for pushing, the keypoints and
+the push relative to the object's centre (:func:`relative_input_map`), so the network need
+not learn translation invariance from data and its few ReLUs go to the contact itself.
 """
 
 from __future__ import annotations
@@ -36,6 +42,41 @@ def _gated_activation_class():
     return GatedActivation
 
 
+def relative_input_map(obs_dim: int, action_dim: int, history: int, centre, state_points=(),
+                       action_points=()) -> np.ndarray:
+    """An ``input_map`` for :class:`DynamicsMLP` that expresses points relative to a reference point.
+
+    ``centre`` is a ``(d, obs_dim)`` matrix ``C``: the reference point of an observation is
+    ``C @ y`` (for pushing, the mean of the object's keypoints: ``env.center_map()[0]``; a
+    constant offset does not matter, the normalisation absorbs it). ``state_points`` and
+    ``action_points`` list the index tuples (``d`` indices each) of the observation's and the
+    action's points, e.g. ``[(0, 1), (2, 3)]``. Every point of every history slot becomes
+    ``point - C @ y_t`` (the *newest* state's reference point, one frame for the window);
+    the other entries pass through. Returns the square ``(h (S + A), h (S + A))`` matrix.
+
+    For a translation-invariant system (no walls, no absolute positions in the physics) the
+    model then cannot depend on where the scene is, only on its shape and the push.
+    """
+    C = np.atleast_2d(np.asarray(centre, float))
+    d = C.shape[0]
+    if C.shape[1] != obs_dim:
+        raise ShapeError(f"centre must be a (d, {obs_dim}) matrix; got shape {C.shape}")
+    n = history * (obs_dim + action_dim)
+    P = np.eye(n)
+    newest = (history - 1) * obs_dim
+    for what, points, size, base in (("state", state_points, obs_dim, lambda k: k * obs_dim),
+                                     ("action", action_points, action_dim,
+                                      lambda k: history * obs_dim + k * action_dim)):
+        for point in points:
+            point = tuple(int(i) for i in point)
+            if len(point) != d or not all(0 <= i < size for i in point):
+                raise ShapeError(f"{what} point {point} must be {d} indices below {size} (the centre has {d} rows)")
+            for k in range(history):
+                for j, i in enumerate(point):
+                    P[base(k) + i, newest:newest + obs_dim] -= C[j]
+    return P
+
+
 @register_model
 class DynamicsMLP(nn.Module):
     """An MLP dynamics model over a history window, with normalisation and an optional residual.
@@ -49,6 +90,9 @@ class DynamicsMLP(nn.Module):
         gated: use the sparsifier's per-unit gated activations
             (``nn2mip.sparsify.gates.GatedActivation``) instead of ``nn.ReLU``.
         tau, hard: temperature and straight-through flag of the gated units.
+        input_map: an optional fixed ``(features, h * (obs_dim + action_dim))`` matrix ``P``:
+            the network reads ``P x`` (normalised) instead of ``x``; e.g.
+            :func:`relative_input_map`. Linear, so the MIP stays exact.
 
     The normalisation buffers ``in_mean, in_std`` (input size) and ``out_mean, out_std``
     (obs_dim; statistics of ``y_{t+1} - y_t`` for residual models) start as the identity
@@ -57,7 +101,8 @@ class DynamicsMLP(nn.Module):
     """
 
     def __init__(self, obs_dim: int, action_dim: int, hidden=(256, 256, 256), history: int = 1,
-                 residual: bool = True, gated: bool = False, tau: float = 1.0, hard: bool = True):
+                 residual: bool = True, gated: bool = False, tau: float = 1.0, hard: bool = True,
+                 input_map=None):
         super().__init__()
         if obs_dim < 1 or action_dim < 0 or history < 1:
             raise ShapeError(f"DynamicsMLP needs obs_dim >= 1, action_dim >= 0, history >= 1; got "
@@ -67,17 +112,29 @@ class DynamicsMLP(nn.Module):
         self.residual, self.gated = bool(residual), bool(gated)
         self.tau, self.hard = float(tau), bool(hard)
         self.in_dim = self.history * (self.obs_dim + self.action_dim)
+        if input_map is not None:
+            P = torch.as_tensor(np.asarray(input_map, dtype=np.float64), dtype=torch.get_default_dtype())
+            if P.dim() != 2 or P.shape[1] != self.in_dim or P.shape[0] < 1:
+                raise ShapeError(f"input_map must be a (features, {self.in_dim}) matrix for windows of "
+                                 f"{self.in_dim} numbers; got shape {tuple(P.shape)}")
+            if not torch.all(torch.isfinite(P)):
+                raise ShapeError("input_map has non-finite entries")
+            self.register_buffer("input_map", P)
+        else:
+            self.input_map = None
+        #: size of what the first layer reads: the window, or the input map's features
+        self.feature_dim = self.in_dim if input_map is None else int(self.input_map.shape[0])
         gate_cls = _gated_activation_class() if self.gated else None
         layers: list[nn.Module] = []
-        width = self.in_dim
+        width = self.feature_dim
         for h in self.hidden:
             layers.append(nn.Linear(width, h))
             layers.append(gate_cls(h, tau=self.tau, hard=self.hard) if gated else nn.ReLU())
             width = h
         layers.append(nn.Linear(width, self.obs_dim))
         self.net = nn.Sequential(*layers)
-        self.register_buffer("in_mean", torch.zeros(self.in_dim))
-        self.register_buffer("in_std", torch.ones(self.in_dim))
+        self.register_buffer("in_mean", torch.zeros(self.feature_dim))
+        self.register_buffer("in_std", torch.ones(self.feature_dim))
         self.register_buffer("out_mean", torch.zeros(self.obs_dim))
         self.register_buffer("out_std", torch.ones(self.obs_dim))
         self.register_buffer("normalization_fitted", torch.tensor(False))
@@ -85,9 +142,16 @@ class DynamicsMLP(nn.Module):
     # ------------------------------------------------------------------ config & layout
     def config(self) -> dict:
         """Plain-value constructor arguments: ``DynamicsMLP(**model.config())`` rebuilds the model."""
-        return {"obs_dim": self.obs_dim, "action_dim": self.action_dim, "hidden": list(self.hidden),
-                "history": self.history, "residual": self.residual, "gated": self.gated,
-                "tau": self.tau, "hard": self.hard}
+        cfg = {"obs_dim": self.obs_dim, "action_dim": self.action_dim, "hidden": list(self.hidden),
+               "history": self.history, "residual": self.residual, "gated": self.gated,
+               "tau": self.tau, "hard": self.hard}
+        if self.input_map is not None:  # only when set: older checkpoints' configs stay valid
+            cfg["input_map"] = self.input_map.detach().cpu().double().tolist()
+        return cfg
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """What the first layer reads (before normalisation): ``P x`` with an input map, else ``x``."""
+        return x if self.input_map is None else x @ self.input_map.to(x.dtype).T
 
     def input_layout(self) -> dict:
         """Slices of the flat input: ``{"states": [(start, stop) per step], "actions": [...]}``, oldest first."""
@@ -104,8 +168,8 @@ class DynamicsMLP(nn.Module):
             if not torch.all(torch.isfinite(t)):
                 raise ShapeError(f"{what} has non-finite entries")
             return t.to(self.in_mean.device)
-        in_std, out_std = vec(in_std, self.in_dim, "in_std"), vec(out_std, self.obs_dim, "out_std")
-        self.in_mean.copy_(vec(in_mean, self.in_dim, "in_mean"))
+        in_std, out_std = vec(in_std, self.feature_dim, "in_std"), vec(out_std, self.obs_dim, "out_std")
+        self.in_mean.copy_(vec(in_mean, self.feature_dim, "in_mean"))
         self.in_std.copy_(torch.where(in_std < min_std, torch.ones_like(in_std), in_std))
         self.out_mean.copy_(vec(out_mean, self.obs_dim, "out_mean"))
         self.out_std.copy_(torch.where(out_std < min_std, torch.ones_like(out_std), out_std))
@@ -149,7 +213,7 @@ class DynamicsMLP(nn.Module):
             keep.append(k if k.numel() else torch.zeros(1, dtype=torch.long, device=k.device))
         out = type(self)(**dict(self.config(), hidden=[int(k.numel()) for k in keep]))
         out.to(device=self.in_mean.device, dtype=self.in_mean.dtype)
-        prev = torch.arange(self.in_dim, device=self.in_mean.device)
+        prev = torch.arange(self.feature_dim, device=self.in_mean.device)
         for i, (dst, src) in enumerate(zip([m for m in out.net if isinstance(m, nn.Linear)], lins)):
             rows = keep[i] if i < len(keep) else torch.arange(src.out_features, device=prev.device)
             dst.weight.copy_(src.weight[rows][:, prev])
@@ -163,6 +227,8 @@ class DynamicsMLP(nn.Module):
                     setattr(dst, attr, getattr(src, attr))
         for name in ("in_mean", "in_std", "out_mean", "out_std", "normalization_fitted"):
             getattr(out, name).copy_(getattr(self, name))
+        if self.input_map is not None:
+            out.input_map.copy_(self.input_map)
         out.train(self.training)
         return out
 
@@ -177,7 +243,7 @@ class DynamicsMLP(nn.Module):
             raise ShapeError(f"DynamicsMLP takes windows of {self.in_dim} numbers "
                              f"({self.history} x ({self.obs_dim} state + {self.action_dim} action)), "
                              f"got {x.shape[-1]}")
-        z = self.net((x - self.in_mean) / self.in_std)
+        z = self.net((self.features(x) - self.in_mean) / self.in_std)
         delta = z * self.out_std + self.out_mean
         if self.residual:
             start = (self.history - 1) * self.obs_dim
@@ -257,8 +323,10 @@ class DynamicsMLP(nn.Module):
         cur = x
         for i, lin in enumerate(linears):
             W, b = np64(lin.weight), np64(lin.bias)
-            if i == 0:  # W (x - m)/s + b = (W / s) x + (b - W m / s)
+            if i == 0:  # W (P x - m)/s + b = (W / s) P x + (b - W m / s)
                 W, b = W / in_std, b - W @ (in_mean / in_std)
+                if self.input_map is not None:
+                    W = W @ np64(self.input_map)
             last = i == len(linears) - 1
             if last:  # s_o (W z + b) + m_o
                 W, b = out_std[:, None] * W, out_std * b + out_mean

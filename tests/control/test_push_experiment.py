@@ -221,3 +221,55 @@ def test_stage_polish_trains_the_sparse_models_on_and_keeps_their_units(tmp_path
     rounds = index["meta"]["rounds"]
     assert rounds[0]["val_error_before"] == rounds[0]["val_error_after"]  # the full model is not trained
     assert np.isfinite(rounds[1]["val_error_after"])
+
+
+def test_region_data_draws_the_new_pushes_from_the_base_data_region(tmp_path, monkeypatch):
+    """--region-data: the extension is collected with the push region fitted to the base data,
+    and that recorded region (not one refitted to the mixed data) is what the planners get."""
+    import nn2mip.envs.collect as collect_mod
+    from nn2mip.data import Dataset, load_dataset, save_dataset
+    from nn2mip.envs import make
+
+    env = make("push_t")
+    rng = np.random.default_rng(0)
+    obs = np.tile(np.asarray(env.reset(seed=0)[0], float)[None, None], (3, 11, 1)) + rng.normal(0, 1, (3, 11, 8))
+    centre = obs[:, :-1].reshape(-1, 8) @ env.center_map()[0].T
+    start = centre + rng.uniform(-50, 50, centre.shape)
+    actions = np.concatenate([start, start + rng.uniform(-80, 80, start.shape)], -1).reshape(3, 10, 4)
+    base = save_dataset(tmp_path / "base.npz", obs, actions, {"task": "push_t", "seed": 0})
+    seen = {}
+
+    def fake_collect(task, transitions, seed, **kw):
+        seen.update(kw)
+        n = transitions // 10
+        return Dataset(np.full((n, 11, 8), 7.0, np.float32), np.full((n, 10, 4), 7.0, np.float32),
+                       {"task": task, "seed": seed})
+
+    monkeypatch.setattr(collect_mod, "collect", fake_collect)
+    cfg = px.Config(transitions=50, extend_data=str(base), region_data=True)
+    ds = px.stage_data(cfg, tmp_path / "run")
+    want = px.region_from_data(load_dataset(base), env, cfg.region_quantile, cfg.region_end_radius)
+    assert np.allclose(seen["sample_region"]["radius"], want.radius)
+    assert np.allclose(seen["sample_region"]["end_radius"], 25.0)
+    got = px.region_from_data(ds, env, 0.5)  # the recorded region wins over a refit
+    assert np.allclose(got.radius, want.radius) and np.allclose(got.max_push, want.max_push)
+    import pytest
+    with pytest.raises(SystemExit, match="give --extend-data"):
+        px.stage_data(px.Config(transitions=50, region_data=True), tmp_path / "run2")
+    args = px.parser().parse_args(["--frame", "object", "--region-data", "--extend-data", "b.npz"])
+    assert px.config_from_args(args).frame == "object" and px.config_from_args(args).region_data
+
+
+def test_object_frame_spectrum_models_read_the_object_frame(tmp_path):
+    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.envs import make
+
+    rng = np.random.default_rng(0)
+    obs = 250 + np.cumsum(rng.normal(size=(30, 6, 8)), axis=1)
+    save_dataset(tmp_path / "d.npz", obs, rng.uniform(0, 500, size=(30, 5, 4)), {"task": "push_t"})
+    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, frame="object")
+    px.stage_spectrum(cfg, tmp_path / "run", load_dataset(tmp_path / "d.npz"))
+    P = make("push_t").object_frame_map(1)
+    for _, model, _ in load_spectrum(tmp_path / "run" / "spectrum"):
+        np.testing.assert_allclose(model.input_map.numpy(), P, atol=1e-7)

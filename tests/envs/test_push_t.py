@@ -114,3 +114,43 @@ def test_random_actions_mostly_touch_and_render():
     assert reward == pytest.approx(-env.metrics(obs, env.goal)["distance"], rel=1e-5)
     img = env.render()
     assert img.shape == (256, 256, 3) and img.dtype == np.uint8 and img.std() > 0
+
+
+def test_region_pushes_lie_in_the_planners_region_and_touch():
+    from nn2mip.control.region import PushRegion
+
+    region = {"radius": 100.0, "max_push": 100.0, "end_radius": 25.0}
+    env = PushTEnv(sample_region=region)
+    obs, _ = env.reset(seed=2)
+    rng = np.random.default_rng(1)
+    box = PushRegion(env.center_map(), 100.0, 100.0, end_radius=25.0)
+    moved = 0
+    for _ in range(30):
+        a = env.sample_action(rng)
+        assert box.violation(obs, a) <= 1e-9  # exactly the set the planners choose from
+        new, *_ = env.step(a)
+        moved += np.abs(new - obs).max() > 0.5
+        obs = new
+    assert moved >= 27  # every push ends within 25 of the T's centre: nearly all move it
+    plain = PushTEnv()
+    plain.reset(seed=2)
+    outside = sum(box.violation(plain._observe(), plain.sample_action(rng)) > 0 for _ in range(30))
+    assert outside >= 10  # the default data mostly push elsewhere
+
+
+@pytest.mark.parametrize("region,match", [({"radius": 10.0, "max_push": 10.0}, "end_radius"),
+                                          ({"radius": 10.0, "max_push": -1.0, "end_radius": 5.0}, "positive"),
+                                          ({"radius": 5.0, "max_push": 5.0, "end_radius": 20.0}, "raise radius")])
+def test_bad_sample_regions_are_explained(region, match):
+    with pytest.raises(ValueError, match=match):
+        PushTEnv(sample_region=region)
+
+
+def test_object_frame_map_ignores_where_the_t_is():
+    env = PushTEnv()
+    P = env.object_frame_map(history=1)
+    obs, _ = env.reset(seed=0)
+    x = np.concatenate([obs, [100.0, 120.0, 150.0, 160.0]])
+    shift = np.tile([31.0, -17.0], 6)
+    np.testing.assert_allclose(P @ (x + shift), P @ x, atol=1e-9)
+    assert not np.allclose(P @ x, x)

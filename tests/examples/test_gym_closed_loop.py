@@ -240,3 +240,18 @@ def test_the_shared_reacher_weights_are_the_tasks_planning_weights():
     from nn2mip.envs import make
 
     np.testing.assert_array_equal(GYM_COST_WEIGHTS["reacher"], make("reacher").planning_weights)
+
+
+def test_weighted_dynamics_with_an_input_map():
+    """With an input map the scaling moves into the map's columns; still M'(w y) = w M(y)."""
+    from nn2mip.models.mlp import DynamicsMLP, relative_input_map
+
+    P = relative_input_map(4, 2, 1, np.array([[0.5, 0, 0.5, 0], [0, 0.5, 0, 0.5]]), [(0, 1), (2, 3)], [(0, 1)])
+    m = DynamicsMLP(4, 2, hidden=[6], input_map=P).double().eval()
+    w = np.array([1.0, 0.5, 2.0, 1.0])
+    mw = weighted_dynamics(m, w)
+    rng = np.random.default_rng(2)
+    s, a = torch.as_tensor(rng.normal(size=(5, 1, 4))), torch.as_tensor(rng.normal(size=(5, 1, 2)))
+    wt = torch.as_tensor(w)
+    assert torch.allclose(mw.step(s * wt, a), m.step(s, a) * wt, rtol=1e-12, atol=1e-12)
+    assert torch.equal(m.input_map, torch.as_tensor(P))  # the original is untouched

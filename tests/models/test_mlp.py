@@ -8,7 +8,7 @@ import torch
 
 from nn2mip.ir import ID, RELU, ZERO
 from nn2mip.models import registry
-from nn2mip.models.mlp import DynamicsMLP
+from nn2mip.models.mlp import DynamicsMLP, relative_input_map
 
 
 def _random_normalization(model, rng):
@@ -159,3 +159,105 @@ def test_compact_drops_zero_units_and_keeps_the_function():
     np.testing.assert_allclose(small.nn2mip_lower().evaluate(x.numpy()), m(x).detach().numpy(), atol=1e-9)
     plain = DynamicsMLP(2, 1, hidden=[3])
     assert plain.compact() is plain
+
+
+# ---------------------------------------------------------------- input maps (relative frames)
+def _relative_model(history, gated=False, seed=0):
+    """Two 2-D points as the state (4 numbers), one 2-D point as the action, centre = mean."""
+    C = np.array([[0.5, 0, 0.5, 0], [0, 0.5, 0, 0.5]])
+    P = relative_input_map(4, 2, history, C, state_points=[(0, 1), (2, 3)], action_points=[(0, 1)])
+    m = DynamicsMLP(4, 2, hidden=[7, 5], history=history, gated=gated, input_map=P).double()
+    _perturb(m, seed)
+    rng = np.random.default_rng(seed)
+    m.set_normalization(rng.normal(size=m.feature_dim), rng.uniform(0.3, 3.0, m.feature_dim),
+                        rng.normal(size=4), rng.uniform(0.3, 3.0, 4))
+    return m
+
+
+def _shift(history, dx, dy):
+    """The window offset that moves every point of the scene by (dx, dy)."""
+    return torch.as_tensor(np.concatenate([np.tile([dx, dy], 2 * history), np.tile([dx, dy], history)]))
+
+
+@pytest.mark.parametrize("history", [1, 2])
+def test_relative_input_map_makes_the_model_translation_equivariant(history):
+    m = _relative_model(history)
+    x = torch.as_tensor(np.random.default_rng(1).normal(size=(20, m.in_dim)) * 50)
+    shift = _shift(history, 37.0, -12.5)
+    torch.testing.assert_close(m.features(x + shift), m.features(x), rtol=0, atol=1e-9)
+    # a residual model's next state moves with the scene
+    torch.testing.assert_close(m(x + shift), m(x) + torch.tensor([37.0, -12.5] * 2, dtype=x.dtype),
+                               rtol=0, atol=1e-8)
+    plain = DynamicsMLP(4, 2, hidden=[7, 5], history=history).double()
+    _perturb(plain, 0)
+    assert not torch.allclose(plain(x + shift), plain(x) + torch.tensor([37.0, -12.5] * 2, dtype=x.dtype))
+
+
+@pytest.mark.parametrize("history,gated", [(1, False), (2, True)])
+def test_input_map_lowers_exactly(history, gated):
+    m = _relative_model(history, gated=gated, seed=history)
+    if gated:
+        rng = np.random.default_rng(3)
+        for gate in m.gates():
+            kinds = rng.integers(0, 3, gate.num_units)
+            kinds[:3] = [RELU, ID, ZERO]
+            for kind in (RELU, ID, ZERO):
+                gate.fix(np.flatnonzero(kinds == kind), kind)
+    m.eval()
+    g = m.nn2mip_lower()
+    g.lint()
+    assert g.input_size == m.in_dim
+    x = np.random.default_rng(2).normal(size=(200, m.in_dim)) * 40
+    np.testing.assert_allclose(g.evaluate(x), m(torch.as_tensor(x)).detach().numpy(), rtol=0, atol=1e-8)
+
+
+def test_input_map_survives_config_checkpoint_and_compact(tmp_path):
+    from nn2mip.checkpoint import load_checkpoint, save_checkpoint
+
+    m = _relative_model(1, gated=True, seed=4)
+    m.gates()[0].fix([0, 2], ZERO)
+    m.gates()[1].fix(slice(None), RELU)
+    m.eval()
+    x = torch.as_tensor(np.random.default_rng(5).normal(size=(30, m.in_dim)) * 30)
+    m2 = DynamicsMLP(**m.config()).double()
+    m2.load_state_dict(m.state_dict())
+    m2.eval()
+    torch.testing.assert_close(m2(x), m(x), rtol=0, atol=0)
+    small = m.compact()
+    assert small.hidden == [5, 5] and small.feature_dim == m.feature_dim
+    torch.testing.assert_close(small.eval()(x), m(x), rtol=0, atol=1e-12)
+    save_checkpoint(tmp_path / "m.pt", m)
+    loaded = load_checkpoint(tmp_path / "m.pt")
+    loaded = loaded[0] if isinstance(loaded, tuple) else loaded
+    loaded = loaded.double().eval()
+    torch.testing.assert_close(loaded(x), m(x), rtol=1e-5, atol=1e-4)  # loaded as float32
+    assert "input_map" not in DynamicsMLP(4, 2, hidden=[3]).config()  # plain configs unchanged
+
+
+def test_fit_normalization_uses_the_features_the_network_reads():
+    from nn2mip.data import Dataset
+    from nn2mip.train import fit_normalization
+
+    rng = np.random.default_rng(6)
+    obs = rng.normal(size=(5, 11, 4)) * 10 + 200  # far from the origin: absolute stats differ a lot
+    ds = Dataset(obs, rng.normal(size=(5, 10, 2)) * 10 + 200, {})
+    m = _relative_model(1)
+    fit_normalization(m, ds)
+    x = np.concatenate([obs[:, :-1].reshape(-1, 4), ds.actions.reshape(-1, 2)], axis=1)
+    feats = x @ m.input_map.numpy().T
+    np.testing.assert_allclose(m.in_mean.numpy(), feats.mean(0), atol=1e-9)
+    np.testing.assert_allclose(m.in_std.numpy(), feats.std(0), atol=1e-9)
+    assert np.all(np.abs(m.in_mean.numpy()) < 50)  # relative coordinates, not ~200
+
+
+def test_bad_input_maps_are_explained():
+    from nn2mip.errors import ShapeError
+
+    with pytest.raises(ShapeError, match=r"\(features, 6\)"):
+        DynamicsMLP(4, 2, hidden=[3], input_map=np.eye(5))
+    with pytest.raises(ShapeError, match="non-finite"):
+        DynamicsMLP(4, 2, hidden=[3], input_map=np.full((6, 6), np.nan))
+    with pytest.raises(ShapeError, match="indices below 4"):
+        relative_input_map(4, 2, 1, np.zeros((2, 4)), state_points=[(3, 4)])
+    with pytest.raises(ShapeError, match=r"\(d, 4\)"):
+        relative_input_map(4, 2, 1, np.zeros((2, 3)))
