@@ -23,6 +23,18 @@ def _setup(env):
             "state_bounds": (env.state_low - 1.0, env.state_high + 1.0)}
 
 
+def _pushes_near_the_t(env, episodes, steps, seed=0):
+    """Observations jittered around one T pose and pushes starting within 50 of its centre,
+    up to 80 long: ``(obs (E, T+1, 8), actions (E, T, 4), centres (E*T, 2))``."""
+    rng = np.random.default_rng(seed)
+    obs = (np.tile(np.asarray(env.reset(seed=0)[0], float)[None, None], (episodes, steps + 1, 1))
+           + rng.normal(0, 1, (episodes, steps + 1, 8)))
+    centre = obs[:, :-1].reshape(-1, 8) @ env.center_map()[0].T
+    start = centre + rng.uniform(-50, 50, centre.shape)
+    actions = np.concatenate([start, start + rng.uniform(-80, 80, start.shape)], -1).reshape(episodes, steps, 4)
+    return obs, actions, centre
+
+
 def _cfg(episodes):
     return px.Config(episodes=episodes, steps=2, horizon=2, time_limit=0.2, planners=("mip", "mppi"),
                      planner_options={"mppi": {"samples": 64}, "mip": {"warm_planner": "mppi", "warm_time": 0.05}})
@@ -99,11 +111,7 @@ def test_region_from_data_overrides_only_what_is_given():
     from nn2mip.envs import make
 
     env = make("push_t")
-    rng = np.random.default_rng(0)
-    obs = np.tile(np.asarray(env.reset(seed=0)[0], float)[None, None], (20, 3, 1)) + rng.normal(0, 1, (20, 3, 8))
-    centre = obs[:, :-1].reshape(-1, 8) @ env.center_map()[0].T
-    start = centre + rng.uniform(-50, 50, centre.shape)
-    actions = np.concatenate([start, start + rng.uniform(-80, 80, start.shape)], -1).reshape(20, 2, 4)
+    obs, actions, centre = _pushes_near_the_t(env, episodes=20, steps=2)
     ds = Dataset(obs, actions, {"task": "push_t"})
     fitted = px.region_from_data(ds, env, 0.95)
     both = px.region_from_data(ds, env, 0.95, end_radius=25.0, max_push=30.0)
@@ -231,11 +239,7 @@ def test_region_data_draws_the_new_pushes_from_the_base_data_region(tmp_path, mo
     from nn2mip.envs import make
 
     env = make("push_t")
-    rng = np.random.default_rng(0)
-    obs = np.tile(np.asarray(env.reset(seed=0)[0], float)[None, None], (3, 11, 1)) + rng.normal(0, 1, (3, 11, 8))
-    centre = obs[:, :-1].reshape(-1, 8) @ env.center_map()[0].T
-    start = centre + rng.uniform(-50, 50, centre.shape)
-    actions = np.concatenate([start, start + rng.uniform(-80, 80, start.shape)], -1).reshape(3, 10, 4)
+    obs, actions, _ = _pushes_near_the_t(env, episodes=3, steps=10)
     base = save_dataset(tmp_path / "base.npz", obs, actions, {"task": "push_t", "seed": 0})
     seen = {}
 
