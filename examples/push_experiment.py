@@ -100,6 +100,9 @@ class Config:
     region_end_radius: float | None = 25.0
     # replaces the fitted bound on the push vector |end - start| per coordinate (None: fitted)
     region_max_push: float | None = None
+    # every planner's push region shrinks after a push that gained far less than the model
+    # predicted and grows back after good ones (nn2mip.control.region.AdaptiveRegion)
+    adaptive_region: bool = False
     openloop_goals: int = 20
     # open loop only: the MIP also with this longer limit on full_models, to show how far the
     # per-step incumbent is from what CBC proves given time (None: skip)
@@ -273,15 +276,22 @@ def _planners(cfg: Config, names, model, setup, region) -> dict:
     out = {}
     for p in names:
         opts = dict(cfg.planner_options.get(p, {}))
+        own = region
+        if cfg.adaptive_region and region is not None:  # each planner its own region, shrunk by its own misses
+            import copy
+            own = copy.deepcopy(region)
         if p == "mip":
             warm = opts.pop("warm_planner", None)
             if warm is not None:  # a sampler spends warm_time of the step; CBC gets the rest
                 w_opts = dict(cfg.planner_options.get(warm, {}))
                 opts["warm_planner"] = make_planner(warm, model, setup, horizon=cfg.horizon,
                                                     time_limit=opts.pop("warm_time"), seed=cfg.seed,
-                                                    action_region=region, **w_opts)
+                                                    action_region=own, **w_opts)
         out[p] = make_planner(p, model, setup, horizon=cfg.horizon, time_limit=cfg.time_limit, seed=cfg.seed,
-                              action_region=region, **opts)
+                              action_region=own, **opts)
+        if own is not region:
+            from nn2mip.control.region import AdaptiveRegion
+            out[p] = AdaptiveRegion(out[p], own, model)
     return out
 
 
@@ -292,7 +302,8 @@ def _fingerprint(cfg: Config, n: int, names, use_region: bool) -> dict:
                       "seed": cfg.seed, "region": use_region, "region_quantile": cfg.region_quantile,
                       "region_end_radius": cfg.region_end_radius,
                       # only when set, so logs written before the option existed still resume
-                      **({"region_max_push": cfg.region_max_push} if cfg.region_max_push is not None else {})})
+                      **({"region_max_push": cfg.region_max_push} if cfg.region_max_push is not None else {}),
+                      **({"adaptive_region": True} if cfg.adaptive_region else {})})
 
 
 def run_model(cfg: Config, env, planners: dict, log_path: Path, fingerprint: dict) -> dict:
@@ -726,6 +737,7 @@ def config_from_args(args) -> Config:
     if args.frame is not None:
         cfg.frame = args.frame
     cfg.region_data = cfg.region_data or args.region_data
+    cfg.adaptive_region = cfg.adaptive_region or args.adaptive_region
     for k in ("hidden", "schedule"):
         if getattr(args, k):
             setattr(cfg, k, tuple(int(v) for v in getattr(args, k).split(",")))
@@ -795,6 +807,9 @@ def parser() -> argparse.ArgumentParser:
                     help="data quantile the push region is fitted to (default 0.95; smaller: tighter)")
     ap.add_argument("--max-push", type=float, default=None,
                     help="max |end - start| per coordinate of a push (default: the data's quantile)")
+    ap.add_argument("--adaptive-region", action="store_true",
+                    help="every planner's push region shrinks after a push that gains far less than its model "
+                    "predicted (trust-region ratio test) and grows back after good ones")
     ap.add_argument("--no-region", action="store_true",
                     help="ablation: planners free to push anywhere (writes comparison_noregion.json)")
     return ap

@@ -97,7 +97,8 @@ def run_episode(env, planner, goal=None, steps: int = 20, replan_every: int = 1,
             rec["seconds"] = time.perf_counter() - t0
             st = dict(planner.last_stats or {})
             for k in ("status", "objective", "model_objective", "gap", "best_bound", "binaries", "relu_binaries",
-                      "solve_seconds", "iterations", "warm_start", "warm_objective", "plan_source"):
+                      "solve_seconds", "iterations", "warm_start", "warm_objective", "plan_source",
+                      "region_scale", "rho"):
                 if k in st:
                     rec[k] = st[k]
         action = np.asarray(plan[plan_age], float)

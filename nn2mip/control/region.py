@@ -211,3 +211,80 @@ class RegionPlanner:
         inner.previous = plan.copy()
         inner.last_stats = {**(inner.last_stats or {}), "region_moved": float(np.abs(plan - raw).max())}
         return plan
+
+
+class AdaptiveRegion:
+    """A planner whose push region shrinks when the model's promises fail, the classic
+    trust-region rule (ratio test; Conn, Gould & Toint, *Trust-Region Methods*, 2000):
+
+    after each executed step, ``rho = actual / predicted`` decrease of the goal distance
+    ``sum |w * (y - goal)|`` (predicted by ``model`` for the plan's first action from the
+    state it was planned in). ``rho < low``: the region's ``end_radius`` (or its ``radius``
+    without one) is multiplied by ``shrink`` (not below ``min_scale`` of its start); ``rho >
+    high``: by ``grow`` (not above the start). A push that the model believes moves the
+    object but that misses it gets ``rho ~ 0``, so the next push must end deeper inside the
+    object: a deterministic planner (the MIP) cannot repeat a failed push forever on an
+    unchanged state, which is how it got stuck (``results/push/session5_*``).
+
+    ``region`` must be this planner's own (the inner planner, and an MIP's warm-start
+    sampler, built on it): it is changed in place before every plan. Assumes a re-plan after
+    every step (``replan_every=1``) toward one goal per episode; :meth:`reset` restores it.
+    ``last_stats`` gains ``region_scale`` and ``rho``.
+    """
+
+    def __init__(self, inner, region: PushRegion, model, shrink: float = 0.5, grow: float = 2.0,
+                 min_scale: float = 0.25, low: float = 0.25, high: float = 0.75, weights=None):
+        if not (0 < shrink < 1 <= grow and 0 < min_scale <= 1 and 0 <= low < high):
+            raise ValueError("AdaptiveRegion needs 0 < shrink < 1 <= grow, 0 < min_scale <= 1 and 0 <= low < high; "
+                             f"got shrink={shrink}, grow={grow}, min_scale={min_scale}, low={low}, high={high}")
+        self.__dict__.update(inner=inner, region=region, raw_model=model, shrink=float(shrink), grow=float(grow),
+                             min_scale=float(min_scale), low=float(low), high=float(high),
+                             weights=None if weights is None else np.asarray(weights, float),
+                             _attr="end_radius" if region.end_radius is not None else "radius", scale=1.0, _last=None)
+        self.__dict__["_base"] = getattr(region, self._attr).copy()
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["inner"], name)
+
+    def __setattr__(self, name, value):
+        setattr(self.inner, name, value)
+
+    def _distance(self, state, goal) -> float:
+        d = np.abs(np.asarray(state, float) - np.asarray(goal, float))
+        return float((d if self.weights is None else self.weights * d).sum())
+
+    def _update(self, state, goal) -> float | None:
+        if self._last is None:
+            return None
+        before, predicted_state, last_goal = self._last
+        if not np.array_equal(last_goal, goal):
+            return None
+        d0 = self._distance(before, goal)
+        predicted = d0 - self._distance(predicted_state, goal)
+        if predicted <= 1e-9 * max(d0, 1.0):  # the plan promised nothing: nothing to learn
+            return None
+        rho = (d0 - self._distance(state, goal)) / predicted
+        if rho < self.low:
+            self.__dict__["scale"] = max(self.scale * self.shrink, self.min_scale)
+        elif rho > self.high:
+            self.__dict__["scale"] = min(self.scale * self.grow, 1.0)
+        return float(rho)
+
+    def plan(self, history, goal) -> np.ndarray:
+        inner = self.inner
+        states, actions = check_history(history, inner.state_dim, inner.action_dim, inner.history)
+        goal = np.asarray(goal, float)
+        rho = self._update(states[-1], goal)
+        setattr(self.region, self._attr, self._base * self.scale)
+        plan = inner.plan(history, goal)
+        pred = predict(self.raw_model, states, actions, np.asarray(plan, float)[:1])[1]
+        self.__dict__["_last"] = (states[-1].copy(), pred, goal.copy())
+        inner.last_stats = {**(inner.last_stats or {}), "region_scale": self.scale, "rho": rho}
+        return plan
+
+    def reset(self) -> None:
+        """A new episode: the full region, no previous step."""
+        self.__dict__.update(scale=1.0, _last=None)
+        setattr(self.region, self._attr, self._base.copy())
+        if hasattr(self.inner, "reset"):
+            self.inner.reset()

@@ -195,3 +195,53 @@ def test_mip_reset_resets_its_warm_start_planner():
     assert p.warm_planner.previous is not None
     p.reset()
     assert p.warm_planner.previous is None and p.previous is None
+
+
+def end_lure_model():
+    """y' = y + 0.2 (end_x - 250) on every x keypoint coordinate: the model believes a push
+    that *ends* farther in +x moves the T farther (the planner puts the end at the box edge)."""
+    l1, l2 = torch.nn.Linear(S + A, S + A), torch.nn.Linear(S + A, S)
+    with torch.no_grad():
+        l1.weight.copy_(torch.eye(S + A))
+        l1.bias.fill_(1000.0)
+        w = torch.zeros(S, S + A)
+        w[:, :S] = torch.eye(S)
+        w[0::2, S + 2] = 0.2
+        l2.weight.copy_(w)
+        l2.bias.copy_(-1000.0 * w.sum(1) - 0.2 * 250.0 * (w[:, S:] != 0).sum(1))
+    return torch.nn.Sequential(l1, torch.nn.ReLU(), l2).double()
+
+
+@pytest.mark.parametrize("name", ["mip", "mppi"])
+def test_adaptive_region_shrinks_after_failed_pushes_and_grows_after_good_ones(name):
+    import copy
+
+    from nn2mip.control.region import AdaptiveRegion
+
+    model, y = end_lure_model(), start_state()
+    goal = y + np.tile([150.0, 0.0], 4)
+    region = PushRegion((C, C0), radius=60.0, max_push=80.0, end_radius=40.0)
+    kw = dict(horizon=1, time_limit=5.0) if name == "mip" else dict(horizon=1, time_limit=None, iterations=5)
+    inner = make_planner(name, model, setup(), action_region=region, **kw)
+    planner = AdaptiveRegion(inner, region, model, min_scale=0.25)
+    centre = region.center(y)
+    history = (y[None], np.zeros((0, A)))
+    ends = []
+    for _ in range(4):  # the world does not move: every promised gain fails (rho = 0)
+        plan = planner.plan(history, goal)
+        ends.append(plan[0, 2] - centre[0])
+    assert planner.last_stats["region_scale"] == 0.25
+    assert planner.last_stats["rho"] == pytest.approx(0.0)
+    tol = 1e-3 if name == "mip" else 0.15 * 40.0
+    assert ends[0] == pytest.approx(40.0, abs=tol) and ends[1] == pytest.approx(20.0, abs=tol)
+    assert ends[2] == pytest.approx(10.0, abs=tol) and ends[3] == pytest.approx(10.0, abs=tol)  # min_scale
+    assert all(e <= b + 1e-6 for e, b in zip(ends, (40.0, 20.0, 10.0, 10.0)))  # inside the shrunk region
+    # the model's promise comes true (the next state is the predicted one): the region grows back
+    pred = predict(model, y[None], np.zeros((0, A)), plan[:1])[1]
+    planner.plan((pred[None], np.zeros((0, A))), goal)
+    assert planner.last_stats["rho"] == pytest.approx(1.0) and planner.last_stats["region_scale"] == 0.5
+    planner.reset()
+    assert planner.scale == 1.0 and np.allclose(region.end_radius, 40.0)
+    assert planner.name == inner.name  # behaves as the inner planner otherwise
+    with pytest.raises(ValueError, match="shrink"):
+        AdaptiveRegion(inner, copy.deepcopy(region), model, shrink=1.5)
