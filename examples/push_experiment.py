@@ -42,6 +42,11 @@ better model: ``--transitions 100000 --extend-data runs/push_exp/push_t.npz`` (5
 with ``--polish-from runs/push_exp/spectrum --polish-epochs 20`` (the sparse models trained on,
 kinds frozen: ~1 min a model) or a new spectrum ``--hidden 256,256,256 --epochs-polish 10``
 (measured here at 25-90 s an epoch on 2 shared cores, over an hour: not run to the end).
+Session 5's (results/push/session5_*): ``--region-data`` with ``--extend-data`` (the new pushes
+drawn uniformly from the planners' push region fitted to the base data; 82 % of the random
+pushes lie outside it), ``--frame object`` (the model reads keypoints and push relative to the
+T's centre: a linear input map, exact in the MIP) and ``--adaptive-region`` (each planner's
+region shrinks after a push that gains far less than its model predicted).
 Two read-only modes on finished runs:
 
     python examples/push_experiment.py --diagnose --run RUN --out OUT --models 24 --horizon 3 --time-limit 2
@@ -383,7 +388,8 @@ def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: boo
     result = {"config": _jsonable(asdict(cfg)), "region": region.describe() if region else None,
               "machine": _machine(),
               "data": {"transitions": int(ds.actions.shape[0] * ds.actions.shape[1]),
-                       "collect_seconds": ds.meta.get("collect_seconds")},
+                       "collect_seconds": ds.meta.get("collect_seconds"),
+                       "region_data": "planning_region" in ds.meta},
               "spectrum": {"relu_counts": index["relu_counts"], "val_errors": index["val_errors"],
                            "train_seconds": index.get("meta", {}).get("train_seconds")},
               "models": {}, "rows": []}
@@ -562,7 +568,7 @@ def summarize_levers(paths, out: Path) -> dict:
                 continue
             pr = paired(fd, "mip", "mppi")
             rows.append({"run": p.parent.name, "relus": int(m), "hidden": c.get("hidden"),
-                         "transitions": c.get("transitions"), "horizon": c["horizon"], "time_limit": c["time_limit"],
+                         "transitions": r.get("data", {}).get("transitions", c.get("transitions")), "horizon": c["horizon"], "time_limit": c["time_limit"],
                          "region_quantile": c.get("region_quantile"), "region_end_radius": c.get("region_end_radius"),
                          "region_max_push": c.get("region_max_push"), "mppi_options": c["planner_options"].get("mppi"),
                          "mip_options": c["planner_options"].get("mip"), "goals": pr["goals"],
@@ -570,6 +576,8 @@ def summarize_levers(paths, out: Path) -> dict:
                          "mppi_mean": float(np.mean(fd["mppi"][:pr["goals"]])),
                          "ratio_mppi_over_mip": pr["ratio_mppi_over_mip"], "ratio_ci95": pr["ratio_ci95"],
                          "mip_closer_fraction": pr["mip_closer_fraction"],
+                         "frame": c.get("frame", "world"), "adaptive_region": c.get("adaptive_region", False),
+                         "region_data": r.get("data", {}).get("region_data", False),
                          "mip_optimal_fraction": (v.get("mip_steps") or {}).get("optimal_fraction")})
     res = {"machine": _machine(), "target_ratio": 2.0, "rows": rows}
     _write(out / "levers.json", res)
@@ -582,7 +590,9 @@ def summarize_levers(paths, out: Path) -> dict:
         ax.axvline(1.0, color="grey", lw=0.8)
         ax.axvline(2.0, color="red", lw=0.8, ls="--", label="target 2x")
         ax.set_yticks(y, [f"{r['run'].removeprefix('session3_')}: {r['relus']} ReLUs, H={r['horizon']}, "
-                          f"{r['time_limit']:g} s, {r['goals']} goals" for r in rows], fontsize=7)
+                          f"{r['time_limit']:g} s, {r['goals']} goals, {r['transitions'] // 1000}k"
+                          + (" region data" if r["region_data"] else "") + (f", {r['frame']} frame" if r["frame"] != "world" else "")
+                          + (", adaptive" if r["adaptive_region"] else "") for r in rows], fontsize=7)
         ax.invert_yaxis()  # the first run on top
         ax.set_xlabel("MPPI / MIP final keypoint error (paired, 95% bootstrap interval)")
         ax.legend(fontsize=7)
