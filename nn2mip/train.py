@@ -148,13 +148,9 @@ def fit_normalization(model, dataset: Dataset) -> None:
 
 def _window_inputs(dataset: Dataset, history: int) -> np.ndarray:
     """Every flat model input ``(y_{t-h+1..t}, u_{t-h+1..t})`` of the dataset, ``(N, h (S + A))`` float64."""
-    obs, act = dataset.obs.astype(np.float64), dataset.actions.astype(np.float64)
-    E, T = act.shape[0], act.shape[1]
-    if T < history:
-        raise DatasetError(f"episodes of {T} steps are shorter than the model's history {history}")
-    rows = [np.concatenate([obs[:, t - history + 1:t + 1].reshape(E, -1), act[:, t - history + 1:t + 1].reshape(E, -1)],
-                           axis=1) for t in range(history - 1, T)]
-    return np.concatenate(rows, axis=0)
+    obs, act = make_windows(dataset, history + 1)  # the next state is not an input
+    n = obs.shape[0]
+    return np.concatenate([obs[:, :history].reshape(n, -1), act.reshape(n, -1)], axis=1).astype(np.float64)
 
 
 def _as_dataset(dataset):
