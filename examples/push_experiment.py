@@ -86,6 +86,12 @@ class Config:
     # the budget's units into identities (a near-linear model, val loss 1.47 vs 0.70 full)
     lam_relu: float = 1e-5
     lam_id: float = 1e-5
+    # DAgger-style: a finished run (its data and spectrum) whose planners' closed loops on fresh
+    # goals, plus noisy branches from every state they visit, are added to its data (stage 1)
+    aggregate_from: str | None = None
+    aggregate_episodes: int = 80
+    aggregate_branches: int = 4
+    aggregate_noise: float = 10.0
     # "object": the model reads keypoints and push relative to the T's centre
     # (PushTEnv.object_frame_map, translation invariant); "world": raw coordinates
     frame: str = "world"
@@ -142,6 +148,8 @@ def stage_data(cfg: Config, run: Path):
     if path.exists():
         say(f"1/4 data: reusing {path}")
         return load_dataset(path)
+    if cfg.aggregate_from:
+        return stage_aggregate(cfg, Path(cfg.aggregate_from), path)
     base = load_dataset(cfg.extend_data, task="push_t") if cfg.extend_data else None
     have = 0 if base is None else base.transitions
     if have >= cfg.transitions:
@@ -174,6 +182,53 @@ def stage_data(cfg: Config, run: Path):
         meta["extends"] = {"path": str(cfg.extend_data), "transitions": have, "seed": base.meta.get("seed")}
     save_dataset(path, obs, actions, meta)
     say(f"    {ds.obs.shape[0]} episodes in {time.perf_counter() - t0:.0f} s")
+    return load_dataset(path)
+
+
+def stage_aggregate(cfg: Config, source: Path, path: Path):
+    """Stage 1, DAgger-style (``--aggregate-from SOURCE``): SOURCE's planners (``cfg.planners``
+    with their options, on SOURCE's ``full_models[0]`` model and push region) run in closed loop
+    on ``aggregate_episodes`` fresh goals (never the comparison's), in turn; from every state
+    they visit, ``aggregate_branches`` episodes start with the planned push plus Gaussian noise
+    (``aggregate_noise``) and go on with pushes from the push region
+    (:func:`nn2mip.control.aggregate.closed_loop_data`). Saved with SOURCE's data as
+    ``path``; the recorded push region is SOURCE's, so the comparison keeps it."""
+    from nn2mip.control.aggregate import closed_loop_data
+    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.control.factory import planner_setup
+    from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.envs import make
+
+    base = load_dataset(source / "push_t.npz", task="push_t")
+    if not (source / "spectrum" / "spectrum.json").exists():
+        raise SystemExit(f"--aggregate-from {source}: no spectrum there ({source / 'spectrum'}); run its stage 2 first")
+    if base.actions.shape[1] != cfg.steps:
+        raise SystemExit(f"--aggregate-from {source}: its episodes have {base.actions.shape[1]} pushes, --steps is "
+                         f"{cfg.steps}; give --steps {base.actions.shape[1]} so the new episodes fit the data")
+    env = make("push_t")
+    region = region_from_data(base, env, cfg.region_quantile, cfg.region_end_radius, cfg.region_max_push)
+    entries = {n: (m, meta) for n, m, meta in load_spectrum(source / "spectrum")}
+    n = cfg.full_models[0]
+    if n not in entries:
+        raise SystemExit(f"--aggregate-from {source}: no {n}-ReLU model (it has {sorted(entries)}); change --full-models")
+    model, meta = entries[n]
+    planners = _planners(cfg, cfg.planners, model, planner_setup(meta, env), region)
+    bounds = {k: region.describe()[k] for k in ("radius", "max_push", "end_radius")}
+    say(f"1/4 closed-loop data: {', '.join(planners)} on {source}'s {n}-ReLU model, {cfg.aggregate_episodes} "
+        f"episodes x {cfg.steps} pushes, {cfg.aggregate_branches} branches a state (noise {cfg.aggregate_noise:g}) ...")
+    obs, actions, agg = closed_loop_data(make("push_t", sample_region=bounds), planners, cfg.aggregate_episodes,
+                                         cfg.steps, seed=cfg.seed, branches=cfg.aggregate_branches,
+                                         noise=cfg.aggregate_noise, say=say)
+    obs_all, act_all = np.concatenate([base.obs, obs]), np.concatenate([base.actions, actions])
+    meta = {k: v for k, v in base.meta.items() if k not in ("version", "nn2mip_version")}
+    meta.update(agg, planning_region=base.meta.get("planning_region", region.describe()),
+                episodes=int(obs_all.shape[0]), transitions=int(act_all.shape[0] * act_all.shape[1]),
+                obs_low=obs_all.min(axis=(0, 1)).tolist(), obs_high=obs_all.max(axis=(0, 1)).tolist(),
+                extends={"path": str(source / "push_t.npz"), "transitions": base.transitions,
+                         "model": str(source / "spectrum"), "relus": n})
+    save_dataset(path, obs_all, act_all, meta)
+    say(f"    {obs.shape[0]} episodes ({obs.shape[0] * cfg.steps} pushes) in {agg['aggregation']['seconds']:.0f} s; "
+        f"closed-loop final distance {agg['aggregation']['final_distance_mean']}")
     return load_dataset(path)
 
 
@@ -741,7 +796,7 @@ def config_from_args(args) -> Config:
     if args.end_radius is not None:
         cfg.region_end_radius = args.end_radius or None
     for k in ("episodes", "steps", "horizon", "time_limit", "openloop_goals", "transitions", "extend_data",
-              "epochs_initial", "epochs_per_round", "epochs_polish", "batch_size", "region_quantile"):
+              "aggregate_from", "aggregate_episodes", "aggregate_branches", "aggregate_noise", "epochs_initial", "epochs_per_round", "epochs_polish", "batch_size", "region_quantile"):
         if getattr(args, k) is not None:
             setattr(cfg, k, getattr(args, k))
     if args.frame is not None:
@@ -795,6 +850,15 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--region-data", action="store_true",
                     help="with --extend-data: draw the new pushes uniformly from the push region fitted to the "
                     "base data (where the planners act) instead of aiming them through the T")
+    ap.add_argument("--aggregate-from", default=None, metavar="SOURCE_RUN",
+                    help="DAgger-style data: SOURCE_RUN's data plus closed loops of --planners on its --full-models "
+                    "model (fresh goals) and noisy branches from every state they visit; train on it with "
+                    "--polish-from SOURCE_RUN/spectrum or a new spectrum")
+    ap.add_argument("--aggregate-episodes", type=int, default=None, help="closed-loop episodes (default 80)")
+    ap.add_argument("--aggregate-branches", type=int, default=None,
+                    help="noisy branch episodes from every visited state (default 4)")
+    ap.add_argument("--aggregate-noise", type=float, default=None,
+                    help="std of the noise on the planned push's coordinates in a branch (default 10)")
     ap.add_argument("--hidden", default=None, help="hidden widths, e.g. 256,256,256 (default 128,128,128)")
     ap.add_argument("--frame", choices=("world", "object"), default=None,
                     help="model inputs in world coordinates (default) or relative to the T's centre "

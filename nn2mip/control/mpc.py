@@ -39,7 +39,7 @@ def _pad_action(env, planner, pad_action):
 
 
 def run_episode(env, planner, goal=None, steps: int = 20, replan_every: int = 1, seed: int | None = None,
-                log=None, pad_action=None, frames: list | None = None) -> dict:
+                log=None, pad_action=None, frames: list | None = None, observations: list | None = None) -> dict:
     """Run one closed-loop episode of at most ``steps`` steps; return its log.
 
     Args:
@@ -49,6 +49,8 @@ def run_episode(env, planner, goal=None, steps: int = 20, replan_every: int = 1,
         replan_every: re-plan every k steps, applying the plan's actions in between.
         log: optional callable given each step's record as it happens.
         frames: a list to append ``env.render()`` images to (for a GIF), or None.
+        observations: a list to append every observation to (the first, then one per step),
+            or None; closed-loop data aggregation (:mod:`nn2mip.control.aggregate`) reads it.
 
     The log: ``seed, goal, steps`` (per step: t, action, replanned, seconds, status,
     objective, model_objective, gap, binaries, relu_binaries, plan_source, fallback, error,
@@ -76,6 +78,8 @@ def run_episode(env, planner, goal=None, steps: int = 20, replan_every: int = 1,
     records, plan, plan_age = [], None, 0
     if frames is not None:
         frames.append(env.render())
+    if observations is not None:
+        observations.append(np.asarray(obs, float))
     for t in range(steps):
         rec = {"t": t, "replanned": False, "fallback": None, "error": None}
         if plan is None or plan_age >= replan_every or plan_age >= len(plan):
@@ -105,6 +109,8 @@ def run_episode(env, planner, goal=None, steps: int = 20, replan_every: int = 1,
         plan_age += 1
         obs, _reward, terminated, truncated, _info = env.step(action)
         obs = np.asarray(obs, float)
+        if observations is not None:
+            observations.append(obs)
         rec["action"] = action
         try:
             m = env.metrics(obs, goal)

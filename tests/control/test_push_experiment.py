@@ -277,3 +277,44 @@ def test_object_frame_spectrum_models_read_the_object_frame(tmp_path):
     P = make("push_t").object_frame_map(1)
     for _, model, _ in load_spectrum(tmp_path / "run" / "spectrum"):
         np.testing.assert_allclose(model.input_map.numpy(), P, atol=1e-7)
+
+
+def test_aggregate_from_adds_the_source_planners_closed_loops_and_keeps_its_region(tmp_path):
+    """--aggregate-from: the source run's data, then closed loops of its planners on its model
+    and noisy branches; the push region the comparison gets is the source's."""
+    import pytest
+
+    from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.envs import make
+
+    env = make("push_t")
+    obs, actions, _ = _pushes_near_the_t(env, episodes=12, steps=2)
+    src = tmp_path / "src"
+    src.mkdir()
+    save_dataset(src / "push_t.npz", obs, actions, {"task": "push_t", "seed": 0})
+    base = load_dataset(src / "push_t.npz")
+    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, steps=2)
+    index = px.stage_spectrum(cfg, src, base)
+    n = index["relu_counts"][-1]
+    cfg = px.Config(steps=2, time_limit=0.05, planners=("mppi",), full_models=(n,), aggregate_from=str(src),
+                    aggregate_episodes=2, aggregate_branches=1, aggregate_noise=3.0,
+                    planner_options={"mppi": {"samples": 16}})
+    ds = px.stage_data(cfg, tmp_path / "run")
+    assert ds.episodes == 12 + 2 * (1 + 2 * 1) and ds.transitions == ds.meta["transitions"]
+    np.testing.assert_allclose(ds.obs[:12], base.obs, atol=1e-4)  # the source's data first, unchanged
+    agg = ds.meta["aggregation"]
+    assert agg["planners"] == ["mppi"] and agg["closed_loop_episodes"] == 2 and agg["branch_episodes"] == 4
+    assert ds.meta["extends"]["relus"] == n
+    want = px.region_from_data(base, env, cfg.region_quantile, cfg.region_end_radius)
+    got = px.region_from_data(ds, env, 0.5)  # recorded: not refitted to the mixed data
+    assert np.allclose(got.radius, want.radius) and np.allclose(got.max_push, want.max_push)
+    with pytest.raises(SystemExit, match="--steps 2"):
+        px.stage_data(px.Config(steps=10, aggregate_from=str(src)), tmp_path / "run2")
+    with pytest.raises(SystemExit, match="no spectrum"):
+        (tmp_path / "bare").mkdir()
+        save_dataset(tmp_path / "bare" / "push_t.npz", obs, actions, {"task": "push_t"})
+        px.stage_data(px.Config(steps=2, aggregate_from=str(tmp_path / "bare")), tmp_path / "run3")
+    args = px.parser().parse_args(["--aggregate-from", "R", "--aggregate-episodes", "5", "--aggregate-branches", "0",
+                                   "--aggregate-noise", "2"])
+    c = px.config_from_args(args)
+    assert (c.aggregate_from, c.aggregate_episodes, c.aggregate_branches, c.aggregate_noise) == ("R", 5, 0, 2.0)
