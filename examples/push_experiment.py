@@ -47,6 +47,9 @@ drawn uniformly from the planners' push region fitted to the base data; 82 % of 
 pushes lie outside it), ``--frame object`` (the model reads keypoints and push relative to the
 T's centre: a linear input map, exact in the MIP) and ``--adaptive-region`` (each planner's
 region shrinks after a push that gains far less than its model predicted).
+Session 6's: ``--aggregate-from RUN`` (DAgger-style data: RUN's data plus closed loops of
+``--planners`` on its model, fresh goals, and noisy branches from every state they visit;
+:mod:`nn2mip.control.aggregate`), trained on with ``--polish-from RUN/spectrum``.
 Two read-only modes on finished runs:
 
     python examples/push_experiment.py --diagnose --run RUN --out OUT --models 24 --horizon 3 --time-limit 2
@@ -216,12 +219,15 @@ def stage_aggregate(cfg: Config, source: Path, path: Path):
     bounds = {k: region.describe()[k] for k in ("radius", "max_push", "end_radius")}
     say(f"1/4 closed-loop data: {', '.join(planners)} on {source}'s {n}-ReLU model, {cfg.aggregate_episodes} "
         f"episodes x {cfg.steps} pushes, {cfg.aggregate_branches} branches a state (noise {cfg.aggregate_noise:g}) ...")
+    done = base.meta.get("aggregation_rounds", 0)  # each round its own fresh goals
     obs, actions, agg = closed_loop_data(make("push_t", sample_region=bounds), planners, cfg.aggregate_episodes,
-                                         cfg.steps, seed=cfg.seed, branches=cfg.aggregate_branches,
+                                         cfg.steps, seed=cfg.seed + done * 100_000, branches=cfg.aggregate_branches,
                                          noise=cfg.aggregate_noise, say=say)
     obs_all, act_all = np.concatenate([base.obs, obs]), np.concatenate([base.actions, actions])
     meta = {k: v for k, v in base.meta.items() if k not in ("version", "nn2mip_version")}
-    meta.update(agg, planning_region=base.meta.get("planning_region", region.describe()),
+    meta.update(agg, aggregation_rounds=done + 1,
+                aggregation_history=[*base.meta.get("aggregation_history", []), agg["aggregation"]],
+                planning_region=base.meta.get("planning_region", region.describe()),
                 episodes=int(obs_all.shape[0]), transitions=int(act_all.shape[0] * act_all.shape[1]),
                 obs_low=obs_all.min(axis=(0, 1)).tolist(), obs_high=obs_all.max(axis=(0, 1)).tolist(),
                 extends={"path": str(source / "push_t.npz"), "transitions": base.transitions,

@@ -6,6 +6,8 @@ One interface, ``planner.plan(history, goal) -> (H, action_dim) actions``
 :class:`GradientDescent` and :class:`RandomShooting`. The shared cost is
 :class:`Cost`; the MPC loop is :func:`run_episode` / :func:`run_episodes`
 (:func:`~nn2mip.control.mpc.run_comparison` for planners side by side).
+:func:`~nn2mip.control.aggregate.closed_loop_data` turns closed loops into training data
+(DAgger-style: the planners' own states and actions, plus noisy branches from them).
 
 Typical use, from a checkpoint written by ``nn2mip train`` (or a spectrum model)::
 

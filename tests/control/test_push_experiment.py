@@ -308,6 +308,16 @@ def test_aggregate_from_adds_the_source_planners_closed_loops_and_keeps_its_regi
     want = px.region_from_data(base, env, cfg.region_quantile, cfg.region_end_radius)
     got = px.region_from_data(ds, env, 0.5)  # recorded: not refitted to the mixed data
     assert np.allclose(got.radius, want.radius) and np.allclose(got.max_push, want.max_push)
+    assert ds.meta["aggregation_rounds"] == 1 and ds.meta["aggregation_history"] == [agg]
+    # a second round on the first one's run: fresh goals, both rounds recorded
+    (tmp_path / "run" / "spectrum").symlink_to(src / "spectrum", target_is_directory=True)
+    cfg.aggregate_from = str(tmp_path / "run")
+    ds2 = px.stage_data(cfg, tmp_path / "round2")
+    assert ds2.episodes == ds.episodes + 2 * (1 + 2 * 1) and ds2.meta["aggregation_rounds"] == 2
+    first, second = ds2.meta["aggregation_history"]
+    assert first == agg and second["seed"] != first["seed"]
+    np.testing.assert_allclose(ds2.obs[:ds.episodes], ds.obs, atol=1e-4)
+    assert not np.allclose(ds2.obs[ds.episodes, 0], ds.obs[12, 0])  # another goal's start state
     with pytest.raises(SystemExit, match="--steps 2"):
         px.stage_data(px.Config(steps=10, aggregate_from=str(src)), tmp_path / "run2")
     with pytest.raises(SystemExit, match="no spectrum"):
