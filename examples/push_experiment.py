@@ -450,9 +450,11 @@ def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: boo
               "machine": _machine(),
               "data": {"transitions": int(ds.actions.shape[0] * ds.actions.shape[1]),
                        "collect_seconds": ds.meta.get("collect_seconds"),
-                       "region_data": "planning_region" in ds.meta},
+                       "region_data": "planning_region" in ds.meta,
+                       "aggregation_rounds": ds.meta.get("aggregation_rounds", 0)},
               "spectrum": {"relu_counts": index["relu_counts"], "val_errors": index["val_errors"],
-                           "train_seconds": index.get("meta", {}).get("train_seconds")},
+                           "train_seconds": index.get("meta", {}).get("train_seconds"),
+                           "polished_from": index.get("meta", {}).get("polished_from")},
               "models": {}, "rows": []}
     for n in cfg.models:
         if n not in entries:
@@ -639,6 +641,8 @@ def summarize_levers(paths, out: Path) -> dict:
                          "mip_closer_fraction": pr["mip_closer_fraction"],
                          "frame": c.get("frame", "world"), "adaptive_region": c.get("adaptive_region", False),
                          "region_data": r.get("data", {}).get("region_data", False),
+                         "aggregation_rounds": r.get("data", {}).get("aggregation_rounds", 0),
+                         "polished": bool(r.get("spectrum", {}).get("polished_from")),
                          "mip_optimal_fraction": (v.get("mip_steps") or {}).get("optimal_fraction")})
     res = {"machine": _machine(), "target_ratio": 2.0, "rows": rows}
     _write(out / "levers.json", res)
@@ -653,7 +657,9 @@ def summarize_levers(paths, out: Path) -> dict:
         ax.set_yticks(y, [f"{r['run'].removeprefix('session3_')}: {r['relus']} ReLUs, H={r['horizon']}, "
                           f"{r['time_limit']:g} s, {r['goals']} goals, {r['transitions'] // 1000}k"
                           + (" region data" if r["region_data"] else "") + (f", {r['frame']} frame" if r["frame"] != "world" else "")
-                          + (", adaptive" if r["adaptive_region"] else "") for r in rows], fontsize=7)
+                          + (", adaptive" if r["adaptive_region"] else "")
+                          + (f", closed-loop data x{r['aggregation_rounds']}" if r["aggregation_rounds"] else "")
+                          + (", polished" if r["polished"] else "") for r in rows], fontsize=7)
         ax.invert_yaxis()  # the first run on top
         ax.set_xlabel("MPPI / MIP final keypoint error (paired, 95% bootstrap interval)")
         ax.legend(fontsize=7)

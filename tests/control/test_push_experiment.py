@@ -185,17 +185,19 @@ def test_diagnose_replays_the_logged_pushes_and_scores_the_model_on_them():
 
 
 def test_summarize_levers_tabulates_paired_ratios_of_several_runs(tmp_path):
-    def run(name, mip, mppi, horizon):
+    def run(name, mip, mppi, horizon, **extra):
         p = tmp_path / name / "comparison.json"
         p.parent.mkdir()
-        p.write_text(json.dumps({"config": {**px._jsonable(vars(px.Config(horizon=horizon)))}, "models": {
+        p.write_text(json.dumps({"config": {**px._jsonable(vars(px.Config(horizon=horizon)))}, **extra, "models": {
             "24": {"final_distances": {"mip": mip, "mppi": mppi}, "mip_steps": {"optimal_fraction": 0.5}},
             "18": {"final_distances": {"mppi": mppi}}}}))  # no MIP here: no row
         return p
 
-    paths = [run("a", [10.0, 20.0], [20.0, 40.0], 2), run("b", [10.0, 30.0], [10.0, 30.0], 3)]
+    paths = [run("a", [10.0, 20.0], [20.0, 40.0], 2), run("b", [10.0, 30.0], [10.0, 30.0], 3, data={
+        "transitions": 125880, "aggregation_rounds": 2}, spectrum={"polished_from": "runs/x/spectrum"})]
     res = px.summarize_levers(paths, tmp_path / "out")
     assert [(r["run"], r["relus"], r["horizon"]) for r in res["rows"]] == [("a", 24, 2), ("b", 24, 3)]
+    assert [(r["aggregation_rounds"], r["polished"]) for r in res["rows"]] == [(0, False), (2, True)]
     assert res["rows"][0]["ratio_mppi_over_mip"] == 2.0 and res["rows"][1]["ratio_mppi_over_mip"] == 1.0
     assert res["rows"][0]["mip_optimal_fraction"] == 0.5
     assert (tmp_path / "out" / "levers.png").stat().st_size > 0
