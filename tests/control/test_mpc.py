@@ -18,6 +18,21 @@ def test_closed_loop_reaches_goal():
     json.dumps(ep)  # the log is JSON-able as is
 
 
+def test_observations_are_the_states_the_loop_saw():
+    env = point_mass_env(start=[-1.5, 1.5])
+    p = MPPI(env.dynamics, horizon=3, state_dim=2, action_dim=2, samples=100, iterations=2)
+    seen = []
+    ep = run_episode(env, p, goal=[1.0, -1.0], steps=6, seed=0, observations=seen)
+    assert len(seen) == len(ep["steps"]) + 1
+    np.testing.assert_allclose(seen[0], [-1.5, 1.5])
+    np.testing.assert_allclose(seen[-1], ep["final_obs"])
+    # each is the state after the logged action: a replay of the actions gives the same states
+    replay = point_mass_env(start=[-1.5, 1.5])
+    replay.reset(seed=0)
+    for t, r in enumerate(ep["steps"]):
+        np.testing.assert_allclose(seen[t + 1], replay.step(r["action"])[0], atol=1e-9)
+
+
 def test_replan_every_k_steps_applies_the_plan():
     env = pwa_env(start=[-2.0])
     p = CEM(env.dynamics, horizon=4, state_dim=1, action_dim=1, samples=100, elites=10, iterations=2)
