@@ -808,7 +808,8 @@ def config_from_args(args) -> Config:
     if args.end_radius is not None:
         cfg.region_end_radius = args.end_radius or None
     for k in ("episodes", "steps", "horizon", "time_limit", "openloop_goals", "transitions", "extend_data",
-              "aggregate_from", "aggregate_episodes", "aggregate_branches", "aggregate_noise", "epochs_initial", "epochs_per_round", "epochs_polish", "batch_size", "region_quantile"):
+              "aggregate_from", "aggregate_episodes", "aggregate_branches", "aggregate_noise",
+              "epochs_initial", "epochs_per_round", "epochs_polish", "batch_size", "region_quantile"):
         if getattr(args, k) is not None:
             setattr(cfg, k, getattr(args, k))
     if args.frame is not None:
