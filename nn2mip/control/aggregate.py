@@ -73,7 +73,9 @@ def closed_loop_data(env, planners: dict, episodes: int, steps: int, seed: int =
         noise: standard deviation of the Gaussian noise on the planned action's coordinates.
 
     Returns ``(obs (E, steps + 1, obs_dim), actions (E, steps, action_dim), meta)``, the
-    closed-loop episodes first, with ``E = episodes * (1 + steps * branches)``; ``meta`` holds
+    closed-loop episodes first, ``E = episodes + branches * (planned steps)``, at most
+    ``episodes * (1 + steps * branches)`` (an episode that reaches its goal early has fewer
+    planned steps to branch from); ``meta`` holds
     the settings, per planner its episodes and mean final distance, and the seconds taken.
     """
     if episodes < 1 or steps < 1 or branches < 0 or noise < 0:
