@@ -117,6 +117,9 @@ class Config:
     # every planner's push region shrinks after a push that gained far less than the model
     # predicted and grows back after good ones (nn2mip.control.region.AdaptiveRegion)
     adaptive_region: bool = False
+    # other spectra (directories) whose model of each ReLU count is averaged with RUN's:
+    # planners plan on the MeanEnsemble (nn2mip.models.ensemble), the MIP with every member's binaries
+    ensemble: tuple = ()
     openloop_goals: int = 20
     # open loop only: the MIP also with this longer limit on full_models, to show how far the
     # per-step incumbent is from what CBC proves given time (None: skip)
@@ -361,6 +364,33 @@ def _planners(cfg: Config, names, model, setup, region) -> dict:
     return out
 
 
+def load_models(cfg: Config, run: Path) -> dict:
+    """``{relus: (model, meta)}`` of RUN's spectrum; with ``cfg.ensemble`` each model is the
+    :class:`~nn2mip.models.ensemble.MeanEnsemble` of RUN's and every listed spectrum's model of
+    that ReLU count (meta: RUN's, whose data the bounds and the region come from)."""
+    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.models.ensemble import MeanEnsemble
+
+    entries = {n: (m, meta) for n, m, meta in load_spectrum(run / "spectrum")}
+    if not cfg.ensemble:
+        return entries
+    others = [{n: m for n, m, _ in load_spectrum(Path(d))} for d in cfg.ensemble]
+    out = {}
+    for n, (model, meta) in entries.items():
+        if all(n in o for o in others):
+            out[n] = (MeanEnsemble([model, *(o[n] for o in others)]).eval(), meta)
+    if not out:
+        raise SystemExit(f"--ensemble: no ReLU count is in every spectrum ({run / 'spectrum'}: {sorted(entries)}; "
+                         + "; ".join(f"{d}: {sorted(o)}" for d, o in zip(cfg.ensemble, others)) + ")")
+    return out
+
+
+def _log_tag(cfg: Config, use_region: bool) -> str:
+    """Suffix of RUN's episode logs of a protocol variant (no region, an ensemble): a variant
+    never resumes another's log."""
+    return ("" if use_region else "_noregion") + (f"_ens{1 + len(cfg.ensemble)}" if cfg.ensemble else "")
+
+
 def _fingerprint(cfg: Config, n: int, names, use_region: bool) -> dict:
     """What an episode log must match to be resumed (same planners, settings, goals, budget)."""
     return _jsonable({"relu_count": n, "planners": list(names), "planner_options": cfg.planner_options,
@@ -369,7 +399,8 @@ def _fingerprint(cfg: Config, n: int, names, use_region: bool) -> dict:
                       "region_end_radius": cfg.region_end_radius,
                       # only when set, so logs written before the option existed still resume
                       **({"region_max_push": cfg.region_max_push} if cfg.region_max_push is not None else {}),
-                      **({"adaptive_region": True} if cfg.adaptive_region else {})})
+                      **({"adaptive_region": True} if cfg.adaptive_region else {}),
+                      **({"ensemble": [str(d) for d in cfg.ensemble]} if cfg.ensemble else {})})
 
 
 def run_model(cfg: Config, env, planners: dict, log_path: Path, fingerprint: dict) -> dict:
@@ -429,11 +460,10 @@ def _mip_step_stats(episodes) -> dict:
 
 
 def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: bool, use_region: bool = True):
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.control.factory import planner_setup
     from nn2mip.envs import make
 
-    tag = "" if use_region else "_noregion"
+    tag, log_tag = ("" if use_region else "_noregion"), _log_tag(cfg, use_region)
     path = out / f"comparison{tag}.json"
     if path.exists() and not force:
         say(f"3/4 comparison: {path} exists (pass --force to redo it)")
@@ -445,7 +475,7 @@ def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: boo
         f"{', '.join(cfg.sweep_planners)} on the rest of {list(cfg.models)}; {cfg.episodes} goals x "
         f"{cfg.steps} pushes, horizon {cfg.horizon}, {cfg.time_limit:g} s a step; region "
         f"{region.describe() if region else None}")
-    entries = {n: (m, meta) for n, m, meta in load_spectrum(run / "spectrum")}
+    entries = load_models(cfg, run)
     result = {"config": _jsonable(asdict(cfg)), "region": region.describe() if region else None,
               "machine": _machine(),
               "data": {"transitions": int(ds.actions.shape[0] * ds.actions.shape[1]),
@@ -454,7 +484,8 @@ def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: boo
                        "aggregation_rounds": ds.meta.get("aggregation_rounds", 0)},
               "spectrum": {"relu_counts": index["relu_counts"], "val_errors": index["val_errors"],
                            "train_seconds": index.get("meta", {}).get("train_seconds"),
-                           "polished_from": index.get("meta", {}).get("polished_from")},
+                           "polished_from": index.get("meta", {}).get("polished_from"),
+                           "ensemble": [str(d) for d in cfg.ensemble]},
               "models": {}, "rows": []}
     for n in cfg.models:
         if n not in entries:
@@ -463,7 +494,7 @@ def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: boo
         names = cfg.planners if n in cfg.full_models else cfg.sweep_planners
         planners = _planners(cfg, names, model, planner_setup(meta, env), region)
         t0 = time.perf_counter()
-        cmp = run_model(cfg, env, planners, run / f"episodes_relu{n}_h{cfg.horizon}{tag}.json",
+        cmp = run_model(cfg, env, planners, run / f"episodes_relu{n}_h{cfg.horizon}{log_tag}.json",
                         _fingerprint(cfg, n, names, use_region))
         summ = {p: s["summary"] for p, s in cmp["planners"].items()}
         mip_eps = cmp["planners"].get("mip", {}).get("episodes", [])
@@ -492,7 +523,7 @@ def stage_openloop(cfg: Config, run: Path, out: Path, ds, force: bool) -> dict:
     """Fig. 4b: the trajectory-optimisation cost under each model reached by each planner from
     the same states toward the same goals (the closed loop's first step), at the same
     horizon, budget and region; the MIP's own gap and status alongside."""
-    from nn2mip.control.experiments import load_spectrum, problems
+    from nn2mip.control.experiments import problems
     from nn2mip.control.factory import planner_setup
     from nn2mip.control.rollout import evaluate
     from nn2mip.envs import make
@@ -503,7 +534,7 @@ def stage_openloop(cfg: Config, run: Path, out: Path, ds, force: bool) -> dict:
         return json.loads(path.read_text())
     env = make("push_t")
     region = region_from_data(ds, env, cfg.region_quantile, cfg.region_end_radius, cfg.region_max_push)
-    entries = {n: (m, meta) for n, m, meta in load_spectrum(run / "spectrum")}
+    entries = load_models(cfg, run)
     say(f"4/4 open loop: {', '.join(cfg.planners)} on {list(cfg.models)} ReLUs, {cfg.openloop_goals} problems, "
         f"horizon {cfg.horizon}, {cfg.time_limit:g} s a plan")
     res = {"config": _jsonable(asdict(cfg)), "machine": _machine(), "horizon": cfg.horizon,
@@ -590,13 +621,13 @@ def stage_diagnose(cfg: Config, run: Path, out: Path, use_region: bool = True) -
     from nn2mip.control.experiments import load_spectrum
     from nn2mip.envs import make
 
-    env, tag = make("push_t"), "" if use_region else "_noregion"
+    env, tag, log_tag = make("push_t"), ("" if use_region else "_noregion"), _log_tag(cfg, use_region)
     loaded = list(load_spectrum(run / "spectrum"))
-    entries = {n: m for n, m, _ in loaded}
+    entries = {n: m for n, (m, _) in load_models(cfg, run).items()}
     full_n, full = loaded[0][0], loaded[0][1]  # the spectrum's first model: the all-ReLU one
     res = {"config": _jsonable(asdict(cfg)), "stuck_px": 1.0, "reference_relus": full_n, "models": {}}
     for n in cfg.models:
-        log = run / f"episodes_relu{n}_h{cfg.horizon}{tag}.json"
+        log = run / f"episodes_relu{n}_h{cfg.horizon}{log_tag}.json"
         if not log.exists():
             raise SystemExit(f"{log}: no episode log to diagnose; run the comparison (stage 3) first")
         res["models"][str(n)] = diagnose(env, entries[n], json.loads(log.read_text())["planners"],
@@ -814,6 +845,8 @@ def config_from_args(args) -> Config:
             setattr(cfg, k, getattr(args, k))
     if args.frame is not None:
         cfg.frame = args.frame
+    if args.ensemble:
+        cfg.ensemble = tuple(args.ensemble.split(","))
     cfg.region_data = cfg.region_data or args.region_data
     cfg.adaptive_region = cfg.adaptive_region or args.adaptive_region
     for k in ("hidden", "schedule"):
@@ -897,6 +930,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--adaptive-region", action="store_true",
                     help="every planner's push region shrinks after a push that gains far less than its model "
                     "predicted (trust-region ratio test) and grows back after good ones")
+    ap.add_argument("--ensemble", default=None, metavar="SPECTRUM[,SPECTRUM...]",
+                    help="plan on the mean of RUN's model and these spectra's models of the same ReLU count "
+                    "(nn2mip.models.ensemble.MeanEnsemble: every planner alike; the MIP gets every member's binaries)")
     ap.add_argument("--no-region", action="store_true",
                     help="ablation: planners free to push anywhere (writes comparison_noregion.json)")
     return ap

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
 import torch
 
 from nn2mip.control.factory import PLANNER_NAMES
@@ -20,7 +21,9 @@ def add_parser(subparsers):
     p = subparsers.add_parser("control", help="run closed-loop MPC episodes with a planner",
                               description=__doc__.split("\n\n")[1])
     p.add_argument("task", help="task name (push_t, sorting, rope, cartpole, reacher; toy-pwa, toy-point)")
-    p.add_argument("--model", help="dynamics checkpoint (.pt) trained on TASK")
+    p.add_argument("--model", action="append", help="dynamics checkpoint (.pt) trained on TASK; repeat it to plan "
+                   "on the mean of several (nn2mip.models.ensemble.MeanEnsemble: every planner alike, the MIP with "
+                   "every member's binaries; state bounds cover all their data)")
     p.add_argument("--planner", default="mip", help=f"one of {', '.join(PLANNER_NAMES)}, or a comma list "
                    "(e.g. mip,mppi): the planners run side by side on the same seeds and goals, episodes "
                    "interleaved, and the first is the reference of the printed ratios")
@@ -59,9 +62,18 @@ def add_parser(subparsers):
     return p
 
 
-def load_task(task: str, model_path: str | None):
-    """``(env, model, meta)`` for a task name and a checkpoint path."""
+def load_task(task: str, model_path):
+    """``(env, model, meta)`` for a task name and a checkpoint path, or a list of paths: two or
+    more give their :class:`~nn2mip.models.ensemble.MeanEnsemble` (meta: the first's, its data
+    ranges widened to cover every member's)."""
     from nn2mip.errors import Nn2mipError
+
+    paths = [model_path] if isinstance(model_path, str) else list(model_path or [])
+    if task in ("toy-pwa", "toy-point") and paths:
+        raise Nn2mipError(f"task {task!r} is an exact toy system with its own dynamics; drop --model")
+    if len(paths) > 1:
+        return _load_ensemble(task, paths)
+    model_path = paths[0] if paths else None
 
     if task in ("toy-pwa", "toy-point"):
         from nn2mip.control import toy
@@ -81,6 +93,23 @@ def load_task(task: str, model_path: str | None):
         raise Nn2mipError(f"{model_path} was trained on obs_dim={meta.get('obs_dim')}, action_dim="
                           f"{meta.get('action_dim')} but task {task!r} has {env.obs_dim}, {env.action_dim}")
     return env, model, meta
+
+
+def _load_ensemble(task: str, paths):
+    from nn2mip.models.ensemble import MeanEnsemble
+
+    loaded = [load_task(task, p) for p in paths]
+    env, meta = loaded[0][0], dict(loaded[0][2])
+    ranges = [m.get("data_ranges") or {} for _, _, m in loaded]
+    if all(ranges):
+        union = {}
+        for key in ranges[0]:
+            vals = [np.asarray(r[key], float) for r in ranges if key in r]
+            pick = np.minimum if key.endswith("min") else np.maximum if key.endswith("max") else None
+            union[key] = ranges[0][key] if pick is None else pick.reduce(vals).tolist()
+        meta["data_ranges"] = union
+    meta["ensemble"] = [str(p) for p in paths]
+    return env, MeanEnsemble([model for _, model, _ in loaded]).eval(), meta
 
 
 def run(args) -> int:
@@ -112,7 +141,8 @@ def run(args) -> int:
     if steps is None:
         from nn2mip.envs import spec
         steps = 20 if args.task.startswith("toy-") else spec(args.task).episode_length
-    run_meta = {"task": args.task, "model": args.model, "planner": args.planner, "horizon": args.horizon,
+    model_paths = args.model or []
+    run_meta = {"task": args.task, "model": model_paths[0] if len(model_paths) == 1 else (model_paths or None), "planner": args.planner, "horizon": args.horizon,
                 "time_limit": args.time_limit, "norm": args.norm, "solver": args.solver, "seed": args.seed,
                 "steps": steps, "replan_every": args.replan_every, "trust_region": args.trust_region,
                 "solver_process": {n: _isolated(n, args) for n in names}, "retighten": not args.no_retighten,

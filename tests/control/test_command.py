@@ -93,3 +93,39 @@ def test_control_command_solver_options(tmp_path, capsys):
     assert "unknown solver option 'cutz'" in capsys.readouterr().err and not bad.exists()
     assert main(["control", "toy-pwa", "--planner", "mip", "--solver-option", "cuts", "-o", str(bad)]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_control_command_plans_on_the_mean_of_repeated_models(tmp_path, capsys):
+    """``--model A --model B``: the planners run on the MeanEnsemble; the log names both files
+    and the state bounds cover both checkpoints' data ranges."""
+    import numpy as np
+
+    from nn2mip.checkpoint import save_checkpoint
+    from nn2mip.commands.control import load_task
+    from nn2mip.models.ensemble import MeanEnsemble
+    from nn2mip.models.mlp import DynamicsMLP
+
+    paths = []
+    for k, (lo, hi) in enumerate([(0.0, 400.0), (50.0, 500.0)]):
+        ranges = {"obs_min": [lo] * 8, "obs_max": [hi] * 8, "action_min": [lo] * 4, "action_max": [hi] * 4}
+        meta = {"obs_dim": 8, "action_dim": 4, "history": 1, "data_ranges": ranges}
+        paths.append(save_checkpoint(tmp_path / f"m{k}.pt", DynamicsMLP(8, 4, hidden=[6]), meta))
+    _, model, meta = load_task("push_t", [str(p) for p in paths])
+    assert isinstance(model, MeanEnsemble) and len(model.members) == 2
+    assert meta["data_ranges"]["obs_min"] == [0.0] * 8 and meta["data_ranges"]["obs_max"] == [500.0] * 8
+    assert meta["ensemble"] == [str(p) for p in paths]
+    out = tmp_path / "r.json"
+    rc = main(["control", "push_t", "--model", str(paths[0]), "--model", str(paths[1]), "--planner", "mppi",
+               "--episodes", "1", "--steps", "1", "--horizon", "1", "--time-limit", "0.05", "-o", str(out),
+               "--no-progress"])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["meta"]["model"] == [str(p) for p in paths] and len(res["episodes"]) == 1
+    assert np.isfinite(res["episodes"][0]["metrics"]["distance"])
+    # a toy task has its own dynamics: a --model there is refused, not ignored
+    assert main(["control", "toy-pwa", "--model", str(paths[0]), "-o", str(tmp_path / "t.json")]) == 2
+    assert "drop --model" in capsys.readouterr().err
+    wrong = save_checkpoint(tmp_path / "w.pt", DynamicsMLP(3, 4, hidden=[6]), {"obs_dim": 3, "action_dim": 4})
+    assert main(["control", "push_t", "--model", str(paths[0]), "--model", str(wrong),
+                 "-o", str(tmp_path / "w.json")]) == 2
+    assert "obs_dim=3" in capsys.readouterr().err

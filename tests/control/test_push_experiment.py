@@ -330,3 +330,49 @@ def test_aggregate_from_adds_the_source_planners_closed_loops_and_keeps_its_regi
                                    "--aggregate-noise", "2"])
     c = px.config_from_args(args)
     assert (c.aggregate_from, c.aggregate_episodes, c.aggregate_branches, c.aggregate_noise) == ("R", 5, 0, 2.0)
+
+
+def test_ensemble_plans_on_the_mean_of_the_spectra_models_and_keeps_its_own_logs(tmp_path):
+    """--ensemble: each ReLU count's model is the MeanEnsemble of RUN's and the other spectra's
+    (meta: RUN's), a ReLU count missing in one spectrum is dropped, and the ensemble's episode
+    log never resumes the single model's (another file, another fingerprint)."""
+    import pytest
+    import torch
+
+    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.models.ensemble import MeanEnsemble
+
+    rng = np.random.default_rng(1)
+    save_dataset(tmp_path / "d.npz", np.cumsum(rng.normal(size=(30, 4, 8)), axis=1),
+                 rng.uniform(0, 500, size=(30, 3, 4)), {"task": "push_t"})
+    ds = load_dataset(tmp_path / "d.npz")
+    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1)
+    px.stage_spectrum(cfg, tmp_path / "a", ds)
+    torch.manual_seed(5)
+    px.stage_polish(cfg, tmp_path / "b", ds, tmp_path / "a" / "spectrum", epochs=1)
+    single = {n: m for n, m, _ in load_spectrum(tmp_path / "a" / "spectrum")}
+    other = {n: m for n, m, _ in load_spectrum(tmp_path / "b" / "spectrum")}
+    cfg.ensemble = (str(tmp_path / "b" / "spectrum"),)
+    models = px.load_models(cfg, tmp_path / "a")
+    assert sorted(models) == sorted(single)
+    for n, (model, meta) in models.items():
+        assert isinstance(model, MeanEnsemble) and meta["relu_count"] == n
+        x = torch.randn(7, model.in_dim)
+        torch.testing.assert_close(model(x), (single[n](x) + other[n](x)) / 2)
+    assert px._log_tag(cfg, True) == "_ens2" and px._log_tag(px.Config(), False) == "_noregion"
+    assert px._fingerprint(cfg, 6, ("mip",), True) != px._fingerprint(px.Config(), 6, ("mip",), True)
+    px.stage_spectrum(px.Config(hidden=(8, 8), rollout=2, schedule=(3,), epochs_initial=1, epochs_per_round=1),
+                      tmp_path / "c", ds)
+    counts_c = {n for n, _, _ in load_spectrum(tmp_path / "c" / "spectrum")}
+    cfg.ensemble = (str(tmp_path / "c" / "spectrum"),)
+    assert set(px.load_models(cfg, tmp_path / "a")) == set(single) & counts_c  # shared counts only
+    c = px.config_from_args(px.parser().parse_args(["--ensemble", "S1,S2"]))
+    assert c.ensemble == ("S1", "S2")
+    from unittest import mock
+
+    def no_shared_count(directory):  # RUN's spectrum has only 6 ReLUs, the other only 999
+        return [(999, None, {})] if "other" in str(directory) else [(6, None, {})]
+    with mock.patch("nn2mip.control.experiments.load_spectrum", no_shared_count), \
+            pytest.raises(SystemExit, match="no ReLU count is in every spectrum"):
+        px.load_models(px.Config(ensemble=("other/spectrum",)), tmp_path)
