@@ -739,6 +739,19 @@ class Program(_Base):
             for v, val in zip(A_vars[k], row):
                 self._fix(v, val)
 
+    def fix_actions(self, actions) -> None:
+        """Constrain the plan to ``actions`` ``(H, m)`` (kept through rebuilds): the MIP then
+        only evaluates the model along that plan, e.g. to check it against the torch rollout."""
+        acts = np.asarray(actions, dtype=float)
+        if acts.size != self.H * self.m or not np.all(np.isfinite(acts)):
+            raise ShapeError(f"fix_actions needs {self.H} x {self.m} finite actions, got shape {acts.shape}")
+        acts = acts.reshape(self.H, self.m)
+
+        def builder(prog):
+            for v, a in zip(prog.actions.ravel(), acts.ravel()):
+                prog.model.add_constr(v == float(a))
+        self.add_constraint_builder(builder)
+
     # -- the initial window
     def set_initial(self, states_hist, actions_hist=None, retighten: bool = True) -> None:
         """Fix the history window: states ``y_{t-h+1..t}`` ``(h, n)`` and actions ``u_{t-h+1..t-1}`` ``(h-1, n)``.

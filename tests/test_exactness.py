@@ -111,13 +111,6 @@ def torch_rollout(model, s_hist, a_hist, actions, h):
     return np.stack(S[h - 1:])
 
 
-def fix_actions(acts):
-    def builder(prog):
-        for v, a in zip(prog.actions.ravel(), np.asarray(acts).ravel()):
-            prog.model.add_constr(v == float(a))
-    return builder
-
-
 @pytest.mark.parametrize("kind,history", [("mlp", 1), ("mlp", 2), ("residual", 1), ("residual", 3)])
 def test_horizon_rollout_matches_torch(kind, history):
     n, m, H = 3, 2, 6
@@ -132,7 +125,7 @@ def test_horizon_rollout_matches_torch(kind, history):
     prog = nn2mip.compile(dyn, horizon=H, state_dim=n, action_dim=m, history=history,
                           state_bounds=(-50, 50), action_bounds=(-1, 1), initial=(s_hist, a_hist))
     assert prog.stats["binaries"] > 0
-    prog.add_constraint_builder(fix_actions(acts))
+    prog.fix_actions(acts)
     sol = prog.solve(tolerances=TOL)
     assert sol.status == "optimal", sol.message
     want = torch_rollout(dyn, s_hist, a_hist, acts, history)
@@ -149,7 +142,7 @@ def test_rollout_with_free_initial_state_box():
     y0 = np.array([0.3, -0.4])
     acts = np.array([[0.5], [-1.0], [0.2], [1.0]])
     prog.set_initial(y0, retighten=False)
-    prog.add_constraint_builder(fix_actions(acts))
+    prog.fix_actions(acts)
     sol = prog.solve(tolerances=TOL)
     assert sol.status == "optimal"
     assert_close(sol.states, torch_rollout(dyn, [y0], [], acts, 1), "box-initial rollout")

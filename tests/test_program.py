@@ -111,6 +111,22 @@ def test_set_initial_retightens_and_reapplies_objective_and_builders():
     assert np.isfinite(sol.objective) and abs(sol.objective - sol.objective_exact) < 1e-6
 
 
+def test_fix_actions_pins_the_plan_through_rebuilds_and_checks_its_shape():
+    prog = compile_dyn()
+    acts = np.linspace(-0.8, 0.8, prog.H * M).reshape(prog.H, M)
+    prog.fix_actions(acts)
+    prog.minimize_distance(np.zeros(N), norm="l1")
+    prog.set_initial(np.array([0.5, 0.5, -0.5]))  # a rebuild: the plan stays fixed
+    sol = prog.solve()
+    assert sol.status == "optimal"
+    np.testing.assert_allclose(sol.actions, acts, atol=1e-7)
+    np.testing.assert_allclose(sol.states, prog.rollout(acts), atol=1e-6)
+    with pytest.raises(ShapeError, match=f"{prog.H} x {M} finite actions"):
+        prog.fix_actions(np.zeros((prog.H + 1, M)))
+    with pytest.raises(ShapeError, match="finite"):
+        prog.fix_actions(np.full((prog.H, M), np.nan))
+
+
 def test_set_initial_cheap_path_and_its_guard():
     prog = compile_dyn()
     n_vars = prog.stats["vars"]

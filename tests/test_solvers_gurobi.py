@@ -101,11 +101,7 @@ def test_horizon_rollout_matches_torch():
     prog = nn2mip.compile(dyn, horizon=H, state_dim=n, action_dim=m, state_bounds=(-50, 50),
                           action_bounds=(-1, 1), initial=s0, solver="gurobi")
     assert prog.stats["binaries"] > 0
-
-    def fix(p):
-        for v, a in zip(p.actions.ravel(), acts.ravel()):
-            p.model.add_constr(v == float(a))
-    prog.add_constraint_builder(fix)
+    prog.fix_actions(acts)
     sol = prog.solve(tolerances=TOL)
     assert sol.status == "optimal", sol.message
     S = [s0]

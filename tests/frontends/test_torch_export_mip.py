@@ -69,12 +69,7 @@ def test_exported_dynamics_rollout_matches_torch():
     acts = rng.uniform(-1, 1, (H, m))
     prog = nn2mip.compile(ep, horizon=H, state_dim=n, action_dim=m, state_bounds=(-20, 20),
                           action_bounds=(-1, 1), initial=y0)
-
-    def fix_actions(p):
-        for v, a in zip(p.actions.ravel(), acts.ravel()):
-            p.model.add_constr(v == float(a))
-
-    prog.add_constraint_builder(fix_actions)
+    prog.fix_actions(acts)
     sol = prog.solve(tolerances=TOL)
     assert sol.status == "optimal", sol.message
     states = [y0]

@@ -58,11 +58,7 @@ def test_horizon_mip_with_fixed_actions_matches_the_torch_rollout(history):
     prog = nn2mip.compile(ens, horizon=3, state_dim=3, action_dim=2, history=history, state_bounds=(-60, 60),
                           action_bounds=(-1, 1), initial=(s_hist, a_hist))
     assert prog.stats["binaries"] > 0
-
-    def fix(p):
-        for v, a in zip(p.actions.ravel(), acts.ravel()):
-            p.model.add_constr(v == float(a))
-    prog.add_constraint_builder(fix)
+    prog.fix_actions(acts)
     sol = prog.solve(tolerances=TOL)
     assert sol.status == "optimal", sol.message
     S, A = list(s_hist), list(a_hist) + list(acts)  # the flat-window contract, rolled out by hand
