@@ -120,6 +120,10 @@ class Config:
     # other spectra (directories) whose model of each ReLU count is averaged with RUN's:
     # planners plan on the MeanEnsemble (nn2mip.models.ensemble), the MIP with every member's binaries
     ensemble: tuple = ()
+    # the MIP planner in a worker process (nn2mip.control.isolated): a CBC crash (SIGABRT in a
+    # heuristic, seen here) costs one step, logged with the shifted plan, not the run. It solves
+    # the same MIPs, so it is not part of the episode logs' fingerprint
+    solver_process: bool = True
     openloop_goals: int = 20
     # open loop only: the MIP also with this longer limit on full_models, to show how far the
     # per-step incumbent is from what CBC proves given time (None: skip)
@@ -223,9 +227,12 @@ def stage_aggregate(cfg: Config, source: Path, path: Path):
     say(f"1/4 closed-loop data: {', '.join(planners)} on {source}'s {n}-ReLU model, {cfg.aggregate_episodes} "
         f"episodes x {cfg.steps} pushes, {cfg.aggregate_branches} branches a state (noise {cfg.aggregate_noise:g}) ...")
     done = base.meta.get("aggregation_rounds", 0)  # each round its own fresh goals
-    obs, actions, agg = closed_loop_data(make("push_t", sample_region=bounds), planners, cfg.aggregate_episodes,
-                                         cfg.steps, seed=cfg.seed + done * 100_000, branches=cfg.aggregate_branches,
-                                         noise=cfg.aggregate_noise, say=say)
+    try:
+        obs, actions, agg = closed_loop_data(make("push_t", sample_region=bounds), planners, cfg.aggregate_episodes,
+                                             cfg.steps, seed=cfg.seed + done * 100_000,
+                                             branches=cfg.aggregate_branches, noise=cfg.aggregate_noise, say=say)
+    finally:
+        _close(planners)
     obs_all, act_all = np.concatenate([base.obs, obs]), np.concatenate([base.actions, actions])
     meta = {k: v for k, v in base.meta.items() if k not in ("version", "nn2mip_version")}
     meta.update(agg, aggregation_rounds=done + 1,
@@ -352,12 +359,15 @@ def _planners(cfg: Config, names, model, setup, region) -> dict:
         if p == "mip":
             warm = opts.pop("warm_planner", None)
             if warm is not None:  # a sampler spends warm_time of the step; CBC gets the rest
-                w_opts = dict(cfg.planner_options.get(warm, {}))
-                opts["warm_planner"] = make_planner(warm, model, setup, horizon=cfg.horizon,
-                                                    time_limit=opts.pop("warm_time"), seed=cfg.seed,
-                                                    action_region=own, **w_opts)
-        out[p] = make_planner(p, model, setup, horizon=cfg.horizon, time_limit=cfg.time_limit, seed=cfg.seed,
-                              action_region=own, **opts)
+                # a spec: make_planner builds it (in the worker process with --solver-process)
+                opts["warm_planner"] = {"name": warm, "time_limit": opts.pop("warm_time"),
+                                        **cfg.planner_options.get(warm, {})}
+        kw = dict(horizon=cfg.horizon, time_limit=cfg.time_limit, seed=cfg.seed, action_region=own, **opts)
+        if p == "mip" and cfg.solver_process and own is region:
+            from nn2mip.control.isolated import IsolatedPlanner
+            out[p] = IsolatedPlanner(make_planner, p, model, setup, timeout=max(60.0, 10 * cfg.time_limit), **kw)
+        else:
+            out[p] = make_planner(p, model, setup, **kw)
         if own is not region:
             from nn2mip.control.region import AdaptiveRegion
             out[p] = AdaptiveRegion(out[p], own, model)
@@ -383,6 +393,13 @@ def load_models(cfg: Config, run: Path) -> dict:
         raise SystemExit(f"--ensemble: no ReLU count is in every spectrum ({run / 'spectrum'}: {sorted(entries)}; "
                          + "; ".join(f"{d}: {sorted(o)}" for d, o in zip(cfg.ensemble, others)) + ")")
     return out
+
+
+def _close(planners: dict) -> None:
+    """Stop the planners' worker processes (``--solver-process``)."""
+    for p in planners.values():
+        if hasattr(p, "close"):
+            p.close()
 
 
 def _log_tag(cfg: Config, use_region: bool) -> str:
@@ -494,8 +511,11 @@ def stage_compare(cfg: Config, run: Path, out: Path, ds, index: dict, force: boo
         names = cfg.planners if n in cfg.full_models else cfg.sweep_planners
         planners = _planners(cfg, names, model, planner_setup(meta, env), region)
         t0 = time.perf_counter()
-        cmp = run_model(cfg, env, planners, run / f"episodes_relu{n}_h{cfg.horizon}{log_tag}.json",
-                        _fingerprint(cfg, n, names, use_region))
+        try:
+            cmp = run_model(cfg, env, planners, run / f"episodes_relu{n}_h{cfg.horizon}{log_tag}.json",
+                            _fingerprint(cfg, n, names, use_region))
+        finally:
+            _close(planners)
         summ = {p: s["summary"] for p, s in cmp["planners"].items()}
         mip_eps = cmp["planners"].get("mip", {}).get("episodes", [])
         result["models"][str(n)] = {
@@ -523,9 +543,7 @@ def stage_openloop(cfg: Config, run: Path, out: Path, ds, force: bool) -> dict:
     """Fig. 4b: the trajectory-optimisation cost under each model reached by each planner from
     the same states toward the same goals (the closed loop's first step), at the same
     horizon, budget and region; the MIP's own gap and status alongside."""
-    from nn2mip.control.experiments import problems
     from nn2mip.control.factory import planner_setup
-    from nn2mip.control.rollout import evaluate
     from nn2mip.envs import make
 
     path = out / "open_loop.json"
@@ -546,26 +564,36 @@ def stage_openloop(cfg: Config, run: Path, out: Path, ds, force: bool) -> dict:
         if cfg.openloop_long_limit and n in cfg.full_models and "mip" in cfg.planners:
             long_cfg = Config(**{**asdict(cfg), "time_limit": cfg.openloop_long_limit})
             planners[f"mip_{cfg.openloop_long_limit:g}s"] = _planners(long_cfg, ("mip",), model, setup, region)["mip"]
-        for k, (hist, goal) in enumerate(problems(env, cfg.openloop_goals, setup["history"], 1000 + cfg.seed)):
-            for name, p in planners.items():
-                p.reset()
-                t0 = time.perf_counter()
-                try:
-                    plan = p.plan(hist, goal)
-                    obj, err = float(evaluate(model, *hist, plan[None], p.cost, goal)[0]), None
-                except Exception as exc:  # recorded; one failed solve does not end the sweep
-                    obj, err = None, f"{type(exc).__name__}: {exc}"
-                st = p.last_stats or {}
-                res["rows"].append({"relus": n, "planner": name, "problem": k, "objective": obj,
-                                    "seconds": time.perf_counter() - t0, "status": st.get("status"),
-                                    "gap": st.get("gap"), "best_bound": st.get("best_bound"),
-                                    "binaries": st.get("binaries"), "plan_source": st.get("plan_source"),
-                                    "error": err})
+        try:
+            _openloop_rows(cfg, env, model, setup, planners, n, res["rows"])
+        finally:
+            _close(planners)
         say(f"    {n} ReLUs: " + ", ".join(
             f"{p} {np.mean([r['objective'] for r in res['rows'] if r['relus'] == n and r['planner'] == p and r['objective'] is not None]):.1f}"
             for p in planners))
         _write(path, res)
     return res
+
+
+def _openloop_rows(cfg: Config, env, model, setup, planners: dict, n: int, rows: list) -> None:
+    """Every planner once on each open-loop problem (the closed loop's first states and goals)."""
+    from nn2mip.control.experiments import problems
+    from nn2mip.control.rollout import evaluate
+
+    for k, (hist, goal) in enumerate(problems(env, cfg.openloop_goals, setup["history"], 1000 + cfg.seed)):
+        for name, p in planners.items():
+            p.reset()
+            t0 = time.perf_counter()
+            try:
+                plan = p.plan(hist, goal)
+                obj, err = float(evaluate(model, *hist, plan[None], p.cost, goal)[0]), None
+            except Exception as exc:  # recorded; one failed solve does not end the sweep
+                obj, err = None, f"{type(exc).__name__}: {exc}"
+            st = p.last_stats or {}
+            rows.append({"relus": n, "planner": name, "problem": k, "objective": obj,
+                         "seconds": time.perf_counter() - t0, "status": st.get("status"),
+                         "gap": st.get("gap"), "best_bound": st.get("best_bound"),
+                         "binaries": st.get("binaries"), "plan_source": st.get("plan_source"), "error": err})
 
 
 def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) -> dict:
@@ -847,6 +875,8 @@ def config_from_args(args) -> Config:
         cfg.frame = args.frame
     if args.ensemble:
         cfg.ensemble = tuple(args.ensemble.split(","))
+    if args.solver_process is not None:
+        cfg.solver_process = args.solver_process
     cfg.region_data = cfg.region_data or args.region_data
     cfg.adaptive_region = cfg.adaptive_region or args.adaptive_region
     for k in ("hidden", "schedule"):
@@ -933,6 +963,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--ensemble", default=None, metavar="SPECTRUM[,SPECTRUM...]",
                     help="plan on the mean of RUN's model and these spectra's models of the same ReLU count "
                     "(nn2mip.models.ensemble.MeanEnsemble: every planner alike; the MIP gets every member's binaries)")
+    ap.add_argument("--solver-process", action=argparse.BooleanOptionalAction, default=None,
+                    help="run the MIP planner in a worker process (default on): a CBC crash costs one step (logged, "
+                    "the shifted plan applied, a fresh worker) instead of the run; the same MIPs either way, so a run "
+                    "resumes with either (not with --adaptive-region, whose region lives in this process)")
     ap.add_argument("--no-region", action="store_true",
                     help="ablation: planners free to push anywhere (writes comparison_noregion.json)")
     return ap

@@ -104,11 +104,21 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
     onto the region (:class:`~nn2mip.control.region.RegionPlanner`). ``cost`` may be a dict of
     :class:`~nn2mip.control.costs.Cost` fields (so JSON settings can carry it, e.g.
     ``{"norm": "l1", "action_weight": 0.1, "action_diff": [[2, 0], [3, 1]]}``: push length).
+    The MIP's ``warm_planner`` may be a planner or a spec ``{"name": "mppi", "time_limit": 0.2,
+    **options}`` built here on the same model, setup, horizon, seed and region (a spec is what a
+    worker process can take: :class:`~nn2mip.control.isolated.IsolatedPlanner`).
     """
     from nn2mip.control import PLANNERS
 
     if name not in PLANNERS:
         raise Nn2mipError(f"unknown planner {name!r}; choose one of {', '.join(PLANNER_NAMES)}")
+    if isinstance(extra.get("warm_planner"), dict):
+        spec = dict(extra["warm_planner"])
+        if "name" not in spec or "time_limit" not in spec:
+            raise Nn2mipError(f"a warm_planner spec needs 'name' and 'time_limit', got {sorted(spec)}")
+        extra["warm_planner"] = make_planner(spec.pop("name"), model, setup, horizon=horizon,
+                                             time_limit=spec.pop("time_limit"), seed=seed,
+                                             action_region=action_region, **spec)
     compile_kw = {}
     opts = setup.get("model_options")
     if opts and _takes_features(model):

@@ -68,3 +68,15 @@ def test_cost_from_a_json_dict_reaches_every_planner():
     assert make_planner("mppi", pwa_model(), s, horizon=2, cost=spec).cost.action_diff == ((0, 0),)
     with pytest.raises(Nn2mipError, match="unknown cost field.*action_wieght"):
         make_planner("mppi", pwa_model(), s, horizon=2, cost={"action_wieght": 1.0})
+
+
+def test_warm_planner_spec_is_built_on_the_same_model_and_checked():
+    """A ``warm_planner`` dict (what a worker process can take) becomes that sampler with its
+    options and time limit; a spec without a name or a time limit is refused."""
+    s = planner_setup(META)
+    p = make_planner("mip", pwa_model(), s, horizon=2, time_limit=0.3, seed=3,
+                     warm_planner={"name": "mppi", "time_limit": 0.05, "samples": 32})
+    assert p.warm_planner.samples == 32 and p.warm_planner.time_budget == 0.05
+    assert p.plan((np.array([[0.0]]), np.zeros((0, 1))), [1.0]).shape == (2, 1)
+    with pytest.raises(Nn2mipError, match="'name' and 'time_limit'"):
+        make_planner("mip", pwa_model(), s, horizon=2, warm_planner={"name": "mppi"})

@@ -35,9 +35,10 @@ def _pushes_near_the_t(env, episodes, steps, seed=0):
     return obs, actions, centre
 
 
-def _cfg(episodes):
+def _cfg(episodes, solver_process=False):
     return px.Config(episodes=episodes, steps=2, horizon=2, time_limit=0.2, planners=("mip", "mppi"),
-                     planner_options={"mppi": {"samples": 64}, "mip": {"warm_planner": "mppi", "warm_time": 0.05}})
+                     planner_options={"mppi": {"samples": 64}, "mip": {"warm_planner": "mppi", "warm_time": 0.05}},
+                     solver_process=solver_process)
 
 
 def test_planners_take_the_config_options_and_the_mip_its_warm_sampler():
@@ -46,6 +47,27 @@ def test_planners_take_the_config_options_and_the_mip_its_warm_sampler():
     assert ps["mppi"].samples == 64 and ps["mppi"].time_budget == 0.2
     assert ps["mip"].warm_planner.samples == 64 and ps["mip"].warm_planner.time_budget == 0.05
     assert ps["mip"].time_limit == 0.2
+
+
+def test_the_mip_plans_in_a_worker_process_by_default_and_is_closed_after_the_run(tmp_path):
+    from nn2mip.control.isolated import IsolatedPlanner
+
+    assert px.Config().solver_process is True
+    env, cfg = point_mass_env(), _cfg(1, solver_process=True)
+    ps = px._planners(cfg, ("mip", "mppi"), point_mass_model(), _setup(env), None)
+    assert isinstance(ps["mip"], IsolatedPlanner) and not isinstance(ps["mppi"], IsolatedPlanner)
+    pid = ps["mip"].pid
+    try:
+        res = px.run_model(cfg, env, ps, tmp_path / "e.json", px._fingerprint(cfg, 0, ("mip", "mppi"), False))
+    finally:
+        px._close(ps)
+    assert pid is not None and ps["mip"].pid is None  # the worker stopped
+    steps = res["planners"]["mip"]["episodes"][0]["steps"]
+    assert len(steps) == 2 and all(r["error"] is None for r in steps)
+    # the fingerprint does not carry it: a run resumes in either mode
+    assert px._fingerprint(cfg, 0, ("mip",), False) == px._fingerprint(_cfg(1), 0, ("mip",), False)
+    c = px.config_from_args(px.parser().parse_args(["--no-solver-process"]))
+    assert c.solver_process is False
 
 
 def test_run_model_resumes_goal_by_goal(tmp_path):
