@@ -702,6 +702,7 @@ def summarize_levers(paths, out: Path) -> dict:
                          "region_data": r.get("data", {}).get("region_data", False),
                          "aggregation_rounds": r.get("data", {}).get("aggregation_rounds", 0),
                          "polished": bool(r.get("spectrum", {}).get("polished_from")),
+                         "ensemble": 1 + len(r.get("spectrum", {}).get("ensemble") or []),
                          "mip_optimal_fraction": (v.get("mip_steps") or {}).get("optimal_fraction")})
     res = {"machine": _machine(), "target_ratio": 2.0, "rows": rows}
     _write(out / "levers.json", res)
@@ -718,7 +719,8 @@ def summarize_levers(paths, out: Path) -> dict:
                           + (" region data" if r["region_data"] else "") + (f", {r['frame']} frame" if r["frame"] != "world" else "")
                           + (", adaptive" if r["adaptive_region"] else "")
                           + (f", closed-loop data x{r['aggregation_rounds']}" if r["aggregation_rounds"] else "")
-                          + (", polished" if r["polished"] else "") for r in rows], fontsize=7)
+                          + (", polished" if r["polished"] else "")
+                          + (f", mean of {r['ensemble']} models" if r["ensemble"] > 1 else "") for r in rows], fontsize=7)
         ax.invert_yaxis()  # the first run on top
         ax.set_xlabel("MPPI / MIP final keypoint error (paired, 95% bootstrap interval)")
         ax.legend(fontsize=7)

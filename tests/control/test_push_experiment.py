@@ -216,10 +216,12 @@ def test_summarize_levers_tabulates_paired_ratios_of_several_runs(tmp_path):
         return p
 
     paths = [run("a", [10.0, 20.0], [20.0, 40.0], 2), run("b", [10.0, 30.0], [10.0, 30.0], 3, data={
-        "transitions": 125880, "aggregation_rounds": 2}, spectrum={"polished_from": "runs/x/spectrum"})]
+        "transitions": 125880, "aggregation_rounds": 2}, spectrum={"polished_from": "runs/x/spectrum",
+                                                                   "ensemble": ["s1", "s2"]})]
     res = px.summarize_levers(paths, tmp_path / "out")
     assert [(r["run"], r["relus"], r["horizon"]) for r in res["rows"]] == [("a", 24, 2), ("b", 24, 3)]
-    assert [(r["aggregation_rounds"], r["polished"]) for r in res["rows"]] == [(0, False), (2, True)]
+    assert [(r["aggregation_rounds"], r["polished"], r["ensemble"]) for r in res["rows"]] == [(0, False, 1),
+                                                                                              (2, True, 3)]
     assert res["rows"][0]["ratio_mppi_over_mip"] == 2.0 and res["rows"][1]["ratio_mppi_over_mip"] == 1.0
     assert res["rows"][0]["mip_optimal_fraction"] == 0.5
     assert (tmp_path / "out" / "levers.png").stat().st_size > 0
