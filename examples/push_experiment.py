@@ -50,6 +50,10 @@ region shrinks after a push that gains far less than its model predicted).
 Session 6's: ``--aggregate-from RUN`` (DAgger-style data: RUN's data plus closed loops of
 ``--planners`` on its model, fresh goals, and noisy branches from every state they visit;
 :mod:`nn2mip.control.aggregate`), trained on with ``--polish-from RUN/spectrum``.
+Session 7's: ``--ensemble SPECTRUM,...`` (every planner plans on the mean of RUN's model and
+those spectra's models of the same ReLU count, :class:`nn2mip.models.ensemble.MeanEnsemble`).
+The MIP plans in a worker process (``--solver-process``, the default), so a CBC abort costs a
+step, not the run.
 Two read-only modes on finished runs:
 
     python examples/push_experiment.py --diagnose --run RUN --out OUT --models 24 --horizon 3 --time-limit 2
