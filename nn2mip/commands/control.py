@@ -69,21 +69,20 @@ def load_task(task: str, model_path):
     from nn2mip.errors import Nn2mipError
 
     paths = [model_path] if isinstance(model_path, str) else list(model_path or [])
-    if task in ("toy-pwa", "toy-point") and paths:
-        raise Nn2mipError(f"task {task!r} is an exact toy system with its own dynamics; drop --model")
-    if len(paths) > 1:
-        return _load_ensemble(task, paths)
-    model_path = paths[0] if paths else None
-
     if task in ("toy-pwa", "toy-point"):
+        if paths:
+            raise Nn2mipError(f"task {task!r} is an exact toy system with its own dynamics; drop --model")
         from nn2mip.control import toy
 
         env = toy.pwa_env() if task == "toy-pwa" else toy.point_mass_env()
         meta = {"obs_dim": env.obs_dim, "action_dim": env.action_dim, "history": 1,
                 "data_ranges": {"obs_min": env.state_low.tolist(), "obs_max": env.state_high.tolist()}}
         return env, env.dynamics, meta
-    if model_path is None:
+    if not paths:
         raise Nn2mipError(f"task {task!r} needs --model (a checkpoint trained on it)")
+    if len(paths) > 1:
+        return _load_ensemble(task, paths)
+    (model_path,) = paths
     from nn2mip.checkpoint import load_model
     from nn2mip.envs import make
 
@@ -141,8 +140,9 @@ def run(args) -> int:
     if steps is None:
         from nn2mip.envs import spec
         steps = 20 if args.task.startswith("toy-") else spec(args.task).episode_length
-    model_paths = args.model or []
-    run_meta = {"task": args.task, "model": model_paths[0] if len(model_paths) == 1 else (model_paths or None), "planner": args.planner, "horizon": args.horizon,
+    model_paths = args.model or []  # one path is logged as a string, as before --model could repeat
+    logged_model = model_paths[0] if len(model_paths) == 1 else (model_paths or None)
+    run_meta = {"task": args.task, "model": logged_model, "planner": args.planner, "horizon": args.horizon,
                 "time_limit": args.time_limit, "norm": args.norm, "solver": args.solver, "seed": args.seed,
                 "steps": steps, "replan_every": args.replan_every, "trust_region": args.trust_region,
                 "solver_process": {n: _isolated(n, args) for n in names}, "retighten": not args.no_retighten,

@@ -41,15 +41,15 @@ class MeanEnsemble(nn.Module):
         first = self.members[0]
         for i, m in enumerate(self.members):
             missing = [a for a in _SHAPE if getattr(m, a, None) is None]
+            if not callable(getattr(m, "nn2mip_lower", None)):
+                missing.append("nn2mip_lower")
             if missing:
                 raise UnsupportedModelError(f"MeanEnsemble member {i} ({type(m).__name__}) has no {', '.join(missing)}: "
                                             "members must be flat-window dynamics models such as DynamicsMLP")
             for attr in _SHAPE:
-                if getattr(m, attr, None) != getattr(first, attr, None):
-                    raise ShapeError(f"MeanEnsemble member {i} has {attr}={getattr(m, attr, None)}, member 0 "
-                                     f"{getattr(first, attr, None)}: members must read the same window")
-            if not callable(getattr(m, "nn2mip_lower", None)):
-                raise UnsupportedModelError(f"MeanEnsemble member {i} ({type(m).__name__}) has no nn2mip_lower")
+                if getattr(m, attr) != getattr(first, attr):
+                    raise ShapeError(f"MeanEnsemble member {i} has {attr}={getattr(m, attr)}, member 0 "
+                                     f"{getattr(first, attr)}: members must read the same window")
         self.obs_dim, self.action_dim = first.obs_dim, first.action_dim
         self.history, self.in_dim = first.history, first.in_dim
 
@@ -77,22 +77,16 @@ class MeanEnsemble(nn.Module):
                                             f"{len(sub.outputs)} outputs; members need one of each")
             rename = {n: f"m{k}_{n}" for n in sub.nx.nodes}
             rename[sub.inputs[0]] = "x"
-            graph.nx = _join(graph.nx, sub.nx, rename)
+            _add_renamed(graph.nx, sub.nx, rename)
             weights[rename[sub.outputs[0]]] = np.eye(self.obs_dim) / k_count
         graph.set_outputs([graph.add_affine("out", weights)])
         return graph
 
 
-def _join(base: nx.DiGraph, sub: nx.DiGraph, rename: dict) -> nx.DiGraph:
-    """``base`` plus ``sub`` relabelled by ``rename`` (its input onto ``base``'s ``x``)."""
-    joined = base.copy()
-    for n, data in sub.nodes(data=True):
-        if data["op"] == "input":
-            continue
-        joined.add_node(rename[n], **data)
-    for a, b, data in sub.edges(data=True):
-        joined.add_edge(rename[a], rename[b], **data)
-    return joined
+def _add_renamed(base: nx.DiGraph, sub: nx.DiGraph, rename: dict) -> None:
+    """Add ``sub``'s nodes and edges to ``base`` under ``rename`` (its input maps onto ``base``'s ``x``)."""
+    base.add_nodes_from((rename[n], data) for n, data in sub.nodes(data=True) if data["op"] != "input")
+    base.add_edges_from((rename[a], rename[b], data) for a, b, data in sub.edges(data=True))
 
 
 def _build(member):
