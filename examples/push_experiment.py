@@ -52,12 +52,15 @@ Session 6's: ``--aggregate-from RUN`` (DAgger-style data: RUN's data plus closed
 :mod:`nn2mip.control.aggregate`), trained on with ``--polish-from RUN/spectrum``.
 Session 7's: ``--ensemble SPECTRUM,...`` (every planner plans on the mean of RUN's model and
 those spectra's models of the same ReLU count, :class:`nn2mip.models.ensemble.MeanEnsemble`).
+Session 8's: ``--train-seed S --until spectrum`` trains an independent member on RUN's data (the
+goals keep the run's seed).
 The MIP plans in a worker process (``--solver-process``, the default), so a CBC abort costs a
 step, not the run.
 Two read-only modes on finished runs:
 
     python examples/push_experiment.py --diagnose --run RUN --out OUT --models 24 --horizon 3 --time-limit 2
-        # replays the episode logs: model one-step error, stuck pushes, predicted vs real gain
+        # replays the episode logs: model one-step error, stuck pushes, predicted vs real gain;
+        # with --ensemble, the members' disagreement and how well it ranks the error
     python examples/push_experiment.py --summarize results/push/session3_*/comparison.json --out results/push/session3_levers
         # MPPI/MIP ratio with its 95% interval per run -> levers.json, levers.png
 """
@@ -140,6 +143,9 @@ class Config:
         "gd": {"restarts": 32},
         "mip": {"warm_planner": "mppi", "warm_time": 0.2}})
     seed: int = 0
+    # seed of stage 2 alone (weights, data split, gates); None: ``seed``. Another value trains an
+    # independent model on the same data, e.g. an ensemble member, while the goals stay the same
+    train_seed: int | None = None
     workers: int = 2
     extra: dict = field(default_factory=dict)
 
@@ -264,21 +270,22 @@ def stage_spectrum(cfg: Config, run: Path, ds):
     say(f"2/4 training a gated DynamicsMLP {list(cfg.hidden)} (rollout {cfg.rollout}, {cfg.epochs_initial} "
         f"epochs) and sparsifying to {list(cfg.schedule)} ReLUs ({cfg.epochs_per_round} epochs a round) ...")
     t0 = time.perf_counter()
-    torch.manual_seed(cfg.seed)
+    seed = cfg.seed if cfg.train_seed is None else cfg.train_seed
+    torch.manual_seed(seed)
     input_map = None
     if cfg.frame == "object":
         from nn2mip.envs import make
         input_map = make("push_t", **ds.meta.get("env_kwargs", {})).object_frame_map(history=1)
     gated = DynamicsMLP(ds.obs_dim, ds.action_dim, hidden=cfg.hidden, history=1, gated=True, input_map=input_map)
-    fit_normalization(gated, ds.split(0.1, seed=cfg.seed)[0])
-    train_w, val_w = split_windows(ds, 1, cfg.rollout, seed=cfg.seed)
+    fit_normalization(gated, ds.split(0.1, seed=seed)[0])
+    train_w, val_w = split_windows(ds, 1, cfg.rollout, seed=seed)
 
     def on_round(*args, **kw):  # progress with the time, so a long run can be followed in its log
         say(f"    round done ({time.perf_counter() - t0:.0f} s)")
 
     spectrum = sparsify(gated, train_w, val_w, schedule=list(cfg.schedule), epochs_initial=cfg.epochs_initial,
                         epochs_per_round=cfg.epochs_per_round, lam_relu=cfg.lam_relu, lam_id=cfg.lam_id, lam_reg=3e-4,
-                        lr=1e-3, loss_fn=rollout_loss, batch_size=cfg.batch_size, epochs_polish=cfg.epochs_polish, progress=True, seed=cfg.seed,
+                        lr=1e-3, loss_fn=rollout_loss, batch_size=cfg.batch_size, epochs_polish=cfg.epochs_polish, progress=True, seed=seed,
                         on_round=on_round)
     seconds = time.perf_counter() - t0
     spectrum.save(d, meta={"train_seconds": seconds, "config": _jsonable(asdict(cfg))},
@@ -608,7 +615,12 @@ def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) 
     the model predicted for those, and the predicted vs realised one-step decrease of the
     goal distance (an optimiser that exploits model error shows predicted >> realised).
     ``replay_mismatch``: largest difference between the replayed and logged final states.
-    ``reference`` (e.g. the spectrum's full model): its one-step error on the same pushes."""
+    ``reference`` (e.g. the spectrum's full model): its one-step error on the same pushes, and
+    how well its distance from the model's prediction ranks the model's error (Spearman).
+    A model with ``members`` (a :class:`~nn2mip.models.ensemble.MeanEnsemble`): the members'
+    disagreement (mean keypoint distance of each member's prediction from their mean) and its
+    Spearman rank correlation with the error — an ensemble-disagreement penalty can only steer a
+    planner away from mispredicted pushes if that correlation is well above 0."""
     from nn2mip.control.rollout import predict
 
     def kp(a, b):
@@ -627,9 +639,11 @@ def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) 
                 pred = predict(model, obs[None], np.zeros((0, a.size)), a[None])[1]
                 nxt = np.asarray(env.step(a)[0], float)
                 d0 = env.metrics(obs, goal)["distance"]
-                ref = (kp(predict(reference, obs[None], np.zeros((0, a.size)), a[None])[1], nxt)
-                       if reference is not None else np.nan)
-                rows.append({"error": kp(pred, nxt), "reference_error": ref, "moved": kp(nxt, obs), "predicted_move": kp(pred, obs),
+                ref_pred = (predict(reference, obs[None], np.zeros((0, a.size)), a[None])[1]
+                            if reference is not None else np.full_like(pred, np.nan))
+                rows.append({"error": kp(pred, nxt), "reference_error": kp(ref_pred, nxt),
+                             "reference_gap": kp(ref_pred, pred), "disagreement": _disagreement(model, obs, a),
+                             "moved": kp(nxt, obs), "predicted_move": kp(pred, obs),
                              "predicted_gain": d0 - env.metrics(pred, goal)["distance"],
                              "gain": d0 - env.metrics(nxt, goal)["distance"]})
                 obs = nxt
@@ -644,8 +658,45 @@ def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) 
                      "stuck_fraction": float(stuck.mean()),
                      "predicted_move_when_stuck_mean": float(col["predicted_move"][stuck].mean()) if stuck.any() else None,
                      "predicted_gain_mean": float(col["predicted_gain"].mean()), "gain_mean": float(col["gain"].mean()),
-                     "replay_mismatch": mismatch}
+                     "replay_mismatch": mismatch,
+                     "spearman_reference_gap_vs_error": _spearman(col["reference_gap"], col["error"]),
+                     "member_disagreement_mean": (float(col["disagreement"].mean())
+                                                  if np.isfinite(col["disagreement"]).all() else None),
+                     "spearman_disagreement_vs_error": _spearman(col["disagreement"], col["error"])}
     return out
+
+
+def _ranks_text(v: dict) -> str:
+    """The rank correlations of :func:`diagnose`'s entry ``v`` for the console."""
+    def r(x):
+        return "n/a" if x is None else f"{x:+.2f}"
+    text = f", rank corr. of |full - model| with error {r(v['spearman_reference_gap_vs_error'])}"
+    if v["member_disagreement_mean"] is not None:
+        text += (f", members' disagreement {v['member_disagreement_mean']:.1f} px (rank corr. with error "
+                 f"{r(v['spearman_disagreement_vs_error'])})")
+    return text
+
+
+def _disagreement(model, obs, action) -> float:
+    """Mean keypoint distance of each ensemble member's one-step prediction from their mean
+    (NaN for a model without ``members``)."""
+    from nn2mip.control.rollout import predict
+
+    members = getattr(model, "members", None)
+    if members is None:
+        return float("nan")
+    preds = np.stack([predict(m, obs[None], np.zeros((0, action.size)), action[None])[1] for m in members])
+    return float(np.linalg.norm((preds - preds.mean(0)).reshape(len(members), -1, 2), axis=-1).mean())
+
+
+def _spearman(x, y) -> float | None:
+    """Spearman rank correlation of ``x`` and ``y`` (ties broken by order); None when either is
+    constant or not finite (nothing to rank)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if not (np.isfinite(x).all() and np.isfinite(y).all()) or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return None
+    rx, ry = (np.argsort(np.argsort(v)).astype(float) for v in (x, y))
+    return float(np.corrcoef(rx, ry)[0, 1])
 
 
 def stage_diagnose(cfg: Config, run: Path, out: Path, use_region: bool = True) -> dict:
@@ -667,7 +718,7 @@ def stage_diagnose(cfg: Config, run: Path, out: Path, use_region: bool = True) -
         say(f"    {n} ReLUs: " + "; ".join(f"{p} error {v['one_step_error_mean']:.1f} px (full model "
                                            f"{v['reference_one_step_error_mean']:.1f}), stuck {v['stuck_fraction']:.0%}, "
                                            f"gain predicted {v['predicted_gain_mean']:.1f} / real {v['gain_mean']:.1f}"
-                                           for p, v in res["models"][str(n)].items()))
+                                           + _ranks_text(v) for p, v in res["models"][str(n)].items()))
     _write(out / f"model_error{tag}.json", res)
     return res
 
@@ -874,7 +925,7 @@ def config_from_args(args) -> Config:
         cfg.region_end_radius = args.end_radius or None
     for k in ("episodes", "steps", "horizon", "time_limit", "openloop_goals", "transitions", "extend_data",
               "aggregate_from", "aggregate_episodes", "aggregate_branches", "aggregate_noise",
-              "epochs_initial", "epochs_per_round", "epochs_polish", "batch_size", "region_quantile"):
+              "epochs_initial", "epochs_per_round", "epochs_polish", "batch_size", "region_quantile", "train_seed"):
         if getattr(args, k) is not None:
             setattr(cfg, k, getattr(args, k))
     if args.frame is not None:
@@ -949,6 +1000,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--epochs-initial", type=int, default=None)
     ap.add_argument("--epochs-per-round", type=int, default=None)
     ap.add_argument("--batch-size", type=int, default=None)
+    ap.add_argument("--train-seed", type=int, default=None, help="seed of the training stage alone (default: the "
+                    "run's seed, 0): another value trains an independent model on RUN's data, e.g. an --ensemble "
+                    "member; the goals do not change")
     ap.add_argument("--polish-from", default=None, help="instead of stage 2: train this spectrum's sparse models "
                     "on RUN's data for --polish-epochs more epochs, kinds frozen")
     ap.add_argument("--polish-epochs", type=int, default=20)

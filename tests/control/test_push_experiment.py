@@ -204,6 +204,56 @@ def test_diagnose_replays_the_logged_pushes_and_scores_the_model_on_them():
     assert np.isclose(out["reference_one_step_error_mean"], out["one_step_error_mean"])
     assert out["predicted_gain_mean"] == 0.0 and np.isclose(out["stuck_fraction"], np.mean(np.array(moved) < 1.0))
     assert max(moved) > 1.0  # the random pushes do move the T, so the test can fail
+    assert out["member_disagreement_mean"] is None and out["spearman_disagreement_vs_error"] is None
+    assert out["spearman_reference_gap_vs_error"] is None  # model == reference: the gap is 0 on every push
+
+
+def test_diagnose_reports_the_members_disagreement_and_how_it_ranks_the_error():
+    import torch
+
+    from nn2mip.envs import make
+
+    class Offset(torch.nn.Module):  # "no motion" plus scale * the push's first action coordinate
+        def __init__(self, scale):
+            super().__init__()
+            self.scale = scale
+
+        def forward(self, x):
+            return x[..., :8] + self.scale * x[..., 8:9]
+
+    class Pair(torch.nn.Module):  # a two-member mean, as MeanEnsemble predicts
+        def __init__(self):
+            super().__init__()
+            self.members = torch.nn.ModuleList([Offset(0.0), Offset(0.1)])
+
+        def forward(self, x):
+            return torch.stack([m(x) for m in self.members]).mean(0)
+
+    env = make("push_t")
+    obs, _ = env.reset(seed=5)
+    goal = env.sample_goal(np.random.default_rng(5))
+    rng = np.random.default_rng(5)
+    actions = [env.sample_action(rng) for _ in range(6)]
+    env.set_goal(goal)
+    for a in actions:
+        obs = env.step(a)[0]
+    episodes = [{"seed": 5, "goal": list(map(float, goal)), "steps": [{"action": list(map(float, a))} for a in actions],
+                 "final_obs": list(map(float, obs))}]
+    out = px.diagnose(env, Pair(), {"p": {"episodes": episodes}}, reference=Offset(0.0))["p"]
+    # each member is 0.05 * a0 from the mean in x and y: sqrt(2) * 0.05 * |a0| px
+    expected = np.mean([np.sqrt(2) * 0.05 * abs(a[0]) for a in actions])
+    assert np.isclose(out["member_disagreement_mean"], expected, rtol=1e-5) and expected > 0
+    rho = out["spearman_disagreement_vs_error"]
+    assert rho is not None and -1.0 <= rho <= 1.0
+    # the reference (member 0) is 0.05 * a0 * sqrt(2) from the mean too: the same ranking as the disagreement
+    assert np.isclose(out["spearman_reference_gap_vs_error"], rho)
+
+
+def test_spearman_ranks_monotone_and_reversed_orders_and_refuses_constants():
+    x = np.array([3.0, 1.0, 2.0, 10.0])
+    assert np.isclose(px._spearman(x, np.exp(x)), 1.0)
+    assert np.isclose(px._spearman(x, -x), -1.0)
+    assert px._spearman(x, np.ones(4)) is None and px._spearman(x, [1.0, np.nan, 2.0, 3.0]) is None
 
 
 def test_summarize_levers_tabulates_paired_ratios_of_several_runs(tmp_path):
@@ -400,3 +450,24 @@ def test_ensemble_plans_on_the_mean_of_the_spectra_models_and_keeps_its_own_logs
     with mock.patch("nn2mip.control.experiments.load_spectrum", no_shared_count), \
             pytest.raises(SystemExit, match="no ReLU count is in every spectrum"):
         px.load_models(px.Config(ensemble=("other/spectrum",)), tmp_path)
+
+
+def test_train_seed_trains_an_independent_model_on_the_same_data_and_keeps_the_goals(tmp_path):
+    import torch
+
+    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.data import load_dataset, save_dataset
+
+    rng = np.random.default_rng(2)
+    save_dataset(tmp_path / "d.npz", np.cumsum(rng.normal(size=(30, 4, 8)), axis=1),
+                 rng.uniform(0, 500, size=(30, 3, 4)), {"task": "push_t"})
+    ds = load_dataset(tmp_path / "d.npz")
+    small = dict(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1)
+    for name, seed in (("a", None), ("b", 0), ("c", 3)):
+        px.stage_spectrum(px.Config(train_seed=seed, **small), tmp_path / name, ds)
+    full = {name: load_spectrum(tmp_path / name / "spectrum")[0][1].state_dict() for name in "abc"}
+    assert all(torch.equal(full["a"][k], full["b"][k]) for k in full["a"])  # None: the run's seed, 0
+    assert not all(torch.equal(full["a"][k], full["c"][k]) for k in full["a"])
+    c = px.config_from_args(px.parser().parse_args(["--train-seed", "3"]))
+    assert c.train_seed == 3 and c.seed == 0
+    assert px._fingerprint(c, 24, ("mip",), True) == px._fingerprint(px.Config(), 24, ("mip",), True)  # same goals
