@@ -2,7 +2,8 @@
 with the push trust region (issue 5's pushing target; paper §4.2-4.3, Figs. 4b and 5).
 
 Stages (each skipped when its output exists, so a run resumes where it stopped; stage 3
-also resumes inside a model, goal by goal, from ``RUN/episodes_relu*.json``):
+also resumes inside a model, goal by goal, from ``RUN/episodes_relu*.json``; a log of another
+protocol there is moved aside to ``*.replaced-DIGEST.json``, never overwritten):
 
 1. collect random pushes (``env.sample_action``: pushes aimed through the T) -> ``RUN/push_t.npz``
 2. train a gated ReLU DynamicsMLP on the rollout error and sparsify it in rounds
@@ -60,7 +61,8 @@ Two read-only modes on finished runs:
 
     python examples/push_experiment.py --diagnose --run RUN --out OUT --models 24 --horizon 3 --time-limit 2
         # replays the episode logs: model one-step error, stuck pushes, predicted vs real gain;
-        # with --ensemble, the members' disagreement and how well it ranks the error
+        # with --ensemble, the members' disagreement and how well it ranks the error; the log must
+        # hold the protocol the options name (--episodes-log FILE: replay any log with this model)
     python examples/push_experiment.py --summarize results/push/session3_*/comparison.json --out results/push/session3_levers
         # MPPI/MIP ratio with its 95% interval per run -> levers.json, levers.png
 """
@@ -415,8 +417,22 @@ def _close(planners: dict) -> None:
 
 def _log_tag(cfg: Config, use_region: bool) -> str:
     """Suffix of RUN's episode logs of a protocol variant (no region, an ensemble): a variant
-    never resumes another's log."""
-    return ("" if use_region else "_noregion") + (f"_ens{1 + len(cfg.ensemble)}" if cfg.ensemble else "")
+    never resumes another's log; two ensembles of the same size differ by the digest of their
+    member spectra's paths)."""
+    ens = f"_ens{1 + len(cfg.ensemble)}-{_digest([str(d) for d in cfg.ensemble])[:6]}" if cfg.ensemble else ""
+    return ("" if use_region else "_noregion") + ens
+
+
+def _digest(x) -> str:
+    """A stable hex digest of a JSON-able value."""
+    import hashlib
+
+    return hashlib.sha1(json.dumps(_jsonable(x), sort_keys=True).encode()).hexdigest()
+
+
+def _differences(a: dict, b: dict) -> list[str]:
+    """The keys whose values differ between two fingerprints."""
+    return sorted(k for k in {*a, *b} if a.get(k) != b.get(k))
 
 
 def _fingerprint(cfg: Config, n: int, names, use_region: bool) -> dict:
@@ -447,6 +463,11 @@ def run_model(cfg: Config, env, planners: dict, log_path: Path, fingerprint: dic
             for n in names:
                 payload["planners"][n]["episodes"] = old["planners"][n]["episodes"][:done]
             say(f"    resuming {log_path} after {done} goals")
+        else:  # another protocol's episodes: kept under a name of their own, never overwritten
+            aside = log_path.with_name(f"{log_path.stem}.replaced-{_digest(old.get('meta'))[:8]}.json")
+            log_path.replace(aside)
+            say(f"    {log_path} holds another protocol's episodes (differs in "
+                f"{', '.join(_differences(old.get('meta') or {}, fingerprint))}): moved to {aside}")
     for k in range(len(payload["planners"][names[0]]["episodes"]), cfg.episodes):
         for n in names:
             ep = run_episode(env, planners[n], steps=cfg.steps, seed=1000 + cfg.seed + k)
@@ -607,7 +628,7 @@ def _openloop_rows(cfg: Config, env, model, setup, planners: dict, n: int, rows:
                          "binaries": st.get("binaries"), "plan_source": st.get("plan_source"), "error": err})
 
 
-def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) -> dict:
+def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None, others: dict | None = None) -> dict:
     """Why a better plan under the model need not end closer: each planner's executed pushes
     replayed in the simulator (same seed, goal and actions, so the same states) with the
     model's one-step prediction of each. Per planner: the model's one-step error (mean
@@ -620,15 +641,20 @@ def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) 
     A model with ``members`` (a :class:`~nn2mip.models.ensemble.MeanEnsemble`): the members'
     disagreement (mean keypoint distance of each member's prediction from their mean) and its
     Spearman rank correlation with the error — an ensemble-disagreement penalty can only steer a
-    planner away from mispredicted pushes if that correlation is well above 0."""
+    planner away from mispredicted pushes if that correlation is well above 0.
+    ``others`` (``{label: model}``, e.g. the spectrum's other models) and the ensemble's members
+    (``member0``, ...): each one's mean one-step error on the same pushes
+    (``other_one_step_error_means``): is the error the planned-on model's alone, where the
+    planner exploited it, or shared by models the planner never saw?"""
     from nn2mip.control.rollout import predict
 
     def kp(a, b):
         return float(np.linalg.norm((np.asarray(a) - np.asarray(b)).reshape(-1, 2), axis=1).mean())
 
+    others = {**(others or {}), **{f"member{k}": m for k, m in enumerate(getattr(model, "members", None) or [])}}
     out = {}
     for name, slot in planners.items():
-        rows, mismatch = [], 0.0
+        rows, other_errors, mismatch = [], {label: [] for label in others}, 0.0
         for ep in slot["episodes"]:
             obs, _ = env.reset(seed=ep["seed"])
             goal = np.asarray(ep["goal"], float)
@@ -646,6 +672,8 @@ def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) 
                              "moved": kp(nxt, obs), "predicted_move": kp(pred, obs),
                              "predicted_gain": d0 - env.metrics(pred, goal)["distance"],
                              "gain": d0 - env.metrics(nxt, goal)["distance"]})
+                for label, m in others.items():
+                    other_errors[label].append(kp(predict(m, obs[None], np.zeros((0, a.size)), a[None])[1], nxt))
                 obs = nxt
             mismatch = max(mismatch, float(np.abs(obs - np.asarray(ep["final_obs"], float)).max()))
         if not rows:
@@ -662,7 +690,8 @@ def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None) 
                      "spearman_reference_gap_vs_error": _spearman(col["reference_gap"], col["error"]),
                      "member_disagreement_mean": (float(col["disagreement"].mean())
                                                   if np.isfinite(col["disagreement"]).all() else None),
-                     "spearman_disagreement_vs_error": _spearman(col["disagreement"], col["error"])}
+                     "spearman_disagreement_vs_error": _spearman(col["disagreement"], col["error"]),
+                     "other_one_step_error_means": {label: float(np.mean(v)) for label, v in other_errors.items()}}
     return out
 
 
@@ -671,6 +700,8 @@ def _ranks_text(v: dict) -> str:
     def r(x):
         return "n/a" if x is None else f"{x:+.2f}"
     text = f", rank corr. of |full - model| with error {r(v['spearman_reference_gap_vs_error'])}"
+    if v["other_one_step_error_means"]:
+        text += ", others' error " + " ".join(f"{k} {e:.1f}" for k, e in v["other_one_step_error_means"].items())
     if v["member_disagreement_mean"] is not None:
         text += (f", members' disagreement {v['member_disagreement_mean']:.1f} px (rank corr. with error "
                  f"{r(v['spearman_disagreement_vs_error'])})")
@@ -699,8 +730,11 @@ def _spearman(x, y) -> float | None:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
-def stage_diagnose(cfg: Config, run: Path, out: Path, use_region: bool = True) -> dict:
-    """:func:`diagnose` on the episode logs of ``cfg.models`` in ``run`` -> ``OUT/model_error.json``."""
+def stage_diagnose(cfg: Config, run: Path, out: Path, use_region: bool = True, episodes_log=None) -> dict:
+    """:func:`diagnose` on the episode logs of ``cfg.models`` in ``run`` -> ``OUT/model_error.json``.
+    The log must hold this command's protocol (its fingerprint); ``episodes_log`` replays that
+    file instead, whatever protocol wrote it (e.g. pushes planned on one model, scored with
+    another), for the one model of ``cfg.models``."""
     from nn2mip.control.experiments import load_spectrum
     from nn2mip.envs import make
 
@@ -708,13 +742,23 @@ def stage_diagnose(cfg: Config, run: Path, out: Path, use_region: bool = True) -
     loaded = list(load_spectrum(run / "spectrum"))
     entries = {n: m for n, (m, _) in load_models(cfg, run).items()}
     full_n, full = loaded[0][0], loaded[0][1]  # the spectrum's first model: the all-ReLU one
-    res = {"config": _jsonable(asdict(cfg)), "stuck_px": 1.0, "reference_relus": full_n, "models": {}}
+    if episodes_log is not None and len(cfg.models) != 1:
+        raise SystemExit(f"--episodes-log replays one log: give one --models count, not {list(cfg.models)}")
+    res = {"config": _jsonable(asdict(cfg)), "stuck_px": 1.0, "reference_relus": full_n, "models": {}, "logs": {}}
     for n in cfg.models:
-        log = run / f"episodes_relu{n}_h{cfg.horizon}{log_tag}.json"
+        log = Path(episodes_log) if episodes_log else run / f"episodes_relu{n}_h{cfg.horizon}{log_tag}.json"
         if not log.exists():
             raise SystemExit(f"{log}: no episode log to diagnose; run the comparison (stage 3) first")
-        res["models"][str(n)] = diagnose(env, entries[n], json.loads(log.read_text())["planners"],
-                                          reference=full)
+        logged = json.loads(log.read_text())
+        # the planners replayed are the log's own, so only the rest of the protocol must match
+        expected = {**_fingerprint(cfg, n, (), use_region), "planners": (logged.get("meta") or {}).get("planners")}
+        differ = _differences(logged.get("meta") or {}, expected)
+        if episodes_log is None and differ:
+            raise SystemExit(f"{log} holds another protocol's episodes (differs in {', '.join(differ)}): give the "
+                             "options that ran it, or --episodes-log to replay it with this model anyway")
+        res["logs"][str(n)] = {"path": str(log), "meta": logged.get("meta")}
+        res["models"][str(n)] = diagnose(env, entries[n], logged["planners"], reference=full,
+                                          others={f"relu{k}": m for k, m, _ in loaded[1:] if k != n})
         say(f"    {n} ReLUs: " + "; ".join(f"{p} error {v['one_step_error_mean']:.1f} px (full model "
                                            f"{v['reference_one_step_error_mean']:.1f}), stuck {v['stuck_fraction']:.0%}, "
                                            f"gain predicted {v['predicted_gain_mean']:.1f} / real {v['gain_mean']:.1f}"
@@ -963,6 +1007,8 @@ def parser() -> argparse.ArgumentParser:
                     help="only tabulate and plot comparison JSONs of earlier runs -> OUT/levers.json, levers.png")
     ap.add_argument("--diagnose", action="store_true", help="only replay the episode logs of RUN with the model's "
                     "one-step predictions (model error, stuck pushes) -> OUT/model_error.json")
+    ap.add_argument("--episodes-log", default=None, metavar="JSON", help="with --diagnose: replay this episode "
+                    "log (any protocol's) instead of RUN's log of this command's protocol")
     ap.add_argument("--models", default=None, help="comma-separated ReLU counts to compare, e.g. 24,18")
     ap.add_argument("--planners", default=None, help="comma-separated planners, e.g. mip,mppi,cem")
     ap.add_argument("--full-models", default=None, help="ReLU counts on which every planner runs (the others: "
@@ -1041,7 +1087,7 @@ def main(argv=None) -> dict:
     if args.summarize:
         return summarize_levers(args.summarize, out)
     if args.diagnose:  # reads RUN's spectrum and episode logs only: no data collection here
-        return stage_diagnose(cfg, run, out, use_region=not args.no_region)
+        return stage_diagnose(cfg, run, out, use_region=not args.no_region, episodes_log=args.episodes_log)
     run.mkdir(parents=True, exist_ok=True)
     ds = stage_data(cfg, run)
     if args.until == "data":

@@ -85,8 +85,12 @@ def test_run_model_resumes_goal_by_goal(tmp_path):
         assert len(eps) == 2 and eps[0] == saved["planners"][n]["episodes"][0]
         assert eps[1]["seed"] == 1000 + cfg2.seed + 1
     other = px._fingerprint(px.Config(**{**vars(cfg2), "horizon": 3}), 0, ("mip", "mppi"), False)
-    third = px.run_model(_cfg(1), env, ps, log, other)  # another config: starts afresh
+    before = log.read_text()
+    third = px.run_model(_cfg(1), env, ps, log, other)  # another config: starts afresh ...
     assert len(third["planners"]["mip"]["episodes"]) == 1
+    aside = list(tmp_path.glob("episodes.replaced-*.json"))  # ... and the other protocol's log is kept
+    assert len(aside) == 1 and aside[0].read_text() == before
+    assert json.loads(log.read_text())["meta"] == other
     stats = px._mip_step_stats(second["planners"]["mip"]["episodes"])
     assert stats["steps"] == 4 and 0.0 <= stats["optimal_fraction"] <= 1.0
     assert stats["binaries_median"] is not None and np.isfinite(stats["step_seconds_median"])
@@ -247,6 +251,11 @@ def test_diagnose_reports_the_members_disagreement_and_how_it_ranks_the_error():
     assert rho is not None and -1.0 <= rho <= 1.0
     # the reference (member 0) is 0.05 * a0 * sqrt(2) from the mean too: the same ranking as the disagreement
     assert np.isclose(out["spearman_reference_gap_vs_error"], rho)
+    errors = out["other_one_step_error_means"]  # each member's own error on the same pushes
+    assert set(errors) == {"member0", "member1"} and errors["member0"] != errors["member1"]
+    zero = px.diagnose(env, Offset(0.0), {"p": {"episodes": episodes}}, others={"zero": Offset(0.0)})["p"]
+    assert np.isclose(zero["other_one_step_error_means"]["zero"], zero["one_step_error_mean"])
+    assert np.isclose(errors["member0"], zero["one_step_error_mean"])
 
 
 def test_spearman_ranks_monotone_and_reversed_orders_and_refuses_constants():
@@ -434,7 +443,9 @@ def test_ensemble_plans_on_the_mean_of_the_spectra_models_and_keeps_its_own_logs
         assert isinstance(model, MeanEnsemble) and meta["relu_count"] == n
         x = torch.randn(7, model.in_dim)
         torch.testing.assert_close(model(x), (single[n](x) + other[n](x)) / 2)
-    assert px._log_tag(cfg, True) == "_ens2" and px._log_tag(px.Config(), False) == "_noregion"
+    assert px._log_tag(cfg, True).startswith("_ens2-") and px._log_tag(px.Config(), False) == "_noregion"
+    other_pair = px.Config(ensemble=(str(tmp_path / "c" / "spectrum"),))
+    assert px._log_tag(other_pair, True).startswith("_ens2-") and px._log_tag(other_pair, True) != px._log_tag(cfg, True)
     assert px._fingerprint(cfg, 6, ("mip",), True) != px._fingerprint(px.Config(), 6, ("mip",), True)
     px.stage_spectrum(px.Config(hidden=(8, 8), rollout=2, schedule=(3,), epochs_initial=1, epochs_per_round=1),
                       tmp_path / "c", ds)
@@ -471,3 +482,44 @@ def test_train_seed_trains_an_independent_model_on_the_same_data_and_keeps_the_g
     c = px.config_from_args(px.parser().parse_args(["--train-seed", "3"]))
     assert c.train_seed == 3 and c.seed == 0
     assert px._fingerprint(c, 24, ("mip",), True) == px._fingerprint(px.Config(), 24, ("mip",), True)  # same goals
+
+
+def test_diagnose_replays_only_its_own_protocols_log_unless_given_one(tmp_path):
+    import pytest
+
+    from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.envs import make
+
+    rng = np.random.default_rng(3)
+    save_dataset(tmp_path / "d.npz", np.cumsum(rng.normal(size=(30, 4, 8)), axis=1),
+                 rng.uniform(0, 500, size=(30, 3, 4)), {"task": "push_t"})
+    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, models=(6,),
+                    full_models=(6,), planners=("mip", "mppi"), horizon=2)
+    run = tmp_path / "run"
+    px.stage_spectrum(cfg, run, load_dataset(tmp_path / "d.npz"))
+    relus = min(px.load_models(cfg, run))  # the sparse model (the spectrum's other one is the full model)
+    cfg.models = cfg.full_models = (relus,)
+    env = make("push_t")
+    obs, _ = env.reset(seed=1000)
+    goal = env.sample_goal(np.random.default_rng(0))
+    env.set_goal(goal)
+    steps = []
+    for _ in range(2):
+        a = env.sample_action(rng)
+        obs = env.step(a)[0]
+        steps.append({"action": list(map(float, a))})
+    episode = {"seed": 1000, "goal": list(map(float, goal)), "steps": steps, "final_obs": list(map(float, obs))}
+    log = run / f"episodes_relu{relus}_h2.json"
+    log.write_text(json.dumps({"meta": px._fingerprint(cfg, relus, ("mip",), True),
+                               "planners": {"mip": {"episodes": [episode]}}}))
+    res = px.stage_diagnose(cfg, run, tmp_path / "out")
+    assert res["models"][str(relus)]["mip"]["pushes"] == 2 and res["logs"][str(relus)]["path"] == str(log)
+    assert (tmp_path / "out" / "model_error.json").exists()
+    other = px.Config(**{**vars(cfg), "time_limit": 3.0})
+    with pytest.raises(SystemExit, match="another protocol's episodes .*time_limit"):
+        px.stage_diagnose(other, run, tmp_path / "out2")
+    res = px.stage_diagnose(other, run, tmp_path / "out3", episodes_log=log)  # replayed as asked
+    assert res["models"][str(relus)]["mip"]["pushes"] == 2
+    with pytest.raises(SystemExit, match="one --models count"):
+        px.stage_diagnose(px.Config(**{**vars(cfg), "models": (relus, relus)}), run, tmp_path / "o4",
+                          episodes_log=log)
