@@ -651,7 +651,9 @@ def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None, 
     def kp(a, b):
         return float(np.linalg.norm((np.asarray(a) - np.asarray(b)).reshape(-1, 2), axis=1).mean())
 
-    others = {**(others or {}), **{f"member{k}": m for k, m in enumerate(getattr(model, "members", None) or [])}}
+    member_models = list(getattr(model, "members", None) or [])
+    members = [f"member{k}" for k in range(len(member_models))]
+    others = {**(others or {}), **dict(zip(members, member_models))}
     out = {}
     for name, slot in planners.items():
         rows, other_errors, mismatch = [], {label: [] for label in others}, 0.0
@@ -662,18 +664,23 @@ def diagnose(env, model, planners: dict, stuck_px: float = 1.0, reference=None, 
             obs = np.asarray(obs, float)
             for rec in ep["steps"]:
                 a = np.asarray(rec["action"], float)
-                pred = predict(model, obs[None], np.zeros((0, a.size)), a[None])[1]
+
+                def one_step(m):
+                    return predict(m, obs[None], np.zeros((0, a.size)), a[None])[1]
+
+                pred = one_step(model)
                 nxt = np.asarray(env.step(a)[0], float)
                 d0 = env.metrics(obs, goal)["distance"]
-                ref_pred = (predict(reference, obs[None], np.zeros((0, a.size)), a[None])[1]
-                            if reference is not None else np.full_like(pred, np.nan))
+                ref_pred = one_step(reference) if reference is not None else np.full_like(pred, np.nan)
+                other_preds = {label: one_step(m) for label, m in others.items()}  # each member once
                 rows.append({"error": kp(pred, nxt), "reference_error": kp(ref_pred, nxt),
-                             "reference_gap": kp(ref_pred, pred), "disagreement": _disagreement(model, obs, a),
+                             "reference_gap": kp(ref_pred, pred),
+                             "disagreement": _disagreement([other_preds[k] for k in members]),
                              "moved": kp(nxt, obs), "predicted_move": kp(pred, obs),
                              "predicted_gain": d0 - env.metrics(pred, goal)["distance"],
                              "gain": d0 - env.metrics(nxt, goal)["distance"]})
-                for label, m in others.items():
-                    other_errors[label].append(kp(predict(m, obs[None], np.zeros((0, a.size)), a[None])[1], nxt))
+                for label, p in other_preds.items():
+                    other_errors[label].append(kp(p, nxt))
                 obs = nxt
             mismatch = max(mismatch, float(np.abs(obs - np.asarray(ep["final_obs"], float)).max()))
         if not rows:
@@ -708,16 +715,13 @@ def _ranks_text(v: dict) -> str:
     return text
 
 
-def _disagreement(model, obs, action) -> float:
+def _disagreement(member_preds) -> float:
     """Mean keypoint distance of each ensemble member's one-step prediction from their mean
-    (NaN for a model without ``members``)."""
-    from nn2mip.control.rollout import predict
-
-    members = getattr(model, "members", None)
-    if members is None:
+    (NaN without members)."""
+    if not member_preds:
         return float("nan")
-    preds = np.stack([predict(m, obs[None], np.zeros((0, action.size)), action[None])[1] for m in members])
-    return float(np.linalg.norm((preds - preds.mean(0)).reshape(len(members), -1, 2), axis=-1).mean())
+    preds = np.stack(member_preds)
+    return float(np.linalg.norm((preds - preds.mean(0)).reshape(len(preds), -1, 2), axis=-1).mean())
 
 
 def _spearman(x, y) -> float | None:
