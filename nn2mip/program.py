@@ -793,12 +793,13 @@ class Program(_Base):
 
     # -- costs
     def minimize_distance(self, goal, norm: str = "l1", step_weights=1.0, terminal_weight=1.0,
-                          dim_weights=None, pieces: int = 16, exact: bool = False) -> None:
+                          dim_weights=None, breakpoints: int = _costs.DEFAULT_BREAKPOINTS,
+                          exact: bool = False) -> None:
         """Set the objective: the weighted distance of the predicted states to ``goal``.
 
         ``cost = sum_{k=1}^{H-1} step_weights[k-1] d(states[k], goal_k) + terminal_weight d(states[H], goal_H)``
         with ``d`` the ``norm`` (``"l1"``, ``"linf"`` exact; ``"l2sq"`` a tangent-plane lower
-        bound with ``pieces`` breakpoints per dimension — see :mod:`nn2mip.costs`; its
+        bound with ``breakpoints`` tangent planes per dimension — see :mod:`nn2mip.costs`; its
         worst-case error is ``prog.cost_info.max_error``). ``goal`` is ``(n,)`` or ``(H, n)``
         (one goal per predicted state); ``step_weights`` a scalar or ``H - 1`` values;
         ``dim_weights`` a scalar or ``n`` values. The spec is recorded and re-applied after
@@ -822,7 +823,8 @@ class Program(_Base):
         replacing = self._objective_spec is not None
         if replacing:
             self._check_untouched("minimize_distance (replacing the objective)")
-        self._objective_spec = dict(goal=goal, norm=norm, weights=weights, dim_weights=dim_weights, pieces=pieces,
+        self._objective_spec = dict(goal=goal, norm=norm, weights=weights, dim_weights=dim_weights,
+                                    breakpoints=int(breakpoints),
                                     exact=bool(exact))
         if replacing:
             self._rebuild()  # drop the old cost's auxiliary rows
@@ -838,7 +840,7 @@ class Program(_Base):
             return
         lo, hi = self.state_bounds_per_step
         expr, info = _costs.add_cost(self.model, self.states[1:], spec["goal"], spec["norm"], lo[1:], hi[1:],
-                                     spec["weights"], spec["dim_weights"], spec["pieces"])
+                                     spec["weights"], spec["dim_weights"], spec["breakpoints"])
         self.model.objective = mip.minimize(expr)
         self.cost_info = info
 

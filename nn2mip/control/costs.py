@@ -8,6 +8,10 @@ rollouts and the MIP version written on a python-mip model, with the same meanin
 * ``"l2sq"``: ``sum_i (y_i - g_i)^2``; the MIP uses tangent planes at ``breakpoints``
   evenly spaced points, an outer approximation (a lower bound, exact at the breakpoints).
 
+The MIP rows are written by :mod:`nn2mip.costs`, the same rows ``Program.minimize_distance``
+writes (the two differ only in how their arguments spell the weights: here ``step_weights``
+has H entries and ``terminal_weight`` adds to the last one, see :meth:`Cost.weights`).
+
 ``y_0`` (the current state) is not charged: no action changes it.
 
 Optionally an action term ``action_weight * sum_t sum_(i,j) |u_t[i] - u_t[j]|`` over
@@ -22,10 +26,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mip
 import numpy as np
 import torch
 
-NORMS = ("l1", "linf", "l2sq")
+from nn2mip import costs
+from nn2mip.costs import DEFAULT_BREAKPOINTS, NORMS
 
 
 @dataclass
@@ -35,7 +41,7 @@ class Cost:
     norm: str = "l1"
     step_weights: object = 1.0
     terminal_weight: float = 0.0
-    breakpoints: int = 17  # tangent planes per entry for l2sq in the MIP
+    breakpoints: int = DEFAULT_BREAKPOINTS  # tangent planes per entry for l2sq in the MIP
     action_weight: float = 0.0
     action_diff: tuple | None = None  # pairs (i, j): charge |u[i] - u[j]|; None: |u[i]| for every i
 
@@ -89,7 +95,8 @@ class Cost:
 
     # ---- MIP --------------------------------------------------------------------------
     def add_to_mip(self, model, states, goal_vars, diff_bounds=None, actions=None):
-        """Write this cost on ``model`` (a ``mip.Model``) as a linear objective.
+        """Write this cost on ``model`` (a ``mip.Model``) as a linear objective, with the
+        compiler's cost model (:mod:`nn2mip.costs`, the rows ``Program.minimize_distance`` writes).
 
         ``states``: ``(H+1, S)`` array of mip variables/expressions; ``goal_vars``: ``S``
         variables whose bounds hold the goal (so a new goal only moves those bounds);
@@ -97,52 +104,25 @@ class Cost:
         breakpoints; ``actions``: ``(H, A)`` variables, needed when ``action_weight`` is set.
         Returns the objective expression (already set as minimised).
         """
-        import mip
-
-        horizon, s = states.shape[0] - 1, states.shape[1]
-        w = self.weights(horizon)
-        terms = []
-        for t in range(1, horizon + 1):
-            if w[t - 1] == 0:
-                continue
-            diffs = [states[t, i] - goal_vars[i] for i in range(s)]
-            if self.norm == "l1":
-                e = [model.add_var(lb=0.0, name=f"cost_abs_{t}_{i}") for i in range(s)]
-                for i in range(s):
-                    model += e[i] >= diffs[i]
-                    model += e[i] >= -diffs[i]
-                terms += [w[t - 1] * ei for ei in e]
-            elif self.norm == "linf":
-                z = model.add_var(lb=0.0, name=f"cost_max_{t}")
-                for i in range(s):
-                    model += z >= diffs[i]
-                    model += z >= -diffs[i]
-                terms.append(w[t - 1] * z)
-            else:
-                if diff_bounds is None:
-                    raise ValueError("l2sq in a MIP needs diff_bounds (the range of y - goal) to place "
-                                     "its tangent planes")
-                lo, hi = (np.broadcast_to(np.asarray(b, float), (s,)) for b in diff_bounds)
-                for i in range(s):
-                    q = model.add_var(lb=0.0, name=f"cost_sq_{t}_{i}")
-                    for a in np.linspace(lo[i], hi[i], self.breakpoints):
-                        # d^2 >= 2 a d - a^2: the tangent of d^2 at a
-                        model += q >= 2.0 * a * diffs[i] - a * a
-                    terms.append(w[t - 1] * q)
+        states = np.asarray(states, dtype=object)
+        horizon = states.shape[0] - 1
+        obj, _info = costs.add_cost(model, states[1:], np.asarray(goal_vars, dtype=object), self.norm,
+                                       step_weights=self.weights(horizon), breakpoints=self.breakpoints,
+                                       diff_bounds=diff_bounds)
         if self.action_weight:
             if actions is None:
                 raise ValueError(f"this Cost has action_weight={self.action_weight:g} but the MIP caller passed no "
                                  "action variables (add_to_mip(..., actions=prog.actions)); pass them, or set "
                                  "action_weight=0")
-            pairs = (self.action_diff if self.action_diff is not None
-                     else [(i, None) for i in range(actions.shape[1])])
-            for t in range(actions.shape[0]):
-                for k, (i, j) in enumerate(pairs):
-                    d = actions[t, i] - (actions[t, j] if j is not None else 0.0)
-                    e = model.add_var(lb=0.0, name=f"cost_act_{t}_{k}")
-                    model += e >= d
-                    model += e >= -d
-                    terms.append(self.action_weight * e)
-        obj = mip.xsum(terms)
+            actions = np.asarray(actions, dtype=object)
+            terms = actions
+            if self.action_diff is not None:
+                terms = np.empty((actions.shape[0], len(self.action_diff)), dtype=object)
+                for t, k in np.ndindex(terms.shape):
+                    i, j = self.action_diff[k]
+                    terms[t, k] = actions[t, i] - actions[t, j]
+            act, _ = costs.l1_cost(model, terms, np.zeros(terms.shape[1]), step_weights=self.action_weight,
+                                   prefix="cost_action_")
+            obj = obj + act
         model.objective = mip.minimize(obj)
         return obj

@@ -100,3 +100,40 @@ def test_action_term_by_hand_and_in_the_mip(diff):
     assert m.objective_value == pytest.approx(c.numpy(states, goal, acts), abs=1e-6)
     # without the weight nothing changes: the callers that pass no actions keep working
     assert Cost("l1").numpy(states, goal, acts) == pytest.approx(base)
+
+
+def test_one_tangent_plane_default_for_the_planners_and_the_program():
+    """Cost (MIPPlanner) and Program.minimize_distance share nn2mip.costs' default number of
+    l2sq tangent planes, under one parameter name."""
+    import inspect
+
+    from nn2mip import costs
+    from nn2mip.program import Program
+
+    param = inspect.signature(Program.minimize_distance).parameters["breakpoints"]
+    assert Cost().breakpoints == param.default == costs.DEFAULT_BREAKPOINTS
+
+
+@pytest.mark.parametrize("norm", ["l1", "linf"])
+def test_planner_cost_and_minimize_distance_reach_the_same_optimum(norm):
+    """The same distance written by Cost.add_to_mip (goal in variables, H step weights plus a
+    terminal weight) and by Program.minimize_distance (goal as numbers, H-1 step weights and a
+    terminal weight) on the same program: the same optimal objective."""
+    from torch import nn
+
+    import nn2mip
+
+    torch.manual_seed(1)
+    net = nn.Sequential(nn.Linear(3, 8), nn.ReLU(), nn.Linear(8, 2)).double()
+    kw = dict(horizon=3, state_dim=2, action_dim=1, state_bounds=(-4, 4), action_bounds=(-1, 1),
+              initial=np.array([0.3, -0.2]))
+    goal = np.array([1.0, -0.5])
+    prog = nn2mip.compile(net, **kw)
+    prog.minimize_distance(goal, norm=norm, step_weights=[0.5, 1.0], terminal_weight=2.0)
+    by_program = prog.solve()
+    plan = nn2mip.compile(net, **kw)
+    gvars = [plan.model.add_var(lb=g, ub=g) for g in goal]
+    Cost(norm, step_weights=[0.5, 1.0, 0.0], terminal_weight=2.0).add_to_mip(plan.model, plan.states, gvars)
+    by_planner = plan.solve()
+    assert by_program.status == by_planner.status == "optimal"
+    assert by_planner.objective == pytest.approx(by_program.objective, abs=1e-6)
