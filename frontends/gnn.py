@@ -22,7 +22,7 @@ that are provably far apart can have all its ReLUs stable and so no binaries.
 
 ``nn2mip.lower(gnn, input_bounds, n_objects=N)`` and
 ``nn2mip.compile(gnn, horizon=H, state_dim=2N, action_dim=4, n_objects=N, ...)`` reach
-:func:`lower_gnn` through this frontend (or the model's ``nn2mip_lower`` method).
+:func:`lower_gnn` through this frontend.
 """
 
 from __future__ import annotations
@@ -31,16 +31,16 @@ import numpy as np
 import torch
 from torch import nn
 
+import nn2mip
 from nn2mip.errors import ShapeError, UnsupportedModelError
 from nn2mip.ir import Graph
+from nn2mip.models.gnn import InteractionGNN, unit_kinds
 
 name = "gnn"
 ACTION_DIM = 4
 
 
 def accepts(model) -> bool:
-    from nn2mip.models.gnn import InteractionGNN
-
     return isinstance(model, InteractionGNN)
 
 
@@ -56,8 +56,6 @@ def _np64(t: torch.Tensor) -> np.ndarray:
 
 def _mlp_layers(mlp: nn.Sequential, where: str):
     """``[(W, b, kinds_after or None)]`` of ``Linear, act, ..., Linear`` (float64)."""
-    from nn2mip.models.gnn import _unit_kinds
-
     mods = list(mlp)
     layers, i = [], 0
     while i < len(mods):
@@ -69,7 +67,7 @@ def _mlp_layers(mlp: nn.Sequential, where: str):
         b = _np64(lin.bias) if lin.bias is not None else np.zeros(W.shape[0])
         kinds = None
         if i + 1 < len(mods):
-            kinds = _unit_kinds(mods[i + 1], lin.out_features)
+            kinds = unit_kinds(mods[i + 1], lin.out_features)
             i += 1
         layers.append((W, b, kinds))
         i += 1
@@ -139,8 +137,6 @@ def lower_gnn(model, n_objects: int | None = None, features=None, *, state_dim: 
         ``out0..out{N-1}`` (2 units each), without bounds: pass ``input_bounds`` to
         ``nn2mip.lower`` so the passes can make units stable.
     """
-    from nn2mip.models.gnn import InteractionGNN
-
     if not isinstance(model, InteractionGNN):
         raise UnsupportedModelError(f"the gnn frontend lowers nn2mip.models.gnn.InteractionGNN, got "
                                     f"{type(model).__name__}")
@@ -259,8 +255,6 @@ def _xy_bounds(bounds, D: int):
 def lower_for(model, n_objects: int, pos_bounds=None, features=None, passes="default"):
     """``nn2mip.lower`` of the GNN for N objects with every position and push point inside
     ``pos_bounds = (lo, hi)`` (scalars or per axis (x, y)); ``None``: no bounds."""
-    import nn2mip
-
     bounds = None
     if pos_bounds is not None:
         bounds = _xy_bounds(pos_bounds, model.input_dim(n_objects, model.history))
@@ -302,8 +296,6 @@ def binaries_table(models, ns=range(2, 9), pos_bounds=None, features=None, passe
         holds when every such unit has finite bounds; ``upper_bound`` = binaries without bounds);
         :func:`format_binaries_table` prints them.
     """
-    from nn2mip.models.gnn import InteractionGNN
-
     models = [models] if isinstance(models, InteractionGNN) else list(models)
     rows = []
     for m in models:

@@ -1,8 +1,8 @@
 """Frontend for models that lower themselves: any object with ``nn2mip_lower(**options)``.
 
-nn2mip's own model classes (dynamics MLPs with normalisation and residuals, GNNs) use
-it, so their structure (folded normalisation, skips, shared weights) reaches the IR
-exactly rather than through tracing.
+A third-party model whose structure should reach the IR exactly (folded normalisation,
+skips, shared weights) rather than through tracing implements ``nn2mip_lower`` and needs no
+frontend of its own; nn2mip's own model classes have their frontends beside this one.
 """
 
 from __future__ import annotations

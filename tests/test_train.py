@@ -8,6 +8,7 @@ import torch
 
 from nn2mip.checkpoint import load_checkpoint, save_checkpoint
 from nn2mip.data import Dataset, DatasetError, save_dataset
+from nn2mip.frontends.dynamics_mlp import lower_dynamics_mlp
 from nn2mip.models.mlp import DynamicsMLP
 from nn2mip.train import WindowLoader, checkpoint_meta, evaluate_loss, rollout_loss, train_dynamics
 
@@ -167,7 +168,7 @@ def test_sparsifier_trains_a_dynamics_mlp_on_the_rollout_loss(tmp_path):
     small = spectrum[2]
     assert isinstance(small, DynamicsMLP) and small.relu_count() <= 2 and bool(small.normalization_fitted)
     x = np.random.default_rng(0).normal(size=(20, 3))
-    np.testing.assert_allclose(small.nn2mip_lower().evaluate(x), small.double()(torch.as_tensor(x)).detach().numpy(),
+    np.testing.assert_allclose(lower_dynamics_mlp(small).evaluate(x), small.double()(torch.as_tensor(x)).detach().numpy(),
                                atol=1e-9)
     spectrum.save(tmp_path / "spec")
     back = Spectrum.load(tmp_path / "spec")

@@ -3,19 +3,17 @@
 An ensemble's mean prediction has a smaller error than its members' where their errors
 are independent, and an optimiser (the MIP above all, which finds the best action under the
 model's errors too) has less error to exploit. Each member keeps its own units, bounds and
-binaries; the lowering joins them at the shared input and averages their outputs in one
-affine node, so ``nn2mip.compile`` and every planner take the ensemble like any model.
+binaries; the lowering (:mod:`nn2mip.frontends.ensemble`) joins them at the shared input
+and averages their outputs in one affine node, so ``nn2mip.compile`` and every planner
+take the ensemble like any model.
 """
 
 from __future__ import annotations
 
-import networkx as nx
-import numpy as np
 import torch
 from torch import nn
 
 from nn2mip.errors import ShapeError, UnsupportedModelError
-from nn2mip.ir import Graph
 from nn2mip.models import register_model
 
 _SHAPE = ("obs_dim", "action_dim", "history", "in_dim")
@@ -41,8 +39,6 @@ class MeanEnsemble(nn.Module):
         first = self.members[0]
         for i, m in enumerate(self.members):
             missing = [a for a in _SHAPE if getattr(m, a, None) is None]
-            if not callable(getattr(m, "nn2mip_lower", None)):
-                missing.append("nn2mip_lower")
             if missing:
                 raise UnsupportedModelError(f"MeanEnsemble member {i} ({type(m).__name__}) has no {', '.join(missing)}: "
                                             "members must be flat-window dynamics models such as DynamicsMLP")
@@ -62,31 +58,6 @@ class MeanEnsemble(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.stack([m(x) for m in self.members]).mean(dim=0)
-
-    def nn2mip_lower(self, name: str = "ensemble", **options) -> Graph:
-        """One input ``x`` shared by every member's subgraph (nodes prefixed ``m{k}_``), then
-        ``out = (1/K) sum_k m{k}_out``."""
-        graph = Graph(name)
-        graph.add_input("x", self.in_dim)
-        k_count = len(self.members)
-        weights = {}
-        for k, member in enumerate(self.members):
-            sub = member.nn2mip_lower(**options)
-            if len(sub.inputs) != 1 or len(sub.outputs) != 1:
-                raise UnsupportedModelError(f"MeanEnsemble member {k} lowers to {len(sub.inputs)} inputs and "
-                                            f"{len(sub.outputs)} outputs; members need one of each")
-            rename = {n: f"m{k}_{n}" for n in sub.nx.nodes}
-            rename[sub.inputs[0]] = "x"
-            _add_renamed(graph.nx, sub.nx, rename)
-            weights[rename[sub.outputs[0]]] = np.eye(self.obs_dim) / k_count
-        graph.set_outputs([graph.add_affine("out", weights)])
-        return graph
-
-
-def _add_renamed(base: nx.DiGraph, sub: nx.DiGraph, rename: dict) -> None:
-    """Add ``sub``'s nodes and edges to ``base`` under ``rename`` (its input maps onto ``base``'s ``x``)."""
-    base.add_nodes_from((rename[n], data) for n, data in sub.nodes(data=True) if data["op"] != "input")
-    base.add_edges_from((rename[a], rename[b], data) for a, b, data in sub.edges(data=True))
 
 
 def _build(member):

@@ -42,9 +42,9 @@ node bias and adds up wrongly on more objects; ``nn2mip.envs.sorting.add_far_obj
 (``FarObjectLoader``) adds resting objects clear of everything to the training batches to pin
 it to zero.
 
-:meth:`InteractionGNN.nn2mip_lower` (``n_objects=N``) lowers the model for N objects:
-each edge and node instance gets its own IR units (copies of the shared weights) and
-so its own bounds and binaries; see :mod:`nn2mip.frontends.gnn`.
+:func:`nn2mip.frontends.gnn.lower_gnn` (``nn2mip.lower(gnn, ..., n_objects=N)``) lowers the
+model for N objects: each edge and node instance gets its own IR units (copies of the
+shared weights) and so its own bounds and binaries.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def _mlp(in_dim: int, hidden, out_dim: int, gated: bool, tau: float, hard: bool)
     return nn.Sequential(*layers)
 
 
-def _unit_kinds(act: nn.Module, width: int) -> np.ndarray:
+def unit_kinds(act: nn.Module, width: int) -> np.ndarray:
     """Eval-mode kinds (0 ReLU, 1 ID, 2 Zero) of a hidden activation module."""
     if isinstance(act, nn.ReLU):
         return np.zeros(width, dtype=np.int8)
@@ -229,7 +229,7 @@ class InteractionGNN(nn.Module):
         if features is None:
             if self.feature_dim:
                 raise ShapeError(f"this InteractionGNN uses {self.feature_dim} features per object: pass "
-                                 "features=(N, F) to forward / nn2mip_lower, or call set_features first")
+                                 "features=(N, F) to forward / nn2mip.lower, or call set_features first")
             return torch.zeros(n, 0)
         return self._check_features(features, n)
 
@@ -247,7 +247,7 @@ class InteractionGNN(nn.Module):
         out = {}
         for name, mlp in self.mlps().items():
             mods = list(mlp)
-            out[name] = sum(int((_unit_kinds(m, mods[i - 1].out_features) == 0).sum())
+            out[name] = sum(int((unit_kinds(m, mods[i - 1].out_features) == 0).sum())
                             for i, m in enumerate(mods) if not isinstance(m, nn.Linear))
         return out
 
@@ -343,13 +343,6 @@ class InteractionGNN(nn.Module):
             states = torch.cat([states[:, 1:], y_next[:, None]], dim=1)
             acts = window_u[:, 1:]
         return torch.stack(preds, dim=1) if preds else future_actions.new_zeros((B, 0, d))
-
-    # ------------------------------------------------------------------ lowering
-    def nn2mip_lower(self, n_objects: int | None = None, features=None, **options):
-        """Lower for ``n_objects`` objects: see :func:`nn2mip.frontends.gnn.lower_gnn`."""
-        from nn2mip.frontends.gnn import lower_gnn
-
-        return lower_gnn(self, n_objects=n_objects, features=features, **options)
 
     def extra_repr(self) -> str:
         c = self.relu_counts()

@@ -12,9 +12,9 @@ states oldest first, then actions oldest first. The network is
     delta = z * out_std + out_mean                        output normalisation (buffers)
     y_{t+1} = y_t + delta   (residual=True)   or   delta   (residual=False)
 
-``nn2mip_lower`` folds the input map and both normalisations into the first and last
-affine layers and expresses the residual as a skip edge, so the IR (and the MIP) works in
-raw units.
+Its lowering (:mod:`nn2mip.frontends.dynamics_mlp`) folds the input map and both
+normalisations into the first and last affine layers and expresses the residual as a skip
+edge, so the IR (and the MIP) works in raw units.
 
 An input map makes a model see what the physics depends on: for pushing, the keypoints and
 the push relative to the object's centre (:func:`relative_input_map`), so the network need
@@ -28,7 +28,6 @@ import torch
 from torch import nn
 
 from nn2mip.errors import ShapeError, UnsupportedModelError
-from nn2mip.ir import Graph
 from nn2mip.models import register_model
 
 
@@ -300,51 +299,3 @@ class DynamicsMLP(nn.Module):
             states = torch.cat([states[:, 1:], y_next[:, None]], dim=1)
             acts = window_u[:, 1:]
         return torch.stack(preds, dim=1) if preds else future_actions.new_zeros((B, 0, d))
-
-    # ------------------------------------------------------------------ lowering
-    def nn2mip_lower(self, name: str = "dynamics", **_options) -> Graph:
-        """Lower to an :class:`nn2mip.ir.Graph` in raw units.
-
-        One input node ``x`` of size ``h * (obs_dim + action_dim)`` in the documented order;
-        the input normalisation is folded into the first affine layer, the output
-        normalisation into the last, and the residual ``y_t`` is a second parent (``x``) of
-        the output affine node. Gated units become act nodes with their evaluation-mode
-        kinds. Other options (given to every frontend) are ignored.
-        """
-        def np64(t):
-            return t.detach().to(torch.float64).cpu().numpy()
-
-        graph = Graph(name)
-        x = graph.add_input("x", self.in_dim)
-        in_mean, in_std = np64(self.in_mean), np64(self.in_std)
-        out_mean, out_std = np64(self.out_mean), np64(self.out_std)
-        linears = [m for m in self.net if isinstance(m, nn.Linear)]
-        mods = list(self.net)
-        cur = x
-        for i, lin in enumerate(linears):
-            W, b = np64(lin.weight), np64(lin.bias)
-            if i == 0:  # W (P x - m)/s + b = (W / s) P x + (b - W m / s)
-                W, b = W / in_std, b - W @ (in_mean / in_std)
-                if self.input_map is not None:
-                    W = W @ np64(self.input_map)
-            last = i == len(linears) - 1
-            if last:  # s_o (W z + b) + m_o
-                W, b = out_std[:, None] * W, out_std * b + out_mean
-            weights = {cur: W}
-            if last and self.residual:
-                sel = np.zeros((self.obs_dim, self.in_dim))
-                start = (self.history - 1) * self.obs_dim
-                sel[np.arange(self.obs_dim), start + np.arange(self.obs_dim)] = 1.0
-                weights[x] = weights[x] + sel if x in weights else sel
-            cur = graph.add_affine("out" if last else f"linear{i}", weights, b)
-            if not last:
-                act = mods[mods.index(lin) + 1]
-                if isinstance(act, nn.ReLU):
-                    cur = graph.add_activation(f"act{i}", cur, "relu")
-                elif hasattr(act, "nn2mip_unit_kinds"):
-                    cur = graph.add_activation(f"act{i}", cur, np.asarray(act.nn2mip_unit_kinds()))
-                else:
-                    raise UnsupportedModelError(f"DynamicsMLP layer net.{mods.index(act)} is a "
-                                                f"{type(act).__name__}; only nn.ReLU and gated units lower")
-        graph.set_outputs([cur])
-        return graph

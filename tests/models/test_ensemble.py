@@ -7,6 +7,7 @@ import torch
 import nn2mip
 from nn2mip.checkpoint import load_checkpoint, save_checkpoint
 from nn2mip.errors import ShapeError
+from nn2mip.frontends.ensemble import lower_ensemble
 from nn2mip.ir import ID, RELU, ZERO
 from nn2mip.models import registry
 from nn2mip.models.ensemble import MeanEnsemble
@@ -40,7 +41,7 @@ def test_forward_is_the_mean_and_the_lowering_is_exact():
     x = torch.as_tensor(np.random.default_rng(0).normal(size=(100, ens.in_dim)) * 2)
     want = torch.stack([m(x) for m in members]).mean(0)
     torch.testing.assert_close(ens(x), want)
-    graph = ens.nn2mip_lower()
+    graph = lower_ensemble(ens)
     graph.lint()
     np.testing.assert_allclose(graph.evaluate(x.numpy()), want.detach().numpy(), rtol=0, atol=1e-9)
     # every member keeps its own units: the ensemble's ReLUs are the members' sum

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from nn2mip.frontends.dynamics_mlp import lower_dynamics_mlp
 from nn2mip.ir import ID, RELU, ZERO
 from nn2mip.models import registry
 from nn2mip.models.mlp import DynamicsMLP, relative_input_map
@@ -91,7 +92,7 @@ def test_lowering_is_exact(residual, normalize, history, hidden):
     _perturb(m, seed=history)
     if normalize:
         _random_normalization(m, rng)
-    g = m.nn2mip_lower()
+    g = lower_dynamics_mlp(m)
     g.lint()
     assert g.inputs == ["x"] and g.input_size == history * 5 and g.output_size == 3
     x = rng.normal(size=(200, m.in_dim)) * 3
@@ -102,7 +103,7 @@ def test_lowering_is_exact(residual, normalize, history, hidden):
     assert g.summary().relu == sum(hidden)
 
 
-def test_lowering_via_nn2mip_lower_frontend():
+def test_lowering_through_nn2mip_lower():
     import nn2mip
 
     m = DynamicsMLP(2, 1, hidden=[4], history=1).double()
@@ -123,7 +124,7 @@ def test_gated_lowering_with_mixed_kinds_is_exact(residual, history):
         for kind in (RELU, ID, ZERO):
             gate.fix(np.flatnonzero(kinds == kind), kind)
     m.eval()
-    g = m.nn2mip_lower()
+    g = lower_dynamics_mlp(m)
     acts = [n for n in g.topo() if g.op(n) == "act"]
     assert len(acts) == 2 and all(set(g.node(n)["kinds"]) == {RELU, ID, ZERO} for n in acts)
     x = rng.normal(size=(200, m.in_dim)) * 3
@@ -156,7 +157,7 @@ def test_compact_drops_zero_units_and_keeps_the_function():
     small.eval()
     x = torch.as_tensor(rng.normal(size=(50, m.in_dim)))
     torch.testing.assert_close(small(x), m(x), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(small.nn2mip_lower().evaluate(x.numpy()), m(x).detach().numpy(), atol=1e-9)
+    np.testing.assert_allclose(lower_dynamics_mlp(small).evaluate(x.numpy()), m(x).detach().numpy(), atol=1e-9)
     plain = DynamicsMLP(2, 1, hidden=[3])
     assert plain.compact() is plain
 
@@ -204,7 +205,7 @@ def test_input_map_lowers_exactly(history, gated):
             for kind in (RELU, ID, ZERO):
                 gate.fix(np.flatnonzero(kinds == kind), kind)
     m.eval()
-    g = m.nn2mip_lower()
+    g = lower_dynamics_mlp(m)
     g.lint()
     assert g.input_size == m.in_dim
     x = np.random.default_rng(2).normal(size=(200, m.in_dim)) * 40
