@@ -31,14 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     wanted = next((a for a in argv if not a.startswith("-")), None)
     for name, help_ in COMMANDS.items():
         if name == wanted:
-            try:
-                mod = importlib.import_module(f"nn2mip.commands.{name}")
-            except ModuleNotFoundError as exc:
-                if exc.name != f"nn2mip.commands.{name}":
-                    raise
-                sub.add_parser(name, help=help_ + " (not available in this version)")
-                continue
-            mod.add_parser(sub)
+            importlib.import_module(f"nn2mip.commands.{name}").add_parser(sub)
         else:
             sub.add_parser(name, help=help_, add_help=False)
     return parser

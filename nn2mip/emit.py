@@ -372,11 +372,3 @@ def to_expressions(V: np.ndarray, c: np.ndarray) -> np.ndarray:
         else:
             out[j] = V[j] + float(c[j])
     return out
-
-
-def expression_value(e) -> float:
-    """The value of an output expression after a solve (NaN where the solver has none)."""
-    if isinstance(e, (mip.Var, mip.LinExpr)):
-        x = e.x
-        return float("nan") if x is None else float(x)
-    return float(e)

@@ -23,9 +23,6 @@ class Pass:
     """Base class of IR passes. Subclasses are dataclasses; options are their fields."""
 
     name: ClassVar[str] = "pass"
-    #: a pass that only tightens bounds or relabels provably-stable units may be run per
-    #: horizon step after the initial state changes; structural ones run once.
-    bounds_only: ClassVar[bool] = False
 
     def run(self, graph: Graph) -> tuple[Graph, bool]:  # pragma: no cover - interface
         raise NotImplementedError

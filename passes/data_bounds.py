@@ -38,7 +38,6 @@ class DataBounds(Pass):
     """
 
     name: ClassVar[str] = "data_bounds"
-    bounds_only: ClassVar[bool] = True
     data: np.ndarray = field(default=None, repr=False)
     margin: float = 0.05
     abs_margin: float = 1e-6

@@ -79,7 +79,6 @@ class IntervalBounds(Pass):
     """Propagate sound interval bounds from the input bounds through the graph."""
 
     name: ClassVar[str] = "interval_bounds"
-    bounds_only: ClassVar[bool] = True
     reset: bool = False
 
     def run(self, graph: Graph):

@@ -178,7 +178,6 @@ class LpBounds(Pass):
     """
 
     name: ClassVar[str] = "lp_bounds"
-    bounds_only: ClassVar[bool] = True
     #: optimise at most this many units per run (in topological order); None: all
     max_units: int | None = None
     #: seconds for the whole run; units left when it runs out keep their bounds

@@ -13,7 +13,6 @@ from nn2mip.pipeline import Pass
 @dataclass
 class StableRelu(Pass):
     name: ClassVar[str] = "stable_relu"
-    bounds_only: ClassVar[bool] = True
 
     def run(self, graph: Graph):
         changed = False

@@ -296,7 +296,6 @@ class SymbolicBounds(Pass):
     """
 
     name: ClassVar[str] = "symbolic_bounds"
-    bounds_only: ClassVar[bool] = True
     input_forms: LinearForms | None = field(default=None, repr=False)
     free_bounds: tuple | None = field(default=None, repr=False)
     output_forms: bool = False

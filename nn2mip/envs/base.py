@@ -266,9 +266,6 @@ class PushEnv(TaskEnv):
         return {}
 
     # -- pushing ---------------------------------------------------------------------------------
-    def _objects_filter(self) -> pymunk.ShapeFilter:
-        return pymunk.ShapeFilter()
-
     def free_point(self, p, margin: float = 0.5, max_iter: int = 25) -> np.ndarray:
         """The point nearest ``p`` (found by pushing out along surface normals) where the pusher
         disc overlaps no object."""

@@ -1,11 +1,10 @@
-"""Import every built-in model module so its classes register (used when loading checkpoints)."""
+"""Import every built-in model module so its classes register (used when loading checkpoints).
+
+By name, so that a model module may import this one (``MeanEnsemble`` rebuilds its members
+from their class names) without an import cycle.
+"""
 
 import importlib
 
-for _mod in ("nn2mip.models.mlp", "nn2mip.sparsify.modules", "nn2mip.models.gnn",
-             "nn2mip.models.ensemble"):
-    try:
-        importlib.import_module(_mod)
-    except ModuleNotFoundError as exc:  # a module not written yet; any other error is real
-        if exc.name != _mod:
-            raise
+for _mod in ("nn2mip.models.mlp", "nn2mip.sparsify.modules", "nn2mip.models.gnn", "nn2mip.models.ensemble"):
+    importlib.import_module(_mod)
