@@ -19,7 +19,7 @@ Prints one JSON object per line: ``{"case": "build", ...}`` per build, ``{"case"
 
 ``--task-models`` compares three builds in the same run: ``naive`` (no passes, static
 boxes), ``interval`` (per-step interval bounds through time, the default before symbolic
-bounds; ``step_passes=nn2mip.passes.bound_passes()``) and ``default`` (interval + symbolic
+bounds; ``step_passes=nn2mip.passes.step_passes(symbolic=False)``) and ``default`` (interval + symbolic
 linear forms carried across steps), on task-trained models (``{"case": "task"}`` rows),
 the push models with and without the push region's action box at ``t = 0``.
 """
@@ -145,9 +145,9 @@ PUSH_DATA = "runs/push_exp/push_t.npz"
 
 def _builds():
     """The three builds compared: naive, the interval-only per-step default of session 1
-    (``step_passes=bound_passes()``), and today's default (interval + symbolic forms)."""
-    from nn2mip.passes import bound_passes
-    return (("naive", dict(passes=None)), ("interval", dict(step_passes=bound_passes(reset=True))),
+    (``step_passes=step_passes(symbolic=False)``), and today's default (interval + symbolic forms)."""
+    from nn2mip.passes import step_passes
+    return (("naive", dict(passes=None)), ("interval", dict(step_passes=step_passes(symbolic=False))),
             ("default", {}))
 
 
@@ -268,13 +268,13 @@ def push_solve(horizons, starts: int, time_limit: float, relus: int = 24, seed: 
     """CBC on the push MIP planner (region on; ``warm_start`` None or "mppi"): interval vs default bounds."""
     from nn2mip.control.experiments import problems
     from nn2mip.control.factory import make_planner
-    from nn2mip.passes import bound_passes
+    from nn2mip.passes import step_passes
 
     models, setup, env, region = push_setup()
     model = dict(models)[relus]
     probs = problems(env, starts, setup["history"], seed=seed)
     for H in horizons:
-        for label, opts in (("interval", {"step_passes": bound_passes(reset=True)}), ("default", {})):
+        for label, opts in (("interval", {"step_passes": step_passes(symbolic=False)}), ("default", {})):
             planner = make_planner("mip", model, setup, horizon=H, time_limit=time_limit, warm_start=warm_start,
                                    action_region=region, compile_options=opts)
             rows = []
@@ -375,7 +375,7 @@ def main(argv=None) -> int:
     time_limit = args.time_limit if args.time_limit is not None else (2.0 if args.quick else 5.0)
     if args.no_solve:
         time_limit = 1e-3
-    from nn2mip.passes import bound_passes
+    from nn2mip.passes import step_passes
 
     rng = np.random.default_rng(args.seed)
     y0 = rng.uniform(-0.5, 0.5, STATE)
@@ -388,7 +388,7 @@ def main(argv=None) -> int:
         for H in horizons:
             rows = {}
             # interval: per-step interval bounds only (the default before symbolic forms)
-            for label, passes, opts in (("naive", None, {}), ("interval", "default", {"step_passes": bound_passes()}),
+            for label, passes, opts in (("naive", None, {}), ("interval", "default", {"step_passes": step_passes(symbolic=False)}),
                                         ("default", "default", {})):
                 r = build(model, H, passes, y0, goal, 1, time_limit, args.repeat, **opts)
                 rows[label] = r

@@ -29,8 +29,9 @@ How the program is built:
    bounds as forms in the same variables, so the states' correlations survive from step to
    step instead of being boxed (the wrapping effect of intervals; e.g. a task-trained
    CartPole model at H=10: 640 naive ReLU binaries, 484 with per-step intervals, 135 with
-   forms — ``bench/compile.py --task-models``). ``step_passes=`` replaces this pipeline
-   (``nn2mip.passes.bound_passes()`` is the interval-only one). From a fixed initial state
+   forms — ``bench/compile.py --task-models``). This is ``nn2mip.passes.step_passes()``;
+   ``step_passes=`` replaces it (``step_passes(symbolic=False)`` is the interval-only
+   pipeline). From a fixed initial state
    the first steps are nearly fixed, so they get few binaries;
 3. :mod:`nn2mip.emit` writes each step; predicted states carry their bounds as variable
    bounds (so ``state_bounds`` are state constraints of the plan).
@@ -427,7 +428,7 @@ class Program(_Base):
 
     def __init__(self, base: Graph, horizon: int, state_dim: int, action_dim: int, history: int = 1,
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
-                 bounds_through_time: bool = True, retighten_passes=None, solver: str = "cbc",
+                 bounds_through_time: bool = True, step_passes=None, solver: str = "cbc",
                  name: str = "plan"):
         self._init_base(solver)
         if int(horizon) < 1:
@@ -457,7 +458,8 @@ class Program(_Base):
         else:
             self.alo, self.ahi = _bounds_pair(action_bounds, self.m, "action_bounds")
         self.bounds_through_time = bool(bounds_through_time)
-        self.retighten_passes = retighten_passes
+        #: the per-step pipeline given to compile (None: the default, see _step_pipeline)
+        self.step_passes = step_passes
         #: ``{t: (lo, hi)}``: tighter action boxes for some steps, read at every (re)build. Only
         #: for boxes that constraints the caller adds already imply (e.g. a push trust region
         #: around the object at step 0): they tighten the big-M bounds without changing the optimum.
@@ -502,17 +504,17 @@ class Program(_Base):
         return s, a
 
     # -- building
-    def _step_passes(self):
-        """The passes re-run per step: ``step_passes`` when given, else the default pipeline
-        (interval bounds reset to the window, symbolic bounds, stable ReLU removal) or, for
-        static bounds (``bounds_through_time=False``), interval bounds only."""
-        from nn2mip.passes import IntervalBounds, StableRelu, SymbolicBounds
+    def _step_pipeline(self):
+        """The passes re-run per step: ``step_passes`` when given, else
+        :func:`nn2mip.passes.step_passes` or, for static bounds (``bounds_through_time=False``),
+        interval bounds only."""
+        from nn2mip.passes import IntervalBounds, step_passes
 
-        if self.retighten_passes is not None:
-            return list(self.retighten_passes)
+        if self.step_passes is not None:
+            return list(self.step_passes)
         if not self.bounds_through_time:
             return [IntervalBounds(reset=True)]
-        return [IntervalBounds(reset=True), SymbolicBounds(), StableRelu()]
+        return step_passes()
 
     def _free_variables(self, init):
         """The plan's free variables for symbolic bounds through time: the window entries
@@ -562,7 +564,7 @@ class Program(_Base):
         from nn2mip.passes.interval_bounds import propagate
         from nn2mip.pipeline import PassManager
 
-        passes = self._step_passes()
+        passes = self._step_pipeline()
         if passes and isinstance(passes[0], IntervalBounds) and passes[0].reset:
             propagate(g, reset=True)
             passes = passes[1:]
@@ -571,7 +573,7 @@ class Program(_Base):
             if isinstance(p, SymbolicBounds) and forms is not None and self.bounds_through_time:
                 sym = passes[i] = dataclasses.replace(p, input_forms=forms, free_bounds=free_box,
                                                       output_forms=True)
-        if self.retighten_passes is None:
+        if self.step_passes is None:
             for p in passes:  # the default pipeline: one round is a fixpoint
                 g, _ = p.run(g)
         elif passes:
@@ -936,8 +938,8 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             True, False when ``passes is None``; False needs finite ``state_bounds``).
         step_passes: the passes re-run on every step's graph copy once its input bounds are
             set (default: interval + symbolic bounds with forms through time + stable ReLU,
-            see the module doc; ``nn2mip.passes.bound_passes()`` is the interval-only
-            pipeline; add e.g. ``LpBounds()`` after a ``SymbolicBounds()`` here). A leading
+            ``nn2mip.passes.step_passes()``, see the module doc; ``step_passes(symbolic=False)``
+            is the interval-only pipeline; add e.g. ``LpBounds()`` after a ``SymbolicBounds()`` here). A leading
             ``IntervalBounds(reset=True)`` runs once, the rest to a fixpoint; a
             ``SymbolicBounds`` in the list gets the window's linear forms.
         frontend, debug, lower_options: forwarded to :func:`nn2mip.lower`.
@@ -971,7 +973,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                                      "state_bounds=(lo, hi) for every step")
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
-                   bounds_through_time=btt, retighten_passes=step_passes, solver=solver, name=name or "plan")
+                   bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan")
 
 
 __all__ = ["compile_program", "Program", "NetworkProgram", "Solution", "write_model", "safe_name"]

@@ -3,10 +3,10 @@
 ``default_passes()`` is the pipeline ``nn2mip.lower`` runs (to a fixpoint):
 dead-unit elimination, identity folding (with affine chain merging), sound interval
 bounds, stable ReLU removal, symbolic (DeepPoly/CROWN linear-relaxation) bounds.
-``bound_passes()`` are the interval-only bounds passes for re-tightening a graph whose
-input bounds changed (before symbolic bounds through time, ``nn2mip.compile``'s per-step
-default; :class:`nn2mip.program.Program` now runs interval + symbolic + stable ReLU per
-step, with the window's states as linear forms of the plan's actions).
+``step_passes()`` is the per-step pipeline ``nn2mip.compile`` runs on every horizon step's
+graph copy once the window's bounds are set: interval bounds reset to the window, symbolic
+bounds (the window's states as linear forms of the plan's actions), stable ReLU removal;
+``step_passes(symbolic=False)`` is the interval-only one.
 Opt-in: :class:`LpBounds` (two LPs per unstable ReLU) and :class:`DataBounds`
 (UNSOUND bounds from a dataset, recorded in ``graph.meta["unsound_bounds"]``).
 """
@@ -29,10 +29,14 @@ def default_passes() -> list:
     return [DropZero(), FoldIdentity(), IntervalBounds(), StableRelu(), SymbolicBounds()]
 
 
-def bound_passes(reset: bool = True) -> list:
-    """Bounds-only passes for re-tightening a graph whose input bounds changed."""
-    return [IntervalBounds(reset=reset), StableRelu()]
+def step_passes(symbolic: bool = True) -> list:
+    """The per-step pipeline (``nn2mip.compile(..., step_passes=)``): passes that only tighten
+    bounds or relabel provably stable units, re-run on each step's graph copy once its window
+    bounds are set. ``symbolic=False``: interval bounds and stable ReLU removal only."""
+    if not symbolic:
+        return [IntervalBounds(reset=True), StableRelu()]
+    return [IntervalBounds(reset=True), SymbolicBounds(), StableRelu()]
 
 
 __all__ = ["DropZero", "FoldIdentity", "IntervalBounds", "SymbolicBounds", "StableRelu", "LpBounds", "DataBounds",
-           "default_passes", "bound_passes", "registry"]
+           "default_passes", "step_passes", "registry"]

@@ -9,7 +9,7 @@ from torch import nn
 
 import nn2mip
 from nn2mip.ir import Graph
-from nn2mip.passes import IntervalBounds, LpBounds, StableRelu, SymbolicBounds, bound_passes
+from nn2mip.passes import IntervalBounds, LpBounds, StableRelu, SymbolicBounds, step_passes
 from nn2mip.sparsify import FixedGate as Gate  # per-unit kinds, as the sparsifier makes
 
 TOL = 1e-9
@@ -142,7 +142,7 @@ def test_never_looser_than_interval_bounds_through_time(kind, h):
     init = (rng.uniform(-0.5, 0.5, (h, n)), rng.uniform(-1, 1, (h - 1, m)))
     kw = dict(horizon=H, state_dim=n, action_dim=m, history=h, state_bounds=(-3, 3), action_bounds=(-1, 1),
               initial=init)
-    old = nn2mip.compile(dyn, step_passes=bound_passes(reset=True), **kw)
+    old = nn2mip.compile(dyn, step_passes=step_passes(symbolic=False), **kw)
     new = nn2mip.compile(dyn, **kw)
     naive = nn2mip.compile(dyn, passes=None, **kw)
     (olo, ohi), (nlo, nhi) = old.state_bounds_per_step, new.state_bounds_per_step
@@ -158,7 +158,7 @@ def test_forms_beat_the_wrapping_effect():
     g = rotation_graph()
     y0 = np.array([0.3, -0.2])
     kw = dict(horizon=10, state_dim=2, action_dim=2, state_bounds=(-100, 100), action_bounds=(-1, 1), initial=y0)
-    old = nn2mip.compile(g, step_passes=bound_passes(reset=True), **kw)
+    old = nn2mip.compile(g, step_passes=step_passes(symbolic=False), **kw)
     new = nn2mip.compile(g, **kw)
     assert sum(old.binaries_per_step) >= 4, old.binaries_per_step  # intervals wrap: late steps unstable
     assert sum(new.binaries_per_step) == 0, new.binaries_per_step  # forms: y_t stays within 1.3 of 0
@@ -195,6 +195,21 @@ def test_user_step_passes_get_the_forms_and_only_tighten():
     assert lp.stats["binaries"] <= new.stats["binaries"]
     assert_rollouts_inside(lp, lambda r: (y0[None], np.zeros((0, m))), n_samples=100)
 
+
+
+def test_the_default_per_step_pipeline_is_step_passes():
+    """compile's default per-step pipeline is nn2mip.passes.step_passes(), and giving it by
+    name builds the same bounds and binaries (to a fixpoint, which it already is)."""
+    n, m, H = 3, 2, 4
+    dyn = make("mlp", 1, n, m, seed=4)
+    kw = dict(horizon=H, state_dim=n, action_dim=m, state_bounds=(-3, 3), action_bounds=(-1, 1),
+              initial=np.array([0.3, -0.1, 0.2]))
+    default = nn2mip.compile(dyn, **kw)
+    named = nn2mip.compile(dyn, step_passes=step_passes(), **kw)
+    assert [type(p) for p in step_passes()] == [IntervalBounds, SymbolicBounds, StableRelu]
+    assert default.step_passes is None and named.binaries_per_step == default.binaries_per_step
+    for a, b in zip(named.state_bounds_per_step, default.state_bounds_per_step):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
 
 def _fix_actions(acts):
     def builder(prog):
