@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 
 
 def add_parser(subparsers):
@@ -31,6 +34,39 @@ def add_parser(subparsers):
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
+
+
+class Terminated(BaseException):
+    """Raised in the main thread on SIGTERM while collecting, so the workers are stopped and
+    the output left as it was (a BaseException: no ``except Exception`` swallows it)."""
+
+    signum = signal.SIGTERM
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM raises :class:`Terminated` (as SIGINT raises KeyboardInterrupt) inside the block."""
+    if threading.current_thread() is not threading.main_thread():  # handlers live in the main thread
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _file_id(path):
+    """What tells whether ``path`` was replaced: (inode, mtime, size), or None if absent."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
 
 
 def _parse_env(items) -> dict:
@@ -69,13 +105,24 @@ def run(args) -> int:
     workers = args.workers or max(1, min(8, os.cpu_count() or 1))
     out = args.output or f"data/{s.name}.npz"
     t0 = time.perf_counter()
+    before = _file_id(out)
     try:
-        ds = collect_to_file(out, s.name, force=args.force, transitions=transitions,
-                             episode_length=args.episode_length, seed=args.seed, workers=workers,
-                             progress=not args.no_progress, **env_kw)
+        with _sigterm_raises():
+            ds = collect_to_file(out, s.name, force=args.force, transitions=transitions,
+                                 episode_length=args.episode_length, seed=args.seed, workers=workers,
+                                 progress=not args.no_progress, **env_kw)
     except ValueError as exc:  # bad task parameters (e.g. n_colors=5): name them, no traceback
         print(f"nn2mip collect: error: {exc}", file=sys.stderr)
         return 2
+    except (KeyboardInterrupt, Terminated) as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)
+        if _file_id(out) == before:
+            kept = f"{out} is unchanged" if before is not None else f"nothing was written to {out}"
+        else:
+            kept = f"{out} was written just before the signal"
+        print(f"nn2mip collect: interrupted by {signal.Signals(signum).name}: stopped the workers; {kept}",
+              file=sys.stderr)
+        return 128 + signum
     dt = time.perf_counter() - t0
     print(f"wrote {out}: {ds.episodes} episodes x {ds.actions.shape[1]} actions = {ds.transitions:,} transitions "
           f"of {s.name} (obs_dim {ds.obs_dim}, action_dim {ds.action_dim}) in {dt:.1f} s with {workers} worker(s)")

@@ -7,14 +7,26 @@ therefore the same for any number of workers.
 
 Datasets hold whole episodes, so the number of transitions is rounded up to a multiple
 of the episode length (``meta["transitions"]`` is the actual count).
+
+Stopping: an exception in the caller (``KeyboardInterrupt`` on Ctrl-C, or whatever a
+signal handler raises) stops every worker within one simulation step and cancels the
+queued chunks before it propagates; workers ignore SIGINT themselves (the caller decides)
+and die with their parent process (``PR_SET_PDEATHSIG`` on Linux, and a watchdog thread
+on every platform), so killing the caller leaves no orphans at full CPU.
 """
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import json
 import math
 import multiprocessing as mp
+import os
+import signal
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -41,8 +53,49 @@ def _env(task: str, env_kw: dict):
     return _ENV_CACHE[key]
 
 
+class CollectionStopped(RuntimeError):
+    """A worker's chunk was abandoned because the collection is stopping."""
+
+
+_STOP = None  # in a worker: the pool's stop event
+
+
+def _worker_init(stop, parent_pid: int) -> None:
+    """Runs first in every worker: take the stop event, leave SIGINT to the parent (Ctrl-C
+    reaches the whole process group; the parent stops the pool), restore SIGTERM's default
+    (a forked worker inherits the caller's handlers), and die with the parent."""
+    global _STOP
+    _STOP = stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent(parent_pid)
+
+
+def _die_with_parent(parent_pid: int, poll: float = 0.5) -> None:
+    """Exit this process when ``parent_pid`` is gone: at once on Linux (the kernel sends SIGKILL,
+    ``prctl(PR_SET_PDEATHSIG)``), else within ``poll`` seconds (a daemon thread watching
+    ``os.getppid()``, which changes when the parent dies and the process is re-parented)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass  # no prctl: the watchdog below still works
+    if os.getppid() != parent_pid:  # the parent died before the line above
+        os._exit(1)
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="nn2mip-parent-watchdog", daemon=True).start()
+
+
 def _run_chunk(job) -> tuple[np.ndarray, np.ndarray]:
-    """Episodes ``start..stop-1`` -> (obs (n, T+1, d), actions (n, T, a)). Runs in a worker."""
+    """Episodes ``start..stop-1`` -> (obs (n, T+1, d), actions (n, T, a)). Runs in a worker; raises
+    :class:`CollectionStopped` at the next step once the pool's stop event is set."""
     task, env_kw, T, seed, start, stop = job
     env = _env(task, env_kw)
     n = stop - start
@@ -53,6 +106,8 @@ def _run_chunk(job) -> tuple[np.ndarray, np.ndarray]:
         rng = np.random.default_rng([int(seed), int(e), 1])
         obs[i, 0] = o
         for t in range(T):
+            if _STOP is not None and _STOP.is_set():
+                raise CollectionStopped("collection stopped")
             a = env.check_action(env.sample_action(rng))
             o, *_ = env.step(a)
             act[i, t] = a
@@ -108,16 +163,11 @@ def collect(task: str, transitions: int | None = None, episode_length: int | Non
                 parts.append(_run_chunk(job))
                 bar.update((job[5] - job[4]) * T)
         else:
-            with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=_mp_context(start_method)) as pool:
-                try:
-                    for job, part in zip(jobs, pool.map(_run_chunk, jobs)):
-                        parts.append(part)
-                        bar.update((job[5] - job[4]) * T)
-                except BrokenProcessPool as exc:
-                    raise RuntimeError(
-                        f"collect: a worker process died ({exc}). With the 'spawn' start method the calling "
-                        "script must be importable (not stdin) and guard its entry point with "
-                        "`if __name__ == '__main__':`; or pass workers=1") from exc
+            # closing(): the pool stops at once when this loop is left by an exception
+            with contextlib.closing(_run_pool(jobs, min(workers, len(jobs)), _mp_context(start_method))) as results:
+                for job, part in results:
+                    parts.append(part)
+                    bar.update((job[5] - job[4]) * T)
     finally:
         bar.close()
     obs = np.concatenate([p[0] for p in parts])
@@ -138,6 +188,38 @@ def collect(task: str, transitions: int | None = None, episode_length: int | Non
     if hasattr(env, "workspace"):
         meta["workspace"] = float(env.workspace)
     return Dataset(obs, actions, meta)
+
+
+def _run_pool(jobs, workers: int, ctx):
+    """Yield ``(job, _run_chunk(job))`` in job order from ``workers`` processes, at most a few chunks
+    a worker in flight. However the caller leaves (results done, an exception, a signal turned into
+    one, the generator closed), the workers stop within one step and are joined before this returns."""
+    stop = ctx.Event()
+    window = collections.deque()
+    todo = iter(jobs)
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init, initargs=(stop, os.getpid()))
+    try:
+        for job in todo:
+            window.append((job, pool.submit(_run_chunk, job)))
+            if len(window) >= 4 * workers:
+                break
+        while window:
+            job, fut = window.popleft()
+            part = fut.result()
+            nxt = next(todo, None)
+            if nxt is not None:
+                window.append((nxt, pool.submit(_run_chunk, nxt)))
+            yield job, part
+    except BrokenProcessPool as exc:
+        raise RuntimeError(
+            f"collect: a worker process died ({exc}). With the 'spawn' start method the calling "
+            "script must be importable (not stdin) and guard its entry point with "
+            "`if __name__ == '__main__':`; or pass workers=1") from exc
+    finally:
+        stop.set()  # first: running chunks end at their next step
+        for _, fut in window:
+            fut.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def collect_to_file(path, task: str, force: bool = False, **kw) -> Dataset:
