@@ -1,32 +1,84 @@
 """The ``nn2mip`` command line. Each subcommand lives in ``nn2mip/commands/<name>.py``
-with ``add_parser(subparsers)`` (which sets ``func``) and is imported only when used,
-so ``nn2mip --help`` stays fast."""
+with ``add_parser(subparsers)`` (which sets ``func``) and is imported only when used;
+the modules import torch, the tasks and the solvers inside their ``run`` functions, so
+``nn2mip --help`` and ``nn2mip COMMAND --help`` stay fast (tests/commands/test_help.py)."""
 
 from __future__ import annotations
 
 import argparse
+import copy
+import functools
 import importlib
 import sys
 
 from nn2mip.errors import Nn2mipError
 
-# name -> one-line help; the module nn2mip.commands.<name> implements it
+DESCRIPTION = """\
+nn2mip compiles a neural network dynamics model (a sparsified ReLU MLP trained on a task's
+simulation) into a mixed-integer program (MIP), and plans with it: model-predictive control
+whose plans are optimal for the learned model over a horizon, beside the sampling (MPPI, CEM)
+and gradient planners on the same model.
+
+The commands, in pipeline order:
+  collect -> train -> sparsify -> export / inspect -> control;  demo runs all of it."""
+
+EPILOG = """\
+a typical run (a spectrum's files and their ReLU counts are listed in its spectrum.json):
+  nn2mip collect push_t -o data/push_t.npz
+  nn2mip train data/push_t.npz -o runs/push_t.pt
+  nn2mip sparsify data/push_t.npz --model runs/push_t.pt -o runs/push/
+  nn2mip inspect runs/push/model_01_relu36.pt
+  nn2mip export runs/push/model_01_relu36.pt --horizon 5 -o push.mps
+  nn2mip control push_t --model runs/push/model_01_relu36.pt --planner mip,mppi -o runs/control.json
+
+'nn2mip COMMAND --help' lists a command's options and their defaults."""
+
+# name -> one-line help, in pipeline order; the module nn2mip.commands.<name> implements it
 COMMANDS = {
-    "demo": "run the main job end to end on the embedded CBC solver",
-    "export": "compile a model file into a horizon-unrolled MIP and write it as .mps or .lp",
-    "inspect": "show a model's IR before and after each pass",
     "collect": "collect random-interaction transitions from a task into an .npz dataset",
     "train": "train a dynamics model on a dataset",
-    "sparsify": "sparsify a dynamics model in rounds into a spectrum of models",
-    "control": "run closed-loop MPC episodes with a planner",
+    "sparsify": "sparsify a model in rounds into a spectrum of ever fewer ReLUs",
+    "export": "compile a model into a horizon-unrolled MIP and write it as .mps or .lp",
+    "inspect": "show a model's dimensions and its IR before and after each pass",
+    "control": "run closed-loop MPC episodes with the MIP and other planners",
+    "demo": "run the whole pipeline end to end on the embedded CBC solver",
 }
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions keep their line breaks; every option's help ends with its default unless the
+    help already speaks of it, or there is none worth showing (None, a flag, an empty list)."""
+
+    @staticmethod
+    def _default_text(action):
+        d = action.default
+        if (d is None or d is argparse.SUPPRESS or isinstance(d, bool) or d == []
+                or (not action.option_strings and action.nargs not in ("?", "*"))):
+            return None
+        shown = ",".join(map(str, d)) if isinstance(d, (list, tuple)) else str(d)
+        return shown.replace("%", "%%")  # help strings are %-formatted
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        shown = self._default_text(action)
+        if shown is None or "default" in text.lower():
+            return text
+        return f"{text} (default: {shown})".strip()
+
+    def _format_action(self, action):
+        if not action.help and self._default_text(action) is not None:  # argparse skips an empty help
+            action = copy.copy(action)
+            action.help = f"(default: {self._default_text(action)})"
+        return super()._format_action(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="nn2mip", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="nn2mip", description=DESCRIPTION, epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     from nn2mip import __version__
     parser.add_argument("--version", action="version", version=f"nn2mip {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND",
+                                parser_class=functools.partial(argparse.ArgumentParser, formatter_class=HelpFormatter))
     argv = sys.argv[1:]
     wanted = next((a for a in argv if not a.startswith("-")), None)
     for name, help_ in COMMANDS.items():

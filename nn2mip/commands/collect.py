@@ -24,7 +24,8 @@ def add_parser(subparsers):
     p.add_argument("-o", "--output", default=None, help="output .npz (default: data/TASK.npz)")
     p.add_argument("--episode-length", type=int, default=None, help="actions per episode (default: the task's)")
     p.add_argument("--workers", "-j", type=int, default=None, help="processes (default: the CPU count, at most 8)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="collection seed: the data depend on it alone, not on --workers")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="task constructor argument, e.g. --env n_colors=3 --env n_per_color=2 (repeatable)")
     p.add_argument("--n-colors", type=int, default=None, help="sorting: colours (2 or 3)")

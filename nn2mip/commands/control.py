@@ -1,10 +1,7 @@
 """``nn2mip control TASK --model M.pt --planner mip ...``: closed-loop MPC episodes.
 
-Runs ``--episodes`` episodes of ``--steps`` steps in the task's simulator, re-planning
-every ``--replan-every`` steps with the chosen planner under a per-step time limit,
-writes the JSON log (per-step stats, final metrics, summary) atomically after every
-episode, and prints a summary table. TASK ``toy-pwa`` / ``toy-point`` are small exact
-systems (nn2mip.control.toy) that need no ``--model``.
+torch, the tasks and the planners are imported inside :func:`run`, so that
+``nn2mip control --help`` starts in well under a second.
 """
 
 from __future__ import annotations
@@ -12,31 +9,45 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import torch
 
-from nn2mip.control.factory import PLANNER_NAMES
+# nn2mip.control.factory.PLANNER_NAMES, repeated here because importing it loads torch and every
+# planner (tests/commands/test_help.py checks that the two agree)
+PLANNER_NAMES = ("mip", "mppi", "cem", "gd", "random")
+
+DESCRIPTION = """\
+Run closed-loop model-predictive control in a task's simulator: --episodes episodes of --steps
+steps, re-planning every --replan-every steps with the chosen planner(s) on the --model dynamics
+model under a per-step time limit. The JSON log (per-step statistics, final metrics, summary) is
+written atomically after every episode, and a summary table is printed at the end.
+
+TASK toy-pwa and toy-point are small exact systems that need no --model.
+
+exit status: 0 done, 2 bad input (one line on stderr), 130 interrupted (Ctrl-C); the log keeps
+every episode finished before an interruption."""
 
 
 def add_parser(subparsers):
     p = subparsers.add_parser("control", help="run closed-loop MPC episodes with a planner",
-                              description=__doc__.split("\n\n")[1])
-    p.add_argument("task", help="task name (push_t, sorting, rope, cartpole, reacher; toy-pwa, toy-point)")
+                              description=DESCRIPTION)
+    p.add_argument("task", metavar="TASK", help="task name (push_t, sorting, rope, cartpole, reacher; toy-pwa, toy-point)")
     p.add_argument("--model", action="append", help="dynamics checkpoint (.pt) trained on TASK; repeat it to plan "
                    "on the mean of several (nn2mip.models.ensemble.MeanEnsemble: every planner alike, the MIP with "
                    "every member's binaries; state bounds cover all their data)")
     p.add_argument("--planner", default="mip", help=f"one of {', '.join(PLANNER_NAMES)}, or a comma list "
                    "(e.g. mip,mppi): the planners run side by side on the same seeds and goals, episodes "
                    "interleaved, and the first is the reference of the printed ratios")
-    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--episodes", type=int, default=20, help="episodes (for each planner)")
     p.add_argument("--steps", type=int, default=None, help="steps per episode (default: the task's episode length)")
-    p.add_argument("--horizon", type=int, default=5)
+    p.add_argument("--horizon", type=int, default=5, help="planning horizon H in steps")
     p.add_argument("--time-limit", type=float, default=1.0, help="seconds per re-plan (MIP time limit, "
                    "sampler time budget)")
-    p.add_argument("--replan-every", type=int, default=1)
-    p.add_argument("--norm", choices=("l1", "linf", "l2sq"), default="l1")
-    p.add_argument("--terminal-weight", type=float, default=0.0)
+    p.add_argument("--replan-every", type=int, default=1,
+                   help="steps of each plan executed before planning again")
+    p.add_argument("--norm", choices=("l1", "linf", "l2sq"), default="l1", help="distance to the goal in the cost")
+    p.add_argument("--terminal-weight", type=float, default=0.0,
+                   help="extra weight of the last predicted state's distance to the goal")
     p.add_argument("--solver", default="cbc", help="MIP solver: cbc, highs, gurobi")
-    p.add_argument("--gap", type=float, default=1e-4)
+    p.add_argument("--gap", type=float, default=1e-4, help="MIP: relative gap at which the solver stops")
     p.add_argument("--solver-option", action="append", default=[], metavar="KEY=VALUE",
                    help="MIP solver option, repeatable: CBC's python-mip attributes (cuts=0, preprocess=0, "
                    "emphasis=optimality, max_nodes=..., seed=...) or raw CBC parameters (cbc:heur=off); HiGHS "
@@ -52,7 +63,8 @@ def add_parser(subparsers):
                    "(default), the shifted plan only, or none")
     p.add_argument("--no-retighten", action="store_true", help="MIP: only fix the initial state each step "
                    "instead of rebuilding with bounds propagated from it (faster steps, weaker big-M)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="episode e starts from seed + e (initial state, goal, samplers)")
     p.add_argument("--plot", help="write a PNG of the first episode here")
     p.add_argument("--gif", help="write a GIF of the first episode here (tasks that render)")
     p.add_argument("-o", "--output", required=True, help="JSON log path")
@@ -112,8 +124,10 @@ def _load_ensemble(task: str, paths):
 
 
 def run(args) -> int:
+    import torch
+
     from nn2mip.control import Cost
-    from nn2mip.control.factory import planner_setup
+    from nn2mip.control.factory import PLANNER_NAMES, planner_setup
     from nn2mip.control.mpc import format_summary, run_comparison, run_episodes
     from nn2mip.errors import Nn2mipError
     from nn2mip.fileio import check_writable

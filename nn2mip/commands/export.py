@@ -1,24 +1,26 @@
-"""``nn2mip export``: compile a model file into a horizon-unrolled MIP and write .mps / .lp.
-
-Without ``--initial`` the file holds the dynamics constraints with the initial state free
-inside ``--state-bounds``; without ``--goal`` it has no objective. Dimensions, history and
-bounds default to the checkpoint's metadata (``obs_dim``, ``action_dim``, ``history``,
-``action_low/high``, ``data_ranges`` widened by 10%) when present.
-"""
+"""``nn2mip export``: compile a model file into a horizon-unrolled MIP and write .mps / .lp."""
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
 from nn2mip.errors import Nn2mipError, ShapeError
 
+DESCRIPTION = """\
+Compile a model file into a MIP unrolled over --horizon steps and write it as .mps or .lp, for
+any MIP solver.
+
+Without --initial the file holds the dynamics constraints with the initial state free inside
+--state-bounds; without --goal it has no objective. Dimensions, history and bounds default to
+the checkpoint's metadata (obs_dim, action_dim, history, the action range, the data ranges
+widened by 10%) when it records them; 'nn2mip inspect MODEL' shows what it records."""
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("export", help="compile a model file into a horizon-unrolled MIP (.mps / .lp)",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=DESCRIPTION)
     p.add_argument("model", metavar="MODEL", help="an nn2mip checkpoint or a torch.export program (.pt2)")
     p.add_argument("--horizon", type=int, help="steps to unroll; omit for a plain network (--input-bounds)")
     p.add_argument("--state-dim", type=int, help="state size (default: the checkpoint's obs_dim)")
@@ -33,7 +35,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--initial-actions", metavar="U", help="history > 1: past actions, comma list or .npy")
     p.add_argument("--goal", metavar="G", help="goal state: comma list or .npy ((state_dim,) or (H, state_dim))")
     p.add_argument("--norm", default="l1", choices=["l1", "linf", "l2sq"], help="distance to the goal")
-    p.add_argument("--passes", default="default", choices=["default", "none"], help="'none': the naive build")
+    p.add_argument("--passes", default="default", choices=["default", "none"],
+                   help="'default': the compiler's passes (the default); 'none': the naive build")
     p.add_argument("--solver", default="cbc", choices=["cbc", "highs", "gurobi"], help="backend that writes the file")
     p.add_argument("-o", "--output", required=True, help="output path ending in .mps, .lp or .mps.gz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")

@@ -60,7 +60,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--lr-gates", type=float, default=1e-2, help="Adam learning rate of the gate logits (default 1e-2)")
     p.add_argument("--tau", type=float, default=1.0, help="Gumbel-softmax temperature (default 1)")
     p.add_argument("--soft", action="store_true", help="soft Gumbel samples instead of straight-through one-hot")
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--batch-size", type=int, default=256, help="rows or windows per optimiser step")
     p.add_argument("--history", type=int, default=1, help="trajectory data: past steps the model reads (default 1)")
     p.add_argument("--rollout", type=int, default=1,
                    help="trajectory data: autoregressive steps in the loss (default 1: one-step prediction, "
@@ -69,7 +69,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--retries", type=int, default=0,
                    help="redo a round up to N times when its validation error jumps 10x (default 0)")
     p.add_argument("--baseline", action="store_true", help="also run L1 channel pruning at the same budgets")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the weights, the Gumbel noise and the split")
     p.add_argument("--quick", action="store_true", help="a few epochs per phase, to check the pipeline")
     p.add_argument("--force", action="store_true", help="overwrite an existing spectrum in DIR")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")

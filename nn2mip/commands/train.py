@@ -30,7 +30,7 @@ def add_parser(subparsers) -> None:
                               description="Train an autoregressive dynamics model on the multi-step simulation "
                                           "error (history window, rollout loss, early stopping on validation "
                                           "episodes) and save an nn2mip checkpoint with its metadata.")
-    p.add_argument("data", metavar="DATA", help="dataset .npz from `nn2mip collect`")
+    p.add_argument("data", metavar="DATA", help="dataset .npz written by 'nn2mip collect'")
     p.add_argument("--model", choices=MODELS, default="mlp", help="model class (default: mlp)")
     p.add_argument("--hidden", type=_int_list, default=[256, 256, 256],
                    help="hidden widths, comma-separated (default: 256,256,256; '' for an affine model)")
@@ -38,7 +38,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--rollout", type=int, default=5, help="autoregressive steps in the loss (default 5)")
     p.add_argument("--epochs", type=int, default=None, help="maximum epochs (default 200; 10 with --quick)")
     p.add_argument("--lr", type=float, default=5e-4, help="Adam learning rate (default 5e-4, the paper's)")
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--batch-size", type=int, default=256, help="training windows per optimiser step")
     p.add_argument("--patience", type=int, default=None,
                    help="stop after this many epochs without a better validation loss (default 20; 5 with --quick)")
     p.add_argument("--val-fraction", type=float, default=0.1, help="fraction of episodes held out (default 0.1)")
@@ -46,7 +46,7 @@ def add_parser(subparsers) -> None:
                    help="model inputs as recorded (default) or relative to the object's centre: translation "
                         "invariant, a linear input map that the MIP keeps exact (pushing tasks: push_t, rope)")
     p.add_argument("--no-residual", dest="residual", action="store_false", help="predict y_{t+1}, not y_{t+1} - y_t")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the validation split")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--quick", action="store_true", help="a short run (10 epochs) to check the pipeline")
     p.add_argument("--horizon", type=int, default=10, help="horizon of the reported prediction error (default 10)")
