@@ -10,6 +10,7 @@ import copy
 import functools
 import importlib
 import sys
+import textwrap
 
 from nn2mip.errors import Nn2mipError
 
@@ -20,16 +21,17 @@ whose plans are optimal for the learned model over a horizon, beside the samplin
 and gradient planners on the same model.
 
 The commands, in pipeline order:
-  collect -> train -> sparsify -> export / inspect -> control;  demo runs all of it."""
+  collect -> train -> sparsify -> export / inspect -> control
+  (demo runs them all, end to end, on a small pushing task)"""
 
 EPILOG = """\
-a typical run (a spectrum's files and their ReLU counts are listed in its spectrum.json):
+a typical run (the spectrum's files are listed in runs/push/spectrum.json):
   nn2mip collect push_t -o data/push_t.npz
-  nn2mip train data/push_t.npz -o runs/push_t.pt
-  nn2mip sparsify data/push_t.npz --model runs/push_t.pt -o runs/push/
+  nn2mip train data/push_t.npz -o runs/full.pt
+  nn2mip sparsify data/push_t.npz --model runs/full.pt -o runs/push/
   nn2mip inspect runs/push/model_01_relu36.pt
-  nn2mip export runs/push/model_01_relu36.pt --horizon 5 -o push.mps
-  nn2mip control push_t --model runs/push/model_01_relu36.pt --planner mip,mppi -o runs/control.json
+  nn2mip export runs/push/model_01_relu36.pt --horizon 5 -o plan.mps
+  nn2mip control push_t --model runs/push/model_01_relu36.pt -o log.json
 
 'nn2mip COMMAND --help' lists a command's options and their defaults."""
 
@@ -45,9 +47,21 @@ COMMANDS = {
 }
 
 
-class HelpFormatter(argparse.RawDescriptionHelpFormatter):
-    """Descriptions keep their line breaks; every option's help ends with its default unless the
-    help already speaks of it, or there is none worth showing (None, a flag, an empty list)."""
+class HelpFormatter(argparse.HelpFormatter):
+    """Descriptions are wrapped paragraph by paragraph, and paragraphs with indented lines (lists,
+    examples) kept as written; every option's help ends with its default unless the help already
+    speaks of it, or there is none worth showing (None, a flag, an empty list)."""
+
+    def _fill_text(self, text, width, indent):
+        paragraphs = []
+        for para in text.strip("\n").split("\n\n"):
+            lines = para.splitlines()
+            if any(line.startswith(" ") for line in lines):
+                paragraphs.append("\n".join(indent + line for line in lines))
+            else:
+                paragraphs.append(textwrap.fill(" ".join(line.strip() for line in lines), width,
+                                                initial_indent=indent, subsequent_indent=indent))
+        return "\n\n".join(paragraphs)
 
     @staticmethod
     def _default_text(action):
@@ -74,7 +88,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="nn2mip", description=DESCRIPTION, epilog=EPILOG,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+                                     formatter_class=HelpFormatter)
     from nn2mip import __version__
     parser.add_argument("--version", action="version", version=f"nn2mip {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND",

@@ -16,7 +16,10 @@ def add_parser(subparsers):
     sizes = ", ".join(f"{n} {s.transitions:,}" for n, s in sorted(TASKS.items()))
     p = subparsers.add_parser(
         "collect", help="collect random-interaction transitions from a task into an .npz dataset",
-        description=f"Collect random pushes / actions from a task. Default sizes (the paper's): {sizes}.")
+        description=f"Collect random pushes / actions from a task. Default sizes (the paper's): {sizes}.\n\n"
+                    "Ctrl-C (SIGINT) or SIGTERM stops every worker at once and exits with status 130 or 143, "
+                    "leaving the output file as it was: it is written, atomically, only when the collection is "
+                    "complete.")
     p.add_argument("task", help=f"task name: {', '.join(sorted(TASKS))} (pushing = push_t), or pwa "
                                "(the PWA recovery samples; --env function=pwa1|pwa2, default 1,600)")
     p.add_argument("--transitions", "-n", type=int, default=None, help="number of transitions (default: the paper's)")

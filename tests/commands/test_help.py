@@ -57,7 +57,7 @@ def test_control_help_alone_does_not_import_torch():
 
 def test_top_level_help_describes_the_pipeline(helps):
     text = helps["texts"][""]
-    assert "mixed-integer program" in text and "collect -> train -> sparsify -> export / inspect -> control" in text
+    assert "mixed-integer program" in text and "collect -> train -> sparsify -> export / inspect -> control\n" in text
     listed = [line.split()[0] for line in text.splitlines() if line.startswith("    ") and line.split()]
     assert [c for c in listed if c in cli.COMMANDS] == ["collect", "train", "sparsify", "export", "inspect",
                                                          "control", "demo"]
