@@ -121,9 +121,11 @@ def run(args) -> int:
     torch.set_num_threads(1)
     check_writable(args.output, args.force)  # fail before any work
     names = [n.strip() for n in args.planner.split(",") if n.strip()]
-    bad = [n for n in names if n not in PLANNER_NAMES]
+    from nn2mip.registry import planners
+
+    bad = [n for n in names if n not in planners]
     if bad or not names or len(set(names)) != len(names):
-        raise Nn2mipError(f"--planner {args.planner!r}: give distinct names among {', '.join(PLANNER_NAMES)}")
+        raise Nn2mipError(f"--planner {args.planner!r}: give distinct names among {', '.join(planners.names())}")
     env, model, meta = load_task(args.task, args.model)
     setup = planner_setup(meta, env)
     cost = Cost(args.norm, terminal_weight=args.terminal_weight)

@@ -32,8 +32,11 @@ from nn2mip.control.gd import GradientDescent
 from nn2mip.control.mip import MIPPlanner
 from nn2mip.control.mpc import format_summary, run_episode, run_episodes, summarize
 from nn2mip.control.sampling import CEM, MPPI, RandomShooting
+from nn2mip.registry import planners as PLANNERS
 
-PLANNERS = {"mip": MIPPlanner, "mppi": MPPI, "cem": CEM, "gd": GradientDescent, "random": RandomShooting}
+for _name, _cls in (("mip", MIPPlanner), ("mppi", MPPI), ("cem", CEM), ("gd", GradientDescent),
+                    ("random", RandomShooting)):
+    PLANNERS.register(_name, _cls, origin=f"{_cls.__module__}.{_cls.__qualname__}")
 
 __all__ = ["Planner", "PlanningError", "InfeasiblePlanError", "Cost", "MIPPlanner", "MPPI", "CEM",
            "GradientDescent", "RandomShooting", "run_episode", "run_episodes", "summarize",

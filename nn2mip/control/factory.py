@@ -17,6 +17,7 @@ import torch
 from nn2mip.control.costs import Cost
 from nn2mip.errors import Nn2mipError
 
+#: the built-in planners; :data:`nn2mip.registry.planners` holds these and plugins' (group nn2mip.planners)
 PLANNER_NAMES = ("mip", "mppi", "cem", "gd", "random")
 
 
@@ -95,7 +96,8 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
                  cost: Cost | dict | None = None, solver: str = "cbc", isolate: bool = False, seed: int = 0,
                  gap: float = 1e-4, trust_region: bool = False, warm_start: str | None = "mppi",
                  retighten: bool = True, action_region=None, **extra):
-    """A planner by name (``mip``, ``mppi``, ``cem``, ``gd``, ``random``) with a per-step time budget.
+    """A planner by name (``mip``, ``mppi``, ``cem``, ``gd``, ``random``, or a plugin's) with a
+    per-step time budget.
 
     ``setup`` comes from :func:`planner_setup`. ``trust_region=True`` constrains the MIP's
     predicted states to the data's per-dimension box. ``action_region`` (a
@@ -107,11 +109,13 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
     The MIP's ``warm_planner`` may be a planner or a spec ``{"name": "mppi", "time_limit": 0.2,
     **options}`` built here on the same model, setup, horizon, seed and region (a spec is what a
     worker process can take: :class:`~nn2mip.control.isolated.IsolatedPlanner`).
+    A plugin planner (entry-point group ``nn2mip.planners``) is built like the samplers:
+    ``cls(model, time_budget=, seed=, state_dim=, action_dim=, history=, action_low=,
+    action_high=, action_values=, horizon=, cost=, **extra)``.
     """
-    from nn2mip.control import PLANNERS
+    from nn2mip.registry import planners
 
-    if name not in PLANNERS:
-        raise Nn2mipError(f"unknown planner {name!r}; choose one of {', '.join(PLANNER_NAMES)}")
+    planner_cls = planners.get(name)  # an unknown name: a RegistryError listing the known ones
     if isinstance(extra.get("warm_planner"), dict):
         spec = dict(extra["warm_planner"])
         if "name" not in spec or "time_limit" not in spec:
@@ -137,14 +141,14 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
             raise Nn2mipError("the MIP planner needs state bounds: the checkpoint's metadata has no data_ranges; "
                               "pass state_bounds in setup (e.g. the data's min/max with a margin)")
         tr = setup.get("data_box") if trust_region else None
-        return PLANNERS[name](model, state_bounds=setup["state_bounds"], time_limit=time_limit or 1.0, gap=gap,
+        return planner_cls(model, state_bounds=setup["state_bounds"], time_limit=time_limit or 1.0, gap=gap,
                               solver=solver, isolate=isolate, trust_region=tr, warm_start=warm_start,
                               retighten=retighten, action_region=action_region, **compile_kw, **kw, **extra)
     if action_region is None:
-        return PLANNERS[name](model, time_budget=time_limit, seed=seed, **kw, **extra)
+        return planner_cls(model, time_budget=time_limit, seed=seed, **kw, **extra)
     from nn2mip.control.region import ProjectedModel, RegionPlanner
 
-    inner = PLANNERS[name](ProjectedModel(model, action_region, kw["history"]), time_budget=time_limit, seed=seed,
+    inner = planner_cls(ProjectedModel(model, action_region, kw["history"]), time_budget=time_limit, seed=seed,
                            **kw, **extra)
     return RegionPlanner(inner, action_region, model)
 

@@ -3,6 +3,8 @@
 ``make(name, **kw)`` builds a task; ``spec(name)`` gives its :class:`TaskSpec` (the
 paper's dataset size, episode length, and the small ``--quick`` size). Constructors are
 imported lazily so that ``import nn2mip.envs`` stays cheap (no mujoco unless asked).
+The names live in :data:`nn2mip.registry.tasks` (``TASKS`` here); other packages add tasks
+through the entry-point group ``nn2mip.tasks`` (an entry is a :class:`TaskSpec`).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import importlib
 from dataclasses import dataclass, field
 
 from nn2mip.errors import Nn2mipError, RegistryError
+from nn2mip.registry import tasks as TASKS
 
 
 class TaskParameterError(Nn2mipError, TypeError):
@@ -34,15 +37,9 @@ class TaskSpec:
         return getattr(importlib.import_module(module), cls)
 
 
-TASKS: dict[str, TaskSpec] = {}
-
-
-def register_task(spec: TaskSpec) -> TaskSpec:
-    """Add a task (a duplicate name is an error)."""
-    if spec.name in TASKS and TASKS[spec.name] != spec:
-        raise RegistryError(f"duplicate task name {spec.name!r}: already registered as {TASKS[spec.name].factory}")
-    TASKS[spec.name] = spec
-    return spec
+def register_task(spec: TaskSpec, aliases=(), origin: str | None = None) -> TaskSpec:
+    """Add a task under ``spec.name`` (and ``aliases``); a taken name is a RegistryError."""
+    return TASKS.register(spec.name, spec, origin=origin or spec.factory, aliases=aliases)
 
 
 for _spec in (
@@ -57,18 +54,19 @@ for _spec in (
     TaskSpec("reacher", "nn2mip.envs.gym_tasks:ReacherTask", 50_000, 50, 2_000,
              doc="gymnasium Reacher-v5 (version=4 for v4), torques in [-1, 1]^2"),
 ):
-    register_task(_spec)
-# "pushing" is what the paper and DESIGN.md call the Push-T task
-ALIASES = {"pushing": "push_t", "push": "push_t", "pusht": "push_t"}
+    # "pushing" is what the paper and DESIGN.md call the Push-T task
+    register_task(_spec, aliases=("pushing", "push", "pusht") if _spec.name == "push_t" else ())
 
 
 def spec(name: str) -> TaskSpec:
     """The :class:`TaskSpec` of a task name (aliases: pushing/push -> push_t)."""
-    key = ALIASES.get(name, name)
-    if key not in TASKS:
-        extra = " ('pwa' is a dataset of functions, made by nn2mip.envs.pwa, not an environment)" if name == "pwa" else ""
-        raise RegistryError(f"unknown task {name!r}; known: {', '.join(sorted(TASKS))}{extra}")
-    return TASKS[key]
+    try:
+        return TASKS.get(name)
+    except RegistryError as exc:
+        if name == "pwa":
+            raise RegistryError(f"{exc} ('pwa' is a dataset of functions, made by nn2mip.envs.pwa, not an "
+                                "environment)") from None
+        raise
 
 
 def make(name: str, **kw):
@@ -108,4 +106,5 @@ def _takes_any(cls) -> bool:
 
 
 def task_names() -> list[str]:
+    """The registered task names (no aliases), sorted."""
     return sorted(TASKS)

@@ -3,12 +3,11 @@
 A checkpoint stores a class *name* from this registry, a config of plain values and a
 state dict: loading never imports or unpickles arbitrary code. A model class provides
 ``config() -> dict`` (JSON-able) and accepts ``cls(**config)``. Plugins may add classes
-through the entry-point group ``nn2mip.models``.
+through the entry-point group ``nn2mip.models`` (:mod:`nn2mip.registry`); a lookup imports
+the built-in model modules first (:mod:`nn2mip.models.all`).
 """
 
-from nn2mip.registry import Registry
-
-registry = Registry("model class", "nn2mip.models")
+from nn2mip.registry import models as registry
 
 
 def register_model(cls):
