@@ -38,6 +38,10 @@ class PassError(Nn2mipError, RuntimeError):
     """A pass changed the function the graph computes (found in ``debug=True`` mode)."""
 
 
+class PipelineError(Nn2mipError, ValueError):
+    """A pass pipeline spec that cannot be built (bad syntax, an unknown option of a pass)."""
+
+
 class ModelFileError(Nn2mipError, ValueError):
     """A file that is not a model nn2mip can load (wrong format, or not trusted)."""
 

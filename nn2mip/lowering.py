@@ -77,7 +77,10 @@ def lower(model, input_bounds=None, *, frontend: str | None = None, passes="defa
         input_bounds: ``(lo, hi)`` of the concatenated input (scalars broadcast); needed
             for ReLU units to become emittable and for stable-unit removal.
         frontend: force a frontend by name instead of the first that accepts the model.
-        passes: ``"default"``, ``None`` (no passes: the naive build), or a list of passes.
+        passes: ``"default"``; ``None`` (no passes, interval bounds only: the naive build); a
+            string of registered pass names, ``"drop_zero,fold_identity,interval_bounds"``,
+            with options as ``"interval_bounds(reset=True)"``; or a list of names and Pass
+            objects (:func:`nn2mip.pipeline.build_pipeline`). Run to a fixpoint.
         debug: lint and check the function after every pass.
         options: forwarded to the frontend (e.g. ``input_size=`` for torch_sequential,
             ``decompose=`` for torch_export).
@@ -86,6 +89,8 @@ def lower(model, input_bounds=None, *, frontend: str | None = None, passes="defa
         UnsupportedModelError: no frontend accepts the model, or a layer/op is not
             supported (the message names it, where it is, and what is supported).
         ShapeError: ``input_bounds`` do not match the model's input size.
+        RegistryError: an unknown frontend or pass name (the message lists the known ones).
+        PipelineError: a ``passes`` string that does not parse, or an unknown pass option.
     """
     if isinstance(model, Graph):
         if options:
@@ -121,18 +126,16 @@ def set_bounds(graph: Graph, input_bounds) -> None:
 
 
 def run_passes(graph: Graph, passes="default", debug: bool = False) -> Graph:
-    """Run a pass pipeline (``"default"``, ``None`` = bounds only, or a list) to a fixpoint."""
-    from nn2mip.pipeline import PassManager
+    """Run a pass pipeline to a fixpoint: ``"default"``, ``None`` (interval bounds only), or a
+    spec of :func:`nn2mip.pipeline.build_pipeline` (names in a string or list, Pass objects)."""
+    from nn2mip.pipeline import PassManager, build_pipeline
 
     if passes is None:
         from nn2mip.passes import IntervalBounds
         passes = [IntervalBounds()]  # bounds only: the naive build still needs big-M constants
-    elif isinstance(passes, str):
-        if passes != "default":
-            raise ValueError(f"passes={passes!r}: use 'default', None, or a list of passes")
-        from nn2mip.passes import default_passes
-        passes = default_passes()
-    graph, _ = PassManager(list(passes), debug=debug).run(graph)
+    else:
+        passes = build_pipeline(passes)
+    graph, _ = PassManager(passes, debug=debug).run(graph)
     if getattr(graph, "meta", {}).get("unsound_bounds"):
         # data-derived bounds (paper §3.5) can cut off states the model can reach: say so every time
         warnings.warn(f"graph {graph.name!r} uses UNSOUND bounds: {graph.meta.get('unsound_reason', 'data_bounds')}; "

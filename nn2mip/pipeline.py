@@ -1,21 +1,26 @@
-"""Passes and the pass manager.
+"""Passes, pass pipelines from names, and the pass manager.
 
 A pass is a small dataclass with a ``name`` and its options as fields; ``run(graph)``
-returns ``(graph, changed)`` (it may modify the graph in place and return it). The
-:class:`PassManager` runs a pipeline of passes to a fixpoint; with ``debug=True`` it
-lints after every pass and checks on random points inside the input bounds that the
-graph still computes the same function (compare torch.fx's pass manager).
+returns ``(graph, changed)`` (it may modify the graph in place and return it). Passes are
+registered by name (:data:`nn2mip.passes.registry`, plugins through the entry-point group
+``nn2mip.passes``), so :func:`build_pipeline` makes a pipeline from a string such as
+``"drop_zero,fold_identity,interval_bounds(reset=True)"``. The :class:`PassManager` runs a
+pipeline of passes to a fixpoint; with ``debug=True`` it lints after every pass and checks
+on random points inside the input bounds that the graph still computes the same function
+(compare torch.fx's pass manager).
 """
 
 from __future__ import annotations
 
+import ast
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
 
-from nn2mip.errors import PassError
+from nn2mip.errors import PassError, PipelineError, RegistryError
 from nn2mip.ir import Graph
 
 
@@ -32,6 +37,112 @@ class Pass:
 
     def __call__(self, graph: Graph) -> tuple[Graph, bool]:
         return self.run(graph)
+
+
+#: the name in a pipeline spec that stands for ``nn2mip.passes.default_passes()``
+DEFAULT = "default"
+
+
+def build_pipeline(spec) -> list:
+    """A list of pass objects from a pipeline spec.
+
+    ``spec`` is a string of comma-separated entries, or a list of entries; an entry is
+
+    - a registered pass name: ``"interval_bounds"`` (the pass with its default options);
+    - a name with options as Python literals: ``"interval_bounds(reset=True)"``,
+      ``"lp_bounds(max_units=50, time_limit=2.0)"``;
+    - ``"default"``: the default pipeline (``nn2mip.passes.default_passes()``) in its place;
+    - a :class:`Pass` object (or a Pass subclass, built with its default options), in a list.
+
+    So ``build_pipeline("drop_zero,fold_identity,interval_bounds")`` equals
+    ``[DropZero(), FoldIdentity(), IntervalBounds()]``. Raises
+    :class:`~nn2mip.errors.RegistryError` for an unknown name (listing the registered
+    passes) and :class:`~nn2mip.errors.PipelineError` for bad syntax or options.
+    """
+    if isinstance(spec, str):
+        entries = _split_entries(spec)
+        if not entries:
+            raise PipelineError(f"passes={spec!r} names no pass; give pass names, e.g. "
+                                "'drop_zero,interval_bounds', or passes=None for the naive build")
+    elif isinstance(spec, (list, tuple)):
+        entries = list(spec)
+    else:
+        raise PipelineError(f"passes must be a string of pass names or a list of passes, got a {type(spec).__name__}")
+    out = []
+    for entry in entries:
+        if isinstance(entry, str):
+            out.extend(_build_entry(entry.strip(), spec))
+        elif isinstance(entry, type) and issubclass(entry, Pass):
+            out.append(entry())
+        elif callable(getattr(entry, "run", None)) and isinstance(getattr(entry, "name", None), str):
+            out.append(entry)
+        else:
+            raise PipelineError(f"pipeline entry {entry!r} is not a pass: give a pass name, a "
+                                "'name(key=value)' string or a Pass object")
+    return out
+
+
+def _split_entries(text: str) -> list[str]:
+    """Split at the commas outside brackets and quotes."""
+    entries, depth, quote, start = [], 0, None, 0
+    for i, ch in enumerate(text):
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "([{":
+            depth += 1
+        elif ch in ")]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            entries.append(text[start:i])
+            start = i + 1
+    entries.append(text[start:])
+    return [e.strip() for e in entries if e.strip()]
+
+
+def _build_entry(entry: str, spec) -> list:
+    from nn2mip.passes import default_passes, registry
+
+    name, paren, rest = entry.partition("(")
+    name = name.strip()
+    options = _parse_options(entry, rest) if paren else {}
+    if name == DEFAULT:
+        if options:
+            raise PipelineError(f"pipeline entry {entry!r}: 'default' takes no options")
+        return default_passes()
+    try:
+        cls = registry.get(name)
+    except RegistryError as exc:
+        raise RegistryError(f"passes={spec!r}: {exc} (or 'default')") from None
+    fields = [f.name for f in dataclasses.fields(cls) if f.init] if dataclasses.is_dataclass(cls) else []
+    unknown = sorted(set(options) - set(fields))
+    if unknown:
+        raise PipelineError(f"pass {name!r} has no option(s) {', '.join(unknown)}; its options: "
+                            f"{', '.join(fields) or 'none'}")
+    try:
+        return [cls(**options)]
+    except (TypeError, ValueError) as exc:
+        raise PipelineError(f"pipeline entry {entry!r}: {exc}") from None
+
+
+def _parse_options(entry: str, rest: str) -> dict:
+    """``key=value, ...)`` (the text after the name's parenthesis) as a dict of literals."""
+    usage = "write options as name(key=value, ...) with Python literal values, e.g. interval_bounds(reset=True)"
+    try:
+        call = ast.parse(f"f({rest}", mode="eval").body
+    except SyntaxError:
+        raise PipelineError(f"pipeline entry {entry!r} does not parse: {usage}") from None
+    if (not isinstance(call, ast.Call) or not isinstance(call.func, ast.Name) or call.args
+            or any(k.arg is None for k in call.keywords)):
+        raise PipelineError(f"pipeline entry {entry!r}: {usage}")
+    options = {}
+    for kw in call.keywords:
+        try:
+            options[kw.arg] = ast.literal_eval(kw.value)
+        except (ValueError, TypeError, SyntaxError):
+            raise PipelineError(f"pipeline entry {entry!r}: option {kw.arg} is not a literal; {usage}") from None
+    return options
 
 
 def random_points(graph: Graph, n: int = 64, seed: int = 0, scale: float = 3.0) -> np.ndarray:

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 import nn2mip
-from nn2mip.errors import ShapeError, UnsupportedModelError
+from nn2mip.errors import RegistryError, ShapeError, UnsupportedModelError
 
 torch.set_num_threads(1)
 F64 = torch.float64
@@ -68,5 +68,19 @@ def test_bad_input_bounds_and_options():
         nn2mip.lower(m, input_bounds=-1.0)
     with pytest.raises(ShapeError, match="lower"):
         nn2mip.lower(m, input_bounds=(1.0, -1.0))
-    with pytest.raises(ValueError, match="passes="):
+    with pytest.raises(RegistryError, match="passes='fast': unknown pass 'fast'; known: .*interval_bounds"):
         nn2mip.lower(m, passes="fast")
+
+
+def test_lower_takes_a_pass_pipeline_by_name():
+    m, bounds = mlp(), (-1, 1)
+    by_name = nn2mip.lower(m, input_bounds=bounds, passes="drop_zero,fold_identity,interval_bounds,stable_relu")
+    from nn2mip.passes import DropZero, FoldIdentity, IntervalBounds, StableRelu
+
+    by_object = nn2mip.lower(m, input_bounds=bounds, passes=[DropZero(), FoldIdentity(), IntervalBounds(),
+                                                             StableRelu()])
+    assert str(by_name) == str(by_object) and by_name.summary() == by_object.summary()
+    assert str(nn2mip.lower(m, input_bounds=bounds, passes="default")) == str(nn2mip.lower(m, input_bounds=bounds))
+    # a compile takes the same spec through lower
+    prog = nn2mip.compile(m, input_bounds=bounds, passes="interval_bounds,stable_relu")
+    assert prog.graph.summary() == nn2mip.lower(m, input_bounds=bounds, passes="interval_bounds,stable_relu").summary()

@@ -4,10 +4,19 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
-from nn2mip.errors import PassError
+from nn2mip.errors import PassError, PipelineError, RegistryError
 from nn2mip.ir import Graph
-from nn2mip.passes import default_passes
-from nn2mip.pipeline import Pass, PassManager, PassRecord, random_points
+from nn2mip.passes import (
+    DropZero,
+    FoldIdentity,
+    IntervalBounds,
+    LpBounds,
+    StableRelu,
+    SymbolicBounds,
+    default_passes,
+    registry,
+)
+from nn2mip.pipeline import Pass, PassManager, PassRecord, build_pipeline, random_points
 
 
 def _net(lo=-1.0, hi=1.0):
@@ -116,3 +125,60 @@ def test_log_without_record_keeps_summaries_only():
     pm.run(_net())
     assert pm.log and all(r.ir is None for r in pm.log)
     assert pm.log[-1].summary.zero == 0
+
+
+def test_pipeline_from_a_string_equals_the_pipeline_from_objects():
+    text = "drop_zero,fold_identity(max_growth=2.0), interval_bounds(reset=True),stable_relu,symbolic_bounds"
+    objects = [DropZero(), FoldIdentity(max_growth=2.0), IntervalBounds(reset=True), StableRelu(), SymbolicBounds()]
+    assert build_pipeline(text) == objects
+    assert build_pipeline(text.split(",")) == objects  # a list of names works alike
+    from_text, from_objects = PassManager(build_pipeline(text)), PassManager(objects)
+    g1, _ = from_text.run(_net())
+    g2, _ = from_objects.run(_net())
+    assert str(g1) == str(g2) and g1.summary() == g2.summary()
+    assert [(r.name, r.changed) for r in from_text.log] == [(r.name, r.changed) for r in from_objects.log]
+    assert g1.summary().binaries < _net().summary().binaries  # the passes did something
+
+
+def test_default_expands_in_place_and_objects_mix_with_names():
+    assert build_pipeline("default") == default_passes()
+    lp = LpBounds(max_units=5)
+    assert build_pipeline(["default", lp, StableRelu]) == default_passes() + [lp, StableRelu()]
+    assert build_pipeline("default,lp_bounds(max_units=5, solver='highspy')") == default_passes() + [lp]
+    assert build_pipeline([lp])[0] is lp  # objects are used as given
+
+
+def test_every_registered_pass_is_its_class_name():
+    for name, cls in registry.items():
+        assert cls.name == name and issubclass(cls, Pass)
+
+
+def test_unknown_pass_lists_the_registered_ones():
+    with pytest.raises(RegistryError) as info:
+        build_pipeline("drop_zero,drop_zeros")
+    msg = str(info.value)
+    assert "unknown pass 'drop_zeros'" in msg
+    for name in ("drop_zero", "fold_identity", "interval_bounds", "stable_relu", "symbolic_bounds", "lp_bounds"):
+        assert name in msg
+
+
+@pytest.mark.parametrize("spec, needle", [
+    ("interval_bounds(rest=True)", "no option(s) rest; its options: reset"),
+    ("stable_relu(x=1)", "its options: none"),
+    ("interval_bounds(reset=", "does not parse"),
+    ("interval_bounds(True)", "name(key=value"),
+    ("lp_bounds(max_units=many)", "option max_units is not a literal"),
+    (" , ", "names no pass"),
+    ("default(x=1)", "takes no options"),
+    (42, "a string of pass names or a list"),
+    ([3], "is not a pass"),
+])
+def test_bad_pipeline_specs_say_what_is_wrong(spec, needle):
+    with pytest.raises(PipelineError) as info:
+        build_pipeline(spec)
+    assert needle in str(info.value)
+
+
+def test_split_keeps_commas_inside_options():
+    assert build_pipeline("lp_bounds(max_units=3, time_limit=1.5),stable_relu") == [
+        LpBounds(max_units=3, time_limit=1.5), StableRelu()]

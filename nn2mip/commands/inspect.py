@@ -15,6 +15,11 @@ def add_parser(subparsers) -> None:
                    help="bounds of the concatenated input ('LO,HI' scalars or a .npy of shape (2, n)); default: "
                         "from the checkpoint's data ranges and action range when recorded")
     p.add_argument("--summary-only", action="store_true", help="print only the before/after summary")
+    p.add_argument("--passes", metavar="PIPELINE", default="default",
+                   help="the pass pipeline, run to a fixpoint: comma-separated pass names with optional options, "
+                        "e.g. 'drop_zero,fold_identity,interval_bounds(reset=True)'; 'default' is the default "
+                        "pipeline (default: %(default)s). Built-in passes: drop_zero, fold_identity, "
+                        "interval_bounds, stable_relu, symbolic_bounds, lp_bounds, plus plugins' (nn2mip.passes)")
     p.set_defaults(func=run)
 
 
@@ -22,9 +27,9 @@ def run(args) -> int:
     from nn2mip.checkpoint import load_model
     from nn2mip.commands.export import parse_bounds
     from nn2mip.lowering import find_frontend
-    from nn2mip.passes import default_passes
-    from nn2mip.pipeline import PassManager
+    from nn2mip.pipeline import PassManager, build_pipeline
 
+    pipeline = build_pipeline(args.passes)  # a typo fails before the model loads
     model, _meta = load_model(args.model)
     fe = find_frontend(model)
     graph = fe.lower(model)
@@ -40,7 +45,7 @@ def run(args) -> int:
     first = graph.copy()
     if not args.summary_only:
         print(f"== lowered by frontend {fe.name!r}")
-    pm = PassManager(default_passes(), record=not args.summary_only)
+    pm = PassManager(pipeline, record=not args.summary_only)
     with np.errstate(invalid="ignore"):  # interval arithmetic on infinite bounds
         graph, _ = pm.run(graph)
     if not args.summary_only:

@@ -136,3 +136,14 @@ def test_inspect_prints_passes_and_summary(ckpt, capsys):
     assert "binaries" in out and "before" in out and "after" in out
     rc, out, _ = run_cli(["inspect", path, "--summary-only"], capsys)
     assert rc == 0 and "lowered by" not in out and "--input-bounds" in out
+
+
+def test_inspect_runs_the_pipeline_given_by_name(ckpt, capsys):
+    path, _ = ckpt
+    rc, out, err = run_cli(["inspect", path, "--input-bounds=-1,1", "--passes", "interval_bounds,stable_relu"],
+                           capsys)
+    assert rc == 0, err
+    assert "interval_bounds" in out and "stable_relu" in out and "drop_zero" not in out and "symbolic" not in out
+    rc, out, err = run_cli(["inspect", path, "--passes", "interval_bounds,stable_relus"], capsys)
+    assert rc == 2 and "unknown pass 'stable_relus'; known:" in err and "symbolic_bounds" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
