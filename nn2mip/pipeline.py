@@ -64,10 +64,12 @@ def build_pipeline(spec) -> list:
         if not entries:
             raise PipelineError(f"passes={spec!r} names no pass; give pass names, e.g. "
                                 "'drop_zero,interval_bounds', or passes=None for the naive build")
-    elif isinstance(spec, (list, tuple)):
-        entries = list(spec)
     else:
-        raise PipelineError(f"passes must be a string of pass names or a list of passes, got a {type(spec).__name__}")
+        try:
+            entries = list(spec)  # a list, a tuple, any iterable of entries
+        except TypeError:
+            raise PipelineError("passes must be a string of pass names or a list of passes, got a "
+                                f"{type(spec).__name__}") from None
     out = []
     for entry in entries:
         if isinstance(entry, str):

@@ -146,6 +146,7 @@ def test_default_expands_in_place_and_objects_mix_with_names():
     assert build_pipeline(["default", lp, StableRelu]) == default_passes() + [lp, StableRelu()]
     assert build_pipeline("default,lp_bounds(max_units=5, solver='highspy')") == default_passes() + [lp]
     assert build_pipeline([lp])[0] is lp  # objects are used as given
+    assert build_pipeline(p for p in ("stable_relu", lp)) == [StableRelu(), lp]  # any iterable
 
 
 def test_every_registered_pass_is_its_class_name():
