@@ -26,6 +26,14 @@ instead of killing the caller.
 
 Backend options (``solve_model(..., options=)``, ``Program.solve(solver_options=)``) pass
 through by each backend's own names; :mod:`nn2mip.solver_options` checks and applies them.
+
+Bounds: a reported ``best_bound`` is one that was proven. CBC, stopped by a limit inside its
+root node (the root LP or the cut loop), reports the objective of an unfinished simplex
+iterate as its bound — then clamped to the incumbent, so it claims a gap of 0 on a
+suboptimal point. Its bound on a stopped search is therefore used only when branch and bound
+had processed a node and the bound lies strictly on the right side of the incumbent;
+otherwise the bound is the model's LP relaxation solved to optimality by HiGHS
+(``bound_source`` ``"lp_relaxation"``), or none (NaN) when that LP does not solve.
 """
 
 from __future__ import annotations
@@ -168,6 +176,10 @@ class SolveResult:
     seconds: float = 0.0
     message: str = ""
     extra: dict = field(default_factory=dict)
+    #: where ``best_bound`` comes from: ``"solver"`` (the solver's proven bound),
+    #: ``"lp_relaxation"`` (the solver stopped before proving one: the LP relaxation's
+    #: optimum), or ``""`` (no bound)
+    bound_source: str = ""
 
     @property
     def gap(self) -> float:
@@ -175,6 +187,31 @@ class SolveResult:
         if not (math.isfinite(self.objective) and math.isfinite(self.best_bound)):
             return math.nan
         return abs(self.objective - self.best_bound) / max(abs(self.objective), 1e-10)
+
+
+def check_limits(time_limit, gap) -> tuple[float | None, float | None]:
+    """``(time_limit, gap)`` as floats, or SolverError naming a bad value and the valid range:
+    ``time_limit`` is None or seconds ``> 0`` (finite), ``gap`` None or a relative gap ``>= 0``
+    (finite; e.g. 0.01 stops within 1 % of the optimum)."""
+    def number(value, what):
+        if isinstance(value, (bool, str, bytes)):
+            raise SolverError(f"{what} must be a number, got {value!r}")
+        try:
+            return float(value)
+        except (TypeError, ValueError) as exc:
+            raise SolverError(f"{what} must be a number, got {value!r}") from exc
+
+    if time_limit is not None:
+        time_limit = number(time_limit, "time_limit")
+        if not (math.isfinite(time_limit) and time_limit > 0):
+            raise SolverError(f"time_limit={time_limit!r} is not a valid time limit: give seconds > 0 (finite), "
+                              "or None for no limit")
+    if gap is not None:
+        gap = number(gap, "gap")
+        if not (math.isfinite(gap) and gap >= 0):
+            raise SolverError(f"gap={gap!r} is not a valid relative MIP gap: give a finite number >= 0 "
+                              "(0.01 stops within 1 %), or None for the solver's default")
+    return time_limit, gap
 
 
 def _set_params(model: mip.Model, time_limit, gap, tolerances, threads, options=None):
@@ -220,7 +257,7 @@ def _optimize(model: mip.Model, time_limit) -> tuple[str, str]:
     return _STATUS.get(st, "error"), ("" if st in _STATUS else f"solver returned {st}")
 
 
-def _collect(model: mip.Model, status: str) -> SolveResult:
+def _collect(model: mip.Model, status: str, time_limit=None) -> SolveResult:
     has_x = status in ("optimal", "feasible") and model.num_solutions > 0
     if status in ("optimal", "feasible") and not has_x:
         status = "no_solution"
@@ -230,9 +267,89 @@ def _collect(model: mip.Model, status: str) -> SolveResult:
         res.objective = float(model.objective_value) if model.objective_value is not None else math.nan
     bound = model.objective_bound
     res.best_bound = float(bound) if bound is not None and status in ("optimal", "feasible", "no_solution") else math.nan
+    if abs(res.best_bound) >= 1e30:  # a backend's "no bound" (CBC: -/+1.8e308)
+        res.best_bound = math.nan
     if status == "optimal" and has_x and not math.isfinite(res.best_bound):
         res.best_bound = res.objective
+    if math.isfinite(res.best_bound):
+        res.bound_source = "solver"
+    if status in ("feasible", "no_solution") and not _stopped_bound_proven(model, res):
+        res.best_bound = lp_relaxation_bound(model, time_limit)
+        res.bound_source = "lp_relaxation" if math.isfinite(res.best_bound) else ""
     return res
+
+
+_CBC_NODE_COUNT = None  # Cbc_getNodeCount, declared on python-mip's cffi handle once
+
+
+def _cbc_node_count(model: mip.Model) -> int | None:
+    """Branch-and-bound nodes CBC processed in the last solve of ``model``; None when the
+    CBC library does not say (python-mip 2.0 does not expose the count itself)."""
+    global _CBC_NODE_COUNT
+    try:
+        from mip import cbc
+
+        with no_cyclic_gc():
+            if _CBC_NODE_COUNT is None:
+                try:
+                    cbc.ffi.cdef("int Cbc_getNodeCount(Cbc_Model *model);")
+                except Exception:  # declared before (by another copy of this module)
+                    pass
+                _CBC_NODE_COUNT = cbc.cbclib.Cbc_getNodeCount
+            return int(_CBC_NODE_COUNT(model.solver._model))
+    except Exception:
+        return None
+
+
+def _stopped_bound_proven(model: mip.Model, res: SolveResult) -> bool:
+    """Whether the bound of a search stopped by a limit (status feasible / no_solution) was
+    proven. Any bound on the wrong side of the incumbent is not. HiGHS and Gurobi report the
+    bound of completed relaxations; CBC's is trusted only after branch and bound processed a
+    node (inside the root it may be an unfinished simplex iterate) and only when it leaves a
+    gap (a stopped search claiming gap 0 is CBC clamping such a bound to the incumbent)."""
+    bound, obj = res.best_bound, res.objective
+    if not math.isfinite(bound):
+        return False
+    maximize = model.sense == mip.MAXIMIZE
+    scale = max(1.0, abs(obj)) if math.isfinite(obj) else 1.0
+    if math.isfinite(obj) and (bound < obj - 1e-6 * scale if maximize else bound > obj + 1e-6 * scale):
+        return False
+    if model.solver_name.upper() != "CBC":
+        return True
+    nodes = _cbc_node_count(model)
+    if nodes is None or nodes < 1:
+        return False
+    return not (math.isfinite(obj) and abs(bound - obj) <= 1e-9 * scale)
+
+
+def lp_relaxation_bound(model: mip.Model, time_limit=None) -> float:
+    """The optimum of ``model``'s LP relaxation (integrality dropped), solved by HiGHS on the
+    model as written to MPS — a valid bound of the MIP's optimum; NaN when HiGHS does not
+    solve the LP to optimality within ``max(1, time_limit)`` seconds."""
+    try:
+        import highspy
+
+        from nn2mip.program import write_model
+
+        with tempfile.TemporaryDirectory(prefix="nn2mip-relax-") as tmp:
+            path = os.path.join(tmp, "model.mps")
+            write_model(model, path)
+            h = highspy.Highs()
+            h.setOptionValue("output_flag", False)
+            if h.readModel(path) != highspy.HighsStatus.kOk:
+                return math.nan
+        h.setOptionValue("solve_relaxation", True)
+        h.setOptionValue("time_limit", max(1.0, float(time_limit or 0.0)))
+        maximize = model.sense == mip.MAXIMIZE
+        h.changeObjectiveSense(highspy.ObjSense.kMaximize if maximize else highspy.ObjSense.kMinimize)
+        h.changeObjectiveOffset(0.0)  # writers differ on the constant: add the model's own
+        with no_cyclic_gc():
+            h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return math.nan
+        return float(h.getInfo().objective_function_value) + float(model.objective_const)
+    except Exception:  # a bound is optional; its absence is reported as NaN, never raised
+        return math.nan
 
 
 def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tolerances=None,
@@ -260,6 +377,8 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
     t0 = time.perf_counter()
     from nn2mip.solver_options import check_solver_options
 
+    time_limit, gap = check_limits(time_limit, gap)
+
     options = check_solver_options(solver, options, model)
     if quadratic and not _through_gurobipy(model, solver):
         raise SolverError(f"a quadratic objective needs solver='gurobi' through gurobipy (pip install gurobipy); "
@@ -279,7 +398,7 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
             except Exception as exc:
                 raise SolverError(f"the warm start was refused by the solver: {exc}") from exc
         status, msg = _optimize(model, time_limit)
-        res = _collect(model, status) if status != "error" else SolveResult("error", message=msg)
+        res = _collect(model, status, time_limit) if status != "error" else SolveResult("error", message=msg)
         res.message = res.message or msg
     res.seconds = time.perf_counter() - t0
     return res
@@ -315,8 +434,8 @@ def _child_main(job_path: str) -> None:
                 vars_ = m.vars
                 m.start = [(vars_[i], v) for i, v in job["start"]]
             status, msg = _optimize(m, job["time_limit"])
-            res = _collect(m, status) if status != "error" else SolveResult("error", message=msg)
-        out = ("ok", res.status, res.x, res.objective, res.best_bound, msg)
+            res = _collect(m, status, job["time_limit"]) if status != "error" else SolveResult("error", message=msg)
+        out = ("ok", res.status, res.x, res.objective, res.best_bound, msg, res.bound_source)
     except SolverError as exc:  # not a crash: the parent raises it again
         out = ("solver_error", str(exc))
     except Exception as exc:  # reported; the parent turns it into status "error"
@@ -375,8 +494,8 @@ def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, 
         return SolveResult("error", message=msg[1])
     if msg[0] == "solver_error":
         raise SolverError(msg[1])
-    _, status, x, obj, bound, text = msg
-    res = SolveResult(status, x=x, objective=obj, best_bound=bound, message=text)
+    _, status, x, obj, bound, text, source = msg
+    res = SolveResult(status, x=x, objective=obj, best_bound=bound, message=text, bound_source=source)
     if x is not None and len(x) != model.num_cols:
         return SolveResult("error", message=f"the solver process returned {len(x)} values for "
                                             f"{model.num_cols} columns")

@@ -367,6 +367,8 @@ def _collect(g, SolveResult):
             res.best_bound = math.nan
         if not math.isfinite(res.best_bound) and status == "optimal":
             res.best_bound = res.objective
+    if math.isfinite(res.best_bound):
+        res.bound_source = "solver"  # Gurobi's ObjBound comes from completed relaxations
     return res
 
 

@@ -209,3 +209,131 @@ def test_highs_options_reach_highs():
 def test_solver_options_must_be_a_dict():
     with pytest.raises(SolverError, match="dict"):
         solver_options.check_solver_options("cbc", [("cuts", 0)])
+
+
+# ---------------------------------------------------------------------- proven bounds
+def deep_net(seed, width):
+    torch.manual_seed(seed)
+    return nn.Sequential(nn.Linear(4, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU(),
+                         nn.Linear(width, 1)).double()
+
+
+def maximised(net, solver="cbc"):
+    import mip
+
+    prog = nn2mip.compile(net, input_bounds=(-1, 1), solver=solver)
+    prog.model.objective = mip.maximize(prog.outputs[0])
+    return prog
+
+
+def sampled_max(net, n=1 << 16, seed=0):
+    """max of the network over random points of the box: no valid upper bound lies below it."""
+    x = np.random.default_rng(seed).uniform(-1, 1, size=(n, 4))
+    with torch.no_grad():
+        return net(torch.tensor(x)).max().item()
+
+
+def assert_sound(sol, net, floor):
+    """The solution is the network's value at its inputs, and its bound is a bound: at least
+    ``floor`` (a value the network reaches) and at least the incumbent."""
+    if sol.ok:
+        with torch.no_grad():
+            assert net(torch.tensor(sol.inputs)).item() == pytest.approx(sol.objective, abs=1e-6)
+    if sol.bound_source:
+        assert np.isfinite(sol.best_bound)
+        assert sol.best_bound >= floor - 1e-6, (sol.status, sol.best_bound, sol.bound_source, floor)
+        if sol.ok:
+            assert sol.best_bound >= sol.objective - 1e-6
+            assert sol.gap == pytest.approx((sol.best_bound - sol.objective) / max(abs(sol.objective), 1e-10))
+    else:
+        assert np.isnan(sol.best_bound) and np.isnan(sol.gap)
+    if sol.status == "optimal":
+        assert sol.objective >= floor - 1e-6
+
+
+def test_a_time_limit_inside_the_root_reports_only_a_proven_bound():
+    """CBC stopped by its limit in the root cut loop of this 4-32-32-1 maximisation claimed a
+    gap of 0 on a suboptimal point (0.17256 for an optimum of 0.24578). Its root (LP,
+    heuristics, then about 2 s of cut passes here) spans the limits below on a slow or a fast
+    machine; wherever each stops, every reported bound must be one (the sampled maximum is
+    a value the network reaches). The rule itself is tested deterministically below."""
+    net = deep_net(0, 32)
+    floor = sampled_max(net)
+    prog = maximised(net)
+    sols = [prog.solve(time_limit=1.0), prog.solve(time_limit=2.5), prog.solve(time_limit=1.5, isolate=True),
+            prog.solve(solver="highs", time_limit=1.0)]
+    for sol in sols:
+        assert sol.status in ("feasible", "no_solution"), (sol.status, sol.message)  # nobody proves it in 1 s
+        assert_sound(sol, net, floor)
+        if sol.ok and sol.objective < floor - 1e-4:  # a suboptimal incumbent: a gap is left
+            assert sol.gap > 1e-4
+
+
+def test_a_stopped_cbc_root_falls_back_to_the_lp_relaxation(monkeypatch):
+    """The policy, made deterministic: a stopped CBC search's bound counts only after a node
+    was processed, and never when it claims a gap of 0 (CBC's clamp of a false bound)."""
+    import mip
+
+    net = deep_net(1, 12)
+    prog = maximised(net)
+    ref = prog.solve()
+    assert ref.status == "optimal" and ref.bound_source == "solver"
+    relax = prog.model.copy()
+    relax.verbose = 0
+    assert relax.optimize(relax=True) == mip.OptimizationStatus.OPTIMAL
+    for nodes in (0, 7):  # root unfinished / a node done, but the bound equals the incumbent
+        monkeypatch.setattr(solvers, "_cbc_node_count", lambda model, n=nodes: n)
+        res = solvers._collect(prog.model, "feasible")
+        assert res.bound_source == "lp_relaxation"
+        assert res.best_bound == pytest.approx(relax.objective_value, abs=1e-6)
+        assert res.best_bound >= ref.objective and res.gap > 0
+    monkeypatch.setattr(solvers, "_cbc_node_count", lambda model: None)  # a CBC that does not say
+    assert solvers._collect(prog.model, "feasible").bound_source == "lp_relaxation"
+
+
+def test_completed_and_node_limited_solves_keep_the_solvers_proven_bound():
+    net = deep_net(1, 12)
+    opt = maximised(net, "highs").solve()
+    assert opt.status == "optimal" and opt.bound_source == "solver"
+    prog = maximised(net)
+    done = prog.solve()
+    assert done.status == "optimal" and done.bound_source == "solver"
+    assert done.objective == pytest.approx(opt.objective, abs=1e-6)
+    assert done.best_bound == pytest.approx(done.objective, abs=1e-6) and done.gap <= 1e-4
+    # a node limit stops CBC after its root: the B&B bound stands, and it is a bound
+    part = prog.solve(solver_options={"max_nodes": 3})
+    assert part.status == "feasible" and part.bound_source == "solver", part
+    assert part.best_bound >= opt.objective - 1e-6 and part.gap > 0
+    assert solvers._cbc_node_count(prog.model) >= 1
+
+
+# ---------------------------------------------------------------------- solve limits
+@pytest.mark.parametrize("kw, match", [
+    ({"time_limit": -1}, r"time_limit=-1\.0 .*seconds > 0"),
+    ({"time_limit": 0}, r"time_limit=0\.0 .*seconds > 0"),
+    ({"time_limit": float("nan")}, r"time_limit=nan .*seconds > 0"),
+    ({"time_limit": float("inf")}, r"time_limit=inf .*finite.*None for no limit"),
+    ({"time_limit": "1"}, r"time_limit must be a number, got '1'"),
+    ({"time_limit": True}, r"time_limit must be a number, got True"),
+    ({"gap": -0.1}, r"gap=-0\.1 .*>= 0"),
+    ({"gap": float("nan")}, r"gap=nan .*>= 0"),
+    ({"gap": float("inf")}, r"gap=inf .*finite"),
+    ({"gap": [0.1]}, r"gap must be a number, got \[0\.1\]"),
+])
+def test_bad_limits_are_clear_errors_before_solving(kw, match):
+    prog = small_plan()
+    for isolate in (False, True):
+        with pytest.raises(SolverError, match=match):
+            prog.solve(isolate=isolate, **kw)
+    with pytest.raises(SolverError, match=match):
+        solvers.solve_model(prog.model, **kw)
+    with pytest.raises(SolverError, match=match):  # before the rebuild on another backend
+        prog.solve(solver="highs", **kw)
+    assert prog.solver == "cbc"
+
+
+def test_good_limits_are_accepted():
+    assert solvers.check_limits(None, None) == (None, None)
+    assert solvers.check_limits(np.float32(0.5), 0) == (0.5, 0.0)
+    sol = small_plan().solve(time_limit=2, gap=0)
+    assert sol.status == "optimal" and sol.bound_source == "solver"
