@@ -60,7 +60,15 @@ from nn2mip.emit import EmitRecord, check_emittable, emit, safe_name
 from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
 from nn2mip.fileio import check_writable
 from nn2mip.ir import Graph
-from nn2mip.solvers import SolveResult, backend, make_model, no_cyclic_gc, solve_model, solver_info
+from nn2mip.solvers import (
+    SolveResult,
+    backend,
+    check_limits,
+    make_model,
+    no_cyclic_gc,
+    solve_model,
+    solver_info,
+)
 
 WRITE_FORMATS = (".mps", ".lp", ".mps.gz")
 
@@ -71,8 +79,12 @@ def write_model(model: mip.Model, path, force: bool = False) -> Path:
 
     python-mip's CBC backend writes ``x.mps`` as ``x.mps.mps.gz``; this writes into a
     temporary directory, normalises whatever the backend produced (gzip or not), and
-    renames it onto ``path``. An existing file is refused unless ``force``. The objective
-    constant is not part of the written file (MPS/LP readers differ on it).
+    renames it onto ``path``. An existing file is refused unless ``force``. The file keeps
+    the objective sense (python-mip's CBC backend writes a maximisation without it, so
+    readers would minimise: an ``OBJSENSE MAX`` section is added), and an LP file names its
+    integer sections ``binaries``/``generals`` (HiGHS writes ``bin``/``gen``, which CBC's LP
+    reader takes for variable names, dropping integrality). The objective constant is not
+    reliably part of the written file (MPS/LP readers differ on it).
     """
     path = Path(path)
     name = path.name.lower()
@@ -98,6 +110,7 @@ def write_model(model: mip.Model, path, force: bool = False) -> Path:
             (src_mps,) = [os.path.join(tmpdir, f) for f in os.listdir(tmpdir)]
             conv = make_model("highs")
             conv.read(src_mps)
+            conv.sense = model.sense  # CBC's MPS carries no sense
             conv.write(tmp)
             os.unlink(src_mps)
         else:
@@ -106,16 +119,17 @@ def write_model(model: mip.Model, path, force: bool = False) -> Path:
         if len(produced) != 1:
             raise Nn2mipError(f"writing {path}: the solver backend produced {sorted(map(os.path.basename, produced))}")
         src = produced[0]
-        is_gz = src.endswith(".gz")
+        with (gzip.open if src.endswith(".gz") else open)(src, "rb") as fi:
+            text = fi.read().decode("latin-1")
+        maximize = model.sense == mip.MAXIMIZE
+        text = _lp_with_portable_sections(text) if native == ".lp" else _mps_with_sense(text, maximize)
         fd, staged = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=str(path.parent))
         with os.fdopen(fd, "wb") as fo:
-            if fmt == ".mps.gz" and not is_gz:
-                with open(src, "rb") as fi, gzip.GzipFile(fileobj=fo, mode="wb") as gz:
-                    shutil.copyfileobj(fi, gz)
+            if fmt == ".mps.gz":
+                with gzip.GzipFile(fileobj=fo, mode="wb") as gz:
+                    gz.write(text.encode("latin-1"))
             else:
-                opener = gzip.open if (is_gz and fmt != ".mps.gz") else open
-                with opener(src, "rb") as fi:
-                    shutil.copyfileobj(fi, fo)
+                fo.write(text.encode("latin-1"))
         os.replace(staged, path)
         staged = None
     finally:
@@ -125,17 +139,52 @@ def write_model(model: mip.Model, path, force: bool = False) -> Path:
     return path
 
 
+def _mps_with_sense(text: str, maximize: bool) -> str:
+    """MPS text with an ``OBJSENSE MAX`` section before ``ROWS`` for a maximisation that lacks one."""
+    lines = text.splitlines(keepends=True)
+    if not maximize or any(ln.split()[:1] == ["OBJSENSE"] for ln in lines):
+        return text
+    at = next((i for i, ln in enumerate(lines) if ln.split()[:1] == ["ROWS"]), None)
+    if at is None:
+        raise Nn2mipError("the solver backend wrote an MPS file without a ROWS section")
+    return "".join(lines[:at] + ["OBJSENSE\n", "    MAX\n"] + lines[at:])
+
+
+_LP_SECTIONS = {"bin": "binaries", "gen": "generals", "semi": "semi-continuous"}
+
+
+def _lp_with_portable_sections(text: str) -> str:
+    """LP text whose integer sections every reader knows: ``bin``/``gen`` become
+    ``binaries``/``generals``, and empty ones (and an empty ``semi``) are dropped."""
+    lines = text.splitlines(keepends=True)
+    heads = {i for i, ln in enumerate(lines) if ln.strip().lower() in _LP_SECTIONS and not ln[:1].isspace()}
+    keywords = heads | {i for i, ln in enumerate(lines) if ln.strip().lower() == "end" and not ln[:1].isspace()}
+    out = []
+    for i, ln in enumerate(lines):
+        if i in heads:
+            nxt = i + 1
+            if nxt >= len(lines) or nxt in keywords or not lines[nxt].strip():
+                continue  # an empty section
+            ln = _LP_SECTIONS[ln.strip().lower()] + "\n"
+        out.append(ln)
+    return "".join(out)
+
+
 # ---------------------------------------------------------------------- solutions
 @dataclass
 class Solution:
     """The outcome of ``Program.solve``; arrays are NaN when there is no solution.
 
-    ``status`` is one of ``"optimal"``, ``"feasible"`` (a time or gap limit stopped the
-    search with an incumbent), ``"infeasible"``, ``"no_solution"`` (stopped without an
-    incumbent), ``"unbounded"``, ``"error"`` (``message`` says why). ``objective`` is the
-    MIP objective of the incumbent; ``objective_exact`` the true cost of the plan (differs
-    from ``objective`` only for the l2sq approximation); ``best_bound`` the solver's dual
-    bound; ``gap`` their relative gap.
+    ``status`` is one of ``"optimal"`` (the solver proved the incumbent optimal within the
+    relative ``gap`` asked for, python-mip's 1e-4 by default), ``"feasible"`` (a limit
+    stopped the search with an incumbent), ``"infeasible"``, ``"no_solution"`` (stopped
+    without an incumbent), ``"unbounded"``, ``"error"`` (``message`` says why).
+    ``objective`` is the MIP objective of the incumbent; ``objective_exact`` the true cost of
+    the plan (differs from ``objective`` only for the l2sq approximation); ``best_bound`` a
+    proven bound of the optimum and ``bound_source`` where it comes from: ``"solver"`` (the
+    solver's dual bound), ``"lp_relaxation"`` (the solver stopped before proving a bound —
+    CBC inside its root node — so it is the LP relaxation's optimum), or ``""`` (none,
+    ``best_bound`` NaN); ``gap`` the relative gap between ``objective`` and ``best_bound``.
     """
 
     status: str
@@ -151,6 +200,7 @@ class Solution:
     inputs: np.ndarray | None = None
     outputs: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    bound_source: str = ""
 
     @property
     def ok(self) -> bool:
@@ -296,8 +346,9 @@ class _Base:
         Args:
             solver: ``"cbc"``, ``"highs"`` or ``"gurobi"`` (default: the one the program was
                 compiled for). Another solver rebuilds the model on that backend.
-            time_limit: seconds; on hitting it the incumbent comes back with its gap.
-            gap: relative MIP gap at which the search stops.
+            time_limit: seconds (> 0, finite; None: no limit); on hitting it the incumbent
+                comes back with a proven bound and its gap (see :class:`Solution`).
+            gap: relative MIP gap (>= 0, finite) at which the search stops.
             warm_start: an action sequence ``(H, action_dim)`` (Program) or an input vector
                 (NetworkProgram); it is rolled through the IR to a complete start.
             isolate: solve in a child process (a fresh interpreter); a crash gives status "error".
@@ -312,6 +363,7 @@ class _Base:
                 (:func:`nn2mip.solver_options.check_solver_options`). Options stay set on the current
                 backend model.
         """
+        check_limits(time_limit, gap)  # before any rebuild
         if solver is not None and solver.lower() != self.solver:
             solver_info(solver)
             if backend(solver) == backend(self.solver):  # e.g. cbc and gurobi (via gurobipy) share a model
@@ -333,7 +385,8 @@ class _Base:
 
     def _common(self, res: SolveResult) -> Solution:
         return Solution(status=res.status, objective=res.objective, best_bound=res.best_bound, gap=res.gap,
-                        seconds=res.seconds, solver=self.solver, message=res.message)
+                        seconds=res.seconds, solver=self.solver, message=res.message,
+                        bound_source=res.bound_source)
 
     def write(self, path, force: bool = False) -> Path:
         """Write the model to exactly ``path`` (.mps, .lp or .mps.gz); never overwrites without ``force``."""

@@ -223,6 +223,20 @@ def prog_cost(prog, acts):
     return exact_cost(prog.rollout(acts)[1:], spec["goal"], spec["norm"], spec["weights"])
 
 
+def test_solve_limits_are_checked_before_anything_is_built():
+    prog = compile_dyn(initial=np.zeros(N))
+    prog.minimize_distance(np.ones(N), norm="l1")
+    from nn2mip.errors import SolverError
+
+    with pytest.raises(SolverError, match=r"time_limit=0\.0 is not a valid time limit: give seconds > 0"):
+        prog.solve(time_limit=0)
+    with pytest.raises(SolverError, match=r"gap=-1\.0 is not a valid relative MIP gap"):
+        prog.solve(gap=-1, solver="highs")
+    assert prog.solver == "cbc"
+    sol = prog.solve(time_limit=5.0, gap=0.0)
+    assert sol.status == "optimal" and sol.bound_source == "solver" and sol.gap <= 1e-9
+
+
 def test_solve_on_another_solver_rebuilds():
     prog = compile_dyn(initial=np.zeros(N))
     prog.minimize_distance(np.ones(N), norm="l1")
@@ -244,6 +258,47 @@ def test_write_exact_path_and_force(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.lp", "plan.mps", "plan.mps.gz"]
     with pytest.raises(Nn2mipError, match="format"):
         prog.write(tmp_path / "plan.txt")
+
+
+def read_and_solve(path, reader):
+    """The optimum of the model file at ``path`` as ``reader`` reads it (integrality kept)."""
+    if reader == "highspy":
+        import highspy
+
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        assert h.readModel(str(path)) == highspy.HighsStatus.kOk
+        assert highspy.HighsVarType.kInteger in h.getLp().integrality_  # the binaries survived the file
+        h.run()
+        assert h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+        return h.getInfo().objective_function_value
+    m = mip.Model(solver_name=reader)
+    m.verbose = 0
+    m.read(str(path))
+    if reader == "CBC":  # (python-mip's HiGHS wrapper reports a read model's columns as continuous)
+        assert m.num_int > 0
+    assert m.optimize() == mip.OptimizationStatus.OPTIMAL
+    return m.objective_value
+
+
+@pytest.mark.parametrize("solver", ["cbc", "highs"])
+@pytest.mark.parametrize("ext", [".mps", ".lp", ".mps.gz"])
+def test_written_maximisation_reads_back_as_the_same_problem(tmp_path, solver, ext):
+    """A maximisation written on either backend is maximised by every reader, with the
+    original optimum (CBC's writers dropped the sense; HiGHS's LP sections lost CBC's binaries)."""
+    torch.manual_seed(4)
+    net = nn.Sequential(nn.Linear(2, 12), nn.ReLU(), nn.Linear(12, 1)).double()
+    prog = nn2mip.compile(net, input_bounds=(-1, 1), solver=solver)
+    prog.model.objective = mip.maximize(prog.outputs[0])
+    sol = prog.solve()
+    assert sol.status == "optimal"
+    minimum = nn2mip.compile(net, input_bounds=(-1, 1), solver=solver)
+    minimum.model.objective = mip.minimize(minimum.outputs[0])
+    assert minimum.solve().objective < sol.objective - 0.1  # a file read as a minimisation would show
+    path = prog.write(tmp_path / f"net{ext}")
+    readers = ["CBC"] if ext == ".mps.gz" else ["highspy", "CBC", "HIGHS"]
+    for reader in readers:
+        assert read_and_solve(path, reader) == pytest.approx(sol.objective, abs=1e-6), reader
 
 
 def test_warm_start_is_a_complete_feasible_solution():
