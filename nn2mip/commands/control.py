@@ -127,7 +127,7 @@ def run(args) -> int:
     import torch
 
     from nn2mip.control import Cost
-    from nn2mip.control.factory import PLANNER_NAMES, planner_setup
+    from nn2mip.control.factory import planner_setup
     from nn2mip.control.mpc import format_summary, run_comparison, run_episodes
     from nn2mip.errors import Nn2mipError
     from nn2mip.fileio import check_writable
@@ -148,7 +148,7 @@ def run(args) -> int:
               gap=args.gap, trust_region=args.trust_region, retighten=not args.no_retighten,
               warm_start=None if args.warm_start == "none" else args.warm_start)
     if "mip" in names and solver_options:  # a typo fails here, before any episode (and the worker starts)
-        from nn2mip.solver_options import check_solver_options
+        from nn2mip.solvers import check_solver_options
         check_solver_options(args.solver, solver_options)
     planners = {n: _planner(n, model, setup, args, {**kw, "solver_options": solver_options} if n == "mip" else kw)
                 for n in names}

@@ -8,7 +8,7 @@ rollouts and the MIP version written on a python-mip model, with the same meanin
 * ``"l2sq"``: ``sum_i (y_i - g_i)^2``; the MIP uses tangent planes at ``breakpoints``
   evenly spaced points, an outer approximation (a lower bound, exact at the breakpoints).
 
-The MIP rows are written by :mod:`nn2mip.costs`, the same rows ``Program.minimize_distance``
+The MIP rows are written by :mod:`nn2mip.program.costs`, the same rows ``Program.minimize_distance``
 writes (the two differ only in how their arguments spell the weights: here ``step_weights``
 has H entries and ``terminal_weight`` adds to the last one, see :meth:`Cost.weights`).
 
@@ -30,8 +30,8 @@ import mip
 import numpy as np
 import torch
 
-from nn2mip import costs
-from nn2mip.costs import DEFAULT_BREAKPOINTS, NORMS
+from nn2mip.program import costs
+from nn2mip.program.costs import DEFAULT_BREAKPOINTS, NORMS
 
 
 @dataclass
@@ -96,7 +96,7 @@ class Cost:
     # ---- MIP --------------------------------------------------------------------------
     def add_to_mip(self, model, states, goal_vars, diff_bounds=None, actions=None):
         """Write this cost on ``model`` (a ``mip.Model``) as a linear objective, with the
-        compiler's cost model (:mod:`nn2mip.costs`, the rows ``Program.minimize_distance`` writes).
+        compiler's cost model (:mod:`nn2mip.program.costs`, the rows ``Program.minimize_distance`` writes).
 
         ``states``: ``(H+1, S)`` array of mip variables/expressions; ``goal_vars``: ``S``
         variables whose bounds hold the goal (so a new goal only moves those bounds);

@@ -57,7 +57,7 @@ class MIPPlanner(Planner):
             plan only) or None.
         isolate: solve in a child process (survives solver crashes; slower).
         solver_options: backend options for every solve, e.g. ``{"cuts": 0, "cbc:heur": "off"}``
-            for CBC (names per backend: :func:`nn2mip.solver_options.check_solver_options`); checked
+            for CBC (names per backend: :func:`nn2mip.solvers.check_solver_options`); checked
             here, once, so a typo fails when the planner is built; they survive the per-step
             re-tightening rebuilds (``Program.solver_options``).
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
@@ -113,8 +113,7 @@ class MIPPlanner(Planner):
             action_values=None if self.action_values is None else list(self.action_values),
             solver=solver, **(compile_options or {}))  # built on the solving backend: no rebuild at solve
         self.compile_seconds = time.perf_counter() - t0
-        from nn2mip.solver_options import check_solver_options
-        from nn2mip.solvers import check_fits
+        from nn2mip.solvers import check_fits, check_solver_options
 
         self.solver_options = check_solver_options(solver, solver_options, self.program.model)
         self.program.solver_options = dict(self.solver_options)  # applied at every solve, after rebuilds

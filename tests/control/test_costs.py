@@ -65,9 +65,9 @@ def test_batched_torch_cost_shape():
 
 @pytest.mark.parametrize("norm", ["l1", "linf", "l2sq"])
 def test_same_cost_as_the_compilers(norm):
-    """The planners' cost and nn2mip.costs (Program.minimize_distance) agree on the meaning
+    """The planners' cost and nn2mip.program.costs (Program.minimize_distance) agree on the meaning
     of step and terminal weights: Cost.weights(H) is the compiler's per-step weight vector."""
-    from nn2mip import costs
+    from nn2mip.program import costs
 
     rng = np.random.default_rng(2)
     states, goal = rng.normal(size=(5, 3)), rng.normal(size=3)
@@ -103,12 +103,11 @@ def test_action_term_by_hand_and_in_the_mip(diff):
 
 
 def test_one_tangent_plane_default_for_the_planners_and_the_program():
-    """Cost (MIPPlanner) and Program.minimize_distance share nn2mip.costs' default number of
+    """Cost (MIPPlanner) and Program.minimize_distance share nn2mip.program.costs' default number of
     l2sq tangent planes, under one parameter name."""
     import inspect
 
-    from nn2mip import costs
-    from nn2mip.program import Program
+    from nn2mip.program import Program, costs
 
     param = inspect.signature(Program.minimize_distance).parameters["breakpoints"]
     assert Cost().breakpoints == param.default == costs.DEFAULT_BREAKPOINTS

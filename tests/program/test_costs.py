@@ -7,8 +7,8 @@ import torch
 from torch import nn
 
 import nn2mip
-from nn2mip import costs
 from nn2mip.errors import MissingBoundsError, ShapeError
+from nn2mip.program import costs
 from nn2mip.solvers import make_model
 
 

@@ -1,4 +1,4 @@
-"""solver="gurobi" through gurobipy directly (nn2mip.solvers_gurobi).
+"""solver="gurobi" through gurobipy directly (nn2mip.solvers.gurobi).
 
 The whole module skips, saying why, when gurobipy is not installed or no licence starts
 (``pip install gurobipy`` brings a free size-limited licence). Exactness is checked
@@ -15,8 +15,10 @@ import torch
 from torch import nn
 
 import nn2mip
-from nn2mip import costs, solvers, solvers_gurobi
+from nn2mip import solvers
 from nn2mip.errors import SolverError
+from nn2mip.program import costs
+from nn2mip.solvers import gurobi as solvers_gurobi
 
 try:
     import gurobipy  # noqa: F401

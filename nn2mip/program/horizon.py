@@ -56,11 +56,11 @@ from pathlib import Path
 import mip
 import numpy as np
 
-from nn2mip import costs as _costs
 from nn2mip.emit import EmitRecord, check_emittable, emit, safe_name
 from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
 from nn2mip.fileio import check_writable
 from nn2mip.ir import Graph
+from nn2mip.program import costs as _costs
 from nn2mip.solvers import (
     SolveResult,
     backend,
@@ -361,7 +361,7 @@ class _Base:
                 ``max_nodes``, ``seed``, ``opt_tol``, ...) and raw CBC parameters as
                 ``"cbc:NAME"`` (``{"cbc:heur": "off"}``); HiGHS: its option names; Gurobi: its
                 parameter names. An unknown name raises SolverError naming the valid ones
-                (:func:`nn2mip.solver_options.check_solver_options`). Options stay set on the current
+                (:func:`nn2mip.solvers.check_solver_options`). Options stay set on the current
                 backend model.
         """
         check_limits(time_limit, gap)  # before any rebuild
@@ -854,7 +854,7 @@ class Program(_Base):
 
         ``cost = sum_{k=1}^{H-1} step_weights[k-1] d(states[k], goal_k) + terminal_weight d(states[H], goal_H)``
         with ``d`` the ``norm`` (``"l1"``, ``"linf"`` exact; ``"l2sq"`` a tangent-plane lower
-        bound with ``breakpoints`` tangent planes per dimension — see :mod:`nn2mip.costs`; its
+        bound with ``breakpoints`` tangent planes per dimension — see :mod:`nn2mip.program.costs`; its
         worst-case error is ``prog.cost_info.max_error``). ``goal`` is ``(n,)`` or ``(H, n)``
         (one goal per predicted state); ``step_weights`` a scalar or ``H - 1`` values;
         ``dim_weights`` a scalar or ``n`` values. The spec is recorded and re-applied after

@@ -9,7 +9,7 @@ name       backend                           needs
 ``gurobi`` ``gurobipy`` directly (the model  ``pip install gurobipy`` (extra ``gurobi``); its
            is built on CBC and handed over   free licence is size-limited to 2000 variables
            at solve time, see                and 2000 constraints. Without gurobipy,
-           :mod:`nn2mip.solvers_gurobi`)     python-mip's ``GRB`` backend with a full licence
+           :mod:`nn2mip.solvers.gurobi`)     python-mip's ``GRB`` backend with a full licence
 =========  ================================  =============================================
 
 Why gurobipy and not python-mip's ``GRB`` backend: the latter refuses the pip wheel's
@@ -133,7 +133,7 @@ def backend(solver: str) -> str:
 def _gurobi_direct() -> bool:
     """Whether ``solver="gurobi"`` goes through gurobipy: it imports and a licence starts
     (SolverError, saying why, when it imports but no licence starts)."""
-    from nn2mip import solvers_gurobi
+    from nn2mip.solvers import gurobi as solvers_gurobi
 
     if solvers_gurobi.gurobipy_module() is None:
         return False
@@ -151,7 +151,7 @@ def check_fits(model: mip.Model, solver: str, quadratic: bool = False) -> None:
     licence (``solver="gurobi"`` through gurobipy only; a no-op otherwise), so a planner can
     fail when it is built instead of logging the same error at every MPC step."""
     if _through_gurobipy(model, solver):
-        from nn2mip import solvers_gurobi
+        from nn2mip.solvers import gurobi as solvers_gurobi
 
         solvers_gurobi.check_fits(model.num_cols, model.num_rows, model.num_int, quadratic)
 
@@ -224,7 +224,7 @@ def _set_params(model: mip.Model, time_limit, gap, tolerances, threads, options=
     if threads is not None:
         model.threads = int(threads)
     if options:
-        from nn2mip.solver_options import apply_solver_options
+        from nn2mip.solvers.options import apply_solver_options
 
         apply_solver_options(model, options)
 
@@ -365,17 +365,17 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
         isolate: solve in a child process (a fresh interpreter; the model travels as an MPS
             file); if the child dies, status is ``"error"`` with the exit code in ``message``.
         solver: the backend name: ``"gurobi"`` on a model built on CBC solves through gurobipy
-            (:mod:`nn2mip.solvers_gurobi`); the child process rebuilds the model on it.
+            (:mod:`nn2mip.solvers.gurobi`); the child process rebuilds the model on it.
         quadratic: an exact objective replacing the model's, ``minimize sum w * (expr - target)**2``
             over ``[(expr, target, w), ...]`` (e.g. squared L2 to a goal); gurobipy only.
-        options: backend options (:func:`nn2mip.solver_options.check_solver_options` lists the names per backend),
+        options: backend options (:func:`nn2mip.solvers.check_solver_options` lists the names per backend),
             e.g. ``{"cuts": 0, "cbc:heur": "off"}`` for CBC; checked before anything is solved.
 
     Raises SolverError (not a status) for what a retry cannot fix: a refused warm start,
     tolerance or option, or a model larger than a size-limited Gurobi licence allows.
     """
     t0 = time.perf_counter()
-    from nn2mip.solver_options import check_solver_options
+    from nn2mip.solvers.options import check_solver_options
 
     time_limit, gap = check_limits(time_limit, gap)
 
@@ -386,7 +386,7 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
     if isolate:
         res = _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic, options)
     elif _through_gurobipy(model, solver):
-        from nn2mip import solvers_gurobi
+        from nn2mip.solvers import gurobi as solvers_gurobi
 
         res = solvers_gurobi.solve(model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
                                    threads=threads, quadratic=quadratic, options=options)
@@ -417,7 +417,7 @@ def _child_main(job_path: str) -> None:
     try:
         m = make_model(job["solver"])
         if _through_gurobipy(m, job["solver"]):
-            from nn2mip import solvers_gurobi
+            from nn2mip.solvers import gurobi as solvers_gurobi
 
             g = solvers_gurobi.read(job["model"], job["sense"], job["const"], job["num_cols"], job["num_int"])
             if job["quadratic"]:
@@ -448,7 +448,7 @@ def _child_main(job_path: str) -> None:
 def _quadratic_terms(quadratic):
     if not quadratic:
         return None
-    from nn2mip import solvers_gurobi
+    from nn2mip.solvers import gurobi as solvers_gurobi
 
     return solvers_gurobi.quadratic_terms(quadratic)
 
@@ -478,7 +478,7 @@ def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, 
         with open(job_path, "wb") as f:
             pickle.dump(job, f)
         wait = None if time_limit is None else float(time_limit) * 2 + 60
-        code = "import sys; from nn2mip.solvers import _child_main; _child_main(sys.argv[1])"
+        code = "import sys; from nn2mip.solvers.solve import _child_main; _child_main(sys.argv[1])"
         try:
             proc = subprocess.run([sys.executable, "-c", code, job_path], capture_output=True, text=True,
                                   timeout=wait)

@@ -218,7 +218,7 @@ def test_warm_start_and_time_limit_incumbent():
 
 
 def prog_cost(prog, acts):
-    from nn2mip.costs import exact_cost
+    from nn2mip.program.costs import exact_cost
     spec = prog._objective_spec
     return exact_cost(prog.rollout(acts)[1:], spec["goal"], spec["norm"], spec["weights"])
 

@@ -18,7 +18,7 @@ import os
 import mip
 
 from nn2mip.errors import SolverError
-from nn2mip.solvers import backend, make_model, no_cyclic_gc, solver_info
+from nn2mip.solvers.solve import backend, make_model, no_cyclic_gc, solver_info
 
 #: CBC options: python-mip ``Model`` attributes (value type, meaning). Raw CBC command-line
 #: parameters go as ``"cbc:NAME"`` (e.g. ``{"cbc:heur": "off"}``), see :func:`check_solver_options`.
@@ -197,7 +197,7 @@ def _quiet_stdout():
 
 def _gurobi_option(key: str, val):
     """Gurobi parameter names (case-insensitive, as in Gurobi); values are checked when set."""
-    from nn2mip import solvers_gurobi
+    from nn2mip.solvers import gurobi as solvers_gurobi
 
     gp = solvers_gurobi.gurobipy_module()
     names = [n for n in dir(gp.GRB.Param) if not n.startswith("_")] if gp is not None else []

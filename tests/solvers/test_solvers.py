@@ -1,13 +1,15 @@
 """Solver availability, isolation, statuses, and the export round trip through highspy."""
 
+import mip
 import numpy as np
 import pytest
 import torch
 from torch import nn
 
 import nn2mip
-from nn2mip import solver_options, solvers
+from nn2mip import solvers
 from nn2mip.errors import SolverError
+from nn2mip.solvers import options as solver_options
 
 
 def small_plan(solver="cbc", seed=0):
@@ -43,7 +45,7 @@ def test_gurobi_loads_or_says_why():
 
 
 def test_gurobi_without_gurobipy_names_the_package(monkeypatch):
-    from nn2mip import solvers_gurobi
+    from nn2mip.solvers import gurobi as solvers_gurobi
 
     monkeypatch.setattr(solvers_gurobi, "gurobipy_module", lambda: None)
     try:
@@ -155,7 +157,7 @@ def test_cbc_options_reach_the_model_and_keep_the_optimum():
                                      "cbc:heur": "off"})
     m = prog.model
     assert (m.cuts, m.preprocess, m.seed) == (0, 0, 7)
-    assert m.emphasis == solvers.mip.SearchEmphasis.OPTIMALITY
+    assert m.emphasis == mip.SearchEmphasis.OPTIMALITY
     assert sol.status == ref.status == "optimal"
     assert sol.objective == pytest.approx(ref.objective, abs=1e-6)
 
@@ -163,7 +165,7 @@ def test_cbc_options_reach_the_model_and_keep_the_optimum():
 def test_cbc_option_values_are_converted():
     opts = solver_options.check_solver_options("cbc", {"cuts": "0", "emphasis": 2, "round_int_vars": "off",
                                                "opt_tol": "1e-7", "cbc:rins": False})
-    assert opts == {"cuts": 0, "emphasis": solvers.mip.SearchEmphasis.OPTIMALITY, "round_int_vars": False,
+    assert opts == {"cuts": 0, "emphasis": mip.SearchEmphasis.OPTIMALITY, "round_int_vars": False,
                     "opt_tol": 1e-7, "cbc:rins": "off"}
 
 
@@ -282,13 +284,13 @@ def test_a_stopped_cbc_root_falls_back_to_the_lp_relaxation(monkeypatch):
     relax.verbose = 0
     assert relax.optimize(relax=True) == mip.OptimizationStatus.OPTIMAL
     for nodes in (0, 7):  # root unfinished / a node done, but the bound equals the incumbent
-        monkeypatch.setattr(solvers, "_cbc_node_count", lambda model, n=nodes: n)
-        res = solvers._collect(prog.model, "feasible")
+        monkeypatch.setattr(solvers.solve, "_cbc_node_count", lambda model, n=nodes: n)
+        res = solvers.solve._collect(prog.model, "feasible")
         assert res.bound_source == "lp_relaxation"
         assert res.best_bound == pytest.approx(relax.objective_value, abs=1e-6)
         assert res.best_bound >= ref.objective and res.gap > 0
-    monkeypatch.setattr(solvers, "_cbc_node_count", lambda model: None)  # a CBC that does not say
-    assert solvers._collect(prog.model, "feasible").bound_source == "lp_relaxation"
+    monkeypatch.setattr(solvers.solve, "_cbc_node_count", lambda model: None)  # a CBC that does not say
+    assert solvers.solve._collect(prog.model, "feasible").bound_source == "lp_relaxation"
 
 
 def test_completed_and_node_limited_solves_keep_the_solvers_proven_bound():
@@ -304,7 +306,7 @@ def test_completed_and_node_limited_solves_keep_the_solvers_proven_bound():
     part = prog.solve(solver_options={"max_nodes": 3})
     assert part.status == "feasible" and part.bound_source == "solver", part
     assert part.best_bound >= opt.objective - 1e-6 and part.gap > 0
-    assert solvers._cbc_node_count(prog.model) >= 1
+    assert solvers.solve._cbc_node_count(prog.model) >= 1
 
 
 # ---------------------------------------------------------------------- solve limits
