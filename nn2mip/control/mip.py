@@ -39,6 +39,7 @@ import numpy as np
 
 from nn2mip.control.base import InfeasiblePlanError, Planner, PlanningError
 from nn2mip.control.rollout import evaluate, predict
+from nn2mip.solvers import check_fits, check_solver_options
 
 
 class MIPPlanner(Planner):
@@ -113,8 +114,6 @@ class MIPPlanner(Planner):
             action_values=None if self.action_values is None else list(self.action_values),
             solver=solver, **(compile_options or {}))  # built on the solving backend: no rebuild at solve
         self.compile_seconds = time.perf_counter() - t0
-        from nn2mip.solvers import check_fits, check_solver_options
-
         self.solver_options = check_solver_options(solver, solver_options, self.program.model)
         self.program.solver_options = dict(self.solver_options)  # applied at every solve, after rebuilds
         self._goal_vars = None

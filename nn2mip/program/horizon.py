@@ -1,11 +1,8 @@
-"""Programs: a network, or a dynamics model unrolled over a horizon, as a python-mip model.
+"""The horizon unroll: :class:`Program`, a dynamics model unrolled over ``horizon`` steps.
 
-``nn2mip.compile(net, input_bounds=(lo, hi))`` emits a plain network once
-(:class:`NetworkProgram`: ``inputs``, ``outputs``, ``model``).
-
-``nn2mip.compile(dyn, horizon=H, state_dim=n, action_dim=m, history=h, ...)`` unrolls a
-dynamics model (:class:`Program`). **Contract of a dynamics model**: its input is the
-concatenation of the history window, states oldest first, then actions oldest first::
+``nn2mip.compile(dyn, horizon=H, state_dim=n, action_dim=m, history=h, ...)`` builds it.
+**Contract of a dynamics model**: its input is the concatenation of the history window,
+states oldest first, then actions oldest first::
 
     x_t = concat(y_{t-h+1}, ..., y_t, u_{t-h+1}, ..., u_t)      (h*n + h*m entries)
 
@@ -45,432 +42,25 @@ a unit is constant), usable in any linear objective or constraint on ``prog.mode
 
 from __future__ import annotations
 
-import gzip
-import math
-import os
-import shutil
-import tempfile
-from dataclasses import dataclass, field
-from pathlib import Path
+import dataclasses
 
 import mip
 import numpy as np
 
-from nn2mip.emit import EmitRecord, check_emittable, emit, safe_name
-from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
-from nn2mip.fileio import check_writable
+from nn2mip.emit import EmitRecord, emit
+from nn2mip.errors import ShapeError
 from nn2mip.ir import Graph
-from nn2mip.program import costs as _costs
-from nn2mip.solvers import (
-    SolveResult,
-    backend,
-    check_limits,
-    make_model,
-    no_cyclic_gc,
-    solve_model,
-    solver_info,
-)
-
-WRITE_FORMATS = (".mps", ".lp", ".mps.gz")
+from nn2mip.passes import IntervalBounds, SymbolicBounds, step_passes
+from nn2mip.passes.interval_bounds import propagate
+from nn2mip.passes.symbolic_bounds import LinearForms
+from nn2mip.pipeline import PassManager
+from nn2mip.program import costs
+from nn2mip.program.base import ProgramBase, bounds_pair, mip_bound, record_start
+from nn2mip.program.solution import Solution, values_of
+from nn2mip.solvers import SolveResult, make_model, no_cyclic_gc
 
 
-# ---------------------------------------------------------------------- writing
-def write_model(model: mip.Model, path, force: bool = False) -> Path:
-    """Write ``model`` to exactly ``path`` (``.mps``, ``.lp`` or ``.mps.gz``), atomically.
-
-    python-mip's CBC backend writes ``x.mps`` as ``x.mps.mps.gz``; this writes into a
-    temporary directory, normalises whatever the backend produced (gzip or not), and
-    renames it onto ``path``. An existing file is refused unless ``force``. The file keeps
-    the objective sense (python-mip's CBC backend writes a maximisation without it, so
-    readers would minimise: an ``OBJSENSE MAX`` section is added), and an LP file names its
-    integer sections ``binaries``/``generals`` (HiGHS writes ``bin``/``gen``, which CBC's LP
-    reader takes for variable names, dropping integrality). The objective constant is not
-    reliably part of the written file (MPS/LP readers differ on it).
-    """
-    path = Path(path)
-    name = path.name.lower()
-    fmt = next((f for f in sorted(WRITE_FORMATS, key=len, reverse=True) if name.endswith(f)), None)
-    if fmt is None:
-        raise Nn2mipError(f"{path}: unknown model file format; use one of {', '.join(WRITE_FORMATS)}")
-    path = check_writable(path, force)
-    # CBC's writers cut the path at the first ".lp"/".mps" they see (a dotted directory
-    # name sends the file elsewhere), so the backend writes into a plain temporary
-    # directory; the result is then copied beside ``path`` and renamed onto it.
-    tmpdir = tempfile.mkdtemp(prefix="nn2mip_write_")
-    staged = None
-    try:
-        native = ".lp" if fmt == ".lp" else ".mps"
-        tmp = os.path.join(tmpdir, "model" + native)
-        if tmp.lower().count(native) != 1:
-            raise Nn2mipError(f"the temporary directory {tmpdir} contains {native!r}; set TMPDIR to a plain path")
-        if native == ".lp" and model.solver_name.upper() == "CBC":
-            # CBC's LP writer keeps ~7 significant digits (optima moved by 1e-6 relative);
-            # its MPS writer is exact, so go MPS -> HiGHS -> LP
-            mps = os.path.join(tmpdir, "model.mps")
-            model.write(mps)
-            (src_mps,) = [os.path.join(tmpdir, f) for f in os.listdir(tmpdir)]
-            conv = make_model("highs")
-            conv.read(src_mps)
-            conv.sense = model.sense  # CBC's MPS carries no sense
-            conv.write(tmp)
-            os.unlink(src_mps)
-        else:
-            model.write(tmp)
-        produced = [os.path.join(tmpdir, f) for f in os.listdir(tmpdir)]
-        if len(produced) != 1:
-            raise Nn2mipError(f"writing {path}: the solver backend produced {sorted(map(os.path.basename, produced))}")
-        src = produced[0]
-        with (gzip.open if src.endswith(".gz") else open)(src, "rb") as fi:
-            text = fi.read().decode("latin-1")
-        maximize = model.sense == mip.MAXIMIZE
-        text = _lp_with_portable_sections(text) if native == ".lp" else _mps_with_sense(text, maximize)
-        fd, staged = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=str(path.parent))
-        with os.fdopen(fd, "wb") as fo:
-            if fmt == ".mps.gz":
-                with gzip.GzipFile(fileobj=fo, mode="wb") as gz:
-                    gz.write(text.encode("latin-1"))
-            else:
-                fo.write(text.encode("latin-1"))
-        os.replace(staged, path)
-        staged = None
-    finally:
-        shutil.rmtree(tmpdir, ignore_errors=True)
-        if staged is not None and os.path.exists(staged):
-            os.unlink(staged)
-    return path
-
-
-def _mps_with_sense(text: str, maximize: bool) -> str:
-    """MPS text with an ``OBJSENSE MAX`` section before ``ROWS`` for a maximisation that lacks one."""
-    lines = text.splitlines(keepends=True)
-    if not maximize or any(ln.split()[:1] == ["OBJSENSE"] for ln in lines):
-        return text
-    at = next((i for i, ln in enumerate(lines) if ln.split()[:1] == ["ROWS"]), None)
-    if at is None:
-        raise Nn2mipError("the solver backend wrote an MPS file without a ROWS section")
-    return "".join(lines[:at] + ["OBJSENSE\n", "    MAX\n"] + lines[at:])
-
-
-_LP_SECTIONS = {"bin": "binaries", "gen": "generals", "semi": "semi-continuous"}
-
-
-def _lp_with_portable_sections(text: str) -> str:
-    """LP text whose integer sections every reader knows: ``bin``/``gen`` become
-    ``binaries``/``generals``, and empty ones (and an empty ``semi``) are dropped."""
-    lines = text.splitlines(keepends=True)
-    heads = {i for i, ln in enumerate(lines) if ln.strip().lower() in _LP_SECTIONS and not ln[:1].isspace()}
-    keywords = heads | {i for i, ln in enumerate(lines) if ln.strip().lower() == "end" and not ln[:1].isspace()}
-    out = []
-    for i, ln in enumerate(lines):
-        if i in heads:
-            nxt = i + 1
-            if nxt >= len(lines) or nxt in keywords or not lines[nxt].strip():
-                continue  # an empty section
-            ln = _LP_SECTIONS[ln.strip().lower()] + "\n"
-        out.append(ln)
-    return "".join(out)
-
-
-# ---------------------------------------------------------------------- solutions
-@dataclass
-class Solution:
-    """The outcome of ``Program.solve``; arrays are NaN when there is no solution.
-
-    ``status`` is one of ``"optimal"`` (the solver proved the incumbent optimal within the
-    relative ``gap`` asked for, python-mip's 1e-4 by default), ``"feasible"`` (a limit
-    stopped the search with an incumbent), ``"infeasible"``, ``"no_solution"`` (stopped
-    without an incumbent), ``"unbounded"``, ``"error"`` (``message`` says why).
-    ``objective`` is the MIP objective of the incumbent; ``objective_exact`` the true cost of
-    the plan (differs from ``objective`` only for the l2sq approximation); ``best_bound`` a
-    proven bound of the optimum and ``bound_source`` where it comes from: ``"solver"`` (the
-    solver's dual bound), ``"lp_relaxation"`` (the solver stopped before proving a bound —
-    CBC inside its root node — so it is the LP relaxation's optimum), or ``""`` (none,
-    ``best_bound`` NaN); ``gap`` the relative gap between ``objective`` and ``best_bound``.
-    """
-
-    status: str
-    objective: float = math.nan
-    best_bound: float = math.nan
-    gap: float = math.nan
-    seconds: float = 0.0
-    solver: str = ""
-    message: str = ""
-    objective_exact: float = math.nan
-    states: np.ndarray | None = None
-    actions: np.ndarray | None = None
-    inputs: np.ndarray | None = None
-    outputs: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
-    bound_source: str = ""
-
-    @property
-    def ok(self) -> bool:
-        """Whether there is a solution (optimal or feasible)."""
-        return self.status in ("optimal", "feasible")
-
-
-def _values(exprs: np.ndarray, x) -> np.ndarray:
-    """Values of an object array of Var / LinExpr / float given column values ``x``."""
-    out = np.full(exprs.shape, np.nan)
-    for idx, e in np.ndenumerate(exprs):
-        if isinstance(e, mip.Var):
-            out[idx] = np.nan if x is None else x[e.idx]
-        elif isinstance(e, mip.LinExpr):
-            out[idx] = np.nan if x is None else e.const + sum(c * x[v.idx] for v, c in e.expr.items())
-        else:
-            out[idx] = float(e)
-    return out
-
-
-def _bounds_pair(bounds, size: int, what: str):
-    if bounds is None:
-        return np.full(size, -np.inf), np.full(size, np.inf)
-    try:
-        lo, hi = bounds
-    except (TypeError, ValueError):
-        raise ShapeError(f"{what} must be a pair (lo, hi) of scalars or length-{size} arrays") from None
-    try:
-        lo = np.broadcast_to(np.asarray(lo, dtype=float), (size,)).copy()
-        hi = np.broadcast_to(np.asarray(hi, dtype=float), (size,)).copy()
-    except ValueError:
-        raise ShapeError(f"{what}: lo and hi must be scalars or have {size} entries, got shapes "
-                         f"{np.shape(lo)} and {np.shape(hi)}") from None
-    if np.any(lo > hi):
-        i = int(np.argmax(lo > hi))
-        raise ShapeError(f"{what}: entry {i} has lower bound {lo[i]} above upper bound {hi[i]}")
-    return lo, hi
-
-
-def _inf(v: float) -> float:
-    return float(v) if np.isfinite(v) else (mip.INF if v > 0 else -mip.INF)
-
-
-class Stats(dict):
-    """A dict of model sizes; calling it returns itself (both ``prog.stats`` and ``prog.stats()`` read)."""
-
-    def __call__(self) -> "Stats":
-        return self
-
-
-class _Base:
-    """Shared machinery: model (re)building, constraint builders, solve, write."""
-
-    solver: str
-    model: mip.Model
-
-    def _init_base(self, solver: str):
-        solver_info(solver)  # an unknown name fails here, before anything is built
-        self.solver = solver.lower()
-        self._builders: list = []
-        self._counts = (0, 0)
-        self._objective_spec = None
-        self.cost_info = None
-        #: backend options applied at every solve, so they survive rebuilds (``set_initial``
-        #: re-tightening): e.g. ``{"cuts": 0}`` for CBC; see :meth:`solve`
-        self.solver_options: dict = {}
-
-    # -- building
-    def _record_counts(self):
-        self._counts = (self.model.num_rows, self.model.num_cols)
-
-    def _check_untouched(self, why: str):
-        if (self.model.num_rows, self.model.num_cols) != self._counts:
-            raise Nn2mipError(
-                f"{why} rebuilds the model, and constraints or variables were added to prog.model directly: "
-                "they would be lost. Register them with prog.add_constraint_builder(fn) (fn(prog) is re-run "
-                "after every rebuild)" + (", or use set_initial(..., retighten=False)" if "set_initial" in why else ""))
-
-    def _rebuild(self):
-        direct = self._direct_objective() if self._objective_spec is None else None
-        with no_cyclic_gc():
-            self._build()
-        self._after_build()
-        if direct is not None:
-            self._restore_objective(*direct)
-
-    def _direct_objective(self):
-        """An objective written on ``prog.model`` directly, by variable name, to carry over a
-        rebuild: ``(terms, constant, sense)`` or None when there is none."""
-        obj = self.model.objective
-        terms = {v.name: float(c) for v, c in obj.expr.items()}
-        if not terms and obj.const == 0:
-            return None
-        return terms, float(obj.const), self.model.sense
-
-    def _restore_objective(self, terms, const, sense):
-        by_name = {v.name: v for v in self.model.vars}
-        missing = [n for n in terms if n not in by_name]
-        if missing:  # only variables of this program's own build can be carried over
-            raise Nn2mipError(f"the objective set on prog.model uses variables a rebuild does not recreate "
-                              f"({', '.join(missing[:3])}); register it with prog.add_constraint_builder(fn)")
-        self.model.objective = mip.xsum(c * by_name[n] for n, c in terms.items()) + const
-        self.model.sense = sense
-
-    def _after_build(self):
-        if self._objective_spec is not None:
-            self._apply_objective()
-        for fn in self._builders:
-            fn(self)
-        self._record_counts()
-
-    def add_constraint_builder(self, fn) -> None:
-        """Register ``fn(prog)``, which adds constraints (or objective terms) to ``prog.model``.
-
-        It runs now and again after every rebuild (``set_initial`` re-tightening, or a
-        solve on another solver), so the constraints survive.
-        """
-        fn(self)
-        self._builders.append(fn)
-        self._record_counts()
-
-    def _apply_objective(self):  # pragma: no cover - overridden
-        pass
-
-    @property
-    def stats(self) -> "Stats":
-        """Size of the model: ``{"vars", "binaries", "rows", "nonzeros"}`` (``prog.stats()`` works too)."""
-        m = self.model
-        return Stats(vars=m.num_cols, binaries=m.num_int, rows=m.num_rows, nonzeros=m.num_nz)
-
-    # -- solving
-    def _start(self, warm_start):
-        return None
-
-    def _quadratic(self):
-        return None
-
-    def solve(self, solver: str | None = None, time_limit: float | None = None, gap: float | None = None,
-              warm_start=None, isolate: bool = False, tolerances: dict | None = None,
-              threads: int | None = None, verbose: bool = False, solver_options: dict | None = None) -> Solution:
-        """Solve and return a :class:`Solution`; solver failures become a status, not an exception.
-
-        Args:
-            solver: ``"cbc"``, ``"highs"`` or ``"gurobi"`` (default: the one the program was
-                compiled for). Another solver rebuilds the model on that backend.
-            time_limit: seconds (> 0, finite; None: no limit); on hitting it the incumbent
-                comes back with a proven bound and its gap (see :class:`Solution`).
-            gap: relative MIP gap (>= 0, finite) at which the search stops.
-            warm_start: an action sequence ``(H, action_dim)`` (Program) or an input vector
-                (NetworkProgram); it is rolled through the IR to a complete start.
-            isolate: solve in a child process (a fresh interpreter); a crash gives status "error".
-            tolerances: solver tolerances, e.g. ``{"integer_tol": 1e-9, "infeas_tol": 1e-9}``.
-            threads: solver threads.
-            solver_options: backend options for this solve, over ``prog.solver_options`` (which
-                every solve applies, so they outlive rebuilds). CBC: python-mip ``Model``
-                attributes (``cuts``, ``cut_passes``, ``clique``, ``preprocess``, ``emphasis``,
-                ``max_nodes``, ``seed``, ``opt_tol``, ...) and raw CBC parameters as
-                ``"cbc:NAME"`` (``{"cbc:heur": "off"}``); HiGHS: its option names; Gurobi: its
-                parameter names. An unknown name raises SolverError naming the valid ones
-                (:func:`nn2mip.solvers.check_solver_options`). Options stay set on the current
-                backend model.
-        """
-        check_limits(time_limit, gap)  # before any rebuild
-        if solver is not None and solver.lower() != self.solver:
-            solver_info(solver)
-            if backend(solver) == backend(self.solver):  # e.g. cbc and gurobi (via gurobipy) share a model
-                self.solver = solver.lower()
-            else:
-                self._check_untouched(f"solve(solver={solver!r})")
-                self.solver = solver.lower()
-                self._rebuild()
-        start = self._start(warm_start) if warm_start is not None else None
-        self.model.verbose = 1 if verbose else 0
-        options = {**(self.solver_options or {}), **(solver_options or {})}
-        res = solve_model(self.model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
-                          threads=threads, isolate=isolate, solver=self.solver, quadratic=self._quadratic(),
-                          options=options)
-        return self._solution(res)
-
-    def _solution(self, res: SolveResult) -> Solution:  # pragma: no cover - overridden
-        raise NotImplementedError
-
-    def _common(self, res: SolveResult) -> Solution:
-        return Solution(status=res.status, objective=res.objective, best_bound=res.best_bound, gap=res.gap,
-                        seconds=res.seconds, solver=self.solver, message=res.message,
-                        bound_source=res.bound_source)
-
-    def write(self, path, force: bool = False) -> Path:
-        """Write the model to exactly ``path`` (.mps, .lp or .mps.gz); never overwrites without ``force``."""
-        return write_model(self.model, path, force=force)
-
-
-# ---------------------------------------------------------------------- a plain network
-class NetworkProgram(_Base):
-    """A network emitted once: ``inputs`` and ``outputs`` are object arrays of Var/LinExpr."""
-
-    def __init__(self, graph: Graph, solver: str = "cbc", name: str = "net"):
-        self._init_base(solver)
-        self.graph = graph
-        self.name = name
-        self._fixed_inputs = None
-        with no_cyclic_gc():
-            self._build()
-        self._record_counts()
-
-    def _build(self):
-        g = self.graph
-        self.model = make_model(self.solver, self.name)
-        lb, ub = g.input_bounds()
-        self.inputs = np.array([self.model.add_var(name=f"in_{i}", lb=_inf(lb[i]), ub=_inf(ub[i]))
-                                for i in range(g.input_size)], dtype=object)
-        parts, start = [], 0
-        for n in g.inputs:
-            s = g.node(n)["size"]
-            parts.append(self.inputs[start:start + s])
-            start += s
-        self.record = EmitRecord()
-        self.outputs = emit(g, self.model, parts, prefix="", record=self.record)
-        self._apply_fixed_inputs()  # fix_inputs survives a rebuild (a solve on another backend)
-
-    def fix_inputs(self, x) -> None:
-        """Fix the input variables to ``x`` (must lie inside the compiled input bounds)."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != self.inputs.shape:
-            raise ShapeError(f"the network takes {self.inputs.size} inputs, got {x.size}")
-        lb, ub = self.graph.input_bounds()
-        if np.any(x < lb) or np.any(x > ub):
-            i = int(np.argmax((x < lb) | (x > ub)))
-            raise ShapeError(f"input {i} = {x[i]} lies outside the compiled bounds [{lb[i]}, {ub[i]}]: "
-                             "the big-M constants would be unsound; recompile with wider input_bounds")
-        self._fixed_inputs = x
-        self._apply_fixed_inputs()
-
-    def _apply_fixed_inputs(self):
-        for v, val in zip(self.inputs, self._fixed_inputs if self._fixed_inputs is not None else ()):
-            Program._fix(v, val)
-
-    def _start(self, warm_start):
-        x = np.asarray(warm_start, dtype=float).reshape(-1)
-        if x.size != self.inputs.size:
-            raise ShapeError(f"warm_start for a network needs {self.inputs.size} input values, got {x.size}")
-        pairs = {v.idx: (v, float(val)) for v, val in zip(self.inputs, x)}
-        _record_start(self.graph, self.record, x, pairs)
-        return list(pairs.values())
-
-    def _solution(self, res: SolveResult) -> Solution:
-        sol = self._common(res)
-        sol.inputs = _values(self.inputs, res.x)
-        sol.outputs = _values(self.outputs, res.x)
-        sol.objective_exact = sol.objective
-        return sol
-
-
-def _record_start(graph: Graph, rec: EmitRecord, x, pairs: dict) -> None:
-    """Add the values of every emitted variable of one graph copy evaluated at ``x``."""
-    vals = graph.evaluate_all(x)
-    for n, (V, _c) in rec.values.items():
-        for j, v in enumerate(V):
-            if v is not None and v.idx not in pairs:
-                pairs[v.idx] = (v, float(vals[n][0, j]))
-    for n, (units, bins) in rec.binaries.items():
-        (p,) = graph.parents(n)
-        pre = vals[p][0]
-        for j, a in zip(units, bins):
-            pairs[a.idx] = (a, 1.0 if pre[j] > 0 else 0.0)
-
-
-# ---------------------------------------------------------------------- horizon programs
-class Program(_Base):
+class Program(ProgramBase):
     """A dynamics model unrolled over ``horizon`` steps; see the module docstring.
 
     Build it with :func:`nn2mip.compile`. Attributes: ``model`` (mip.Model), ``states``,
@@ -498,18 +88,18 @@ class Program(_Base):
             raise ShapeError(f"the dynamics model returns {base.output_size} values, expected state_dim={self.n}")
         self.base = base
         self.name = name
-        self.slo, self.shi = _bounds_pair(state_bounds, self.n, "state_bounds")
+        self.slo, self.shi = bounds_pair(state_bounds, self.n, "state_bounds")
         self.action_values = self._parse_action_values(action_values)
         if self.action_values is not None:
             vlo = np.array([min(v) for v in self.action_values])
             vhi = np.array([max(v) for v in self.action_values])
             self.alo, self.ahi = vlo, vhi
             if action_bounds is not None:
-                alo, ahi = _bounds_pair(action_bounds, self.m, "action_bounds")
+                alo, ahi = bounds_pair(action_bounds, self.m, "action_bounds")
                 if np.any(vlo < alo) or np.any(vhi > ahi):
                     raise ShapeError("action_values lie outside action_bounds")
         else:
-            self.alo, self.ahi = _bounds_pair(action_bounds, self.m, "action_bounds")
+            self.alo, self.ahi = bounds_pair(action_bounds, self.m, "action_bounds")
         self.bounds_through_time = bool(bounds_through_time)
         #: the per-step pipeline given to compile (None: the default, see _step_pipeline)
         self.step_passes = step_passes
@@ -561,8 +151,6 @@ class Program(_Base):
         """The passes re-run per step: ``step_passes`` when given, else
         :func:`nn2mip.passes.step_passes` or, for static bounds (``bounds_through_time=False``),
         interval bounds only."""
-        from nn2mip.passes import IntervalBounds, step_passes
-
         if self.step_passes is not None:
             return list(self.step_passes)
         if not self.bounds_through_time:
@@ -574,8 +162,6 @@ class Program(_Base):
         that no initial window fixes, then the actions ``u_0..u_{H-1}``. Returns the
         :class:`~nn2mip.passes.symbolic_bounds.LinearForms` of the first window's states and
         of every action (past ones first), and the free box of the window entries."""
-        from nn2mip.passes.symbolic_bounds import LinearForms
-
         H, n, m, h = self.H, self.n, self.m, self.h
         fixed = init is not None and self.bounds_through_time
         nf = (0 if fixed else h * n + (h - 1) * m) + H * m
@@ -611,12 +197,6 @@ class Program(_Base):
         of the free variables, so the states' correlations survive from step to step; the
         outputs' forms it returns are the next state's.
         """
-        import dataclasses
-
-        from nn2mip.passes import IntervalBounds, SymbolicBounds
-        from nn2mip.passes.interval_bounds import propagate
-        from nn2mip.pipeline import PassManager
-
         passes = self._step_pipeline()
         if passes and isinstance(passes[0], IntervalBounds) and passes[0].reset:
             propagate(g, reset=True)
@@ -634,8 +214,6 @@ class Program(_Base):
         return g, None if sym is None else sym.result_forms
 
     def _build(self):
-        from nn2mip.passes.symbolic_bounds import LinearForms
-
         H, n, m, h = self.H, self.n, self.m, self.h
         model = self.model = make_model(self.solver, self.name)
         init = self.initial
@@ -718,7 +296,7 @@ class Program(_Base):
             los.append(np.array(lo, float))
             his.append(np.array(hi, float))
             tag = f"{letter}{k - self.h + 1}".replace("-", "m")
-            vars_.append(np.array([self.model.add_var(name=f"{tag}_{i}", lb=_inf(lo[i]), ub=_inf(hi[i]))
+            vars_.append(np.array([self.model.add_var(name=f"{tag}_{i}", lb=mip_bound(lo[i]), ub=mip_bound(hi[i]))
                                    for i in range(len(lo))], dtype=object))
         return los, his, vars_
 
@@ -739,7 +317,7 @@ class Program(_Base):
 
     def _action_vars(self, t: int) -> np.ndarray:
         m, model = self.m, self.model
-        vars_ = np.array([model.add_var(name=f"u{t}_{i}", lb=_inf(self.alo[i]), ub=_inf(self.ahi[i]))
+        vars_ = np.array([model.add_var(name=f"u{t}_{i}", lb=mip_bound(self.alo[i]), ub=mip_bound(self.ahi[i]))
                           for i in range(m)], dtype=object)
         choices = []
         if self.action_values is not None:
@@ -766,25 +344,16 @@ class Program(_Base):
                 model.add_constr(v <= float(hi[i]), name=f"s{k}_{i}_hi")
             elif isinstance(e, mip.Var):
                 v = e
-                if _inf(lo[i]) > v.lb:
-                    v.lb = _inf(lo[i])
-                if _inf(hi[i]) < v.ub:
-                    v.ub = _inf(hi[i])
+                if mip_bound(lo[i]) > v.lb:
+                    v.lb = mip_bound(lo[i])
+                if mip_bound(hi[i]) < v.ub:
+                    v.ub = mip_bound(hi[i])
             else:
-                v = model.add_var(name=f"s{k}_{i}", lb=_inf(lo[i]), ub=_inf(hi[i]))
+                v = model.add_var(name=f"s{k}_{i}", lb=mip_bound(lo[i]), ub=mip_bound(hi[i]))
                 model.add_constr(v - e == 0, name=f"s{k}_{i}_def")
             res[i] = v
         return res
 
-    @staticmethod
-    def _fix(v: mip.Var, val: float):
-        val = float(val)
-        if val > v.ub:  # keep lb <= ub at every step
-            v.ub = val
-            v.lb = val
-        else:
-            v.lb = val
-            v.ub = val
 
     def _fix_vars(self, S_vars, A_vars, init):
         for k, row in enumerate(init[0]):
@@ -848,7 +417,7 @@ class Program(_Base):
 
     # -- costs
     def minimize_distance(self, goal, norm: str = "l1", step_weights=1.0, terminal_weight=1.0,
-                          dim_weights=None, breakpoints: int = _costs.DEFAULT_BREAKPOINTS,
+                          dim_weights=None, breakpoints: int = costs.DEFAULT_BREAKPOINTS,
                           exact: bool = False) -> None:
         """Set the objective: the weighted distance of the predicted states to ``goal``.
 
@@ -864,8 +433,8 @@ class Program(_Base):
         MIQP that only ``solver="gurobi"`` solves here (the free licence allows 200 variables
         with a quadratic objective); other solvers refuse it with a SolverError at solve time.
         """
-        if norm not in _costs.NORMS:
-            raise ShapeError(f"unknown norm {norm!r}; use one of {_costs.NORMS}")
+        if norm not in costs.NORMS:
+            raise ShapeError(f"unknown norm {norm!r}; use one of {costs.NORMS}")
         if exact and norm != "l2sq":
             raise ShapeError(f"exact=True is for norm='l2sq'; {norm!r} is already exact as a linear program")
         goal = np.asarray(goal, dtype=float)
@@ -891,11 +460,11 @@ class Program(_Base):
         spec = self._objective_spec
         if spec["exact"]:  # the quadratic objective goes to the solver at solve time (_quadratic)
             self.model.objective = mip.minimize(mip.LinExpr())
-            self.cost_info = _costs.CostInfo(norm="l2sq")
+            self.cost_info = costs.CostInfo(norm="l2sq")
             return
         lo, hi = self.state_bounds_per_step
-        expr, info = _costs.add_cost(self.model, self.states[1:], spec["goal"], spec["norm"], lo[1:], hi[1:],
-                                     spec["weights"], spec["dim_weights"], spec["breakpoints"])
+        expr, info = costs.add_cost(self.model, self.states[1:], spec["goal"], spec["norm"], lo[1:], hi[1:],
+                                    spec["weights"], spec["dim_weights"], spec["breakpoints"])
         self.model.objective = mip.minimize(expr)
         self.cost_info = info
 
@@ -932,18 +501,18 @@ class Program(_Base):
         A = list(self.initial[1]) + list(acts)
         for t in range(self.H):
             x = np.concatenate(S[t:t + self.h] + A[t:t + self.h])
-            _record_start(self.graphs[t], self.records[t], x, pairs)
+            record_start(self.graphs[t], self.records[t], x, pairs)
             S.append(self.graphs[t].evaluate(x))
         return list(pairs.values())
 
     def _solution(self, res: SolveResult) -> Solution:
         sol = self._common(res)
-        sol.states = _values(self.states, res.x)
-        sol.actions = _values(self.actions, res.x)
+        sol.states = values_of(self.states, res.x)
+        sol.actions = values_of(self.actions, res.x)
         spec = self._objective_spec
         if spec is not None and sol.ok:
-            sol.objective_exact = _costs.exact_cost(sol.states[1:], spec["goal"], spec["norm"], spec["weights"],
-                                                    spec["dim_weights"])
+            sol.objective_exact = costs.exact_cost(sol.states[1:], spec["goal"], spec["norm"], spec["weights"],
+                                                   spec["dim_weights"])
         else:
             sol.objective_exact = sol.objective
         return sol
@@ -964,69 +533,3 @@ def _pair(initial):
     if isinstance(initial, tuple) and len(initial) == 2:
         return initial
     return (initial, None)
-
-
-def compile_program(model, horizon: int | None = None, *, input_bounds=None, state_dim: int | None = None,
-                    action_dim: int | None = None, history: int = 1, state_bounds=None, action_bounds=None,
-                    action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
-                    frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
-                    step_passes=None, **lower_options):
-    """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
-
-    Args:
-        model: anything :func:`nn2mip.lower` accepts, or an IR Graph.
-        horizon: steps to unroll; ``None`` emits the network once with ``input_bounds``.
-        input_bounds: ``(lo, hi)`` of the network input (plain networks).
-        state_dim, action_dim, history: the dynamics contract (module docstring).
-        state_bounds: ``(lo, hi)`` box of every state: bounds of the initial state until
-            :meth:`Program.set_initial` fixes it, and constraints on predicted states.
-        action_bounds: ``(lo, hi)`` of every action.
-        action_values: discrete actions: one list of allowed values (all dims) or one per
-            dim; each action becomes a choice among them through binaries.
-        initial: ``(states_hist, actions_hist)`` (or just the current state for history 1),
-            as in :meth:`Program.set_initial`.
-        passes: ``"default"``, a list of passes, or ``None`` — the naive build (no passes;
-            with a horizon also static per-step bounds, unless ``bounds_through_time``).
-        bounds_through_time: propagate per-step bounds from the initial window (default:
-            True, False when ``passes is None``; False needs finite ``state_bounds``).
-        step_passes: the passes re-run on every step's graph copy once its input bounds are
-            set (default: interval + symbolic bounds with forms through time + stable ReLU,
-            ``nn2mip.passes.step_passes()``, see the module doc; ``step_passes(symbolic=False)``
-            is the interval-only pipeline; add e.g. ``LpBounds()`` after a ``SymbolicBounds()`` here). A leading
-            ``IntervalBounds(reset=True)`` runs once, the rest to a fixpoint; a
-            ``SymbolicBounds`` in the list gets the window's linear forms.
-        frontend, debug, lower_options: forwarded to :func:`nn2mip.lower`.
-        solver: the backend the model is built on (``solve`` may switch; see there).
-    """
-    from nn2mip.lowering import lower
-
-    if horizon is None:
-        for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
-                         ("action_bounds", action_bounds), ("action_values", action_values), ("initial", initial)):
-            if val is not None:
-                raise ShapeError(f"{key}= needs horizon=; for a plain network pass input_bounds=(lo, hi)")
-        graph = lower(model, input_bounds=input_bounds, frontend=frontend, passes=passes, debug=debug,
-                      **lower_options)
-        check_emittable(graph)  # fail here, naming the node, not midway through emit
-        return NetworkProgram(graph, solver=solver, name=name or "net")
-    if input_bounds is not None:
-        raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")
-    if state_dim is None or action_dim is None:
-        raise ShapeError("horizon= needs state_dim= and action_dim= (the dynamics input is "
-                         "concat(history states, history actions))")
-    # the base is lowered without bounds (structural passes only): interval arithmetic on
-    # infinite bounds warns about inf - inf comparisons it handles correctly
-    with np.errstate(invalid="ignore"):
-        base = lower(model, input_bounds=None, frontend=frontend, passes=passes, debug=debug, **lower_options)
-    btt = (passes is not None) if bounds_through_time is None else bool(bounds_through_time)
-    if not btt:
-        lo, hi = _bounds_pair(state_bounds, int(state_dim), "state_bounds")
-        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise MissingBoundsError("bounds_through_time=False (the naive build, passes=None) needs finite "
-                                     "state_bounds=(lo, hi) for every step")
-    return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
-                   action_bounds=action_bounds, action_values=action_values, initial=initial,
-                   bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan")
-
-
-__all__ = ["compile_program", "Program", "NetworkProgram", "Solution", "write_model", "safe_name"]

@@ -25,6 +25,8 @@ import threading
 import mip
 
 from nn2mip.errors import SolverError
+from nn2mip.solvers.base import SolveResult, no_cyclic_gc
+from nn2mip.solvers.io import write_model
 
 #: the restricted (pip wheel) licence's size limits, for the error message
 RESTRICTED_LIMITS = {"variables": 2000, "constraints": 2000, "quadratic_variables": 200}
@@ -176,8 +178,6 @@ def to_gurobipy(model: mip.Model):
     than MPS on a 1.4M-nonzero model, see the module docstring); otherwise, or for a row
     kind the copy does not know, through an MPS file.
     """
-    from nn2mip.solvers import no_cyclic_gc
-
     with no_cyclic_gc():  # cffi calls: see there
         g = _from_cbc(model) if _cbc_internals(model) else None
         if g is None:
@@ -242,8 +242,6 @@ def _from_cbc(model):
 
 
 def _from_mps(model):
-    from nn2mip.program import write_model
-
     with tempfile.TemporaryDirectory(prefix="nn2mip-gurobi-") as tmp:
         path = os.path.join(tmp, "model.mps")
         write_model(model, path)
@@ -260,8 +258,6 @@ def optimize(g, *, time_limit=None, gap=None, start=None, tolerances=None, threa
     exceeds, or a parameter Gurobi refuses (unknown name or bad value), raises SolverError;
     everything else the solver does becomes a status.
     """
-    from nn2mip.solvers import SolveResult
-
     gp = gurobipy_module()
     GRB = gp.GRB
     _set_params(g, time_limit, gap, tolerances, threads, verbose)
@@ -281,7 +277,7 @@ def optimize(g, *, time_limit=None, gap=None, start=None, tolerances=None, threa
         if exc.errno == GRB.ERROR_SIZE_LIMIT_EXCEEDED:
             raise SolverError(_size_message(g, rows)) from exc
         return SolveResult("error", message=f"Gurobi error {exc.errno}: {exc}")
-    return _collect(g, SolveResult)
+    return _collect(g)
 
 
 def _set_params(g, time_limit, gap, tolerances, threads, verbose):
@@ -341,7 +337,7 @@ def _size_text(n_vars, n_int, n_rows, quadratic) -> str:
             "solver='cbc' (embedded) or solver='highs'")
 
 
-def _collect(g, SolveResult):
+def _collect(g) -> SolveResult:
     GRB = gurobipy_module().GRB
     st, has_x = g.Status, g.SolCount > 0
     if st == GRB.OPTIMAL:

@@ -12,36 +12,13 @@ time (``bench/push_steps.py``, results/push/steps_bench_cpu.json).
 """
 from __future__ import annotations
 
-import contextlib
-import os
-
 import mip
 
 from nn2mip.errors import SolverError
-from nn2mip.solvers.solve import backend, make_model, no_cyclic_gc, solver_info
+from nn2mip.solvers import gurobi, highs
+from nn2mip.solvers.backend import backend, solver_info
+from nn2mip.solvers.cbc import CBC_OPTIONS, probe_parameter, set_parameter
 
-#: CBC options: python-mip ``Model`` attributes (value type, meaning). Raw CBC command-line
-#: parameters go as ``"cbc:NAME"`` (e.g. ``{"cbc:heur": "off"}``), see :func:`check_solver_options`.
-CBC_OPTIONS = {
-    "cuts": (int, "cut level: -1 automatic, 0 off, 1 normal, 2 aggressive, 3 very aggressive"),
-    "cut_passes": (int, "cut passes at the root (-1: CBC's choice)"),
-    "clique": (int, "clique cuts: -1 automatic, 0 off, 1 forced on"),
-    "preprocess": (int, "preprocessing: -1 automatic, 0 off, 1 on"),
-    "emphasis": (mip.SearchEmphasis, "search emphasis: 0/default, 1/feasibility, 2/optimality"),
-    "lp_method": (mip.LP_Method, "LP algorithm: 0/auto, 1/dual, 2/primal, 3/barrier, ..."),
-    "max_nodes": (int, "node limit"),
-    "max_solutions": (int, "stop after this many feasible solutions"),
-    "max_iter": (int, "simplex iteration limit"),
-    "seed": (int, "random seed"),
-    "pump_passes": (int, "feasibility pump passes"),
-    "sol_pool_size": (int, "solutions kept in the pool"),
-    "round_int_vars": (bool, "round integer variables of the solution"),
-    "cutoff": (float, "an upper bound on the objective (minimisation)"),
-    "opt_tol": (float, "dual (optimality) tolerance"),
-    "integer_tol": (float, "integrality tolerance"),
-    "infeas_tol": (float, "primal feasibility tolerance"),
-    "max_mip_gap_abs": (float, "absolute MIP gap"),
-}
 #: options set through solve()'s own arguments, per backend: refused as options so there is one way
 _RESERVED = {
     "CBC": {"max_seconds": "time_limit=", "max_mip_gap": "gap=", "threads": "threads=", "verbose": "verbose="},
@@ -50,7 +27,6 @@ _RESERVED = {
               "python-mip sets at every solve", "run_crossover": "the lp_method python-mip sets at every solve"},
     "GUROBI": {"TimeLimit": "time_limit=", "MIPGap": "gap=", "Threads": "threads=", "OutputFlag": "verbose="},
 }
-_CBC_PARAMS_OK: set = set()  # raw CBC parameter names CBC accepted (probed once each)
 
 
 def check_solver_options(solver: str, options: dict | None, model: mip.Model | None = None) -> dict:
@@ -115,7 +91,7 @@ def _cbc_option(key: str, val, solver: str):
                               "'cbc:heur'")
         if isinstance(val, bool):
             val = "on" if val else "off"
-        _probe_cbc_parameter(name, str(val), key)
+        probe_parameter(name, str(val), key)
         return str(val)
     if key not in CBC_OPTIONS:
         raise SolverError(f"unknown solver option {key!r} for {solver} (CBC through python-mip){_close(key, CBC_OPTIONS)}; "
@@ -153,53 +129,9 @@ def _as_type(kind, val):
     return kind(val)
 
 
-def _probe_cbc_parameter(name: str, value: str, key: str) -> None:
-    """CBC stops without solving on a parameter name it does not know ("Unrecognized
-    parameter"): try the name once on a one-variable model so a typo fails here, clearly."""
-    if name in _CBC_PARAMS_OK:
-        return
-    from mip.cbc import cbc_set_parameter
-
-    m = mip.Model(solver_name="CBC")
-    m.verbose = 0
-    x = m.add_var(var_type=mip.BINARY)
-    m.objective = mip.minimize(x)
-    with no_cyclic_gc(), _quiet_stdout():
-        cbc_set_parameter(m.solver, name, value)
-        st = m.optimize(max_seconds=5)
-    if st != mip.OptimizationStatus.OPTIMAL:
-        raise SolverError(f"solver option {key!r}: CBC does not know the parameter {name!r}; raw CBC parameters "
-                          "are CBC's command-line names (e.g. heur, rins, feaspump, strong, trust, passF), or use a "
-                          f"python-mip option: {', '.join(CBC_OPTIONS)}")
-    _CBC_PARAMS_OK.add(name)
-
-
-@contextlib.contextmanager
-def _quiet_stdout():
-    """Silence the C library's stdout (CBC prints "Unrecognized parameter" even when quiet)."""
-    import sys
-
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):  # no real stdout (e.g. captured): nothing to hide
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(fd)
-    try:
-        with open(os.devnull, "wb") as null:
-            os.dup2(null.fileno(), fd)
-            yield
-    finally:
-        os.dup2(saved, fd)
-        os.close(saved)
-
-
 def _gurobi_option(key: str, val):
     """Gurobi parameter names (case-insensitive, as in Gurobi); values are checked when set."""
-    from nn2mip.solvers import gurobi as solvers_gurobi
-
-    gp = solvers_gurobi.gurobipy_module()
+    gp = gurobi.gurobipy_module()
     names = [n for n in dir(gp.GRB.Param) if not n.startswith("_")] if gp is not None else []
     if names and key.lower() not in {n.lower() for n in names}:
         raise SolverError(f"unknown solver option {key!r} for gurobi: not a Gurobi parameter{_close(key, names)}; "
@@ -207,20 +139,11 @@ def _gurobi_option(key: str, val):
     return val
 
 
-_HIGHS_TYPES = {0: "bool", 1: "int", 2: "double", 3: "string"}
-
-
 def _highs_option(key: str, val, model):
-    from mip import highs as mhighs
-
-    if model is None or model.solver_name.upper() != "HIGHS":
-        model = make_model("highs")
-    solver = model.solver
-    t = mhighs.ffi.new("int*")
-    if solver._lib.Highs_getOptionType(solver._model, key.encode("utf-8"), t) != 0:
+    kind = highs.option_kind(model, key)
+    if kind is None:
         raise SolverError(f"unknown solver option {key!r} for highs: not a HiGHS option name (see HiGHS' option "
                           "list, e.g. mip_heuristic_effort, presolve, mip_detect_symmetry, random_seed)")
-    kind = _HIGHS_TYPES.get(int(t[0]), "string")
     try:
         return _as_type({"bool": bool, "int": int, "double": float}.get(kind, str), val)
     except (ValueError, TypeError):
@@ -235,18 +158,10 @@ def apply_solver_options(model: mip.Model, options: dict) -> None:
     on = model.solver_name.upper()
     for key, val in options.items():
         if on == "HIGHS":
-            solver = model.solver
-            setter = {bool: solver._set_bool_option_value, int: solver._set_int_option_value,
-                      float: solver._set_double_option_value}.get(type(val), solver._set_string_option_value)
-            try:
-                setter(key, int(val) if isinstance(val, bool) else val)
-            except Exception as exc:
-                raise SolverError(f"HiGHS refused option {key}={val!r} ({exc})") from exc
+            highs.set_option(model, key, val)
         elif key.startswith("cbc:"):
             if on != "CBC":
                 raise SolverError(f"solver option {key!r} is a raw CBC parameter; this model is on {on}")
-            from mip.cbc import cbc_set_parameter
-
-            cbc_set_parameter(model.solver, key[4:], str(val))
+            set_parameter(model, key[4:], val)
         else:
             setattr(model, key, val)

@@ -1,31 +1,10 @@
-"""Solver backends, declared by capability and loaded lazily.
-
-=========  ================================  =============================================
-name       backend                           needs
-=========  ================================  =============================================
-``cbc``    ``CBC`` (embedded, ``cbcbox``)    nothing: the default
-``highs``  ``HIGHS``                         the ``highsbox`` package (python-mip cannot use
-                                             ``highspy``'s module, which hides the C API)
-``gurobi`` ``gurobipy`` directly (the model  ``pip install gurobipy`` (extra ``gurobi``); its
-           is built on CBC and handed over   free licence is size-limited to 2000 variables
-           at solve time, see                and 2000 constraints. Without gurobipy,
-           :mod:`nn2mip.solvers.gurobi`)     python-mip's ``GRB`` backend with a full licence
-=========  ================================  =============================================
-
-Why gurobipy and not python-mip's ``GRB`` backend: the latter refuses the pip wheel's
-size-limited licence ("Gurobi environment could not be loaded"), which works only through
-gurobipy. When gurobipy is installed it is always the route (any licence it finds, full or
-restricted); python-mip's backend is used only when gurobipy is missing.
-
-:func:`make_model` creates an empty ``mip.Model`` for a backend or raises
-:class:`~nn2mip.errors.SolverError` saying how to make it work. :func:`solve_model`
-solves a model with a time limit, a relative gap and a warm start, in-process or — with
-``isolate=True`` — in a child process (a fresh interpreter), so a solver crash (CBC once died with
-SIGSEGV in its RINS heuristic on a 40-binary big-M model) becomes status ``"error"``
-instead of killing the caller.
+"""Solve a python-mip model: :func:`solve_model`, with a time limit, a relative gap and a
+warm start, in-process or — with ``isolate=True`` — in a child process (a fresh
+interpreter), so a solver crash (CBC once died with SIGSEGV in its RINS heuristic on a
+40-binary big-M model) becomes status ``"error"`` instead of killing the caller.
 
 Backend options (``solve_model(..., options=)``, ``Program.solve(solver_options=)``) pass
-through by each backend's own names; :mod:`nn2mip.solver_options` checks and applies them.
+through by each backend's own names; :mod:`nn2mip.solvers.options` checks and applies them.
 
 Bounds: a reported ``best_bound`` is one that was proven. CBC, stopped by a limit inside its
 root node (the root LP or the cut loop), reports the objective of an unfinished simplex
@@ -38,155 +17,19 @@ otherwise the bound is the model's LP relaxation solved to optimality by HiGHS
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass, field
 
 import mip
 
 from nn2mip.errors import SolverError
-
-
-@dataclass(frozen=True)
-class SolverInfo:
-    """What a backend can do, and how to load it."""
-
-    name: str
-    mip_name: str
-    embedded: bool
-    warm_start: bool
-    writes: tuple
-    needs: str
-
-
-SOLVERS = {
-    "cbc": SolverInfo("cbc", "CBC", True, True, (".mps", ".lp"), "nothing (ships with python-mip)"),
-    "highs": SolverInfo("highs", "HIGHS", False, True, (".mps", ".lp"), "pip install highsbox"),
-    "gurobi": SolverInfo("gurobi", "GRB", False, True, (".mps", ".lp"),
-                         "pip install gurobipy (its free licence is size-limited: 2000 variables and 2000 "
-                         "constraints), or python-mip's Gurobi backend with a full licence"),
-}
-
-STATUSES = ("optimal", "feasible", "infeasible", "no_solution", "unbounded", "error")
-
-_STATUS = {
-    mip.OptimizationStatus.OPTIMAL: "optimal",
-    mip.OptimizationStatus.FEASIBLE: "feasible",
-    mip.OptimizationStatus.INFEASIBLE: "infeasible",
-    mip.OptimizationStatus.INT_INFEASIBLE: "infeasible",
-    mip.OptimizationStatus.NO_SOLUTION_FOUND: "no_solution",
-    mip.OptimizationStatus.UNBOUNDED: "unbounded",
-    mip.OptimizationStatus.ERROR: "error",
-    mip.OptimizationStatus.CUTOFF: "no_solution",
-}
-
-
-def solver_info(name: str) -> SolverInfo:
-    """The :class:`SolverInfo` of ``name`` (case-insensitive); SolverError for an unknown one."""
-    key = str(name).lower()
-    if key not in SOLVERS:
-        raise SolverError(f"unknown solver {name!r}; known: {', '.join(SOLVERS)}")
-    return SOLVERS[key]
-
-
-def make_model(solver: str = "cbc", name: str = "nn2mip") -> mip.Model:
-    """An empty, quiet ``mip.Model`` for ``solver``; SolverError if that backend cannot load.
-
-    For ``"gurobi"`` with gurobipy installed the model is on CBC (see :func:`backend`).
-    """
-    info = solver_info(solver)
-    on = backend(info.name)
-    if info.name == "highs":
-        try:
-            import highsbox  # noqa: F401 - python-mip finds libhighs through it
-        except ImportError as exc:
-            raise SolverError("solver 'highs' needs the highsbox package: pip install highsbox") from exc
-    try:
-        model = mip.Model(name=name, solver_name=on)
-    except Exception as exc:  # backends raise assorted types (InterfaceingError, OSError, ...)
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        if info.name == "gurobi":  # only reached without gurobipy
-            raise SolverError("solver 'gurobi' needs the gurobipy package: pip install gurobipy (or pip install "
-                              "'nn2mip[gurobi]'); its free licence solves models of up to 2000 variables and 2000 "
-                              f"constraints. python-mip's own Gurobi backend (a full licence) did not load either "
-                              f"({first}). Use solver='cbc' (embedded) or solver='highs'") from exc
-        raise SolverError(f"solver {info.name!r} could not be loaded ({first}); it needs {info.needs}. "
-                          "Use solver='cbc' (embedded) or solver='highs'") from exc
-    model.verbose = 0
-    return model
-
-
-def backend(solver: str) -> str:
-    """The python-mip backend a model for ``solver`` is built on: ``"CBC"``, ``"HIGHS"``, or for
-    ``"gurobi"`` ``"CBC"`` when gurobipy is installed (solved through it) and ``"GRB"`` otherwise.
-    Two solvers with the same backend share a built model: switching needs no rebuild."""
-    info = solver_info(solver)
-    if info.name == "gurobi" and _gurobi_direct():
-        return "CBC"
-    return info.mip_name
-
-
-def _gurobi_direct() -> bool:
-    """Whether ``solver="gurobi"`` goes through gurobipy: it imports and a licence starts
-    (SolverError, saying why, when it imports but no licence starts)."""
-    from nn2mip.solvers import gurobi as solvers_gurobi
-
-    if solvers_gurobi.gurobipy_module() is None:
-        return False
-    solvers_gurobi.env()
-    return True
-
-
-def _through_gurobipy(model: mip.Model, solver: str) -> bool:
-    """A model of ``solver="gurobi"`` built on CBC (see :func:`make_model`) solves in gurobipy."""
-    return str(solver).lower() == "gurobi" and model.solver_name.upper() != "GRB"
-
-
-def check_fits(model: mip.Model, solver: str, quadratic: bool = False) -> None:
-    """Raise the SolverError a solve would raise when ``model`` exceeds a size-limited Gurobi
-    licence (``solver="gurobi"`` through gurobipy only; a no-op otherwise), so a planner can
-    fail when it is built instead of logging the same error at every MPC step."""
-    if _through_gurobipy(model, solver):
-        from nn2mip.solvers import gurobi as solvers_gurobi
-
-        solvers_gurobi.check_fits(model.num_cols, model.num_rows, model.num_int, quadratic)
-
-
-def available(solver: str) -> bool:
-    """Whether ``solver`` loads on this machine (never raises)."""
-    try:
-        make_model(solver)
-    except Exception:
-        return False
-    return True
-
-
-@dataclass
-class SolveResult:
-    """Raw outcome of :func:`solve_model`: status, values by column index, objective, bound."""
-
-    status: str
-    x: list | None = None
-    objective: float = math.nan
-    best_bound: float = math.nan
-    seconds: float = 0.0
-    message: str = ""
-    extra: dict = field(default_factory=dict)
-    #: where ``best_bound`` comes from: ``"solver"`` (the solver's proven bound),
-    #: ``"lp_relaxation"`` (the solver stopped before proving one: the LP relaxation's
-    #: optimum), or ``""`` (no bound)
-    bound_source: str = ""
-
-    @property
-    def gap(self) -> float:
-        """Relative gap ``|objective - bound| / max(|objective|, 1e-10)`` (NaN without both)."""
-        if not (math.isfinite(self.objective) and math.isfinite(self.best_bound)):
-            return math.nan
-        return abs(self.objective - self.best_bound) / max(abs(self.objective), 1e-10)
+from nn2mip.solvers import cbc, gurobi
+from nn2mip.solvers.backend import make_model, through_gurobipy
+from nn2mip.solvers.base import STATUS, SolveResult, no_cyclic_gc
+from nn2mip.solvers.io import write_model
+from nn2mip.solvers.options import apply_solver_options, check_solver_options
 
 
 def check_limits(time_limit, gap) -> tuple[float | None, float | None]:
@@ -224,27 +67,7 @@ def _set_params(model: mip.Model, time_limit, gap, tolerances, threads, options=
     if threads is not None:
         model.threads = int(threads)
     if options:
-        from nn2mip.solvers.options import apply_solver_options
-
         apply_solver_options(model, options)
-
-
-@contextlib.contextmanager
-def no_cyclic_gc():
-    """Keep Python's cyclic garbage collector from running inside python-mip's cffi calls.
-
-    cffi parses C type strings under a non-reentrant lock (``ffi.callback``/``ffi.new``). If
-    the collector runs there and finalises an old ``mip.Model`` (they sit in reference
-    cycles), ``SolverCbc.__del__`` needs the same lock and the process deadlocks — seen here
-    in a closed MPC loop that rebuilds programs. The collector runs again right after.
-    """
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
 
 
 def _optimize(model: mip.Model, time_limit) -> tuple[str, str]:
@@ -254,7 +77,7 @@ def _optimize(model: mip.Model, time_limit) -> tuple[str, str]:
             st = model.optimize(**kw)
     except Exception as exc:  # the solver's own exceptions become a status, never propagate
         return "error", f"{type(exc).__name__}: {exc}"
-    return _STATUS.get(st, "error"), ("" if st in _STATUS else f"solver returned {st}")
+    return STATUS.get(st, "error"), ("" if st in STATUS else f"solver returned {st}")
 
 
 def _collect(model: mip.Model, status: str, time_limit=None) -> SolveResult:
@@ -279,28 +102,6 @@ def _collect(model: mip.Model, status: str, time_limit=None) -> SolveResult:
     return res
 
 
-_CBC_NODE_COUNT = None  # Cbc_getNodeCount, declared on python-mip's cffi handle once
-
-
-def _cbc_node_count(model: mip.Model) -> int | None:
-    """Branch-and-bound nodes CBC processed in the last solve of ``model``; None when the
-    CBC library does not say (python-mip 2.0 does not expose the count itself)."""
-    global _CBC_NODE_COUNT
-    try:
-        from mip import cbc
-
-        with no_cyclic_gc():
-            if _CBC_NODE_COUNT is None:
-                try:
-                    cbc.ffi.cdef("int Cbc_getNodeCount(Cbc_Model *model);")
-                except Exception:  # declared before (by another copy of this module)
-                    pass
-                _CBC_NODE_COUNT = cbc.cbclib.Cbc_getNodeCount
-            return int(_CBC_NODE_COUNT(model.solver._model))
-    except Exception:
-        return None
-
-
 def _stopped_bound_proven(model: mip.Model, res: SolveResult) -> bool:
     """Whether the bound of a search stopped by a limit (status feasible / no_solution) was
     proven. Any bound on the wrong side of the incumbent is not. HiGHS and Gurobi report the
@@ -316,7 +117,7 @@ def _stopped_bound_proven(model: mip.Model, res: SolveResult) -> bool:
         return False
     if model.solver_name.upper() != "CBC":
         return True
-    nodes = _cbc_node_count(model)
+    nodes = cbc.node_count(model)
     if nodes is None or nodes < 1:
         return False
     return not (math.isfinite(obj) and abs(bound - obj) <= 1e-9 * scale)
@@ -328,8 +129,6 @@ def lp_relaxation_bound(model: mip.Model, time_limit=None) -> float:
     solve the LP to optimality within ``max(1, time_limit)`` seconds."""
     try:
         import highspy
-
-        from nn2mip.program import write_model
 
         with tempfile.TemporaryDirectory(prefix="nn2mip-relax-") as tmp:
             path = os.path.join(tmp, "model.mps")
@@ -375,20 +174,17 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
     tolerance or option, or a model larger than a size-limited Gurobi licence allows.
     """
     t0 = time.perf_counter()
-    from nn2mip.solvers.options import check_solver_options
 
     time_limit, gap = check_limits(time_limit, gap)
 
     options = check_solver_options(solver, options, model)
-    if quadratic and not _through_gurobipy(model, solver):
+    if quadratic and not through_gurobipy(model, solver):
         raise SolverError(f"a quadratic objective needs solver='gurobi' through gurobipy (pip install gurobipy); "
                           f"{solver!r} solves linear models here: use the tangent-plane l2sq cost instead")
     if isolate:
         res = _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic, options)
-    elif _through_gurobipy(model, solver):
-        from nn2mip.solvers import gurobi as solvers_gurobi
-
-        res = solvers_gurobi.solve(model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
+    elif through_gurobipy(model, solver):
+        res = gurobi.solve(model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
                                    threads=threads, quadratic=quadratic, options=options)
     else:
         _set_params(model, time_limit, gap, tolerances, threads, options)
@@ -404,7 +200,6 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
     return res
 
 
-# ---------------------------------------------------------------------- isolated solves
 def _child_main(job_path: str) -> None:
     """Entry point of the solver child process: read the job, solve, pickle the result."""
     import pickle
@@ -416,13 +211,11 @@ def _child_main(job_path: str) -> None:
         os.kill(os.getpid(), signal.SIGSEGV)
     try:
         m = make_model(job["solver"])
-        if _through_gurobipy(m, job["solver"]):
-            from nn2mip.solvers import gurobi as solvers_gurobi
-
-            g = solvers_gurobi.read(job["model"], job["sense"], job["const"], job["num_cols"], job["num_int"])
+        if through_gurobipy(m, job["solver"]):
+            g = gurobi.read(job["model"], job["sense"], job["const"], job["num_cols"], job["num_int"])
             if job["quadratic"]:
-                solvers_gurobi.set_quadratic_objective(g, job["quadratic"])
-            res = solvers_gurobi.optimize(g, time_limit=job["time_limit"], gap=job["gap"], start=job["start"],
+                gurobi.set_quadratic_objective(g, job["quadratic"])
+            res = gurobi.optimize(g, time_limit=job["time_limit"], gap=job["gap"], start=job["start"],
                                           tolerances=job["tolerances"], threads=job["threads"], rows=job["num_rows"],
                                           options=job["options"])
             msg = res.message
@@ -448,9 +241,8 @@ def _child_main(job_path: str) -> None:
 def _quadratic_terms(quadratic):
     if not quadratic:
         return None
-    from nn2mip.solvers import gurobi as solvers_gurobi
 
-    return solvers_gurobi.quadratic_terms(quadratic)
+    return gurobi.quadratic_terms(quadratic)
 
 
 def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic=None,
@@ -460,8 +252,6 @@ def _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, 
     import pickle
     import subprocess
     import sys
-
-    from nn2mip.program import write_model
 
     with tempfile.TemporaryDirectory(prefix="nn2mip-solve-") as tmp:
         path = os.path.join(tmp, "model.mps")

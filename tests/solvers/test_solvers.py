@@ -284,12 +284,12 @@ def test_a_stopped_cbc_root_falls_back_to_the_lp_relaxation(monkeypatch):
     relax.verbose = 0
     assert relax.optimize(relax=True) == mip.OptimizationStatus.OPTIMAL
     for nodes in (0, 7):  # root unfinished / a node done, but the bound equals the incumbent
-        monkeypatch.setattr(solvers.solve, "_cbc_node_count", lambda model, n=nodes: n)
+        monkeypatch.setattr(solvers.cbc, "node_count", lambda model, n=nodes: n)
         res = solvers.solve._collect(prog.model, "feasible")
         assert res.bound_source == "lp_relaxation"
         assert res.best_bound == pytest.approx(relax.objective_value, abs=1e-6)
         assert res.best_bound >= ref.objective and res.gap > 0
-    monkeypatch.setattr(solvers.solve, "_cbc_node_count", lambda model: None)  # a CBC that does not say
+    monkeypatch.setattr(solvers.cbc, "node_count", lambda model: None)  # a CBC that does not say
     assert solvers.solve._collect(prog.model, "feasible").bound_source == "lp_relaxation"
 
 
@@ -306,7 +306,7 @@ def test_completed_and_node_limited_solves_keep_the_solvers_proven_bound():
     part = prog.solve(solver_options={"max_nodes": 3})
     assert part.status == "feasible" and part.bound_source == "solver", part
     assert part.best_bound >= opt.objective - 1e-6 and part.gap > 0
-    assert solvers.solve._cbc_node_count(prog.model) >= 1
+    assert solvers.cbc.node_count(prog.model) >= 1
 
 
 # ---------------------------------------------------------------------- solve limits

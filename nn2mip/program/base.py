@@ -1,0 +1,215 @@
+"""What both programs share: building and rebuilding the model (with the constraint
+builders and objective that survive a rebuild), solve, write, warm starts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mip
+import numpy as np
+
+from nn2mip.emit import EmitRecord
+from nn2mip.errors import Nn2mipError, ShapeError
+from nn2mip.ir import Graph
+from nn2mip.program.solution import Solution, Stats
+from nn2mip.solvers import (
+    SolveResult,
+    backend,
+    check_limits,
+    no_cyclic_gc,
+    solve_model,
+    solver_info,
+    write_model,
+)
+
+
+def bounds_pair(bounds, size: int, what: str):
+    """``bounds = (lo, hi)`` (scalars or ``size`` entries) as two float arrays, ``(-inf, inf)`` for
+    None; a ShapeError naming ``what`` when they do not fit or ``lo > hi`` somewhere."""
+    if bounds is None:
+        return np.full(size, -np.inf), np.full(size, np.inf)
+    try:
+        lo, hi = bounds
+    except (TypeError, ValueError):
+        raise ShapeError(f"{what} must be a pair (lo, hi) of scalars or length-{size} arrays") from None
+    try:
+        lo = np.broadcast_to(np.asarray(lo, dtype=float), (size,)).copy()
+        hi = np.broadcast_to(np.asarray(hi, dtype=float), (size,)).copy()
+    except ValueError:
+        raise ShapeError(f"{what}: lo and hi must be scalars or have {size} entries, got shapes "
+                         f"{np.shape(lo)} and {np.shape(hi)}") from None
+    if np.any(lo > hi):
+        i = int(np.argmax(lo > hi))
+        raise ShapeError(f"{what}: entry {i} has lower bound {lo[i]} above upper bound {hi[i]}")
+    return lo, hi
+
+
+def mip_bound(v: float) -> float:
+    """A bound as python-mip takes it: an infinite one becomes ``+-mip.INF``."""
+    return float(v) if np.isfinite(v) else (mip.INF if v > 0 else -mip.INF)
+
+
+def record_start(graph: Graph, rec: EmitRecord, x, pairs: dict) -> None:
+    """Add the values of every emitted variable of one graph copy evaluated at ``x``."""
+    vals = graph.evaluate_all(x)
+    for n, (V, _c) in rec.values.items():
+        for j, v in enumerate(V):
+            if v is not None and v.idx not in pairs:
+                pairs[v.idx] = (v, float(vals[n][0, j]))
+    for n, (units, bins) in rec.binaries.items():
+        (p,) = graph.parents(n)
+        pre = vals[p][0]
+        for j, a in zip(units, bins):
+            pairs[a.idx] = (a, 1.0 if pre[j] > 0 else 0.0)
+
+
+class ProgramBase:
+    """Shared machinery: model (re)building, constraint builders, solve, write."""
+
+    solver: str
+    model: mip.Model
+
+    def _init_base(self, solver: str):
+        solver_info(solver)  # an unknown name fails here, before anything is built
+        self.solver = solver.lower()
+        self._builders: list = []
+        self._counts = (0, 0)
+        self._objective_spec = None
+        self.cost_info = None
+        #: backend options applied at every solve, so they survive rebuilds (``set_initial``
+        #: re-tightening): e.g. ``{"cuts": 0}`` for CBC; see :meth:`solve`
+        self.solver_options: dict = {}
+
+    @staticmethod
+    def _fix(v: mip.Var, val: float):
+        val = float(val)
+        if val > v.ub:  # keep lb <= ub at every step
+            v.ub = val
+            v.lb = val
+        else:
+            v.lb = val
+            v.ub = val
+
+    # -- building
+    def _record_counts(self):
+        self._counts = (self.model.num_rows, self.model.num_cols)
+
+    def _check_untouched(self, why: str):
+        if (self.model.num_rows, self.model.num_cols) != self._counts:
+            raise Nn2mipError(
+                f"{why} rebuilds the model, and constraints or variables were added to prog.model directly: "
+                "they would be lost. Register them with prog.add_constraint_builder(fn) (fn(prog) is re-run "
+                "after every rebuild)" + (", or use set_initial(..., retighten=False)" if "set_initial" in why else ""))
+
+    def _rebuild(self):
+        direct = self._direct_objective() if self._objective_spec is None else None
+        with no_cyclic_gc():
+            self._build()
+        self._after_build()
+        if direct is not None:
+            self._restore_objective(*direct)
+
+    def _direct_objective(self):
+        """An objective written on ``prog.model`` directly, by variable name, to carry over a
+        rebuild: ``(terms, constant, sense)`` or None when there is none."""
+        obj = self.model.objective
+        terms = {v.name: float(c) for v, c in obj.expr.items()}
+        if not terms and obj.const == 0:
+            return None
+        return terms, float(obj.const), self.model.sense
+
+    def _restore_objective(self, terms, const, sense):
+        by_name = {v.name: v for v in self.model.vars}
+        missing = [n for n in terms if n not in by_name]
+        if missing:  # only variables of this program's own build can be carried over
+            raise Nn2mipError(f"the objective set on prog.model uses variables a rebuild does not recreate "
+                              f"({', '.join(missing[:3])}); register it with prog.add_constraint_builder(fn)")
+        self.model.objective = mip.xsum(c * by_name[n] for n, c in terms.items()) + const
+        self.model.sense = sense
+
+    def _after_build(self):
+        if self._objective_spec is not None:
+            self._apply_objective()
+        for fn in self._builders:
+            fn(self)
+        self._record_counts()
+
+    def add_constraint_builder(self, fn) -> None:
+        """Register ``fn(prog)``, which adds constraints (or objective terms) to ``prog.model``.
+
+        It runs now and again after every rebuild (``set_initial`` re-tightening, or a
+        solve on another solver), so the constraints survive.
+        """
+        fn(self)
+        self._builders.append(fn)
+        self._record_counts()
+
+    def _apply_objective(self):  # pragma: no cover - overridden
+        pass
+
+    @property
+    def stats(self) -> "Stats":
+        """Size of the model: ``{"vars", "binaries", "rows", "nonzeros"}`` (``prog.stats()`` works too)."""
+        m = self.model
+        return Stats(vars=m.num_cols, binaries=m.num_int, rows=m.num_rows, nonzeros=m.num_nz)
+
+    # -- solving
+    def _start(self, warm_start):
+        return None
+
+    def _quadratic(self):
+        return None
+
+    def solve(self, solver: str | None = None, time_limit: float | None = None, gap: float | None = None,
+              warm_start=None, isolate: bool = False, tolerances: dict | None = None,
+              threads: int | None = None, verbose: bool = False, solver_options: dict | None = None) -> Solution:
+        """Solve and return a :class:`Solution`; solver failures become a status, not an exception.
+
+        Args:
+            solver: ``"cbc"``, ``"highs"`` or ``"gurobi"`` (default: the one the program was
+                compiled for). Another solver rebuilds the model on that backend.
+            time_limit: seconds (> 0, finite; None: no limit); on hitting it the incumbent
+                comes back with a proven bound and its gap (see :class:`Solution`).
+            gap: relative MIP gap (>= 0, finite) at which the search stops.
+            warm_start: an action sequence ``(H, action_dim)`` (Program) or an input vector
+                (NetworkProgram); it is rolled through the IR to a complete start.
+            isolate: solve in a child process (a fresh interpreter); a crash gives status "error".
+            tolerances: solver tolerances, e.g. ``{"integer_tol": 1e-9, "infeas_tol": 1e-9}``.
+            threads: solver threads.
+            solver_options: backend options for this solve, over ``prog.solver_options`` (which
+                every solve applies, so they outlive rebuilds). CBC: python-mip ``Model``
+                attributes (``cuts``, ``cut_passes``, ``clique``, ``preprocess``, ``emphasis``,
+                ``max_nodes``, ``seed``, ``opt_tol``, ...) and raw CBC parameters as
+                ``"cbc:NAME"`` (``{"cbc:heur": "off"}``); HiGHS: its option names; Gurobi: its
+                parameter names. An unknown name raises SolverError naming the valid ones
+                (:func:`nn2mip.solvers.check_solver_options`). Options stay set on the current
+                backend model.
+        """
+        check_limits(time_limit, gap)  # before any rebuild
+        if solver is not None and solver.lower() != self.solver:
+            solver_info(solver)
+            if backend(solver) == backend(self.solver):  # e.g. cbc and gurobi (via gurobipy) share a model
+                self.solver = solver.lower()
+            else:
+                self._check_untouched(f"solve(solver={solver!r})")
+                self.solver = solver.lower()
+                self._rebuild()
+        start = self._start(warm_start) if warm_start is not None else None
+        self.model.verbose = 1 if verbose else 0
+        options = {**(self.solver_options or {}), **(solver_options or {})}
+        res = solve_model(self.model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,
+                          threads=threads, isolate=isolate, solver=self.solver, quadratic=self._quadratic(),
+                          options=options)
+        return self._solution(res)
+
+    def _solution(self, res: SolveResult) -> Solution:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def _common(self, res: SolveResult) -> Solution:
+        return Solution(status=res.status, objective=res.objective, best_bound=res.best_bound, gap=res.gap,
+                        seconds=res.seconds, solver=self.solver, message=res.message,
+                        bound_source=res.bound_source)
+
+    def write(self, path, force: bool = False) -> Path:
+        """Write the model to exactly ``path`` (.mps, .lp or .mps.gz); never overwrites without ``force``."""
+        return write_model(self.model, path, force=force)

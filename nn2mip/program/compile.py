@@ -1,0 +1,75 @@
+"""``nn2mip.compile``: :func:`compile_program` lowers a model and builds a
+:class:`~nn2mip.program.network.NetworkProgram` (no horizon) or a
+:class:`~nn2mip.program.horizon.Program`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nn2mip.emit import check_emittable
+from nn2mip.errors import MissingBoundsError, ShapeError
+from nn2mip.lowering import lower
+from nn2mip.program.base import bounds_pair
+from nn2mip.program.horizon import Program
+from nn2mip.program.network import NetworkProgram
+
+
+def compile_program(model, horizon: int | None = None, *, input_bounds=None, state_dim: int | None = None,
+                    action_dim: int | None = None, history: int = 1, state_bounds=None, action_bounds=None,
+                    action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
+                    frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
+                    step_passes=None, **lower_options):
+    """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
+
+    Args:
+        model: anything :func:`nn2mip.lower` accepts, or an IR Graph.
+        horizon: steps to unroll; ``None`` emits the network once with ``input_bounds``.
+        input_bounds: ``(lo, hi)`` of the network input (plain networks).
+        state_dim, action_dim, history: the dynamics contract (module docstring).
+        state_bounds: ``(lo, hi)`` box of every state: bounds of the initial state until
+            :meth:`Program.set_initial` fixes it, and constraints on predicted states.
+        action_bounds: ``(lo, hi)`` of every action.
+        action_values: discrete actions: one list of allowed values (all dims) or one per
+            dim; each action becomes a choice among them through binaries.
+        initial: ``(states_hist, actions_hist)`` (or just the current state for history 1),
+            as in :meth:`Program.set_initial`.
+        passes: ``"default"``, a list of passes, or ``None`` — the naive build (no passes;
+            with a horizon also static per-step bounds, unless ``bounds_through_time``).
+        bounds_through_time: propagate per-step bounds from the initial window (default:
+            True, False when ``passes is None``; False needs finite ``state_bounds``).
+        step_passes: the passes re-run on every step's graph copy once its input bounds are
+            set (default: interval + symbolic bounds with forms through time + stable ReLU,
+            ``nn2mip.passes.step_passes()``, see the module doc; ``step_passes(symbolic=False)``
+            is the interval-only pipeline; add e.g. ``LpBounds()`` after a ``SymbolicBounds()`` here). A leading
+            ``IntervalBounds(reset=True)`` runs once, the rest to a fixpoint; a
+            ``SymbolicBounds`` in the list gets the window's linear forms.
+        frontend, debug, lower_options: forwarded to :func:`nn2mip.lower`.
+        solver: the backend the model is built on (``solve`` may switch; see there).
+    """
+    if horizon is None:
+        for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
+                         ("action_bounds", action_bounds), ("action_values", action_values), ("initial", initial)):
+            if val is not None:
+                raise ShapeError(f"{key}= needs horizon=; for a plain network pass input_bounds=(lo, hi)")
+        graph = lower(model, input_bounds=input_bounds, frontend=frontend, passes=passes, debug=debug,
+                      **lower_options)
+        check_emittable(graph)  # fail here, naming the node, not midway through emit
+        return NetworkProgram(graph, solver=solver, name=name or "net")
+    if input_bounds is not None:
+        raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")
+    if state_dim is None or action_dim is None:
+        raise ShapeError("horizon= needs state_dim= and action_dim= (the dynamics input is "
+                         "concat(history states, history actions))")
+    # the base is lowered without bounds (structural passes only): interval arithmetic on
+    # infinite bounds warns about inf - inf comparisons it handles correctly
+    with np.errstate(invalid="ignore"):
+        base = lower(model, input_bounds=None, frontend=frontend, passes=passes, debug=debug, **lower_options)
+    btt = (passes is not None) if bounds_through_time is None else bool(bounds_through_time)
+    if not btt:
+        lo, hi = bounds_pair(state_bounds, int(state_dim), "state_bounds")
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise MissingBoundsError("bounds_through_time=False (the naive build, passes=None) needs finite "
+                                     "state_bounds=(lo, hi) for every step")
+    return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
+                   action_bounds=action_bounds, action_values=action_values, initial=initial,
+                   bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan")
