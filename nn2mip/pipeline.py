@@ -22,6 +22,7 @@ import numpy as np
 
 from nn2mip.errors import PassError, PipelineError, RegistryError
 from nn2mip.ir import Graph
+from nn2mip.registry import passes as registry
 
 
 class Pass:
@@ -36,8 +37,11 @@ class Pass:
         return self.run(graph)
 
 
-#: the name in a pipeline spec that stands for ``nn2mip.passes.default_passes()``
+#: the name in a pipeline spec that stands for the default pipeline
 DEFAULT = "default"
+#: the default pipeline ``nn2mip.lower`` runs, by registered pass name
+#: (``nn2mip.passes.default_passes()`` builds it)
+DEFAULT_PIPELINE = ("drop_zero", "fold_identity", "interval_bounds", "stable_relu", "symbolic_bounds")
 
 
 def build_pipeline(spec) -> list:
@@ -101,15 +105,13 @@ def _split_entries(text: str) -> list[str]:
 
 
 def _build_entry(entry: str, spec) -> list:
-    from nn2mip.passes import default_passes, registry
-
     name, paren, rest = entry.partition("(")
     name = name.strip()
     options = _parse_options(entry, rest) if paren else {}
     if name == DEFAULT:
         if options:
             raise PipelineError(f"pipeline entry {entry!r}: 'default' takes no options")
-        return default_passes()
+        return [registry.get(n)() for n in DEFAULT_PIPELINE]
     try:
         cls = registry.get(name)
     except RegistryError as exc:

@@ -194,10 +194,14 @@ def _check_frontend(name, obj):
                         f"{', '.join(missing)}")
 
 
-def _check_pass(name, obj):
-    from nn2mip.pipeline import Pass
+def _is_a(obj_type, module: str, cls: str) -> bool:
+    """Whether ``obj_type`` is the class ``module.cls`` or a subclass of it, checked by name: the
+    registry cannot import the modules that define what it holds (they import the registry)."""
+    return any(c.__module__ == module and c.__qualname__ == cls for c in getattr(obj_type, "__mro__", ()))
 
-    if not (isinstance(obj, type) and issubclass(obj, Pass)):
+
+def _check_pass(name, obj):
+    if not (isinstance(obj, type) and _is_a(obj, "nn2mip.pipeline", "Pass")):
         raise TypeError(f"a pass entry is a subclass of nn2mip.pipeline.Pass, got {obj!r}")
     if obj.name != name:
         raise TypeError(f"the class's name attribute is {obj.name!r}; register it under that name")
@@ -211,9 +215,7 @@ def _check_callable(name, obj):
 
 
 def _check_task(name, obj):
-    from nn2mip.envs.registry import TaskSpec
-
-    if not isinstance(obj, TaskSpec):
+    if not _is_a(type(obj), "nn2mip.envs.registry", "TaskSpec"):
         raise TypeError(f"a task entry is an nn2mip.envs.TaskSpec, got a {type(obj).__name__}")
     if obj.name != name:
         raise TypeError(f"its TaskSpec is named {obj.name!r}; register it under that name")

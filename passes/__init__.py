@@ -18,6 +18,7 @@ from nn2mip.passes.interval_bounds import IntervalBounds
 from nn2mip.passes.lp_bounds import LpBounds
 from nn2mip.passes.stable_relu import StableRelu
 from nn2mip.passes.symbolic_bounds import SymbolicBounds
+from nn2mip.pipeline import DEFAULT, build_pipeline
 from nn2mip.registry import passes as registry
 
 for _p in (DropZero, FoldIdentity, IntervalBounds, SymbolicBounds, StableRelu, LpBounds, DataBounds):
@@ -25,8 +26,9 @@ for _p in (DropZero, FoldIdentity, IntervalBounds, SymbolicBounds, StableRelu, L
 
 
 def default_passes() -> list:
-    """The default pipeline, run to a fixpoint by the pass manager."""
-    return [DropZero(), FoldIdentity(), IntervalBounds(), StableRelu(), SymbolicBounds()]
+    """The default pipeline (:data:`nn2mip.pipeline.DEFAULT_PIPELINE`), run to a fixpoint by the
+    pass manager: drop zero units, fold identities, interval bounds, stable ReLUs, symbolic bounds."""
+    return build_pipeline(DEFAULT)
 
 
 def step_passes(symbolic: bool = True) -> list:
