@@ -221,11 +221,11 @@ def _task_rows(name, model, kw, y0, horizons, action_box=None):
 
 def push_setup():
     """The push spectrum ``[(relus, model)]``, planner setup, env and the push region (q = 0.95)."""
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.control.factory import planner_setup
     from nn2mip.control.region import PushRegion
     from nn2mip.data import load_dataset
     from nn2mip.envs import make
+    from nn2mip.experiments.spectra import load_spectrum
 
     entries = load_spectrum(PUSH_SPECTRUM)
     setup = planner_setup(entries[0][2])
@@ -266,8 +266,8 @@ def task_models(horizons, seed: int = 0) -> None:
 def push_solve(horizons, starts: int, time_limit: float, relus: int = 24, seed: int = 0,
                warm_start: str | None = None) -> None:
     """CBC on the push MIP planner (region on; ``warm_start`` None or "mppi"): interval vs default bounds."""
-    from nn2mip.control.experiments import problems
     from nn2mip.control.factory import make_planner
+    from nn2mip.experiments.spectra import problems
     from nn2mip.passes import bound_passes
 
     models, setup, env, region = push_setup()

@@ -216,11 +216,11 @@ def main(argv=None) -> dict:
     sys.path.insert(0, str(ROOT / "examples"))
     from push_experiment import Config, region_from_data
 
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.control.factory import planner_setup
     from nn2mip.data import load_dataset
     from nn2mip.envs import make
-    from nn2mip.experiments import machine
+    from nn2mip.experiments.common import machine
+    from nn2mip.experiments.spectra import load_spectrum
     from nn2mip.fileio import atomic_path, check_writable
 
     out = Path(args.output)

@@ -18,14 +18,8 @@ import sys
 import torch
 
 from nn2mip.control.costs import Cost
-from nn2mip.control.experiments import (
-    add_spectrum_arguments,
-    closed_loop,
-    make_env,
-    plot_vs_relus,
-    spectrum_run,
-    table,
-)
+from nn2mip.experiments.plots import plot_vs_relus
+from nn2mip.experiments.spectra import add_spectrum_arguments, closed_loop, make_env, spectrum_run, table
 from nn2mip.fileio import atomic_path
 
 

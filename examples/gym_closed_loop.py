@@ -14,7 +14,7 @@ The score is the episode **return** (CartPole: steps balanced, at most ``--steps
 minus the summed fingertip-to-target distance over ``--steps`` steps, Reacher's ``reward_dist``).
 The planners minimise a weighted L1 distance to the zero state in weighted coordinates, exactly
 (the task's ``planning_weights`` where it has them, Reacher; else
-``nn2mip.control.experiments.GYM_COST_WEIGHTS``). On Reacher the learned models hold the target
+``nn2mip.experiments.gym.weights.GYM_COST_WEIGHTS``). On Reacher the learned models hold the target
 fixed (:func:`hold_constant_outputs`: it never moves, but a model trained with unit output scale on
 a zero-variance delta drifts it by about 0.07 per step), and reference cases run beside the planners:
 ``random`` (uniform random torques) and ``mppi_true`` (MPPI on the true simulator: the ceiling of
@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nn2mip.experiments import ResultsFile, TaskRun, int_list, save_figure, say, task_config
+from nn2mip.experiments.common import ResultsFile, int_list, save_figure, say
+from nn2mip.experiments.tasks import TaskRun, task_config
 
 TAG = "gym"
 DEFAULTS = {  # per task: steps per episode, MPC horizon, MIP state-bound margin
@@ -130,8 +131,8 @@ def settings_of(task, args) -> dict:
 
 def _summary(task, episodes: list[dict], extra: dict | None = None) -> dict:
     """Returns per episode, their mean and median, and the MPC loop's own summary."""
-    from nn2mip.control.experiments import episode_return
     from nn2mip.control.mpc import summarize
+    from nn2mip.experiments.gym.weights import episode_return
 
     rets = [episode_return(task, e) for e in episodes]
     s = summarize(episodes)
@@ -163,7 +164,7 @@ def _task_env(task):
 def cost_weights(task, env) -> np.ndarray:
     """The planners' per-dimension cost weights: the task's ``planning_weights`` (Reacher), else
     ``GYM_COST_WEIGHTS`` (CartPole), else ones (rope: the plain keypoint distance)."""
-    from nn2mip.control.experiments import GYM_COST_WEIGHTS
+    from nn2mip.experiments.gym.weights import GYM_COST_WEIGHTS
 
     if getattr(env, "planning_weights", None) is not None:
         return np.asarray(env.planning_weights, float)
@@ -221,10 +222,10 @@ def reference_case(task, name, st):
     samples ``TRUE_MPPI`` (64 sequences x 2 rounds, about 0.8 s per step at H=10) instead of the
     time budget: a ceiling of what a perfect model reaches, not a same-time competitor."""
     from nn2mip.control.costs import Cost
-    from nn2mip.control.experiments import WeightedTask
     from nn2mip.control.mpc import run_episodes
     from nn2mip.control.sampling import MPPI
     from nn2mip.envs.gym_tasks import SimulatorModel
+    from nn2mip.experiments.gym.weights import WeightedTask
 
     raw = _task_env(task)
     w = cost_weights(task, raw)
@@ -243,9 +244,9 @@ def reference_case(task, name, st):
 def mpc_case(task, relus, model, meta, planner, st, region=None, isolate=False):
     """MPC episodes of one (model, planner) in weighted coordinates; returns the case entry."""
     from nn2mip.control.costs import Cost
-    from nn2mip.control.experiments import WeightedTask, weighted_dynamics, weighted_meta
     from nn2mip.control.factory import make_planner, planner_setup
     from nn2mip.control.mpc import run_episodes
+    from nn2mip.experiments.gym.weights import WeightedTask, weighted_dynamics, weighted_meta
 
     raw = _task_env(task)
     w = cost_weights(task, raw)

@@ -17,14 +17,8 @@ import sys
 import torch
 
 from nn2mip.control.costs import Cost
-from nn2mip.control.experiments import (
-    add_spectrum_arguments,
-    make_env,
-    open_loop,
-    plot_vs_relus,
-    spectrum_run,
-    table,
-)
+from nn2mip.experiments.plots import plot_vs_relus
+from nn2mip.experiments.spectra import add_spectrum_arguments, make_env, open_loop, spectrum_run, table
 from nn2mip.fileio import atomic_path
 
 

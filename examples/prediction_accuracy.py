@@ -38,19 +38,15 @@ from pathlib import Path
 
 import torch
 
-from nn2mip.experiments import (
+from nn2mip.experiments.common import (
     ExperimentError,
     ResultsFile,
-    TaskRun,
     add_run_arguments,
     int_list,
     save_figure,
     say,
-    scale_note,
-    scale_of,
-    suffix_of,
-    task_config,
 )
+from nn2mip.experiments.tasks import TaskRun, scale_note, scale_of, suffix_of, task_config
 
 TASKS = ("push_t", "rope")
 TAG = "prediction"
@@ -253,7 +249,7 @@ def run_task(cfg, args) -> dict:
 def sorting_variations(args) -> list:
     """``[(colours, objects per colour)]`` of the sorting test episodes (``--sorting-n`` or ``--sorting-objects``)."""
     if args.sorting_n:
-        from nn2mip.control.sorting_run import EVAL_SIZES
+        from nn2mip.experiments.sorting.run import EVAL_SIZES
 
         bad = [n for n in int_list(args.sorting_n) if n not in EVAL_SIZES]
         if bad:

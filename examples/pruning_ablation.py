@@ -31,7 +31,7 @@ by default, in passes of 10 goals over all budgets, so an interrupted run has th
 goals of every budget; each budget's episode log (``--work``) resumes goal by goal.
 
 Sorting (``--tasks sorting``) runs the GNN chain of ``examples/sorting_control.py``
-(``nn2mip.control.sorting_run.SortingRun``: 2-object data, a gated InteractionGNN, our
+(``nn2mip.experiments.sorting.run.SortingRun``: 2-object data, a gated InteractionGNN, our
 sparsifier and L1 channel pruning of all its hidden layers by the same ratio,
 ``nn2mip.sparsify.prune.prune_gnn_l1``), with its own sizes (``SortingConfig``; change them
 with ``--sorting-sizes transitions=60000,epochs=30``; the MLP size options do not apply) and
@@ -53,17 +53,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nn2mip.experiments import (
-    ResultsFile,
-    TaskRun,
-    add_run_arguments,
-    int_list,
-    jsonable,
-    save_figure,
-    say,
-    suffix_of,
-    task_config,
-)
+from nn2mip.experiments.common import ResultsFile, add_run_arguments, int_list, jsonable, save_figure, say
+from nn2mip.experiments.tasks import TaskRun, suffix_of, task_config
 
 TASKS = ("push_t", "rope")
 TAG = "pruning"
@@ -393,7 +384,7 @@ def sorting_config(args):
     """The sorting chain's sizes: SortingConfig (quick or default) with ``--sorting-sizes`` applied."""
     from dataclasses import fields
 
-    from nn2mip.control.sorting_run import SortingConfig
+    from nn2mip.experiments.sorting.run import SortingConfig
 
     over = {}
     types = {f.name: f.type for f in fields(SortingConfig)}
@@ -414,7 +405,7 @@ def sorting_config(args):
 
 def run_sorting(args) -> dict:
     """Ours vs L1 channel pruning of the sorting GNN: errors vs ReLUs -> ``pruning_sorting*.json/png``."""
-    from nn2mip.control.sorting_run import SortingRun
+    from nn2mip.experiments.sorting.run import SortingRun
 
     cfg = sorting_config(args)
     scale = "quick" if args.quick else ("custom" if args.sorting_sizes else "default")

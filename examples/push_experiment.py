@@ -216,10 +216,10 @@ def stage_aggregate(cfg: Config, source: Path, path: Path):
     (:func:`nn2mip.control.aggregate.closed_loop_data`). Saved with SOURCE's data as
     ``path``; the recorded push region is SOURCE's, so the comparison keeps it."""
     from nn2mip.control.aggregate import closed_loop_data
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.control.factory import planner_setup
     from nn2mip.data import load_dataset, save_dataset
     from nn2mip.envs import make
+    from nn2mip.experiments.spectra import load_spectrum
 
     base = load_dataset(source / "push_t.npz", task="push_t")
     if not (source / "spectrum" / "spectrum.json").exists():
@@ -305,7 +305,7 @@ def stage_polish(cfg: Config, run: Path, ds, source: Path, epochs: int, lr: floa
     "before"). Skipped when ``RUN/spectrum`` exists."""
     import copy
 
-    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.experiments.spectra import load_spectrum
     from nn2mip.sparsify import Spectrum
     from nn2mip.sparsify.training import evaluate, fit
     from nn2mip.train import checkpoint_meta, rollout_loss, split_windows
@@ -391,7 +391,7 @@ def load_models(cfg: Config, run: Path) -> dict:
     """``{relus: (model, meta)}`` of RUN's spectrum; with ``cfg.ensemble`` each model is the
     :class:`~nn2mip.models.ensemble.MeanEnsemble` of RUN's and every listed spectrum's model of
     that ReLU count (meta: RUN's, whose data the bounds and the region come from)."""
-    from nn2mip.control.experiments import load_spectrum
+    from nn2mip.experiments.spectra import load_spectrum
     from nn2mip.models.ensemble import MeanEnsemble
 
     entries = {n: (m, meta) for n, m, meta in load_spectrum(run / "spectrum")}
@@ -609,8 +609,8 @@ def stage_openloop(cfg: Config, run: Path, out: Path, ds, force: bool) -> dict:
 
 def _openloop_rows(cfg: Config, env, model, setup, planners: dict, n: int, rows: list) -> None:
     """Every planner once on each open-loop problem (the closed loop's first states and goals)."""
-    from nn2mip.control.experiments import problems
     from nn2mip.control.rollout import evaluate
+    from nn2mip.experiments.spectra import problems
 
     for k, (hist, goal) in enumerate(problems(env, cfg.openloop_goals, setup["history"], 1000 + cfg.seed)):
         for name, p in planners.items():
@@ -739,8 +739,8 @@ def stage_diagnose(cfg: Config, run: Path, out: Path, use_region: bool = True, e
     The log must hold this command's protocol (its fingerprint); ``episodes_log`` replays that
     file instead, whatever protocol wrote it (e.g. pushes planned on one model, scored with
     another), for the one model of ``cfg.models``."""
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.envs import make
+    from nn2mip.experiments.spectra import load_spectrum
 
     env, tag, log_tag = make("push_t"), ("" if use_region else "_noregion"), _log_tag(cfg, use_region)
     loaded = list(load_spectrum(run / "spectrum"))
@@ -939,7 +939,7 @@ def plot(result: dict, out: Path, name: str = "comparison.png") -> None:
 
 def plot_openloop(res: dict, out: Path) -> None:
     """Mean cost under the model vs ReLUs per planner (Fig. 4b), and MIP gaps."""
-    from nn2mip.control.experiments import plot_vs_relus
+    from nn2mip.experiments.plots import plot_vs_relus
 
     plot_vs_relus(res["rows"], "objective", out / "open_loop.png", "L1 cost under the model (mean)",
                   f"Push-T open loop, H={res['horizon']}, {res['time_limit']:g} s, {res['goals']} problems",

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nn2mip.experiments import machine, say, write_json
+from nn2mip.experiments.common import machine, say, write_json
 
 TAG = "qualitative"
 TASKS = ("push_t", "rope", "sorting")
@@ -84,7 +84,7 @@ def parse_args(argv=None):
 # ---------------------------------------------------------------------------------- per task
 def _gym_chain(task, args, extra):
     """A ``TaskRun`` of ``examples/gym_closed_loop.py``'s chain with its options ``extra``, and that module."""
-    from nn2mip.experiments import TaskRun
+    from nn2mip.experiments.tasks import TaskRun
 
     gcl = _example("gym_closed_loop")
     gargs = gcl.parse_args(["--tasks", task] + extra)
@@ -105,10 +105,10 @@ def time_limit(task, args) -> float:
 
 def push_t_case(args):
     """Pushing: push_experiment.py's model, planner and region (tiny chain with --quick)."""
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.control.factory import planner_setup
     from nn2mip.data import load_dataset
     from nn2mip.envs import make
+    from nn2mip.experiments.spectra import load_spectrum
 
     pe = _example("push_experiment")
     cfg = pe.Config()
@@ -168,8 +168,8 @@ def rope_case(args):
 
 def sorting_case(args):
     """Sorting: sorting_control.py's GNN (the spectrum's smallest), MIP and region on N objects."""
-    from nn2mip.control.sorting_run import SortingRun
     from nn2mip.envs.sorting import SortingEnv
+    from nn2mip.experiments.sorting.run import SortingRun
 
     sc = _example("sorting_control")
     nc, npc = (int(x) for x in args.sorting_objects.split("x"))

@@ -9,7 +9,7 @@ then evaluates every policy in the MPC loop on the seeds and goals the MPC runs 
 real CartPole-v1 (Appendix B): the models of ``--cartpole-spectrum DIR`` (``nn2mip sparsify``)
 or, without one, a ReLU MLP fitted here to the same budget of random transitions.
 
-The cases (task x algo x seed) run through :func:`nn2mip.sweep.run_sweep`: each finished
+The cases (task x algo x seed) run through :func:`nn2mip.experiments.sweep.run_sweep`: each finished
 case is stored in ``OUT/cases/`` at once, so an interrupted run resumes where it stopped
 (delete ``OUT/cases`` to recompute). Writes ``OUT/summary.json`` (rows, per-seed values,
 machine and versions) and ``OUT/rl_baselines.png``; ``--quick`` writes ``summary_quick.json``
@@ -174,8 +174,8 @@ def main(argv=None) -> int:
 
     from nn2mip.baselines import run_case
     from nn2mip.baselines.rl import sb3_missing
+    from nn2mip.experiments.sweep import run_sweep
     from nn2mip.fileio import atomic_path
-    from nn2mip.sweep import run_sweep
 
     args = parse(argv)
     torch.set_num_threads(1)

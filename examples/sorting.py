@@ -27,8 +27,8 @@ import time
 import numpy as np
 import torch
 
-from nn2mip.control.sorting_run import prediction_errors
 from nn2mip.envs.sorting import FarObjectLoader, add_far_objects  # noqa: F401  (add_far_objects: re-exported)
+from nn2mip.experiments.sorting.run import prediction_errors
 
 VARIATIONS = [(2, 1), (3, 1), (2, 2), (3, 2), (2, 3), (2, 4)]  # (colours, objects per colour)
 

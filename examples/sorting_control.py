@@ -3,7 +3,7 @@
 Stages (each cached under ``--work``; a rerun resumes, finished episodes are not rerun):
 
 1. random pushes with 2 objects; a gated InteractionGNN trained on them and sparsified in
-   rounds (``nn2mip.control.sorting_run.SortingRun``; with ``--pruning`` also L1 channel
+   rounds (``nn2mip.experiments.sorting.run.SortingRun``; with ``--pruning`` also L1 channel
    pruning from the same full model);
 2. prediction error of every spectrum model vs its ReLUs on N = 2, 3, 4, 6, 8 objects
    (the numbers of objects the environment's variations have) -> ``prediction[_scale].json/png``;
@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nn2mip.control.sorting_run import VARIATIONS, SortingConfig, SortingRun
+from nn2mip.experiments.sorting.run import VARIATIONS, SortingConfig, SortingRun
 
 TAG = "sorting"
 
@@ -174,7 +174,7 @@ def plot_prediction(data: dict, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nn2mip.experiments import save_figure
+    from nn2mip.experiments.common import save_figure
 
     cases = data["cases"]
     methods = sorted({e["method"] for n, e in cases.items() if n.startswith("prediction/")})
@@ -452,7 +452,7 @@ def plot_control(data: dict, cl: dict, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nn2mip.experiments import save_figure
+    from nn2mip.experiments.common import save_figure
 
     summ = data.get("control_summary", {})
     vars_ = [f"{a}x{b}" for a, b in cl["variations"] if f"{a}x{b}" in summ]
@@ -480,7 +480,7 @@ def plot_control(data: dict, cl: dict, path) -> None:
 
 
 def main(argv=None) -> int:
-    from nn2mip.experiments import ResultsFile
+    from nn2mip.experiments.common import ResultsFile
 
     args = parse_args(argv)
     torch.set_num_threads(1)  # the machine is shared; the models are small

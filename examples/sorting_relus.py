@@ -70,7 +70,7 @@ def plot(res: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nn2mip.experiments import save_figure
+    from nn2mip.experiments.common import save_figure
 
     variations = list(dict.fromkeys(r["variation"] for r in res["rows"]))
     fig, axes = plt.subplots(1, len(variations), figsize=(3.0 * len(variations), 3.2), squeeze=False)
@@ -94,7 +94,7 @@ def plot(res: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    from nn2mip.experiments import ResultsFile
+    from nn2mip.experiments.common import ResultsFile
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("files", nargs="+", help="sorting_control.py results files (control.json), one per model")
@@ -111,7 +111,7 @@ def main(argv=None) -> int:
             raise SystemExit(f"[{TAG}] {f}: not a sorting_control.py results file (no control_model)")
     res = table(files)
     out = Path(args.out)
-    from nn2mip.experiments import ExperimentError
+    from nn2mip.experiments.common import ExperimentError
 
     try:
         rf = ResultsFile(out.with_suffix(".json"), {"files": list(files)}, force=args.force)

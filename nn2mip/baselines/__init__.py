@@ -16,7 +16,7 @@ __all__ = ["train_rl", "evaluate_policy", "load_policy", "run_case", "ALGOS", "T
 
 
 def run_case(case: dict) -> dict:
-    """One baseline case for :func:`nn2mip.sweep.run_sweep`: ``algo`` ``"ppo"``/``"sac"`` go to
+    """One baseline case for :func:`nn2mip.experiments.sweep.run_sweep`: ``algo`` ``"ppo"``/``"sac"`` go to
     :func:`nn2mip.baselines.rl.run_case`, ``"mb_ppo"`` (with ``task: "cartpole"``) to
     :func:`nn2mip.baselines.model_based_ppo.run_case`."""
     if case.get("algo") == "mb_ppo":

@@ -130,7 +130,7 @@ def fit_cartpole_model(transitions: int, seed: int = 0, hidden=(64, 64), epochs:
 
 def run_case(case: dict) -> dict:
     """PPO in one learned CartPole model, evaluated in CartPole-v1: a sweep case for
-    :func:`nn2mip.sweep.run_sweep`.
+    :func:`nn2mip.experiments.sweep.run_sweep`.
 
     Case keys: ``model`` (an nn2mip checkpoint path), ``seed``; optional ``model_steps``
     (100,000), ``episodes`` (10), ``eval_seed`` (0), ``relus`` and ``label`` (carried into

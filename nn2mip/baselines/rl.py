@@ -75,7 +75,7 @@ def machine_info(note: str) -> dict:
     ``note`` (how the cores were shared): the ``machine`` entry of the RL results files."""
     import os
 
-    from nn2mip.experiments import machine
+    from nn2mip.experiments.common import machine
 
     return {**machine(), "load_average_at_start": list(os.getloadavg()), "stable_baselines3": sb3().__version__,
             "note": note}
@@ -462,7 +462,7 @@ def _episode_rows(res: dict) -> list[dict]:
 
 
 def run_case(case: dict) -> dict:
-    """Train and evaluate one RL baseline: a sweep case for :func:`nn2mip.sweep.run_sweep`.
+    """Train and evaluate one RL baseline: a sweep case for :func:`nn2mip.experiments.sweep.run_sweep`.
 
     Case keys: ``task``, ``algo``, ``seed``; optional ``budget`` (default: the task's
     dataset size), ``episodes`` (10), ``eval_seed`` (0: the MPC runs' seeds and goals),

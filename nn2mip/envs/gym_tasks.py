@@ -241,7 +241,7 @@ class SimulatorModel(torch.nn.Module):
     ``set_state(y_t)`` and ``step(u_t)`` on a private copy of ``task`` (one row at a time).
 
     With ``weights`` it acts in coordinates ``y' = w * y`` (as
-    :func:`nn2mip.control.experiments.weighted_dynamics`). It is the oracle for the planners
+    :func:`nn2mip.experiments.gym.weights.weighted_dynamics`). It is the oracle for the planners
     (what MPC reaches with a perfect model) and for checks of the cost; it is not
     differentiable and has no MIP (only the samplers can use it).
     """

@@ -136,7 +136,7 @@ def test_default_settings_follow_the_task():
 @pytest.mark.slow  # ~15 s: two worker processes import torch and stable-baselines3
 def test_rl_sweep_is_identical_on_process_and_serial(tmp_path):
     from nn2mip.baselines import run_case
-    from nn2mip.sweep import run_sweep
+    from nn2mip.experiments.sweep import run_sweep
 
     cases = [{"task": "cartpole", "algo": "ppo", "seed": s, "budget": 128, "episodes": 2} for s in (0, 1)]
     serial = run_sweep(run_case, cases, tmp_path / "s", backend="serial", progress=False)

@@ -290,8 +290,8 @@ def test_summarize_levers_tabulates_paired_ratios_of_several_runs(tmp_path):
 def test_stage_polish_trains_the_sparse_models_on_and_keeps_their_units(tmp_path):
     import torch
 
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.experiments.spectra import load_spectrum
     from nn2mip.sparsify.gates import gates_of
 
     rng = np.random.default_rng(0)
@@ -350,9 +350,9 @@ def test_region_data_draws_the_new_pushes_from_the_base_data_region(tmp_path, mo
 
 
 def test_object_frame_spectrum_models_read_the_object_frame(tmp_path):
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.data import load_dataset, save_dataset
     from nn2mip.envs import make
+    from nn2mip.experiments.spectra import load_spectrum
 
     rng = np.random.default_rng(0)
     obs = 250 + np.cumsum(rng.normal(size=(30, 6, 8)), axis=1)
@@ -422,8 +422,8 @@ def test_ensemble_plans_on_the_mean_of_the_spectra_models_and_keeps_its_own_logs
     import pytest
     import torch
 
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.experiments.spectra import load_spectrum
     from nn2mip.models.ensemble import MeanEnsemble
 
     rng = np.random.default_rng(1)
@@ -466,8 +466,8 @@ def test_ensemble_plans_on_the_mean_of_the_spectra_models_and_keeps_its_own_logs
 def test_train_seed_trains_an_independent_model_on_the_same_data_and_keeps_the_goals(tmp_path):
     import torch
 
-    from nn2mip.control.experiments import load_spectrum
     from nn2mip.data import load_dataset, save_dataset
+    from nn2mip.experiments.spectra import load_spectrum
 
     rng = np.random.default_rng(2)
     save_dataset(tmp_path / "d.npz", np.cumsum(rng.normal(size=(30, 4, 8)), axis=1),

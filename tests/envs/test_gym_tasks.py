@@ -100,8 +100,8 @@ def test_simulator_model_steps_like_the_env():
 
 def _reacher_episodes(planner_of, episodes=2, steps=20):
     """(returns, final distances) of MPC episodes on Reacher in ``planning_weights`` coordinates."""
-    from nn2mip.control.experiments import WeightedTask, episode_return
     from nn2mip.control.mpc import run_episodes
+    from nn2mip.experiments.gym.weights import WeightedTask, episode_return
 
     raw = make("reacher", render_mode=None)
     env = WeightedTask(raw, raw.planning_weights)

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import nn2mip
-from nn2mip.control.experiments import (
+from nn2mip.experiments.gym.weights import (
     GYM_COST_WEIGHTS,
     WeightedTask,
     episode_return,
@@ -142,7 +142,7 @@ def test_tiny_cartpole_run_writes_results_and_resumes(tmp_path, capsys, monkeypa
     again = json.loads(js.read_text())["cases"]
     assert set(again) == names
     # other settings are refused, not mixed in
-    from nn2mip.experiments import ExperimentError
+    from nn2mip.experiments.common import ExperimentError
 
     with pytest.raises(ExperimentError, match="other settings"):
         mod.main(argv + ["--episodes", "2"])

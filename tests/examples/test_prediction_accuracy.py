@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from nn2mip.errors import Nn2mipError
-from nn2mip.experiments import ExperimentError
+from nn2mip.experiments.common import ExperimentError
 
 from .conftest import TINY, load_example
 
@@ -96,7 +96,7 @@ def test_prediction_accuracy_names_the_fix_for_sorting_without_a_spectrum(tmp_pa
 
 def _trained_stages(shared_work):
     """The TINY chain's data file and spectrum directory, where a TINY run of either script cached them."""
-    from nn2mip.experiments import TaskRun, task_config
+    from nn2mip.experiments.tasks import TaskRun, task_config
 
     cfg = task_config("push_t", True, transitions=400, hidden=(16, 16), epochs=2, epochs_per_round=1,
                       schedule=(12, 6), horizon=4)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from nn2mip.control.experiments import load_spectrum, make_env, open_loop, table
+from nn2mip.experiments.spectra import load_spectrum, make_env, open_loop, table
 from nn2mip.models import mlp
 from nn2mip.sparsify import spectrum as spectrum_mod
 
@@ -48,7 +48,7 @@ def test_open_loop_mip_is_never_worse(tmp_path):
 
 def test_action_region_reaches_every_planner(tmp_path, monkeypatch):
     """open_loop / closed_loop hand ``action_region`` to make_planner for every planner."""
-    from nn2mip.control import experiments
+    from nn2mip.experiments import spectra as experiments
 
     seen, real = [], experiments.make_planner
 

@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from nn2mip.sweep import SweepError, case_key, grid, load_results, run_sweep
+from nn2mip.experiments.sweep import SweepError, case_key, grid, load_results, run_sweep
 
 
 def noisy_sum(case):

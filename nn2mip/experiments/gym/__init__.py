@@ -1,0 +1,1 @@
+"""Gymnasium tasks (CartPole, Reacher) and rope: MPC on sparsified models against RL baselines."""
