@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -213,13 +212,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--force", action="store_true")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    sys.path.insert(0, str(ROOT / "examples"))
-    from push_experiment import Config, region_from_data
-
     from nn2mip.control.factory import planner_setup
     from nn2mip.data import load_dataset
     from nn2mip.envs import make
     from nn2mip.experiments.common import machine
+    from nn2mip.experiments.push.config import Config
+    from nn2mip.experiments.push.data import region_from_data
     from nn2mip.experiments.spectra import load_spectrum
     from nn2mip.fileio import atomic_path, check_writable
 

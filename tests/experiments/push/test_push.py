@@ -1,20 +1,22 @@
-"""examples/push_experiment.py's closed-loop stage machinery on a toy system: planners built
-from the config's options, goal-by-goal resume of an episode log, compact MIP step stats."""
+"""nn2mip.experiments.push: the closed-loop stage machinery on a toy system (planners built
+from the config's options, goal-by-goal resume of an episode log, compact MIP step stats), the
+data, training, diagnosis and summary stages and the command line."""
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 
 from nn2mip.control.toy import point_mass_env, point_mass_model
-
-ROOT = Path(__file__).resolve().parents[2]
-spec = importlib.util.spec_from_file_location("push_experiment", ROOT / "examples" / "push_experiment.py")
-px = importlib.util.module_from_spec(spec)
-sys.modules.setdefault("push_experiment", px)  # dataclasses look their module up there
-spec.loader.exec_module(px)
+from nn2mip.experiments.push.cli import config_from_args, parser
+from nn2mip.experiments.push.compare import episode_log_tag, fingerprint, mip_step_stats, run_model
+from nn2mip.experiments.push.config import Config
+from nn2mip.experiments.push.data import region_from_data, stage_data
+from nn2mip.experiments.push.diagnose import diagnose, spearman, stage_diagnose
+from nn2mip.experiments.push.planners import build_planners, close_planners, load_models
+from nn2mip.experiments.push.records import jsonable
+from nn2mip.experiments.push.summarize import add_paired, summarize_levers
+from nn2mip.experiments.push.train import stage_polish, stage_spectrum
+from nn2mip.experiments.stats import paired
 
 
 def _setup(env):
@@ -36,14 +38,14 @@ def _pushes_near_the_t(env, episodes, steps, seed=0):
 
 
 def _cfg(episodes, solver_process=False):
-    return px.Config(episodes=episodes, steps=2, horizon=2, time_limit=0.2, planners=("mip", "mppi"),
+    return Config(episodes=episodes, steps=2, horizon=2, time_limit=0.2, planners=("mip", "mppi"),
                      planner_options={"mppi": {"samples": 64}, "mip": {"warm_planner": "mppi", "warm_time": 0.05}},
                      solver_process=solver_process)
 
 
 def test_planners_take_the_config_options_and_the_mip_its_warm_sampler():
     env = point_mass_env()
-    ps = px._planners(_cfg(1), ("mip", "mppi"), point_mass_model(), _setup(env), None)
+    ps = build_planners(_cfg(1), ("mip", "mppi"), point_mass_model(), _setup(env), None)
     assert ps["mppi"].samples == 64 and ps["mppi"].time_budget == 0.2
     assert ps["mip"].warm_planner.samples == 64 and ps["mip"].warm_planner.time_budget == 0.05
     assert ps["mip"].time_limit == 0.2
@@ -52,53 +54,53 @@ def test_planners_take_the_config_options_and_the_mip_its_warm_sampler():
 def test_the_mip_plans_in_a_worker_process_by_default_and_is_closed_after_the_run(tmp_path):
     from nn2mip.control.isolated import IsolatedPlanner
 
-    assert px.Config().solver_process is True
+    assert Config().solver_process is True
     env, cfg = point_mass_env(), _cfg(1, solver_process=True)
-    ps = px._planners(cfg, ("mip", "mppi"), point_mass_model(), _setup(env), None)
+    ps = build_planners(cfg, ("mip", "mppi"), point_mass_model(), _setup(env), None)
     assert isinstance(ps["mip"], IsolatedPlanner) and not isinstance(ps["mppi"], IsolatedPlanner)
     pid = ps["mip"].pid
     try:
-        res = px.run_model(cfg, env, ps, tmp_path / "e.json", px._fingerprint(cfg, 0, ("mip", "mppi"), False))
+        res = run_model(cfg, env, ps, tmp_path / "e.json", fingerprint(cfg, 0, ("mip", "mppi"), False))
     finally:
-        px._close(ps)
+        close_planners(ps)
     assert pid is not None and ps["mip"].pid is None  # the worker stopped
     steps = res["planners"]["mip"]["episodes"][0]["steps"]
     assert len(steps) == 2 and all(r["error"] is None for r in steps)
     # the fingerprint does not carry it: a run resumes in either mode
-    assert px._fingerprint(cfg, 0, ("mip",), False) == px._fingerprint(_cfg(1), 0, ("mip",), False)
-    c = px.config_from_args(px.parser().parse_args(["--no-solver-process"]))
+    assert fingerprint(cfg, 0, ("mip",), False) == fingerprint(_cfg(1), 0, ("mip",), False)
+    c = config_from_args(parser().parse_args(["--no-solver-process"]))
     assert c.solver_process is False
 
 
 def test_run_model_resumes_goal_by_goal(tmp_path):
     env, log = point_mass_env(), tmp_path / "episodes.json"
     cfg = _cfg(1)
-    fp = px._fingerprint(cfg, 0, ("mip", "mppi"), False)
-    ps = px._planners(cfg, ("mip", "mppi"), point_mass_model(), _setup(env), None)
-    first = px.run_model(cfg, env, ps, log, fp)
+    fp = fingerprint(cfg, 0, ("mip", "mppi"), False)
+    ps = build_planners(cfg, ("mip", "mppi"), point_mass_model(), _setup(env), None)
+    first = run_model(cfg, env, ps, log, fp)
     assert all(len(first["planners"][n]["episodes"]) == 1 for n in ps)
     saved = json.loads(log.read_text())
     cfg2 = _cfg(2)
-    second = px.run_model(cfg2, env, ps, log, fp)  # same fingerprint: goal 1 kept, goal 2 run
+    second = run_model(cfg2, env, ps, log, fp)  # same fingerprint: goal 1 kept, goal 2 run
     for n in ps:
         eps = second["planners"][n]["episodes"]
         assert len(eps) == 2 and eps[0] == saved["planners"][n]["episodes"][0]
         assert eps[1]["seed"] == 1000 + cfg2.seed + 1
-    other = px._fingerprint(px.Config(**{**vars(cfg2), "horizon": 3}), 0, ("mip", "mppi"), False)
+    other = fingerprint(Config(**{**vars(cfg2), "horizon": 3}), 0, ("mip", "mppi"), False)
     before = log.read_text()
-    third = px.run_model(_cfg(1), env, ps, log, other)  # another config: starts afresh ...
+    third = run_model(_cfg(1), env, ps, log, other)  # another config: starts afresh ...
     assert len(third["planners"]["mip"]["episodes"]) == 1
     aside = list(tmp_path.glob("episodes.replaced-*.json"))  # ... and the other protocol's log is kept
     assert len(aside) == 1 and aside[0].read_text() == before
     assert json.loads(log.read_text())["meta"] == other
-    stats = px._mip_step_stats(second["planners"]["mip"]["episodes"])
+    stats = mip_step_stats(second["planners"]["mip"]["episodes"])
     assert stats["steps"] == 4 and 0.0 <= stats["optimal_fraction"] <= 1.0
     assert stats["binaries_median"] is not None and np.isfinite(stats["step_seconds_median"])
 
 
 def test_paired_ratio_interval_and_targets():
     fd = {"mip": [10.0, 20.0, 30.0, 40.0], "mppi": [20.0, 40.0, 60.0, 80.0]}
-    p = px.paired(fd, "mip", "mppi", boot=200)
+    p = paired(fd, "mip", "mppi", boot=200)
     assert p["ratio_mppi_over_mip"] == 2.0 and p["ratio_ci95"] == [2.0, 2.0] and p["mip_closer_fraction"] == 1.0
     result = {"config": {"horizon": 2, "time_limit": 1.0}, "models": {
         "24": {"summary": {"mip": {"distance_mean": 25.0}, "mppi": {"distance_mean": 50.0}},
@@ -107,17 +109,17 @@ def test_paired_ratio_interval_and_targets():
         "35": {"summary": {"mip": {"distance_mean": 30.0}, "mppi": {"distance_mean": 33.0}},
                "final_distances": {"mip": [30.0], "mppi": [33.0]}, "ratio_mppi_over_mip": 1.1,
                "mip_steps": {"steps": 8, "optimal_fraction": 0.0, "step_seconds_median": 1.0}}}}
-    t = px.add_paired(result)["targets"]
+    t = add_paired(result)["targets"]
     assert t["best_model_relus"] == 24 and t["two_x_met"] and t["mip_optimal_fraction_le24"] == 0.25
     assert set(t["mip_step_seconds_median_le24"]) == {"24"}
 
 
 def test_command_line_options_reach_the_config():
-    args = px.parser().parse_args([
+    args = parser().parse_args([
         "--horizon", "3", "--time-limit", "2", "--warm-time", "0.4", "--hidden", "256,256,256",
         "--schedule", "36,24,18", "--transitions", "100000", "--extend-data", "base.npz", "--batch-size", "256",
         "--max-push", "60", "--region-quantile", "0.8", "--planner-options", '{"mppi": {"noise": 0.1}, "cem": {"elites": 9}}'])
-    cfg = px.config_from_args(args)
+    cfg = config_from_args(args)
     assert (cfg.horizon, cfg.time_limit, cfg.hidden, cfg.schedule) == (3, 2.0, (256, 256, 256), (36, 24, 18))
     assert (cfg.transitions, cfg.extend_data, cfg.batch_size) == (100000, "base.npz", 256)
     assert (cfg.region_max_push, cfg.region_quantile) == (60.0, 0.8)
@@ -125,11 +127,11 @@ def test_command_line_options_reach_the_config():
     assert cfg.planner_options["mppi"] == {"noise": 0.1, "temperature": 0.01, "samples": 1000}
     assert cfg.planner_options["mip"] == {"warm_planner": "mppi", "warm_time": 0.4}
     assert cfg.planner_options["cem"] == {"elites": 9}
-    default = px.config_from_args(px.parser().parse_args([]))
-    assert default == px.Config()  # no option given: the committed protocol, unchanged
+    default = config_from_args(parser().parse_args([]))
+    assert default == Config()  # no option given: the committed protocol, unchanged
     # a new option changes the resume fingerprint only when set (old logs still resume)
-    assert "region_max_push" not in px._fingerprint(default, 24, ("mip",), True)
-    assert px._fingerprint(cfg, 24, ("mip",), True)["region_max_push"] == 60.0
+    assert "region_max_push" not in fingerprint(default, 24, ("mip",), True)
+    assert fingerprint(cfg, 24, ("mip",), True)["region_max_push"] == 60.0
 
 
 def test_region_from_data_overrides_only_what_is_given():
@@ -139,9 +141,9 @@ def test_region_from_data_overrides_only_what_is_given():
     env = make("push_t")
     obs, actions, centre = _pushes_near_the_t(env, episodes=20, steps=2)
     ds = Dataset(obs, actions, {"task": "push_t"})
-    fitted = px.region_from_data(ds, env, 0.95)
-    both = px.region_from_data(ds, env, 0.95, end_radius=25.0, max_push=30.0)
-    push_only = px.region_from_data(ds, env, 0.95, max_push=30.0)
+    fitted = region_from_data(ds, env, 0.95)
+    both = region_from_data(ds, env, 0.95, end_radius=25.0, max_push=30.0)
+    push_only = region_from_data(ds, env, 0.95, max_push=30.0)
     assert np.all(both.end_radius == 25.0) and np.all(both.max_push == 30.0)
     assert np.allclose(both.radius, fitted.radius)
     assert np.allclose(push_only.end_radius, fitted.end_radius) and np.all(push_only.max_push == 30.0)
@@ -167,16 +169,16 @@ def test_stage_data_extends_a_dataset_with_new_pushes_only(tmp_path, monkeypatch
                        {"task": task, "seed": seed})
 
     monkeypatch.setattr(collect_mod, "collect", fake_collect)
-    cfg = px.Config(transitions=50, extend_data=str(base))
-    ds = px.stage_data(cfg, tmp_path / "run")
+    cfg = Config(transitions=50, extend_data=str(base))
+    ds = stage_data(cfg, tmp_path / "run")
     assert calls == [("push_t", 20, 1)]  # only the missing 20 pushes, with another seed
     assert ds.obs.shape == (5, 11, 8) and np.all(ds.obs[3:] == 7.0)
     assert np.allclose(ds.obs[:3], load_dataset(base).obs)
     assert ds.meta["extends"]["transitions"] == 30
-    assert px.stage_data(cfg, tmp_path / "run").obs.shape == (5, 11, 8) and len(calls) == 1  # reused
+    assert stage_data(cfg, tmp_path / "run").obs.shape == (5, 11, 8) and len(calls) == 1  # reused
     import pytest
     with pytest.raises(SystemExit, match="already holds 30 pushes"):
-        px.stage_data(px.Config(transitions=30, extend_data=str(base)), tmp_path / "run2")
+        stage_data(Config(transitions=30, extend_data=str(base)), tmp_path / "run2")
 
 
 def test_diagnose_replays_the_logged_pushes_and_scores_the_model_on_them():
@@ -202,7 +204,7 @@ def test_diagnose_replays_the_logged_pushes_and_scores_the_model_on_them():
             steps.append({"action": list(map(float, a))})
             obs = np.asarray(nxt, float)
         episodes.append({"seed": seed, "goal": list(map(float, goal)), "steps": steps, "final_obs": list(obs)})
-    out = px.diagnose(env, NoMotion(), {"p": {"episodes": episodes}}, reference=NoMotion())["p"]
+    out = diagnose(env, NoMotion(), {"p": {"episodes": episodes}}, reference=NoMotion())["p"]
     assert out["pushes"] == 6 and out["replay_mismatch"] < 1e-9  # the replay reproduces the logged states
     assert np.isclose(out["one_step_error_mean"], np.mean(moved))  # error of "no motion" = the real motion
     assert np.isclose(out["reference_one_step_error_mean"], out["one_step_error_mean"])
@@ -243,7 +245,7 @@ def test_diagnose_reports_the_members_disagreement_and_how_it_ranks_the_error():
         obs = env.step(a)[0]
     episodes = [{"seed": 5, "goal": list(map(float, goal)), "steps": [{"action": list(map(float, a))} for a in actions],
                  "final_obs": list(map(float, obs))}]
-    out = px.diagnose(env, Pair(), {"p": {"episodes": episodes}}, reference=Offset(0.0))["p"]
+    out = diagnose(env, Pair(), {"p": {"episodes": episodes}}, reference=Offset(0.0))["p"]
     # each member is 0.05 * a0 from the mean in x and y: sqrt(2) * 0.05 * |a0| px
     expected = np.mean([np.sqrt(2) * 0.05 * abs(a[0]) for a in actions])
     assert np.isclose(out["member_disagreement_mean"], expected, rtol=1e-5) and expected > 0
@@ -253,23 +255,23 @@ def test_diagnose_reports_the_members_disagreement_and_how_it_ranks_the_error():
     assert np.isclose(out["spearman_reference_gap_vs_error"], rho)
     errors = out["other_one_step_error_means"]  # each member's own error on the same pushes
     assert set(errors) == {"member0", "member1"} and errors["member0"] != errors["member1"]
-    zero = px.diagnose(env, Offset(0.0), {"p": {"episodes": episodes}}, others={"zero": Offset(0.0)})["p"]
+    zero = diagnose(env, Offset(0.0), {"p": {"episodes": episodes}}, others={"zero": Offset(0.0)})["p"]
     assert np.isclose(zero["other_one_step_error_means"]["zero"], zero["one_step_error_mean"])
     assert np.isclose(errors["member0"], zero["one_step_error_mean"])
 
 
 def test_spearman_ranks_monotone_and_reversed_orders_and_refuses_constants():
     x = np.array([3.0, 1.0, 2.0, 10.0])
-    assert np.isclose(px._spearman(x, np.exp(x)), 1.0)
-    assert np.isclose(px._spearman(x, -x), -1.0)
-    assert px._spearman(x, np.ones(4)) is None and px._spearman(x, [1.0, np.nan, 2.0, 3.0]) is None
+    assert np.isclose(spearman(x, np.exp(x)), 1.0)
+    assert np.isclose(spearman(x, -x), -1.0)
+    assert spearman(x, np.ones(4)) is None and spearman(x, [1.0, np.nan, 2.0, 3.0]) is None
 
 
 def test_summarize_levers_tabulates_paired_ratios_of_several_runs(tmp_path):
     def run(name, mip, mppi, horizon, **extra):
         p = tmp_path / name / "comparison.json"
         p.parent.mkdir()
-        p.write_text(json.dumps({"config": {**px._jsonable(vars(px.Config(horizon=horizon)))}, **extra, "models": {
+        p.write_text(json.dumps({"config": {**jsonable(vars(Config(horizon=horizon)))}, **extra, "models": {
             "24": {"final_distances": {"mip": mip, "mppi": mppi}, "mip_steps": {"optimal_fraction": 0.5}},
             "18": {"final_distances": {"mppi": mppi}}}}))  # no MIP here: no row
         return p
@@ -277,7 +279,7 @@ def test_summarize_levers_tabulates_paired_ratios_of_several_runs(tmp_path):
     paths = [run("a", [10.0, 20.0], [20.0, 40.0], 2), run("b", [10.0, 30.0], [10.0, 30.0], 3, data={
         "transitions": 125880, "aggregation_rounds": 2}, spectrum={"polished_from": "runs/x/spectrum",
                                                                    "ensemble": ["s1", "s2"]})]
-    res = px.summarize_levers(paths, tmp_path / "out")
+    res = summarize_levers(paths, tmp_path / "out")
     assert [(r["run"], r["relus"], r["horizon"]) for r in res["rows"]] == [("a", 24, 2), ("b", 24, 3)]
     assert [(r["aggregation_rounds"], r["polished"], r["ensemble"]) for r in res["rows"]] == [(0, False, 1),
                                                                                               (2, True, 3)]
@@ -299,9 +301,9 @@ def test_stage_polish_trains_the_sparse_models_on_and_keeps_their_units(tmp_path
     actions = rng.uniform(0, 500, size=(40, 5, 4))
     save_dataset(tmp_path / "d.npz", obs, actions, {"task": "push_t"})
     ds = load_dataset(tmp_path / "d.npz")
-    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1)
-    px.stage_spectrum(cfg, tmp_path / "src", ds)
-    index = px.stage_polish(cfg, tmp_path / "dst", ds, tmp_path / "src" / "spectrum", epochs=2)
+    cfg = Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1)
+    stage_spectrum(cfg, tmp_path / "src", ds)
+    index = stage_polish(cfg, tmp_path / "dst", ds, tmp_path / "src" / "spectrum", epochs=2)
     src, dst = load_spectrum(tmp_path / "src" / "spectrum"), load_spectrum(tmp_path / "dst" / "spectrum")
     assert [n for n, _, _ in dst] == [n for n, _, _ in src] and index["relu_counts"] == [n for n, _, _ in src]
     (_, full0, _), (_, sp0, _) = src
@@ -335,18 +337,18 @@ def test_region_data_draws_the_new_pushes_from_the_base_data_region(tmp_path, mo
                        {"task": task, "seed": seed})
 
     monkeypatch.setattr(collect_mod, "collect", fake_collect)
-    cfg = px.Config(transitions=50, extend_data=str(base), region_data=True)
-    ds = px.stage_data(cfg, tmp_path / "run")
-    want = px.region_from_data(load_dataset(base), env, cfg.region_quantile, cfg.region_end_radius)
+    cfg = Config(transitions=50, extend_data=str(base), region_data=True)
+    ds = stage_data(cfg, tmp_path / "run")
+    want = region_from_data(load_dataset(base), env, cfg.region_quantile, cfg.region_end_radius)
     assert np.allclose(seen["sample_region"]["radius"], want.radius)
     assert np.allclose(seen["sample_region"]["end_radius"], 25.0)
-    got = px.region_from_data(ds, env, 0.5)  # the recorded region wins over a refit
+    got = region_from_data(ds, env, 0.5)  # the recorded region wins over a refit
     assert np.allclose(got.radius, want.radius) and np.allclose(got.max_push, want.max_push)
     import pytest
     with pytest.raises(SystemExit, match="give --extend-data"):
-        px.stage_data(px.Config(transitions=50, region_data=True), tmp_path / "run2")
-    args = px.parser().parse_args(["--frame", "object", "--region-data", "--extend-data", "b.npz"])
-    assert px.config_from_args(args).frame == "object" and px.config_from_args(args).region_data
+        stage_data(Config(transitions=50, region_data=True), tmp_path / "run2")
+    args = parser().parse_args(["--frame", "object", "--region-data", "--extend-data", "b.npz"])
+    assert config_from_args(args).frame == "object" and config_from_args(args).region_data
 
 
 def test_object_frame_spectrum_models_read_the_object_frame(tmp_path):
@@ -357,8 +359,8 @@ def test_object_frame_spectrum_models_read_the_object_frame(tmp_path):
     rng = np.random.default_rng(0)
     obs = 250 + np.cumsum(rng.normal(size=(30, 6, 8)), axis=1)
     save_dataset(tmp_path / "d.npz", obs, rng.uniform(0, 500, size=(30, 5, 4)), {"task": "push_t"})
-    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, frame="object")
-    px.stage_spectrum(cfg, tmp_path / "run", load_dataset(tmp_path / "d.npz"))
+    cfg = Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, frame="object")
+    stage_spectrum(cfg, tmp_path / "run", load_dataset(tmp_path / "d.npz"))
     P = make("push_t").object_frame_map(1)
     for _, model, _ in load_spectrum(tmp_path / "run" / "spectrum"):
         np.testing.assert_allclose(model.input_map.numpy(), P, atol=1e-7)
@@ -378,40 +380,40 @@ def test_aggregate_from_adds_the_source_planners_closed_loops_and_keeps_its_regi
     src.mkdir()
     save_dataset(src / "push_t.npz", obs, actions, {"task": "push_t", "seed": 0})
     base = load_dataset(src / "push_t.npz")
-    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, steps=2)
-    index = px.stage_spectrum(cfg, src, base)
+    cfg = Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, steps=2)
+    index = stage_spectrum(cfg, src, base)
     n = index["relu_counts"][-1]
-    cfg = px.Config(steps=2, time_limit=0.05, planners=("mppi",), full_models=(n,), aggregate_from=str(src),
+    cfg = Config(steps=2, time_limit=0.05, planners=("mppi",), full_models=(n,), aggregate_from=str(src),
                     aggregate_episodes=2, aggregate_branches=1, aggregate_noise=3.0,
                     planner_options={"mppi": {"samples": 16}})
-    ds = px.stage_data(cfg, tmp_path / "run")
+    ds = stage_data(cfg, tmp_path / "run")
     assert ds.episodes == 12 + 2 * (1 + 2 * 1) and ds.transitions == ds.meta["transitions"]
     np.testing.assert_allclose(ds.obs[:12], base.obs, atol=1e-4)  # the source's data first, unchanged
     agg = ds.meta["aggregation"]
     assert agg["planners"] == ["mppi"] and agg["closed_loop_episodes"] == 2 and agg["branch_episodes"] == 4
     assert ds.meta["extends"]["relus"] == n
-    want = px.region_from_data(base, env, cfg.region_quantile, cfg.region_end_radius)
-    got = px.region_from_data(ds, env, 0.5)  # recorded: not refitted to the mixed data
+    want = region_from_data(base, env, cfg.region_quantile, cfg.region_end_radius)
+    got = region_from_data(ds, env, 0.5)  # recorded: not refitted to the mixed data
     assert np.allclose(got.radius, want.radius) and np.allclose(got.max_push, want.max_push)
     assert ds.meta["aggregation_rounds"] == 1 and ds.meta["aggregation_history"] == [agg]
     # a second round on the first one's run: fresh goals, both rounds recorded
     (tmp_path / "run" / "spectrum").symlink_to(src / "spectrum", target_is_directory=True)
     cfg.aggregate_from = str(tmp_path / "run")
-    ds2 = px.stage_data(cfg, tmp_path / "round2")
+    ds2 = stage_data(cfg, tmp_path / "round2")
     assert ds2.episodes == ds.episodes + 2 * (1 + 2 * 1) and ds2.meta["aggregation_rounds"] == 2
     first, second = ds2.meta["aggregation_history"]
     assert first == agg and second["seed"] != first["seed"]
     np.testing.assert_allclose(ds2.obs[:ds.episodes], ds.obs, atol=1e-4)
     assert not np.allclose(ds2.obs[ds.episodes, 0], ds.obs[12, 0])  # another goal's start state
     with pytest.raises(SystemExit, match="--steps 2"):
-        px.stage_data(px.Config(steps=10, aggregate_from=str(src)), tmp_path / "run2")
+        stage_data(Config(steps=10, aggregate_from=str(src)), tmp_path / "run2")
     with pytest.raises(SystemExit, match="no spectrum"):
         (tmp_path / "bare").mkdir()
         save_dataset(tmp_path / "bare" / "push_t.npz", obs, actions, {"task": "push_t"})
-        px.stage_data(px.Config(steps=2, aggregate_from=str(tmp_path / "bare")), tmp_path / "run3")
-    args = px.parser().parse_args(["--aggregate-from", "R", "--aggregate-episodes", "5", "--aggregate-branches", "0",
+        stage_data(Config(steps=2, aggregate_from=str(tmp_path / "bare")), tmp_path / "run3")
+    args = parser().parse_args(["--aggregate-from", "R", "--aggregate-episodes", "5", "--aggregate-branches", "0",
                                    "--aggregate-noise", "2"])
-    c = px.config_from_args(args)
+    c = config_from_args(args)
     assert (c.aggregate_from, c.aggregate_episodes, c.aggregate_branches, c.aggregate_noise) == ("R", 5, 0, 2.0)
 
 
@@ -430,37 +432,37 @@ def test_ensemble_plans_on_the_mean_of_the_spectra_models_and_keeps_its_own_logs
     save_dataset(tmp_path / "d.npz", np.cumsum(rng.normal(size=(30, 4, 8)), axis=1),
                  rng.uniform(0, 500, size=(30, 3, 4)), {"task": "push_t"})
     ds = load_dataset(tmp_path / "d.npz")
-    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1)
-    px.stage_spectrum(cfg, tmp_path / "a", ds)
+    cfg = Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1)
+    stage_spectrum(cfg, tmp_path / "a", ds)
     torch.manual_seed(5)
-    px.stage_polish(cfg, tmp_path / "b", ds, tmp_path / "a" / "spectrum", epochs=1)
+    stage_polish(cfg, tmp_path / "b", ds, tmp_path / "a" / "spectrum", epochs=1)
     single = {n: m for n, m, _ in load_spectrum(tmp_path / "a" / "spectrum")}
     other = {n: m for n, m, _ in load_spectrum(tmp_path / "b" / "spectrum")}
     cfg.ensemble = (str(tmp_path / "b" / "spectrum"),)
-    models = px.load_models(cfg, tmp_path / "a")
+    models = load_models(cfg, tmp_path / "a")
     assert sorted(models) == sorted(single)
     for n, (model, meta) in models.items():
         assert isinstance(model, MeanEnsemble) and meta["relu_count"] == n
         x = torch.randn(7, model.in_dim)
         torch.testing.assert_close(model(x), (single[n](x) + other[n](x)) / 2)
-    assert px._log_tag(cfg, True).startswith("_ens2-") and px._log_tag(px.Config(), False) == "_noregion"
-    other_pair = px.Config(ensemble=(str(tmp_path / "c" / "spectrum"),))
-    assert px._log_tag(other_pair, True).startswith("_ens2-") and px._log_tag(other_pair, True) != px._log_tag(cfg, True)
-    assert px._fingerprint(cfg, 6, ("mip",), True) != px._fingerprint(px.Config(), 6, ("mip",), True)
-    px.stage_spectrum(px.Config(hidden=(8, 8), rollout=2, schedule=(3,), epochs_initial=1, epochs_per_round=1),
+    assert episode_log_tag(cfg, True).startswith("_ens2-") and episode_log_tag(Config(), False) == "_noregion"
+    other_pair = Config(ensemble=(str(tmp_path / "c" / "spectrum"),))
+    assert episode_log_tag(other_pair, True).startswith("_ens2-") and episode_log_tag(other_pair, True) != episode_log_tag(cfg, True)
+    assert fingerprint(cfg, 6, ("mip",), True) != fingerprint(Config(), 6, ("mip",), True)
+    stage_spectrum(Config(hidden=(8, 8), rollout=2, schedule=(3,), epochs_initial=1, epochs_per_round=1),
                       tmp_path / "c", ds)
     counts_c = {n for n, _, _ in load_spectrum(tmp_path / "c" / "spectrum")}
     cfg.ensemble = (str(tmp_path / "c" / "spectrum"),)
-    assert set(px.load_models(cfg, tmp_path / "a")) == set(single) & counts_c  # shared counts only
-    c = px.config_from_args(px.parser().parse_args(["--ensemble", "S1,S2"]))
+    assert set(load_models(cfg, tmp_path / "a")) == set(single) & counts_c  # shared counts only
+    c = config_from_args(parser().parse_args(["--ensemble", "S1,S2"]))
     assert c.ensemble == ("S1", "S2")
     from unittest import mock
 
     def no_shared_count(directory):  # RUN's spectrum has only 6 ReLUs, the other only 999
         return [(999, None, {})] if "other" in str(directory) else [(6, None, {})]
-    with mock.patch("nn2mip.control.experiments.load_spectrum", no_shared_count), \
+    with mock.patch("nn2mip.experiments.spectra.load_spectrum", no_shared_count), \
             pytest.raises(SystemExit, match="no ReLU count is in every spectrum"):
-        px.load_models(px.Config(ensemble=("other/spectrum",)), tmp_path)
+        load_models(Config(ensemble=("other/spectrum",)), tmp_path)
 
 
 def test_train_seed_trains_an_independent_model_on_the_same_data_and_keeps_the_goals(tmp_path):
@@ -475,13 +477,13 @@ def test_train_seed_trains_an_independent_model_on_the_same_data_and_keeps_the_g
     ds = load_dataset(tmp_path / "d.npz")
     small = dict(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1)
     for name, seed in (("a", None), ("b", 0), ("c", 3)):
-        px.stage_spectrum(px.Config(train_seed=seed, **small), tmp_path / name, ds)
+        stage_spectrum(Config(train_seed=seed, **small), tmp_path / name, ds)
     full = {name: load_spectrum(tmp_path / name / "spectrum")[0][1].state_dict() for name in "abc"}
     assert all(torch.equal(full["a"][k], full["b"][k]) for k in full["a"])  # None: the run's seed, 0
     assert not all(torch.equal(full["a"][k], full["c"][k]) for k in full["a"])
-    c = px.config_from_args(px.parser().parse_args(["--train-seed", "3"]))
+    c = config_from_args(parser().parse_args(["--train-seed", "3"]))
     assert c.train_seed == 3 and c.seed == 0
-    assert px._fingerprint(c, 24, ("mip",), True) == px._fingerprint(px.Config(), 24, ("mip",), True)  # same goals
+    assert fingerprint(c, 24, ("mip",), True) == fingerprint(Config(), 24, ("mip",), True)  # same goals
 
 
 def test_diagnose_replays_only_its_own_protocols_log_unless_given_one(tmp_path):
@@ -493,11 +495,11 @@ def test_diagnose_replays_only_its_own_protocols_log_unless_given_one(tmp_path):
     rng = np.random.default_rng(3)
     save_dataset(tmp_path / "d.npz", np.cumsum(rng.normal(size=(30, 4, 8)), axis=1),
                  rng.uniform(0, 500, size=(30, 3, 4)), {"task": "push_t"})
-    cfg = px.Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, models=(6,),
+    cfg = Config(hidden=(8, 8), rollout=2, schedule=(6,), epochs_initial=1, epochs_per_round=1, models=(6,),
                     full_models=(6,), planners=("mip", "mppi"), horizon=2)
     run = tmp_path / "run"
-    px.stage_spectrum(cfg, run, load_dataset(tmp_path / "d.npz"))
-    relus = min(px.load_models(cfg, run))  # the sparse model (the spectrum's other one is the full model)
+    stage_spectrum(cfg, run, load_dataset(tmp_path / "d.npz"))
+    relus = min(load_models(cfg, run))  # the sparse model (the spectrum's other one is the full model)
     cfg.models = cfg.full_models = (relus,)
     env = make("push_t")
     obs, _ = env.reset(seed=1000)
@@ -510,16 +512,16 @@ def test_diagnose_replays_only_its_own_protocols_log_unless_given_one(tmp_path):
         steps.append({"action": list(map(float, a))})
     episode = {"seed": 1000, "goal": list(map(float, goal)), "steps": steps, "final_obs": list(map(float, obs))}
     log = run / f"episodes_relu{relus}_h2.json"
-    log.write_text(json.dumps({"meta": px._fingerprint(cfg, relus, ("mip",), True),
+    log.write_text(json.dumps({"meta": fingerprint(cfg, relus, ("mip",), True),
                                "planners": {"mip": {"episodes": [episode]}}}))
-    res = px.stage_diagnose(cfg, run, tmp_path / "out")
+    res = stage_diagnose(cfg, run, tmp_path / "out")
     assert res["models"][str(relus)]["mip"]["pushes"] == 2 and res["logs"][str(relus)]["path"] == str(log)
     assert (tmp_path / "out" / "model_error.json").exists()
-    other = px.Config(**{**vars(cfg), "time_limit": 3.0})
+    other = Config(**{**vars(cfg), "time_limit": 3.0})
     with pytest.raises(SystemExit, match="another protocol's episodes .*time_limit"):
-        px.stage_diagnose(other, run, tmp_path / "out2")
-    res = px.stage_diagnose(other, run, tmp_path / "out3", episodes_log=log)  # replayed as asked
+        stage_diagnose(other, run, tmp_path / "out2")
+    res = stage_diagnose(other, run, tmp_path / "out3", episodes_log=log)  # replayed as asked
     assert res["models"][str(relus)]["mip"]["pushes"] == 2
     with pytest.raises(SystemExit, match="one --models count"):
-        px.stage_diagnose(px.Config(**{**vars(cfg), "models": (relus, relus)}), run, tmp_path / "o4",
+        stage_diagnose(Config(**{**vars(cfg), "models": (relus, relus)}), run, tmp_path / "o4",
                           episodes_log=log)
