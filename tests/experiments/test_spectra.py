@@ -1,8 +1,7 @@
 """The open- and closed-loop experiment functions and example scripts on a tiny spectrum."""
 
-import importlib.util
+import importlib
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,8 +10,6 @@ import torch
 from nn2mip.experiments.spectra import load_spectrum, make_env, open_loop, table
 from nn2mip.models import mlp
 from nn2mip.sparsify import spectrum as spectrum_mod
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _spectrum(tmp_path):
@@ -66,10 +63,8 @@ def test_action_region_reaches_every_planner(tmp_path, monkeypatch):
 
 
 def _run_example(name, argv):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main(argv)
+    """The ``main`` of examples/<name>.py (nn2mip.experiments.open_loop / closed_loop) on ``argv``."""
+    return importlib.import_module(f"nn2mip.experiments.{name}").main(argv)
 
 
 def test_examples_quick(tmp_path):

@@ -1,20 +1,15 @@
 """examples/sorting_relus.py: the per-model sorting table pairs the same episodes across files."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-HERE = Path(__file__).resolve().parents[2] / "examples" / "sorting_relus.py"
+from nn2mip.experiments.sorting import relus
 
 
 @pytest.fixture(scope="module")
 def mod():
-    spec = importlib.util.spec_from_file_location("sorting_relus", HERE)
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m
+    return relus
 
 
 def control_file(path, relus, finals, seed=0):

@@ -1,4 +1,4 @@
-"""examples/push_vs_rl.py on 2 goals with a tiny PPO policy trained here.
+"""nn2mip.experiments.rl.push (examples/push_vs_rl.py) on 2 goals with a tiny PPO policy trained here.
 
 The recorded "planner" episodes come from push_experiment's own ``run_model`` (its episode
 setup, not a copy of it), run with the same tiny policy: the script must then reproduce
@@ -11,7 +11,9 @@ import json
 import numpy as np
 import pytest
 
-from .conftest import load_example
+from nn2mip.experiments.push.compare import run_model
+from nn2mip.experiments.push.config import Config
+from nn2mip.experiments.rl import push as push_vs_rl
 
 GOALS = 2
 
@@ -22,17 +24,16 @@ def setup(tmp_path_factory):
     from nn2mip.envs import make
 
     tmp = tmp_path_factory.mktemp("push_vs_rl")
-    script = load_example("push_vs_rl")
-    px = script.push_experiment()
+    script = push_vs_rl
     policy = train_rl("push_t", "ppo", budget=128, seed=0, progress=False, out_dir=tmp / "policies")
-    cfg = px.Config()
+    cfg = Config()
     cfg.episodes = GOALS
     planner = PolicyPlanner(policy, RLTaskEnv(make("push_t"), RLSettings(**policy.nn2mip_info["settings"])),
                             name="ppo")
     run = tmp / "run"
     run.mkdir()
     log = run / f"episodes_relu24_h{cfg.horizon}.json"
-    px.run_model(cfg, make("push_t"), {"mip": planner}, log,
+    run_model(cfg, make("push_t"), {"mip": planner}, log,
                  {"seed": cfg.seed, "steps": cfg.steps, "horizon": cfg.horizon})
     zips = list((tmp / "policies").glob("*.zip"))
     args = ["--quick", "--algos", "ppo", "--ppo", str(zips[0]), "--run", str(run), "--models", "24",

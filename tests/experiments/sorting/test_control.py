@@ -6,11 +6,12 @@ import re
 import numpy as np
 import pytest
 
-from .conftest import load_example
+from nn2mip.experiments import ablation
+from nn2mip.experiments.sorting import control as sorting_control
 
 
 def test_sorting_control_quick_runs_both_planners_and_resumes(tmp_path):
-    mod = load_example("sorting_control")
+    mod = sorting_control
     argv = ["--quick", "--variations", "2x1,3x1", "--time-limit", "0.2", "--results", str(tmp_path / "res"),
             "--work", str(tmp_path / "work"), "--no-progress"]
     assert mod.main(argv) == 0
@@ -77,7 +78,7 @@ def test_sorting_control_quick_runs_both_planners_and_resumes(tmp_path):
 
 
 def test_paired_comparison_counts_sem_and_sign_test():
-    pc = load_example("sorting_control").paired_comparison
+    pc = sorting_control.paired_comparison
     # diffs -1, -1, -1, +5, 0 (a tie): 3 MIP wins, 1 loss; sign test over 4 untied: 2 (1 + 4) / 16
     r = pc([1.0, 2.0, 3.0, 10.0, 7.0], [2.0, 3.0, 4.0, 5.0, 7.0])
     assert r["mip_closer_episodes"] == 3 and r["of"] == 5
@@ -92,7 +93,7 @@ def test_paired_comparison_counts_sem_and_sign_test():
 
 
 def test_pruning_ablation_sorting_rows_compare_both_methods(tmp_path):
-    mod = load_example("pruning_ablation")
+    mod = ablation
     argv = ["--quick", "--tasks", "sorting", "--results", str(tmp_path), "--work", str(tmp_path / "work"),
             "--no-progress"]
     assert mod.main(argv) == 0
@@ -138,7 +139,7 @@ def test_sorting_mip_in_a_worker_plans_alike_and_survives_a_killed_worker():
     from nn2mip.control.mpc import run_episode
     from nn2mip.envs.sorting import SortingEnv
 
-    mod = load_example("sorting_control")
+    mod = sorting_control
     m, run, region, cl = _tiny_sorting_setup()
     local = mod.make_planners(m, 2, run, cl, region)["mip"]
     iso = mod.make_planners(m, 2, run, cl, region, solver_process=True)["mip"]
@@ -170,7 +171,7 @@ def test_sorting_mip_in_a_worker_plans_alike_and_survives_a_killed_worker():
 
 
 def test_solver_process_is_on_by_default_and_not_a_setting_of_the_results():
-    mod = load_example("sorting_control")
+    mod = sorting_control
     on, off = mod.parse_args([]), mod.parse_args(["--no-solver-process"])
     assert on.solver_process and not off.solver_process
     # the results' settings (what ResultsFile compares on resume) are the same either way

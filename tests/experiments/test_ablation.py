@@ -2,12 +2,14 @@
 
 import json
 
-from .conftest import TINY, load_example
-from .test_prediction_accuracy import _trained_stages
+from nn2mip.experiments import ablation
+
+from .conftest import TINY
+from .test_prediction import _trained_stages
 
 
 def test_pruning_ablation_compares_both_methods_at_the_same_budgets(tmp_path, shared_work):
-    mod = load_example("pruning_ablation")
+    mod = ablation
     argv = TINY + ["--tasks", "push_t,sorting", "--results", str(tmp_path), "--work", str(shared_work)]
     assert mod.main(argv) == 0
     data = json.loads((tmp_path / "pruning_quick.json").read_text())
@@ -36,7 +38,7 @@ def test_pruning_ablation_compares_both_methods_at_the_same_budgets(tmp_path, sh
 
 
 def test_pruning_ablation_closed_loop_runs_mip_mpc_with_both_models(tmp_path, shared_work):
-    mod = load_example("pruning_ablation")
+    mod = ablation
     argv = [a for a in TINY] + ["--tasks", "push_t", "--results", str(tmp_path), "--work", str(shared_work),
                                 "--region-quantile", "0.95",
                                 "--closed-loop", "--episodes", "1", "--steps", "1", "--mpc-horizon", "2",
@@ -60,7 +62,7 @@ def test_pruning_ablation_on_an_existing_spectrum_prunes_its_full_model_and_runs
                                                                                                    shared_work):
     """--spectrum/--data: 'ours' is the given spectrum, L1 prunes its full model exactly as the trained
     chain does (same numbers); --protocol push_experiment runs push_experiment.py's planners and region."""
-    mod = load_example("pruning_ablation")
+    mod = ablation
     assert mod.main(TINY + ["--tasks", "push_t", "--results", str(tmp_path / "trained"),
                             "--work", str(shared_work)]) == 0
     trained = json.loads((tmp_path / "trained" / "pruning_quick.json").read_text())["cases"]

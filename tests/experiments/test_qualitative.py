@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from .conftest import load_example
+from nn2mip.experiments import qualitative
 
 
 def _replay(task, log):
@@ -36,7 +36,7 @@ def _gif_seconds(path):
 
 
 def test_quick_run_of_every_task_writes_figures_and_a_faithful_log(tmp_path, capsys, monkeypatch):
-    mod = load_example("qualitative")
+    mod = qualitative
     argv = ["--quick", "--work", str(tmp_path / "work"), "--results", str(tmp_path / "res"), "--no-progress"]
     assert mod.main(argv) == 0
     res = tmp_path / "res"

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from nn2mip.errors import Nn2mipError
+from nn2mip.experiments import prediction
 from nn2mip.experiments.common import ExperimentError
 
-from .conftest import TINY, load_example
+from .conftest import TINY
 
 
 def _run(mod, results, work, *extra):
@@ -16,7 +17,7 @@ def _run(mod, results, work, *extra):
 
 
 def test_prediction_accuracy_writes_sane_results_and_resumes(tmp_path, shared_work, capsys):
-    mod = load_example("prediction_accuracy")
+    mod = prediction
     assert _run(mod, tmp_path, shared_work) == 0
     js, png = tmp_path / "push_t" / "prediction_quick.json", tmp_path / "push_t" / "prediction_quick.png"
     data = json.loads(js.read_text())
@@ -51,7 +52,7 @@ def test_prediction_accuracy_writes_sane_results_and_resumes(tmp_path, shared_wo
 
 
 def test_prediction_accuracy_refuses_results_of_other_settings(tmp_path, shared_work):
-    mod = load_example("prediction_accuracy")
+    mod = prediction
     assert _run(mod, tmp_path, shared_work) == 0
     with pytest.raises(ExperimentError, match="other settings.*--force"):
         _run(mod, tmp_path, shared_work, "--seed", "1")
@@ -74,7 +75,7 @@ def _save_tiny_gnn_spectrum(path):
 
 def test_prediction_accuracy_adds_a_saved_sorting_gnn_spectrum(tmp_path):
     spec = _save_tiny_gnn_spectrum(tmp_path / "spec")
-    mod = load_example("prediction_accuracy")
+    mod = prediction
     argv = ["--quick", "--tasks", "sorting", "--sorting-spectrum", str(tmp_path / "spec"), "--horizon", "3",
             "--results", str(tmp_path / "res"), "--no-progress"]
     assert mod.main(argv) == 0
@@ -89,7 +90,7 @@ def test_prediction_accuracy_adds_a_saved_sorting_gnn_spectrum(tmp_path):
 
 
 def test_prediction_accuracy_names_the_fix_for_sorting_without_a_spectrum(tmp_path):
-    mod = load_example("prediction_accuracy")
+    mod = prediction
     with pytest.raises(SystemExit, match="sorting.py.*--save"):
         mod.main(["--quick", "--tasks", "sorting", "--results", str(tmp_path)])
 
@@ -111,7 +112,7 @@ SPECTRUM_TINY = ["--quick", "--horizon", "4", "--epochs-per-round", "1", "--no-p
 
 def test_prediction_accuracy_on_an_existing_spectrum_reproduces_the_chain_that_trained_it(tmp_path, shared_work,
                                                                                            capsys):
-    mod = load_example("prediction_accuracy")
+    mod = prediction
     assert _run(mod, tmp_path / "trained", shared_work) == 0
     trained = json.loads((tmp_path / "trained" / "push_t" / "prediction_quick.json").read_text())["cases"]
     data, spec = _trained_stages(shared_work)
@@ -133,7 +134,7 @@ def test_prediction_accuracy_on_an_existing_spectrum_reproduces_the_chain_that_t
 
 
 def test_prediction_accuracy_spectrum_mode_names_what_it_needs(tmp_path, shared_work):
-    mod = load_example("prediction_accuracy")
+    mod = prediction
     assert _run(mod, tmp_path, shared_work) == 0
     data, spec = _trained_stages(shared_work)
     base = SPECTRUM_TINY + ["--tasks", "push_t", "--spectrum", str(spec), "--results", str(tmp_path)]
@@ -150,7 +151,7 @@ def test_prediction_accuracy_spectrum_mode_names_what_it_needs(tmp_path, shared_
 
 def test_prediction_accuracy_sorting_per_number_of_objects(tmp_path):
     _save_tiny_gnn_spectrum(tmp_path / "spec")
-    mod = load_example("prediction_accuracy")
+    mod = prediction
     argv = ["--quick", "--tasks", "sorting", "--sorting-spectrum", str(tmp_path / "spec"), "--horizon", "3",
             "--sorting-n", "2,4", "--name", "multi", "--results", str(tmp_path / "res"), "--no-progress"]
     assert mod.main(argv) == 0

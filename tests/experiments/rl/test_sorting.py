@@ -11,14 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from .conftest import load_example
+from nn2mip.experiments.rl import sorting as sorting_vs_rl
 
-CONTROL = Path(__file__).resolve().parents[2] / "results" / "sorting" / "control.json"
+CONTROL = Path(__file__).resolve().parents[3] / "results" / "sorting" / "control.json"
 
 
 @pytest.fixture(scope="module")
 def script():
-    return load_example("sorting_vs_rl")
+    return sorting_vs_rl
 
 
 def _starts(script, control, var, seeds):

@@ -1,14 +1,11 @@
 """examples/rl_baselines.py --quick on CartPole: cases, resume, summary and plot."""
 
 import json
-import runpy
-from pathlib import Path
 
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "rl_baselines.py"
+from nn2mip.experiments.rl.baselines import main
 
 
 def test_quick_cartpole_run_and_resume(tmp_path, capsys):
-    main = runpy.run_path(str(EXAMPLE))["main"]
     argv = ["--quick", "--tasks", "cartpole", "--backend", "serial", "--out", str(tmp_path)]
     assert main(argv) == 0
     summary = json.loads((tmp_path / "summary_quick.json").read_text())
@@ -27,6 +24,5 @@ def test_quick_cartpole_run_and_resume(tmp_path, capsys):
 
 
 def test_refuses_to_overwrite_a_foreign_summary(tmp_path):
-    main = runpy.run_path(str(EXAMPLE))["main"]
     (tmp_path / "summary_quick.json").write_text("{}")
     assert main(["--quick", "--tasks", "cartpole", "--out", str(tmp_path)]) == 2

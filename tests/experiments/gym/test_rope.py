@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 
-from .conftest import load_example
+from nn2mip.experiments.gym import rope as rope_control
 
 
 def test_rope_center_map_is_the_keypoint_mean():
@@ -19,7 +19,7 @@ def test_rope_center_map_is_the_keypoint_mean():
 
 
 def test_quick_rope_run(tmp_path):
-    mod = load_example("rope_control")
+    mod = rope_control
     argv = ["--quick", "--results", str(tmp_path / "res"), "--work", str(tmp_path / "work"),
             "--policies", str(tmp_path / "pol"), "--no-progress"]
     assert mod.main(argv) == 0

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 import nn2mip
+from nn2mip.experiments.gym import closed_loop as gym_closed_loop
 from nn2mip.experiments.gym.weights import (
     GYM_COST_WEIGHTS,
     WeightedTask,
@@ -16,8 +17,6 @@ from nn2mip.experiments.gym.weights import (
     weighted_meta,
 )
 from nn2mip.models.mlp import DynamicsMLP
-
-from .conftest import load_example
 
 
 def _model(history=2, seed=0):
@@ -104,7 +103,7 @@ TINY = ["--quick", "--tasks", "cartpole", "--transitions", "300", "--hidden", "8
 
 
 def test_tiny_cartpole_run_writes_results_and_resumes(tmp_path, capsys, monkeypatch):
-    mod = load_example("gym_closed_loop")
+    mod = gym_closed_loop
     argv = TINY + ["--results", str(tmp_path / "res"), "--work", str(tmp_path / "work"),
                    "--policies", str(tmp_path / "pol")]
     assert mod.main(argv) == 0
@@ -161,7 +160,7 @@ def _reacher_model(seed=0):
 def test_hold_constant_outputs_keeps_the_target_and_compiles_exactly():
     from nn2mip.envs import make
 
-    mod = load_example("gym_closed_loop")
+    mod = gym_closed_loop
     env = make("reacher")
     m = _reacher_model()
     assert float(m.out_std[4]) == 1.0  # the zero spread became 1: the model can drift the target
@@ -200,7 +199,7 @@ def test_hold_constant_outputs_keeps_the_target_and_compiles_exactly():
 def test_cost_weights_per_task():
     from nn2mip.envs import make
 
-    mod = load_example("gym_closed_loop")
+    mod = gym_closed_loop
     # CartPole: the table, as before; Reacher: the task's own (no weight above 1e-3 beside the fingertip)
     np.testing.assert_array_equal(mod.cost_weights("cartpole", make("cartpole")), GYM_COST_WEIGHTS["cartpole"])
     r = make("reacher")
@@ -214,7 +213,7 @@ def test_cost_weights_per_task():
 
 @pytest.mark.slow  # about 110 s on 2 loaded cores (SAC and a child process per MIP solve); CI keeps the two above
 def test_tiny_reacher_run_has_references_and_held_models(tmp_path):
-    mod = load_example("gym_closed_loop")
+    mod = gym_closed_loop
     argv = ["--quick", "--tasks", "reacher", "--transitions", "300", "--hidden", "8,8", "--schedule", "4",
             "--epochs", "2", "--epochs-search", "1", "--epochs-per-round", "1", "--steps", "5", "--horizon", "2",
             "--time-limit", "0.05", "--no-progress", "--results", str(tmp_path / "res"),
