@@ -54,13 +54,14 @@ import numpy as np
 import torch
 
 from nn2mip.experiments import prediction
-from nn2mip.experiments.common import ResultsFile, add_run_arguments, int_list, jsonable, save_figure, say
+from nn2mip.experiments.ablation_report import GNN_TASKS, format_table, plot, table
+from nn2mip.experiments.common import ResultsFile, add_run_arguments, int_list, jsonable, say
+from nn2mip.experiments.sorting.ablation import run_sorting
 from nn2mip.experiments.tasks import TaskRun, suffix_of, task_config
 
 TASKS = ("push_t", "rope")
 TAG = "pruning"
 NOT_COVERED: dict = {}
-GNN_TASKS = ("sorting",)
 
 
 def parse_args(argv=None):
@@ -259,65 +260,6 @@ def push_region(run: TaskRun, env, quantile: float):
                           quantile=quantile, workspace=env.workspace, end=True)
 
 
-def plot(data: dict, tasks, path) -> None:
-    """Prediction error vs remaining ReLUs, ours vs L1 pruning, one panel per task."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    loops = {t: sorted((e for n, e in data["cases"].items() if n.startswith(f"{t}/closed_loop/")),
-                       key=lambda e: e["budget"]) for t in tasks}
-    n_rows = 2 if any(loops.values()) else 1
-    fig, axes = plt.subplots(n_rows, len(tasks), figsize=(4.8 * len(tasks), 3.6 * n_rows), squeeze=False,
-                             constrained_layout=True)
-    styles = {"ours": ("tab:blue", "ours (ReLU/ID/zero)"), "l1_prune": ("tab:red", "L1 channel pruning")}
-    for ax, task in zip(axes[0], tasks):
-        cases = data["cases"]
-        for method, (col, label) in styles.items():
-            pts = sorted((e for n, e in cases.items() if n.startswith(f"{task}/{method}/relu")),
-                         key=lambda e: e["relu_count"])
-            if not pts:
-                continue
-            x = [e["relu_count"] for e in pts]
-            h = pts[0]["horizon"]
-            ax.plot(x, [e["horizon_step_pct"] for e in pts], "o-", color=col, label=f"{label}, step {h}")
-            ax.plot(x, [e["one_step_pct"] for e in pts], "s--", color=col, alpha=0.6, label=f"{label}, step 1")
-        full = cases.get(f"{task}/ours/full")
-        if full:
-            ax.axhline(full["horizon_step_pct"], color="gray", lw=1, ls=":",
-                       label=f"full model ({full['relu_count']} ReLUs), step {full['horizon']}")
-        ax.set_xlabel("remaining ReLUs")
-        ax.set_ylabel("mean per-object error, % of range" if task in GNN_TASKS else "median RMSE, % of data range")
-        ax.set_title(f"{task} ({data['settings']['scale']})")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    if n_rows == 2:
-        for ax, task in zip(axes[1], tasks):
-            ax.set_title(f"{task}: MIP-MPC with each model")
-            if not loops[task]:
-                ax.text(0.5, 0.5, "closed loop not run", ha="center", va="center", transform=ax.transAxes)
-                ax.set_axis_off()
-                continue
-            b = [e["budget"] for e in loops[task]]
-            for method, (col, label) in styles.items():
-                y = [e["summary"][method].get("distance_mean") for e in loops[task]]
-                # standard errors over goals where the per-goal distances are recorded (push_experiment protocol)
-                se = [np.std(e["final_distances"][method]) / np.sqrt(len(e["final_distances"][method]))
-                      if e.get("final_distances") else 0.0 for e in loops[task]]
-                goals = loops[task][0].get("goals")
-                ax.errorbar(b, y, yerr=se, fmt="o-", color=col, capsize=3,
-                            label=label + (f" (mean +- s.e., {goals} goals)" if goals else ""))
-            start = loops[task][0]["summary"]["ours"].get("initial_distance_mean")
-            if start is not None:
-                ax.axhline(start, color="gray", lw=1, ls=":", label="initial distance")
-            ax.set_xlabel("ReLU budget")
-            ax.set_ylabel("final distance to goal (mean)")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7)
-    save_figure(fig, path)
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(1)  # the machine is shared; the models are small
@@ -365,122 +307,3 @@ def main(argv=None) -> int:
     return 0
 
 
-# ---------------------------------------------------------------------------------- sorting (GNN)
-def sorting_config(args):
-    """The sorting chain's sizes: SortingConfig (quick or default) with ``--sorting-sizes`` applied."""
-    from dataclasses import fields
-
-    from nn2mip.experiments.sorting.run import SortingConfig
-
-    over = {}
-    types = {f.name: f.type for f in fields(SortingConfig)}
-    for item in (args.sorting_sizes or "").split(","):
-        if not item.strip():
-            continue
-        key, _, val = item.partition("=")
-        key = key.strip().replace("-", "_")
-        if key not in types:
-            raise SystemExit(f"--sorting-sizes: unknown key {key!r}; choose from {', '.join(types)}")
-        over[key] = tuple(int(v) for v in val.split("/")) if key == "schedule" else (
-            float(val) if "." in val or "e" in val else int(val))
-    over["seed"] = args.seed
-    if args.quick:
-        return SortingConfig.quick(**over)
-    return SortingConfig(**over)
-
-
-def run_sorting(args) -> dict:
-    """Ours vs L1 channel pruning of the sorting GNN: errors vs ReLUs -> ``pruning_sorting*.json/png``."""
-    from nn2mip.experiments.sorting.run import SortingRun
-
-    cfg = sorting_config(args)
-    scale = "quick" if args.quick else ("custom" if args.sorting_sizes else "default")
-    suffix = "" if scale == "default" else f"_{scale}"
-    run = SortingRun(cfg, Path(args.work) / "sorting" / scale, force=args.force, progress=args.progress)
-    out = Path(args.results)
-    res = ResultsFile(out / f"pruning_sorting{suffix}.json", {"scale": scale, "config": cfg.to_dict()},
-                      force=args.force)
-    res.set("what", "sorting GNN trained on 2 objects: per-object position error on held-out random-push episodes "
-                    "(Euclidean, % of the training data's position range; mean over windows and objects at step 1 "
-                    "and step H: with 2 objects and N; a median would be ~0, most objects are not touched), ours vs L1 channel pruning at the same budgets, same full "
-                    "model, data, loss and epochs per round")
-    pos = run.data().obs.reshape(-1, 2)
-    span = float(np.mean(pos.max(0) - pos.min(0)))
-    res.set("position_range", span)
-    for method, get in (("ours", run.spectrum), ("l1_prune", run.pruned)):
-        spec = get()
-        for i, budget in enumerate(spec.budgets):
-            name = f"sorting/{method}/{'full' if i == 0 else f'relu{budget}'}"
-            if res.done(name) and res.get(name).get("source") == spec.meta["cache"]:
-                continue
-            e = run.errors(spec.models[i])
-            two = e[2]
-            res.put(name, {"task": "sorting", "method": method, "budget": budget, "relu_count": spec.relu_counts[i],
-                           "val_rollout_loss": spec.val_errors[i], "horizon": two["horizon"],
-                           "one_step_pct": 100 * two["step1_mean"] / span,
-                           "horizon_step_pct": 100 * two["stepH_mean"] / span,
-                           "by_objects_pct": {n: {"one_step_mean": 100 * v["step1_mean"] / span,
-                                                  "horizon_step_mean": 100 * v["stepH_mean"] / span}
-                                              for n, v in e.items()},
-                           "source": spec.meta["cache"]})
-            say(TAG, f"{name}: {spec.relu_counts[i]} ReLUs, mean error (2 objects) step 1 "
-                     f"{100 * two['step1_mean'] / span:.2f}%, step {two['horizon']} "
-                     f"{100 * two['stepH_mean'] / span:.2f}%")
-    rows = []
-    for b in cfg.schedule:
-        row = {"task": "sorting", "relus": b}
-        for m in ("ours", "l1_prune"):
-            e = res.data["cases"].get(f"sorting/{m}/relu{b}")
-            if e:
-                row[m] = {**_row(e), "by_objects_pct": e["by_objects_pct"]}
-        rows.append(row)
-    res.set("table", rows)
-    if run.seconds:
-        res.set("seconds", {**res.data.get("seconds", {}), **run.seconds})
-    plot(res.data, ["sorting"], out / f"pruning_sorting{suffix}.png")
-    print(format_table(rows))
-    return {**res.data, "path": str(res.path)}
-
-
-def table(data: dict, cfgs) -> list:
-    """One row per task and budget: both methods' errors side by side."""
-    rows = []
-    for cfg in cfgs:
-        for b in cfg.schedule:
-            row = {"task": cfg.task, "relus": b}
-            for m in ("ours", "l1_prune"):
-                e = data["cases"].get(f"{cfg.task}/{m}/relu{b}")
-                if e:
-                    row[m] = _row(e)
-            n = row.get("ours", {}).get("relu_count")
-            same = data["cases"].get(f"{cfg.task}/l1_prune/relu{n}")
-            if same is not None:  # L1 pruning at the ReLU count our model ended with
-                row["l1_prune_same_count"] = _row(same)
-            cl = data["cases"].get(f"{cfg.task}/closed_loop/relu{b}")
-            if cl:
-                row["closed_loop_final_distance"] = {m: s.get("distance_mean") for m, s in cl["summary"].items()}
-            rows.append(row)
-    return rows
-
-
-def _row(e: dict) -> dict:
-    return {"relu_count": e["relu_count"], "one_step_pct": e["one_step_pct"], "horizon_step_pct": e["horizon_step_pct"],
-            "val_rollout_loss": e["val_rollout_loss"]}
-
-
-def format_table(rows) -> str:
-    nan = float("nan")
-    lines = ["", "prediction error (% of range; MLP tasks: median RMSE, sorting: mean per object) at step 1 / the "
-             "last step; L1 at the budget and at our count",
-             f"  {'task':<8} {'budget':>6}  {'ours (ReLUs)':>20}  {'L1 at budget':>14}  {'L1 at our count':>16}  "
-             "closed loop (final distance)"]
-
-    def cell(e):
-        return f"{e.get('one_step_pct', nan):.2f} / {e.get('horizon_step_pct', nan):.2f}"
-    for r in rows:
-        o = r.get("ours", {})
-        cl = r.get("closed_loop_final_distance")
-        cls = "" if not cl else "  ".join(f"{k} {v:.3g}" if v is not None else f"{k} -" for k, v in cl.items())
-        lines.append(f"  {r['task']:<8} {r['relus']:>6}  {cell(o) + ' (' + str(o.get('relu_count')) + ')':>20}  "
-                     f"{cell(r.get('l1_prune', {})):>14}  {cell(r.get('l1_prune_same_count', {})):>16}  {cls}")
-    return "\n".join(lines)

@@ -55,7 +55,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nn2mip.experiments.sorting.episodes import compact_episode, summarize
+from nn2mip.experiments.sorting.planners import (
+    Recording,
+    make_planners,
+    model_check,
+    position_bounds,
+    region_of,
+)
+from nn2mip.experiments.sorting.plots import plot_control, plot_prediction
 from nn2mip.experiments.sorting.run import VARIATIONS, SortingConfig, SortingRun
+from nn2mip.experiments.stats import paired_comparison
 
 TAG = "sorting"
 
@@ -136,7 +146,6 @@ def scale_of(args) -> str:
     return "custom" if any(getattr(args, k) is not None for k in sizes) else "default"
 
 
-# ------------------------------------------------------------------ stage 2: prediction
 def prediction_stage(run: SortingRun, res, with_pruning: bool) -> None:
     """Errors of every spectrum model (ours, and L1 pruning with ``with_pruning``) on N = 2..8."""
     methods = {"ours": run.spectrum}
@@ -168,227 +177,6 @@ def prediction_stage(run: SortingRun, res, with_pruning: bool) -> None:
                                      "push point anywhere in the data's position box), ours' spectrum"})
 
 
-def plot_prediction(data: dict, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from nn2mip.experiments.common import save_figure
-
-    cases = data["cases"]
-    methods = sorted({e["method"] for n, e in cases.items() if n.startswith("prediction/")})
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
-    cmap = plt.get_cmap("viridis")
-    for ax, key, title in ((axes[0], "step1_mean", "one step"), (axes[1], "stepH_mean", "H steps")):
-        for m_i, method in enumerate(methods):
-            pts = sorted((e for n, e in cases.items() if n.startswith(f"prediction/{method}/")),
-                         key=lambda e: e["relu_count"])
-            if not pts:
-                continue
-            sizes = sorted(int(n) for n in pts[0]["by_objects"])
-            for j, n in enumerate(sizes):
-                x = [e["relu_count"] for e in pts]
-                y = [e["by_objects"][str(n)][key] if str(n) in e["by_objects"] else e["by_objects"][n][key]
-                     for e in pts]
-                ax.plot(x, y, "o-" if method == "ours" else "s--", color=cmap(j / max(len(sizes) - 1, 1)),
-                        label=f"{method}, N={n}", alpha=1.0 if method == "ours" else 0.6)
-            if m_i == 0:
-                still = [pts[0]["by_objects"][str(n)]["no_motion_" + key] for n in sizes]
-                for j, s in enumerate(still):
-                    ax.axhline(s, color=cmap(j / max(len(sizes) - 1, 1)), lw=0.8, ls=":")
-        ax.set_xscale("log", base=2)
-        ax.set_xlabel("ReLUs of the shared GNN weights")
-        ax.set_ylabel("mean per-object position error")
-        h = next((e["by_objects"] for n, e in cases.items() if n.startswith("prediction/")), {})
-        horizon = next(iter(h.values()), {}).get("horizon", "H")
-        ax.set_title(f"{title if key == 'step1_mean' else f'{horizon} steps'} (trained on 2 objects; dotted: "
-                     "no motion)", fontsize=9)
-        ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=6, ncol=2)
-    save_figure(fig, path)
-
-
-# ------------------------------------------------------------------ stage 3: closed loop
-def position_bounds(run: SortingRun, margin: float = 0.1):
-    """Per-axis box of every object position: the data's range widened by ``margin`` of its width."""
-    pts = run.data().obs.reshape(-1, 2)
-    lo, hi = pts.min(0), pts.max(0)
-    w = hi - lo
-    ws = float(run.data().meta.get("workspace", 500.0))
-    return np.maximum(lo - margin * w, 0.0), np.minimum(hi + margin * w, ws)
-
-
-def region_of(run: SortingRun, quantile: float | None):
-    from nn2mip.control.sorting_region import SortingRegion
-
-    if quantile is None:
-        return None
-    ds = run.data()
-    return SortingRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, 4), n_objects=2,
-                             quantile=quantile, workspace=float(ds.meta.get("workspace", 500.0)))
-
-
-def make_planners(model, n_objects: int, run: SortingRun, cl: dict, region, solver_process: bool = False):
-    """The planners of ``cl["planners"]`` for N objects; with ``solver_process`` the MIP one is an
-    :class:`~nn2mip.control.isolated.IsolatedPlanner` (call ``close`` on it when done)."""
-    from nn2mip.control.costs import Cost
-    from nn2mip.control.factory import make_planner
-    from nn2mip.control.isolated import IsolatedPlanner
-    from nn2mip.control.sorting_region import sorting_mip_planner
-
-    ws = float(run.data().meta.get("workspace", 500.0))
-    lo, hi = position_bounds(run)
-    setup = {"state_dim": 2 * n_objects, "action_dim": 4, "history": 1, "action_low": np.zeros(4),
-             "action_high": np.full(4, ws), "action_values": None,
-             "state_bounds": (np.tile(lo, n_objects), np.tile(hi, n_objects)),
-             "model_options": {"n_objects": n_objects}}
-    reg = None if region is None else region.for_objects(n_objects)
-    out = {}
-    for name in cl["planners"]:
-        kw = dict(horizon=cl["horizon"], time_limit=cl["time_limit"], cost=Cost("l1"), action_region=reg)
-        if name == "mip":
-            # make_planner's MIP, from the subclass whose warm-start check handles the region
-            dims = {k: setup[k] for k in ("state_dim", "action_dim", "history", "action_low", "action_high",
-                                          "action_values")}
-            # CBC's cut level (python-mip Model.cuts), applied at every solve (it outlives the
-            # re-tightening rebuilds); cuts 0 found better incumbents within 1 s here (see the docstring)
-            opts = {} if cl["mip"].get("cuts") is None else {"cuts": int(cl["mip"]["cuts"])}
-            mip_kw = dict(state_bounds=setup["state_bounds"], solver="cbc", warm_start=cl["mip"]["warm_start"],
-                          compile_model=model, compile_options=setup["model_options"], solver_options=opts, **dims,
-                          **kw)
-            if solver_process:
-                # the same planner, built in a worker from picklable arguments; the timeout
-                # catches a hung CBC (seen once at 0 % CPU), as `nn2mip control` does
-                out[name] = IsolatedPlanner(sorting_mip_planner, model, timeout=max(60.0, 10 * cl["time_limit"]),
-                                            **mip_kw)
-            else:
-                out[name] = sorting_mip_planner(model, **mip_kw)
-            continue
-        if name == "mppi":
-            kw.update(samples=cl["mppi"]["samples"], noise=cl["mppi"]["noise"])
-        out[name] = make_planner(name, model, setup, seed=cl["seed"], **kw)
-    return out
-
-
-def _round(x, digits: int = 3):
-    """Floats rounded (workspace units and seconds need no more): keeps the results file small."""
-    if isinstance(x, float):
-        return round(x, digits)
-    if isinstance(x, dict):
-        return {k: _round(v, digits) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_round(v, digits) for v in x]
-    return x
-
-
-class _Recording:
-    """``env`` that keeps every observation ``reset`` and ``step`` return (the states the planner
-    acted in), for :func:`model_check`; everything else is the env's own."""
-
-    def __init__(self, env):
-        self.env, self.observations = env, []
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
-
-    def reset(self, **kw):
-        obs, info = self.env.reset(**kw)
-        self.observations = [np.asarray(obs, float)]
-        return obs, info
-
-    def step(self, action):
-        out = self.env.step(action)
-        self.observations.append(np.asarray(out[0], float))
-        return out
-
-
-def model_check(model, observations, actions, goal) -> list[dict]:
-    """Per executed push: the planning cost (L1 to the goal) before it, after it as the model
-    predicts from the true state, and after it in the simulator.
-
-    ``l1_real - l1_model`` is the model's optimism about the push the planner chose. An exact
-    optimiser of the model may pick pushes the model overrates (the optimiser's curse), so its
-    gains under the model need not survive the simulator; this measures whether they do (on 2x1
-    at horizon 1 they did: the MIP's pushes had the larger real gain and the smaller optimism).
-    """
-    from nn2mip.control.rollout import predict
-
-    goal = np.asarray(goal, float)
-    out = []
-    for t, a in enumerate(actions):
-        s, nxt = observations[t], observations[t + 1]
-        pred = predict(model, s[None], np.zeros((0, len(a))), np.asarray(a, float)[None])[1]
-        out.append({"l1_before": float(np.abs(s - goal).sum()), "l1_model": float(np.abs(pred - goal).sum()),
-                    "l1_real": float(np.abs(nxt - goal).sum())})
-    return out
-
-
-def _compact(ep: dict) -> dict:
-    """What the results keep of an episode log (the full logs would be megabytes)."""
-    keep = ("t", "seconds", "status", "gap", "plan_source", "warm_start", "warm_objective", "binaries",
-            "model_objective", "action", "l1_before", "l1_model", "l1_real",
-            "distance", "fallback", "error")
-    return _round({"seed": ep["seed"], "initial": ep["initial_metrics"], "final": ep["metrics"],
-                   "fallbacks": ep["fallbacks"], "errors": ep["errors"], "seconds": ep["seconds"],
-                   "steps": [{k: r.get(k) for k in keep if r.get(k) is not None} for r in ep["steps"]]})
-
-
-def summarize(eps: list[dict]) -> dict:
-    secs = [s["seconds"] for e in eps for s in e["steps"] if "seconds" in s]
-    src = [s.get("plan_source") for e in eps for s in e["steps"] if s.get("plan_source")]
-    status = [s.get("status") for e in eps for s in e["steps"] if s.get("status")]
-    bins = [s["binaries"] for e in eps for s in e["steps"] if s.get("binaries") is not None]
-    chk = np.array([[s["l1_before"], s["l1_model"], s["l1_real"]] for e in eps for s in e["steps"]
-                    if s.get("l1_real") is not None]).reshape(-1, 3)
-    return {"episodes": len(eps), "success_rate": float(np.mean([bool(e["final"]["success"]) for e in eps])),
-            "final_distance_mean": float(np.mean([e["final"]["distance"] for e in eps])),
-            "final_distance_median": float(np.median([e["final"]["distance"] for e in eps])),
-            "final_distance_sem": float(np.std([e["final"]["distance"] for e in eps], ddof=1) / np.sqrt(len(eps)))
-            if len(eps) > 1 else None,
-            "initial_distance_mean": float(np.mean([e["initial"]["distance"] for e in eps])),
-            "objects_inside_mean": float(np.mean([e["final"]["n_inside"] for e in eps])),
-            "step_seconds_median": float(np.median(secs)) if secs else None,
-            "step_seconds_p90": float(np.percentile(secs, 90)) if secs else None,
-            "solver_plan_fraction": float(np.mean([s == "solver" for s in src])) if src else None,
-            "optimal_fraction": float(np.mean([s == "optimal" for s in status])) if status else None,
-            "binaries_median": float(np.median(bins)) if bins else None,
-            "fallbacks": int(sum(e["fallbacks"] for e in eps)), "errors": int(sum(e["errors"] for e in eps)),
-            # planner workers that died (a CBC crash, a hang killed), --solver-process episodes only
-            **({"worker_deaths": int(sum(e["solver_process"]["worker_deaths"] for e in eps if "solver_process" in e))}
-               if any("solver_process" in e for e in eps) else {}),
-            # per push (episodes run with the model check): L1 gain the model predicted, the gain
-            # in the simulator, and the model's optimism (real - predicted cost after the push)
-            **({"checked_steps": len(chk), "model_gain_mean": float(np.mean(chk[:, 0] - chk[:, 1])),
-                "real_gain_mean": float(np.mean(chk[:, 0] - chk[:, 2])),
-                "optimism_mean": float(np.mean(chk[:, 2] - chk[:, 1])),
-                "optimism_median": float(np.median(chk[:, 2] - chk[:, 1]))} if len(chk) else {})}
-
-
-def paired_comparison(mip, mppi) -> dict:
-    """Per-episode comparison of final distances on the same seeds (episode k starts alike for both).
-
-    ``mip_closer_episodes`` of ``of``; the mean and s.e.m. of ``mip - mppi`` (negative: the MIP
-    ends closer); the two-sided exact sign-test p-value of the closer counts (ties dropped), the
-    chance of a split at least this uneven if neither planner were better. The paired s.e.m. is
-    the one to read: both planners fail on the same hard starts, which inflates the unpaired s.e.m.
-    """
-    from math import comb
-
-    a, b = np.asarray(mip, float), np.asarray(mppi, float)
-    if a.shape != b.shape or a.ndim != 1 or len(a) == 0:
-        raise ValueError(f"paired_comparison needs two equal-length 1-D lists of final distances, got "
-                         f"{a.shape} and {b.shape}")
-    diff = a - b
-    wins, losses = int(np.sum(diff < 0)), int(np.sum(diff > 0))
-    m = wins + losses
-    k = min(wins, losses)
-    p = min(1.0, 2.0 * sum(comb(m, i) for i in range(k + 1)) / 2.0 ** m) if m else 1.0
-    return {"mip_closer_episodes": wins, "of": len(diff), "difference_mean": float(diff.mean()),
-            "difference_sem": float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else None,
-            "sign_test_p": float(p)}
-
-
 def control_stage(run: SortingRun, res, cl: dict, progress: bool = True, solver_process: bool = False) -> None:
     """Episodes of every planner on every variation, interleaved; each saved as it finishes.
 
@@ -411,7 +199,7 @@ def control_stage(run: SortingRun, res, cl: dict, progress: bool = True, solver_
         todo = [(k, p) for k in range(cl["episodes"]) for p in cl["planners"]
                 if not res.done(f"control/{var}/{p}/{k}")]
         if todo:
-            env = _Recording(SortingEnv(n_colors=nc, n_per_color=npc))
+            env = Recording(SortingEnv(n_colors=nc, n_per_color=npc))
             t0 = time.perf_counter()
             planners = make_planners(model, n, run, cl, region, solver_process=solver_process)
             build = time.perf_counter() - t0
@@ -422,7 +210,7 @@ def control_stage(run: SortingRun, res, cl: dict, progress: bool = True, solver_
                     acts = [r["action"] for r in ep["steps"]]
                     for r, m in zip(ep["steps"], model_check(model, env.observations, acts, ep["goal"])):
                         r.update(m)
-                    c = _compact(ep)
+                    c = compact_episode(ep)
                     c["planner_build_seconds"] = build
                     if restarts is not None:  # an isolated planner: how often its worker died this episode
                         c["solver_process"] = {"worker_deaths": planners[p].restarts - restarts}
@@ -444,39 +232,6 @@ def control_stage(run: SortingRun, res, cl: dict, progress: bool = True, solver_
             paired = paired_comparison([a for a, _ in d], [b for _, b in d])
         res.set("control_summary", {**res.data.get("control_summary", {}),
                                     var: {"n_objects": n, "steps": steps, **summ, **paired}})
-
-
-def plot_control(data: dict, cl: dict, path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from nn2mip.experiments.common import save_figure
-
-    summ = data.get("control_summary", {})
-    vars_ = [f"{a}x{b}" for a, b in cl["variations"] if f"{a}x{b}" in summ]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
-    x = np.arange(len(vars_))
-    w = 0.8 / max(len(cl["planners"]), 1)
-    colors = {"mip": "tab:blue", "mppi": "tab:orange", "cem": "tab:green"}
-    for i, p in enumerate(cl["planners"]):
-        d = [summ[v][p]["final_distance_mean"] for v in vars_]
-        s = [summ[v][p]["success_rate"] for v in vars_]
-        err = [summ[v][p].get("final_distance_sem") or 0.0 for v in vars_]
-        axes[0].bar(x + i * w, d, w, yerr=err, capsize=2, label=p.upper(), color=colors.get(p))
-        axes[1].bar(x + i * w, s, w, label=p.upper(), color=colors.get(p))
-    init = [summ[v][cl["planners"][0]]["initial_distance_mean"] for v in vars_]
-    axes[0].plot(x + w * (len(cl["planners"]) - 1) / 2, init, "k_", ms=20, label="initial")
-    for ax, lab in ((axes[0], "final distance, sum over objects (mean, s.e.m.)"), (axes[1], "success rate")):
-        ax.set_xticks(x + w * (len(cl["planners"]) - 1) / 2, [f"{v}\n(N={summ[v]['n_objects']})" for v in vars_])
-        ax.set_ylabel(lab)
-        ax.grid(alpha=0.3, axis="y")
-        ax.legend(fontsize=7)
-    m = data.get("control_model", {})
-    fig.suptitle(f"sorting, one GNN ({m.get('relu_count')} ReLUs) trained on 2 objects; {cl['episodes']} episodes, "
-                 f"horizon {cl['horizon']}, {cl['time_limit']:g} s/step", fontsize=9)
-    save_figure(fig, path)
 
 
 def main(argv=None) -> int:

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 import nn2mip
+from nn2mip.experiments.gym import cases as gym_cases
 from nn2mip.experiments.gym import closed_loop as gym_closed_loop
 from nn2mip.experiments.gym.weights import (
     GYM_COST_WEIGHTS,
@@ -160,11 +161,10 @@ def _reacher_model(seed=0):
 def test_hold_constant_outputs_keeps_the_target_and_compiles_exactly():
     from nn2mip.envs import make
 
-    mod = gym_closed_loop
     env = make("reacher")
     m = _reacher_model()
     assert float(m.out_std[4]) == 1.0  # the zero spread became 1: the model can drift the target
-    hold = mod.hold_constant_outputs(m, env.constant_dims)
+    hold = gym_cases.hold_constant_outputs(m, env.constant_dims)
     assert float(m.out_std[4]) == 1.0  # the original is untouched
     rng = np.random.default_rng(2)
     s = torch.as_tensor(rng.normal(size=(6, 1, 10)) * 0.2)
@@ -192,8 +192,8 @@ def test_hold_constant_outputs_keeps_the_target_and_compiles_exactly():
     sol = solve_with_fixed_actions(prog, mw, s0, acts)
     np.testing.assert_allclose(np.asarray(sol.states)[1:, 4:6], np.repeat(s0[:, 4:6], H, 0), atol=1e-8)  # solver tolerance
     with pytest.raises(ValueError, match="residual"):
-        mod.hold_constant_outputs(DynamicsMLP(10, 2, hidden=(4,), residual=False), (4, 5))
-    assert mod.hold_constant_outputs(m, ()) is m
+        gym_cases.hold_constant_outputs(DynamicsMLP(10, 2, hidden=(4,), residual=False), (4, 5))
+    assert gym_cases.hold_constant_outputs(m, ()) is m
 
 
 def test_cost_weights_per_task():
@@ -201,9 +201,9 @@ def test_cost_weights_per_task():
 
     mod = gym_closed_loop
     # CartPole: the table, as before; Reacher: the task's own (no weight above 1e-3 beside the fingertip)
-    np.testing.assert_array_equal(mod.cost_weights("cartpole", make("cartpole")), GYM_COST_WEIGHTS["cartpole"])
+    np.testing.assert_array_equal(gym_cases.cost_weights("cartpole", make("cartpole")), GYM_COST_WEIGHTS["cartpole"])
     r = make("reacher")
-    np.testing.assert_array_equal(mod.cost_weights("reacher", r), r.planning_weights)
+    np.testing.assert_array_equal(gym_cases.cost_weights("reacher", r), r.planning_weights)
     assert mod.DEFAULTS["cartpole"] == dict(steps=500, horizon=10, margin=0.5)
     st = mod.settings_of("cartpole", mod.parse_args(["--tasks", "cartpole"]))
     assert "cost_weights" not in st and "held_constant_dims" not in st  # CartPole's results files still match

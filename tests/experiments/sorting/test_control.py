@@ -77,21 +77,6 @@ def test_sorting_control_quick_runs_both_planners_and_resumes(tmp_path):
     assert h2["settings"]["control"]["horizon"] == 2 and set(h2["control_summary"]) == {"2x1"}
 
 
-def test_paired_comparison_counts_sem_and_sign_test():
-    pc = sorting_control.paired_comparison
-    # diffs -1, -1, -1, +5, 0 (a tie): 3 MIP wins, 1 loss; sign test over 4 untied: 2 (1 + 4) / 16
-    r = pc([1.0, 2.0, 3.0, 10.0, 7.0], [2.0, 3.0, 4.0, 5.0, 7.0])
-    assert r["mip_closer_episodes"] == 3 and r["of"] == 5
-    assert r["difference_mean"] == pytest.approx(0.4)
-    assert r["difference_sem"] == pytest.approx(np.std([-1, -1, -1, 5, 0], ddof=1) / np.sqrt(5))
-    assert r["sign_test_p"] == pytest.approx(10 / 16)
-    # ten wins of ten: 2 / 2^10; an even split: 1
-    assert pc(np.zeros(10), np.ones(10))["sign_test_p"] == pytest.approx(2 / 1024)
-    assert pc([0.0, 1.0], [1.0, 0.0])["sign_test_p"] == pytest.approx(1.0)
-    with pytest.raises(ValueError, match="equal-length"):
-        pc([1.0, 2.0], [1.0])
-
-
 def test_pruning_ablation_sorting_rows_compare_both_methods(tmp_path):
     mod = ablation
     argv = ["--quick", "--tasks", "sorting", "--results", str(tmp_path), "--work", str(tmp_path / "work"),
