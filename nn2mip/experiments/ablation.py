@@ -57,7 +57,7 @@ from nn2mip.experiments import prediction
 from nn2mip.experiments.ablation_report import GNN_TASKS, format_table, plot, table
 from nn2mip.experiments.common import ResultsFile, add_run_arguments, int_list, jsonable, say
 from nn2mip.experiments.sorting.ablation import run_sorting
-from nn2mip.experiments.tasks import TaskRun, suffix_of, task_config
+from nn2mip.experiments.tasks import TaskRun, add_chain_arguments, suffix_of, task_config
 
 TASKS = ("push_t", "rope")
 TAG = "pruning"
@@ -69,12 +69,7 @@ def parse_args(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="tiny data and few epochs (minutes; a smoke run)")
     p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated tasks: MLP tasks and/or sorting (default {','.join(TASKS)})")
-    p.add_argument("--transitions", type=int, help="training transitions (default: paper 50,000/60,000; quick 3,000)")
-    p.add_argument("--schedule", help="ReLU budgets, comma separated (default 36,24,18,15)")
-    p.add_argument("--hidden", help="hidden widths, comma separated (default 256,256,256; quick 64,64)")
-    p.add_argument("--horizon", type=int, help="prediction steps (default 20; quick 10)")
-    p.add_argument("--epochs", type=int, help="max epochs of the full model (default 200; quick 15)")
-    p.add_argument("--epochs-search", type=int, help="gate-learning epochs before the rounds (default 100; quick 10)")
+    add_chain_arguments(p)
     p.add_argument("--epochs-per-round", type=int, help="epochs per round, both methods (paper 400/500; quick 4)")
     p.add_argument("--closed-loop", action="store_true", help="also run MIP-MPC episodes with every model")
     p.add_argument("--closed-loop-tasks", default="push_t",

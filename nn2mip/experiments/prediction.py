@@ -46,7 +46,14 @@ from nn2mip.experiments.common import (
     say,
 )
 from nn2mip.experiments.prediction_plot import plot
-from nn2mip.experiments.tasks import TaskRun, scale_note, scale_of, suffix_of, task_config
+from nn2mip.experiments.tasks import (
+    TaskRun,
+    add_chain_arguments,
+    scale_note,
+    scale_of,
+    suffix_of,
+    task_config,
+)
 
 TASKS = ("push_t", "rope")
 TAG = "prediction"
@@ -59,12 +66,7 @@ def parse_args(argv=None):
     p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated tasks (default {','.join(TASKS)}; "
                                                             "cartpole and reacher work too)")
     p.add_argument("--data", help="a dataset (nn2mip collect) to train on instead of collecting; one task only")
-    p.add_argument("--transitions", type=int, help="training transitions (default: paper 50,000/60,000; quick 3,000)")
-    p.add_argument("--schedule", help="ReLU budgets, comma separated (default 36,24,18,15)")
-    p.add_argument("--hidden", help="hidden widths, comma separated (default 256,256,256; quick 64,64)")
-    p.add_argument("--horizon", type=int, help="prediction steps (default 20; quick 10)")
-    p.add_argument("--epochs", type=int, help="max epochs of the full model (default 200; quick 15)")
-    p.add_argument("--epochs-search", type=int, help="gate-learning epochs before the rounds (default 100; quick 10)")
+    add_chain_arguments(p)
     p.add_argument("--epochs-per-round", type=int, help="epochs per sparsification round (paper 400/500; quick 4)")
     p.add_argument("--spectrum", metavar="DIR",
                    help="an existing spectrum (first model the full one) to evaluate instead of training one; "

@@ -71,6 +71,17 @@ def task_config(task: str, quick: bool, **over) -> TaskConfig:
     return TaskConfig(task=task, **base)
 
 
+def add_chain_arguments(p) -> None:
+    """The sizes of a task's chain on the command line (data, schedule, widths, horizon, epochs;
+    unset: :func:`task_config`'s defaults)."""
+    p.add_argument("--transitions", type=int, help="training transitions (default: paper 50,000/60,000; quick 3,000)")
+    p.add_argument("--schedule", help="ReLU budgets, comma separated (default 36,24,18,15)")
+    p.add_argument("--hidden", help="hidden widths, comma separated (default 256,256,256; quick 64,64)")
+    p.add_argument("--horizon", type=int, help="prediction steps (default 20; quick 10)")
+    p.add_argument("--epochs", type=int, help="max epochs of the full model (default 200; quick 15)")
+    p.add_argument("--epochs-search", type=int, help="gate-learning epochs before the rounds (default 100; quick 10)")
+
+
 _DATA = ("task", "transitions", "seed", "data")
 _FULL = _DATA + ("hidden", "history", "rollout", "epochs", "lr", "batch_size")
 # the settings each cached stage depends on

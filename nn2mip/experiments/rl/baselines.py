@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nn2mip.experiments.rl.runtime import rl_args
+
 GENERATOR = "examples/rl_baselines.py"
 DEFAULT_ALGOS = {"push_t": ["ppo", "sac"], "rope": ["ppo"], "cartpole": ["ppo"], "reacher": ["ppo", "sac"]}
 
@@ -170,17 +172,12 @@ def machine() -> dict:
 
 
 def main(argv=None) -> int:
-    import torch
 
     from nn2mip.baselines import run_case
-    from nn2mip.baselines.rl import sb3_missing
     from nn2mip.experiments.sweep import run_sweep
     from nn2mip.fileio import atomic_path
 
-    args = parse(argv)
-    torch.set_num_threads(1)
-    if (missing := sb3_missing()) is not None:
-        print(missing, file=sys.stderr)
+    if (args := rl_args(parse, argv)) is None:
         return 2
     out = Path(args.out)
     suffix = "_quick" if args.quick else ""

@@ -31,6 +31,7 @@ import numpy as np
 
 from nn2mip.experiments.push.config import Config
 from nn2mip.experiments.rl.push_plot import plot
+from nn2mip.experiments.rl.runtime import rl_args
 from nn2mip.experiments.stats import paired
 
 GENERATOR = "examples/push_vs_rl.py"
@@ -165,15 +166,11 @@ def compare(rl: dict, recorded: dict, boot: int) -> dict:
 
 
 def main(argv=None) -> int:
-    import torch
 
-    from nn2mip.baselines.rl import load_policy, machine_info, sb3_missing
+    from nn2mip.baselines.rl import load_policy, machine_info
     from nn2mip.fileio import FileExistsNoForceError, atomic_path, check_writable
 
-    args = parse(argv)
-    torch.set_num_threads(1)
-    if (missing := sb3_missing()) is not None:
-        print(missing, file=sys.stderr)
+    if (args := rl_args(parse, argv)) is None:
         return 2
     suffix = "_quick" if args.quick else ""
     out = Path(args.out)

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nn2mip.experiments.rl.runtime import rl_args
 from nn2mip.experiments.rl.sorting_plot import plot
 from nn2mip.experiments.stats import paired
 
@@ -288,15 +289,11 @@ def budget_statement(res: dict, matched: int = 60_000) -> dict:
 
 
 def main(argv=None) -> int:
-    import torch
 
-    from nn2mip.baselines.rl import machine_info, sb3_missing
+    from nn2mip.baselines.rl import machine_info
     from nn2mip.fileio import FileExistsNoForceError, atomic_path, check_writable
 
-    args = parse(argv)
-    torch.set_num_threads(1)
-    if (missing := sb3_missing()) is not None:
-        print(missing, file=sys.stderr)
+    if (args := rl_args(parse, argv)) is None:
         return 2
     args.budget = args.budget or (256 if args.quick else 60_000)
     variations = [f"{a}x{b}" for a, b in map(parse_variation, (args.variations or ("2x1" if args.quick else
