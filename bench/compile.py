@@ -144,7 +144,7 @@ PUSH_DATA = "runs/push_exp/push_t.npz"
 
 
 def _builds():
-    """The three builds compared: naive, the interval-only per-step default of session 1
+    """The three builds compared: naive, the interval-only per-step default of the first release
     (``step_passes=bound_passes()``), and today's default (interval + symbolic forms)."""
     from nn2mip.passes import bound_passes
     return (("naive", dict(passes=None)), ("interval", dict(step_passes=bound_passes(reset=True))),

@@ -1,6 +1,6 @@
 """MIP step time and optimality on pushing: solver options, warm starts, gap and horizon.
 
-Issue 5's second target: the median MIP step under 1 s with CBC at <= 24 ReLUs, and the
+The pushing step-time target: the median MIP step under 1 s with CBC at <= 24 ReLUs, and the
 fraction of steps solved to optimality. This replays the closed-loop states the MIP planner
 visited in ``examples/push_experiment.py`` (``RUN/episodes_relu{N}_h2.json``: each episode's
 recorded pushes re-run in the simulator from its reset seed, which reproduces them exactly)

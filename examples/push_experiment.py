@@ -1,5 +1,5 @@
 """Pushing (Push-T): MIP-MPC vs MPPI, CEM and gradient descent on sparsified dynamics models,
-with the push trust region (issue 5's pushing target; paper §4.2-4.3, Figs. 4b and 5).
+with the push trust region (paper §4.2-4.3, Figs. 4b and 5).
 
 Stages (each skipped when its output exists, so a run resumes where it stopped; stage 3
 also resumes inside a model, goal by goal, from ``RUN/episodes_relu*.json``; a log of another
@@ -20,8 +20,8 @@ Planner settings (``Config.planner_options``) were tuned with the same effort fo
 CEM and the MIP on 5-6 goals of the 24-ReLU model (noise, temperature, samples; init
 std; warm-start planner and its share of the step): MPPI's defaults (noise 0.2 of the box)
 looked worse than small noise (0.05) with a sharp temperature (0.01) there, but on the 20
-goals of the full run the tuned MPPI (40.5 px at 24 ReLUs) is no better than session 1's
-defaults (40.9): closed-loop means over 20 goals move by +-6 px from run to run, so read
+goals of the full run the tuned MPPI (40.5 px at 24 ReLUs) is no better than the first
+run's defaults (40.9): closed-loop means over 20 goals move by +-6 px from run to run, so read
 ratios with their bootstrap intervals (``paired`` in the JSON). GD got 32 restarts. The MIP
 spends ``warm_time`` of each step on that MPPI and the rest in CBC, and returns the better
 of the two plans under the model.
@@ -31,7 +31,7 @@ of the two plans under the model.
     python examples/push_experiment.py --until spectrum # stop after stage 2
     python examples/push_experiment.py --skip-compare   # stage 4 only
 
-Levers of issue 5 (each its own ``--run`` / ``--out``; see results/push/session3_*):
+Levers (each its own ``--run`` / ``--out``; see results/push/random_data/, docs/results.md):
 ``--horizon 3 --time-limit 2`` (longer horizon / budget, the same for every planner;
 ``--warm-time`` the MIP's MPPI share), ``--planner-options '{"mppi": {...}}'`` (re-tune the
 samplers at a new horizon; 8-goal pilots barely tell settings apart: the same planner's mean
@@ -43,17 +43,17 @@ better model: ``--transitions 100000 --extend-data runs/push_exp/push_t.npz`` (5
 with ``--polish-from runs/push_exp/spectrum --polish-epochs 20`` (the sparse models trained on,
 kinds frozen: ~1 min a model) or a new spectrum ``--hidden 256,256,256 --epochs-polish 10``
 (measured here at 25-90 s an epoch on 2 shared cores, over an hour: not run to the end).
-Session 5's (results/push/session5_*): ``--region-data`` with ``--extend-data`` (the new pushes
+Model levers (results/push/region_data/): ``--region-data`` with ``--extend-data`` (the new pushes
 drawn uniformly from the planners' push region fitted to the base data; 82 % of the random
 pushes lie outside it), ``--frame object`` (the model reads keypoints and push relative to the
 T's centre: a linear input map, exact in the MIP) and ``--adaptive-region`` (each planner's
 region shrinks after a push that gains far less than its model predicted).
-Session 6's: ``--aggregate-from RUN`` (DAgger-style data: RUN's data plus closed loops of
+Closed-loop data: ``--aggregate-from RUN`` (DAgger-style data: RUN's data plus closed loops of
 ``--planners`` on its model, fresh goals, and noisy branches from every state they visit;
 :mod:`nn2mip.control.aggregate`), trained on with ``--polish-from RUN/spectrum``.
-Session 7's: ``--ensemble SPECTRUM,...`` (every planner plans on the mean of RUN's model and
+Ensembles: ``--ensemble SPECTRUM,...`` (every planner plans on the mean of RUN's model and
 those spectra's models of the same ReLU count, :class:`nn2mip.models.ensemble.MeanEnsemble`).
-Session 8's: ``--train-seed S --until spectrum`` trains an independent member on RUN's data (the
+Independent members: ``--train-seed S --until spectrum`` trains an independent member on RUN's data (the
 goals keep the run's seed).
 The MIP plans in a worker process (``--solver-process``, the default), so a CBC abort costs a
 step, not the run.
@@ -63,7 +63,7 @@ Two read-only modes on finished runs:
         # replays the episode logs: model one-step error, stuck pushes, predicted vs real gain;
         # with --ensemble, the members' disagreement and how well it ranks the error; the log must
         # hold the protocol the options name (--episodes-log FILE: replay any log with this model)
-    python examples/push_experiment.py --summarize results/push/session3_*/comparison.json --out results/push/session3_levers
+    python examples/push_experiment.py --summarize results/push/random_data/*/comparison.json --out results/push/random_data/levers
         # MPPI/MIP ratio with its 95% interval per run -> levers.json, levers.png
 """
 
@@ -775,7 +775,7 @@ def summarize_levers(paths, out: Path) -> dict:
     """One row per comparison JSON of ``paths`` (runs of this script with different levers):
     its protocol (horizon, budget, region, MPPI settings, model) and, per model, MIP and MPPI
     mean final error with the paired MPPI/MIP ratio and its 95% interval -> ``OUT/levers.json``
-    and ``OUT/levers.png`` (the ratios with their intervals; issue 5's target is 2)."""
+    and ``OUT/levers.png`` (the ratios with their intervals; the target ratio is 2)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -817,7 +817,7 @@ def summarize_levers(paths, out: Path) -> dict:
         ax.errorbar(ratio, y, xerr=[ratio - ci[:, 0], ci[:, 1] - ratio], fmt="o", capsize=3)
         ax.axvline(1.0, color="grey", lw=0.8)
         ax.axvline(2.0, color="red", lw=0.8, ls="--", label="target 2x")
-        ax.set_yticks(y, [f"{r['run'].removeprefix('session3_')}: {r['relus']} ReLUs, H={r['horizon']}, "
+        ax.set_yticks(y, [f"{r['run']}: {r['relus']} ReLUs, H={r['horizon']}, "
                           f"{r['time_limit']:g} s, {r['goals']} goals, {r['transitions'] // 1000}k"
                           + (" region data" if r["region_data"] else "") + (f", {r['frame']} frame" if r["frame"] != "world" else "")
                           + (", adaptive" if r["adaptive_region"] else "")
@@ -860,7 +860,7 @@ def add_paired(result: dict) -> dict:
     """``result["paired"][relus][planner]``: :func:`paired` of each planner against the MIP."""
     result["paired"] = {m: {p: paired(v["final_distances"], "mip", p) for p in v["final_distances"] if p != "mip"}
                         for m, v in result["models"].items() if "mip" in v["final_distances"]}
-    # issue 5's targets, measured here: at the best model (lowest MIP final error), MPPI's
+    # the pushing targets, measured here: at the best model (lowest MIP final error), MPPI's
     # final error over MIP's >= 2; the MIP's median step seconds and optimal fraction at <= 24 ReLUs
     with_both = {m: v for m, v in result["models"].items() if {"mip", "mppi"} <= set(v["summary"])}
     if with_both:

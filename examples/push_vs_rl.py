@@ -1,4 +1,4 @@
-"""Pushing: PPO and SAC on exactly the goals of the MIP-MPC closed-loop comparison (issue 7).
+"""Pushing: PPO and SAC on exactly the goals of the MIP-MPC closed-loop comparison.
 
 ``examples/rl_baselines.py`` evaluates its policies on the seeds of ``closed_loop.py``, not on
 the 20 goals of ``examples/push_experiment.py``'s closed loop (Fig. 5), so its distances and the

@@ -30,7 +30,7 @@ Planner settings, and why (measured on this machine, 2 shared cores):
   default cut level, 36-136 binaries (N = 4-8) gave no incumbent or a poor one within ~1 s
   (the MIP then returned its small-MPPI warm start), while without cuts N = 4 solved to
   proven optimality in 0.6-0.8 s;
-* horizon 2 at 1.5 s (``results/sorting/horizon2``) is worse for both planners: for N >= 3 CBC
+* horizon 2 at 1.5 s (``results/sorting/relu8_h2_20episodes``) is worse for both planners: for N >= 3 CBC
   beat its small-MPPI warm start on 21, 17, 1, 0, 0 % of steps (N = 3, 4, 6, 6, 8), so the
   "MIP" was mostly that warm start, with less time than the full MPPI;
 * the action trust region (:class:`~nn2mip.control.sorting_region.SortingRegion`) for both:

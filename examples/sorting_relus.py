@@ -6,7 +6,7 @@ puts them side by side: per variation, mean final distance and success vs the mo
 ReLUs, for each planner, over the episodes every file has (the same seeds ``seed + 1000 N
 + k`` in every file, so the k-th episode starts alike for every model and planner).
 
-    python examples/sorting_relus.py results/sorting/h1_40/control.json results/sorting/relu16/control.json \\
+    python examples/sorting_relus.py results/sorting/relu8_h1_40episodes/control.json results/sorting/relu16/control.json \\
         results/sorting/relu32/control.json results/sorting/relu64/control.json -o results/sorting/relus
         # -> results/sorting/relus.json, relus.png
 """

@@ -2,8 +2,8 @@
 
 A planner asks its model about the states and actions it chooses, and an optimiser (the MIP
 above all) finds exactly the actions where the model is wrong in its favour: on pushing, the
-MIP repeated a push the model promised would move the T and the simulator did not (session 5's
-replays). Random or region data cover those states only by chance. Aggregation closes the
+MIP repeated a push the model promised would move the T and the simulator did not (the
+``--diagnose`` replays). Random or region data cover those states only by chance. Aggregation closes the
 loop the usual way (Ross et al. 2011's DAgger; the "on-policy data" of model-based RL):
 
 1. run the planners in closed loop on fresh goals (seeds of their own, never the evaluation

@@ -224,7 +224,7 @@ class AdaptiveRegion:
     high``: by ``grow`` (not above the start). A push that the model believes moves the
     object but that misses it gets ``rho ~ 0``, so the next push must end deeper inside the
     object: a deterministic planner (the MIP) cannot repeat a failed push forever on an
-    unchanged state, which is how it got stuck (``results/push/session5_*``).
+    unchanged state, which is how it got stuck (``results/push/region_data/object_frame_adaptive_region``).
 
     ``region`` must be this planner's own (the inner planner, and an MIP's warm-start
     sampler, built on it): it is changed in place before every plan. Assumes a re-plan after

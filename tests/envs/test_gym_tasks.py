@@ -124,7 +124,7 @@ def _mppi(weights, horizon=10):
 
 def test_mpc_on_the_true_reacher_beats_random_torques_clearly():
     """The planning cost reaches: MPPI on the true simulator with ``planning_weights`` (H=10)
-    ends at the target and sums far less distance than random torques. The cost of session 3
+    ends at the target and sums far less distance than random torques. The earlier cost
     (joint-velocity weight 0.01, H=5) kept the arm nearly still and fails both checks: here
     returns -2.7 / -5.6 vs random -2.7 / -5.2, final distances 0.11 / 0.28 (this cost: -1.1 /
     -2.8, 0.007 / 0.007); 2 episodes x 20 steps, 24 samples x 2 rounds (about 15 s)."""

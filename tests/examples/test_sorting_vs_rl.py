@@ -1,8 +1,9 @@
 """examples/sorting_vs_rl.py: the starts of the recorded sorting closed loop, and a tiny end-to-end run.
 
-The recorded episodes are results/sorting/control.json (sorting_control.py's committed
-results): the script's episode setup must reproduce every recorded start of every variation,
-and a wrong seed must be caught.
+The recorded episodes are tests/examples/data/sorting_control_sample.json (the first 3
+episodes of each variation and planner of sorting_control.py's default run): the
+script's episode setup must reproduce every recorded start of every variation, and a wrong
+seed must be caught.
 """
 
 import json
@@ -13,7 +14,7 @@ import pytest
 
 from .conftest import load_example
 
-CONTROL = Path(__file__).resolve().parents[2] / "results" / "sorting" / "control.json"
+CONTROL = Path(__file__).resolve().parent / "data" / "sorting_control_sample.json"
 
 
 @pytest.fixture(scope="module")
