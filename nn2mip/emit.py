@@ -26,7 +26,7 @@ out of the rows, and lets ID units reuse their parent's variable instead of a co
   :func:`check_emittable` raises the same error before emitting anything.
 
 Rows are built with ``mip.LinExpr(variables=..., coeffs=...)`` in bulk (about 3x faster
-than ``xsum`` over a generator, DESIGN.md section 3).
+than ``xsum`` over a generator, docs/design.md section 3).
 """
 
 from __future__ import annotations

@@ -258,7 +258,7 @@ class TaskConfig:
         return d
 
 
-# The paper's loss weights (DESIGN.md section 6); rope follows its own.
+# The paper's loss weights (docs/design.md section 6); rope follows its own.
 PAPER_WEIGHTS = {"push_t": dict(lam_relu=2e-3, lam_id=1e-4, lam_reg=3e-4, lr=5e-4),
                  "rope": dict(lam_relu=2e-3, lam_id=5e-5, lam_reg=1e-4, lr=5e-4)}
 

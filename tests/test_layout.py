@@ -1,4 +1,4 @@
-"""The package layout of DESIGN.md §2: top-level passes/ and frontends/ are installed as
+"""The package layout of docs/design.md §2: top-level passes/ and frontends/ are installed as
 nn2mip.passes / nn2mip.frontends, and nothing imports the bare top-level names (which
 would create a second module copy with a second registry)."""
 

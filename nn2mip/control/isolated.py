@@ -1,6 +1,6 @@
 """Run a planner in a long-lived child process, so a solver crash cannot kill the MPC run.
 
-CBC has crashed here with SIGSEGV inside a heuristic (DESIGN.md §5). ``Program.solve(
+CBC has crashed here with SIGSEGV inside a heuristic (docs/design.md §5). ``Program.solve(
 isolate=True)`` spawns a process per solve (about 2 s each here: too slow for 1 s steps);
 :class:`IsolatedPlanner` instead builds the planner once inside one spawned worker and
 sends it each ``plan`` request. If the worker dies, or does not answer within

@@ -58,7 +58,7 @@ for _spec in (
              doc="gymnasium Reacher-v5 (version=4 for v4), torques in [-1, 1]^2"),
 ):
     register_task(_spec)
-# "pushing" is what the paper and DESIGN.md call the Push-T task
+# "pushing" is what the paper and docs/design.md call the Push-T task
 ALIASES = {"pushing": "push_t", "push": "push_t", "pusht": "push_t"}
 
 
