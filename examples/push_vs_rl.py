@@ -1,4 +1,4 @@
-"""Pushing: PPO and SAC on exactly the goals of the MIP-MPC closed-loop comparison (issue 7).
+"""Pushing: PPO and SAC on exactly the goals of the MIP-MPC closed-loop comparison.
 
 The code and the options: :mod:`nn2mip.experiments.rl.push` (``--help``).
 

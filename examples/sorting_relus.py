@@ -2,7 +2,7 @@
 
 The code and the options: :mod:`nn2mip.experiments.sorting.relus` (``--help``).
 
-    python examples/sorting_relus.py results/sorting/h1_40/control.json results/sorting/relu16/control.json \
+    python examples/sorting_relus.py results/sorting/relu8_h1_40episodes/control.json results/sorting/relu16/control.json \
 """
 
 import sys

@@ -54,7 +54,7 @@ for _spec in (
     TaskSpec("reacher", "nn2mip.envs.gym_tasks:ReacherTask", 50_000, 50, 2_000,
              doc="gymnasium Reacher-v5 (version=4 for v4), torques in [-1, 1]^2"),
 ):
-    # "pushing" is what the paper and DESIGN.md call the Push-T task
+    # "pushing" is what the paper and docs/design.md call the Push-T task
     register_task(_spec, aliases=("pushing", "push", "pusht") if _spec.name == "push_t" else ())
 
 

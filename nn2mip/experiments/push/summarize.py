@@ -17,7 +17,7 @@ def add_paired(result: dict) -> dict:
     """``result["paired"][relus][planner]``: :func:`paired` of each planner against the MIP."""
     result["paired"] = {m: {p: paired(v["final_distances"], "mip", p) for p in v["final_distances"] if p != "mip"}
                         for m, v in result["models"].items() if "mip" in v["final_distances"]}
-    # issue 5's targets, measured here: at the best model (lowest MIP final error), MPPI's
+    # the pushing targets, measured here: at the best model (lowest MIP final error), MPPI's
     # final error over MIP's >= 2; the MIP's median step seconds and optimal fraction at <= 24 ReLUs
     with_both = {m: v for m, v in result["models"].items() if {"mip", "mppi"} <= set(v["summary"])}
     if with_both:
@@ -41,7 +41,7 @@ def summarize_levers(paths, out: Path) -> dict:
     """One row per comparison JSON of ``paths`` (runs of this script with different levers):
     its protocol (horizon, budget, region, MPPI settings, model) and, per model, MIP and MPPI
     mean final error with the paired MPPI/MIP ratio and its 95% interval -> ``OUT/levers.json``
-    and ``OUT/levers.png`` (the ratios with their intervals; issue 5's target is 2)."""
+    and ``OUT/levers.png`` (the ratios with their intervals; the target ratio is 2)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -83,7 +83,7 @@ def summarize_levers(paths, out: Path) -> dict:
         ax.errorbar(ratio, y, xerr=[ratio - ci[:, 0], ci[:, 1] - ratio], fmt="o", capsize=3)
         ax.axvline(1.0, color="grey", lw=0.8)
         ax.axvline(2.0, color="red", lw=0.8, ls="--", label="target 2x")
-        ax.set_yticks(y, [f"{r['run'].removeprefix('session3_')}: {r['relus']} ReLUs, H={r['horizon']}, "
+        ax.set_yticks(y, [f"{r['run']}: {r['relus']} ReLUs, H={r['horizon']}, "
                           f"{r['time_limit']:g} s, {r['goals']} goals, {r['transitions'] // 1000}k"
                           + (" region data" if r["region_data"] else "") + (f", {r['frame']} frame" if r["frame"] != "world" else "")
                           + (", adaptive" if r["adaptive_region"] else "")
