@@ -43,13 +43,12 @@ from pathlib import Path
 import numpy as np
 
 from nn2mip.experiments.rl.runtime import rl_args
-from nn2mip.experiments.rl.sorting_plot import plot
+from nn2mip.experiments.rl.sorting_plot import PLANNERS, plot
 from nn2mip.experiments.stats import paired
 
 GENERATOR = "examples/sorting_vs_rl.py"
 # how the machine was shared (the results' machine entry)
 NOTE = "2 CPU cores shared with other jobs (load 3-5); training and policies on CPU, one torch thread"
-PLANNERS = ("mip", "mppi")
 
 
 class StartMismatchError(ValueError):

@@ -7,13 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
+#: the planners the RL policies are compared with (their episodes are recorded, not re-run)
+PLANNERS = ("mip", "mppi")
+
 
 def plot(result: dict, path: Path) -> None:
     """Final distance (with the start) and success rate per variation and planner or policy, and
     the paired RL / planner ratios with their intervals."""
     import matplotlib
-
-    from nn2mip.experiments.rl.sorting import PLANNERS  # not at the top: rl.sorting imports this module
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
