@@ -28,21 +28,23 @@ outputs, in order. Shapes must be static (no dynamic dimensions).
 from __future__ import annotations
 
 import operator
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from nn2mip.errors import UnsupportedModelError
+from nn2mip.frontends import affine
+from nn2mip.frontends.affine import DTYPE, MAX_COEFFICIENTS, AffineBuilder, Lin, aten
+from nn2mip.frontends.affine import Unsupported as _Unsupported
+from nn2mip.frontends.affine import as_lin as _as_lin
+from nn2mip.frontends.affine import const_float as _const_float
+from nn2mip.frontends.affine import is_lin as _is_lin
+from nn2mip.frontends.affine import joint_linear as _joint_linear
+from nn2mip.frontends.affine import multilinear as _multilinear
 from nn2mip.ir import Graph
 
 name = "torch_export"
-aten = torch.ops.aten
-DTYPE = torch.float64
-#: values are tracked with dense coefficient tensors; beyond this many numbers per value
-#: (8 bytes each) lowering stops with an error instead of exhausting memory
-MAX_COEFFICIENTS = 50_000_000
 
 
 def accepts(model) -> bool:
@@ -50,204 +52,17 @@ def accepts(model) -> bool:
     return isinstance(model, torch.export.ExportedProgram)
 
 
-# ---------------------------------------------------------------------------- values
-@dataclass
-class Lin:
-    """An affine tensor ``value[i] = sum_n terms[n][i, :] @ x_n + bias[i]`` over IR nodes.
-
-    ``bias`` has the value's tensor shape ``S``; each ``terms[n]`` has shape ``S + (size_n,)``.
-    """
-
-    terms: dict
-    bias: torch.Tensor
-
-    @property
-    def shape(self):
-        return tuple(self.bias.shape)
-
-
-class _Unsupported(Exception):
-    """Raised inside op handlers; turned into UnsupportedModelError with the node's context.
-
-    ``final``: decomposing the program cannot help (a nonlinear op), so do not retry.
-    """
-
-    def __init__(self, msg: str, final: bool = False):
-        super().__init__(msg)
-        self.final = final
-
-
-def _is_lin(v) -> bool:
-    return isinstance(v, Lin)
-
-
-def _const_float(c):
-    """A constant as a float64 tensor (python scalars included)."""
-    if isinstance(c, torch.Tensor):
-        return c.to(DTYPE)
-    return torch.tensor(float(c), dtype=DTYPE)
-
-
-def _as_lin(v) -> Lin:
-    return v if _is_lin(v) else Lin({}, _const_float(v))
-
-
-def _vmap(f, *tensors):
-    """Apply ``f`` to coefficient tensors whose last dim is the IR-unit dim."""
-    return torch.vmap(f, in_dims=tuple(-1 for _ in tensors), out_dims=-1)(*tensors)
-
-
-def _regroup(terms_out: dict, bias_out):
-    """Make one Lin (or a tuple of Lins, for ops returning several tensors)."""
-    if isinstance(bias_out, (tuple, list)):
-        return tuple(Lin({n: t[i] for n, t in terms_out.items()}, b) for i, b in enumerate(bias_out))
-    return Lin(terms_out, bias_out)
-
-
-# ---------------------------------------------------------------------------- generic op classes
-def _leaves(args, kwargs):
-    flat, spec = torch.utils._pytree.tree_flatten((list(args), dict(kwargs)), is_leaf=_is_lin)
-    return flat, spec
-
-
-def _multilinear(target, args, kwargs, linear_in=None):
-    """An op linear in each tensor argument separately (mul, matmul, view, sum, ...).
-
-    Exactly one argument may be affine; it must sit at a position in ``linear_in``
-    (positional indices; ``None`` = any). The constants are multiplicative, so the op
-    maps coefficient tensors exactly as it maps the bias.
-    """
-    flat, spec = _leaves(args, kwargs)
-    lin_idx = [i for i, v in enumerate(flat) if _is_lin(v)]
-    if len(lin_idx) > 1:
-        raise _Unsupported("multiplies two variable tensors (nonlinear); only products with constants "
-                           "are affine", final=True)
-    (i,) = lin_idx
-    if linear_in is not None:
-        pos = [k for k, a in enumerate(args) if any(_is_lin(x) for x in
-                                                     torch.utils._pytree.tree_leaves(a, is_leaf=_is_lin))]
-        if not pos or pos[0] not in linear_in:
-            raise _Unsupported("is nonlinear in this (variable) argument; only the "
-                               f"argument(s) at position {sorted(linear_in)} may depend on the inputs")
-    v = flat[i]
-
-    def f(a):
-        leaves = list(flat)
-        leaves[i] = a
-        a_args, a_kwargs = torch.utils._pytree.tree_unflatten(leaves, spec)
-        return target(*a_args, **a_kwargs)
-
-    bias_out = f(v.bias)
-    terms_out = {n: _vmap(f, T) for n, T in v.terms.items()}
-    return _regroup(terms_out, bias_out)
-
-
-def _joint_linear(target, args, kwargs, summands):
-    """An op jointly linear in its *summand* arguments (add, sub, cat, where, ...).
-
-    ``summands`` are positional indices whose tensors (or lists of tensors) add up
-    linearly; other arguments (dims, boolean masks, ``alpha``) are fixed. Constant
-    summands go into the bias only; for the coefficients they are zero.
-    """
-    args = list(args)
-    slots = []  # (position, index in list or None, value)
-    for p in summands:
-        if p >= len(args):
-            continue
-        a = args[p]
-        if isinstance(a, (list, tuple)):
-            slots += [(p, j, x) for j, x in enumerate(a)]
-        else:
-            slots.append((p, None, a))
-    lin_slots = [s for s in slots if _is_lin(s[2])]
-    nodes = []
-    for s in lin_slots:
-        nodes += [n for n in s[2].terms if n not in nodes]
-
-    def build(values):  # values: replacement per slot, in order
-        out = [list(a) if isinstance(a, (list, tuple)) else a for a in args]
-        for (p, j, _), val in zip(slots, values):
-            if j is None:
-                out[p] = val
-            else:
-                out[p][j] = val
-        return out
-
-    def zero_like(x):  # a constant summand contributes nothing to the coefficients
-        if isinstance(x, torch.Tensor):
-            return torch.zeros(x.shape, dtype=DTYPE)
-        return 0.0
-
-    bias_out = target(*build([s[2].bias if _is_lin(s[2]) else s[2] for s in slots]), **kwargs)
-    terms_out = {}
-    for n in nodes:
-        K = next(s[2].terms[n].shape[-1] for s in lin_slots if n in s[2].terms)
-        batched = [s[2].terms[n] if n in s[2].terms else torch.zeros(s[2].shape + (K,), dtype=DTYPE)
-                   for s in lin_slots]
-        fixed = {k: zero_like(s[2]) for k, s in enumerate(slots) if not _is_lin(s[2])}
-        lin_pos = [k for k, s in enumerate(slots) if _is_lin(s[2])]
-
-        def f(*bs, fixed=fixed, lin_pos=lin_pos):
-            vals = [None] * len(slots)
-            for k, b in zip(lin_pos, bs):
-                vals[k] = b
-            for k, z in fixed.items():
-                vals[k] = z
-            return target(*build(vals), **kwargs)
-
-        terms_out[n] = _vmap(f, *batched)
-    return _regroup(terms_out, bias_out)
-
 
 # ---------------------------------------------------------------------------- lowering context
-class _Lowering:
+class _Lowering(AffineBuilder):
     def __init__(self, ep, graph_name: str):
+        super().__init__(graph_name)
         self.ep = ep
-        self.graph = Graph(graph_name)
         self.env: dict = {}
 
-    # ------------------------------------------------------------------ IR materialisation
-    def materialise(self, v: Lin, hint: str) -> str:
-        """An IR node holding the flattened value of ``v`` (reusing an existing node if exact)."""
-        size = int(v.bias.numel())
-        flat = {n: T.reshape(size, T.shape[-1]) for n, T in v.terms.items()}
-        flat = {n: W for n, W in flat.items() if bool(torch.any(W != 0))}
-        if len(flat) == 1 and not torch.any(v.bias != 0):
-            (n, W), = flat.items()
-            if W.shape[0] == W.shape[1] and torch.equal(W, torch.eye(size, dtype=DTYPE)):
-                return n
-        if not flat:  # a constant: an affine node with zero weights from the first input
-            first = self.graph.inputs[0]
-            flat = {first: torch.zeros(size, self.graph.node(first)["size"], dtype=DTYPE)}
-        name_ = hint if hint not in self.graph.nx else self.graph.fresh(hint + "_")
-        return self.graph.add_affine(name_, {n: W.numpy() for n, W in flat.items()},
-                                     v.bias.reshape(size).numpy())
+    def max_coefficients(self) -> int:
+        return MAX_COEFFICIENTS  # this module's, which tests lower
 
-    def identity_of(self, node: str, shape) -> Lin:
-        size = self.graph.node(node)["size"]
-        if size * size > MAX_COEFFICIENTS:
-            raise _Unsupported(f"creates a tensor of {size} units: its dense coefficients ({size}x{size}) "
-                               f"exceed the frontend's limit of {MAX_COEFFICIENTS:.0e} numbers", final=True)
-        return Lin({node: torch.eye(size, dtype=DTYPE).reshape(tuple(shape) + (size,))},
-                   torch.zeros(tuple(shape), dtype=DTYPE))
-
-    def relu(self, v, hint: str):
-        if not _is_lin(v):
-            return torch.relu(_const_float(v))
-        pre = self.materialise(v, hint + "_pre")
-        act_name = hint if hint not in self.graph.nx else self.graph.fresh(hint + "_")
-        act = self.graph.add_activation(act_name, pre, "relu")
-        return self.identity_of(act, v.shape)
-
-    # ------------------------------------------------------------------ algebra used by handlers
-    def add(self, a, b, alpha=1):
-        return _joint_linear(aten.add.Tensor, (_as_lin(a) if _is_lin(b) else a, b), {"alpha": alpha},
-                             (0, 1)) if (_is_lin(a) or _is_lin(b)) else _const_float(a) + alpha * _const_float(b)
-
-    def scale(self, a, c):
-        if not _is_lin(a):
-            return _const_float(a) * _const_float(c)
-        return _multilinear(aten.mul.Tensor, (a, _const_float(c)), {})
 
     # ------------------------------------------------------------------ walking the graph
     def constant_for(self, ph_name: str):
@@ -494,21 +309,7 @@ def _h_relu(ctx, node, target, args, kwargs):
 
 
 def _clamp(ctx, node, x, lo, hi):
-    """``clamp(x, lo, hi) = lo + relu(x - lo) - relu(x - hi)`` (``lo <= hi``), one side if the other is None."""
-    if lo is not None and hi is not None:
-        if bool(torch.any(_const_float(lo) > _const_float(hi))):
-            raise _Unsupported("clamps with min > max")
-    if _is_lin(lo) or _is_lin(hi):
-        raise _Unsupported("clamps to variable limits; use torch.maximum/torch.minimum")
-    if lo is None and hi is None:
-        return x
-    if hi is None:
-        return ctx.add(ctx.relu(ctx.add(x, lo, alpha=-1), node.name), lo)
-    if lo is None:
-        return ctx.add(hi, ctx.relu(ctx.add(hi, x, alpha=-1), node.name), alpha=-1)
-    r1 = ctx.relu(ctx.add(x, lo, alpha=-1), node.name + "_lo")
-    r2 = ctx.relu(ctx.add(x, hi, alpha=-1), node.name + "_hi")
-    return ctx.add(ctx.add(r1, r2, alpha=-1), lo)
+    return affine.clamp(ctx, x, lo, hi, node.name)
 
 
 def _h_clamp(ctx, node, target, args, kwargs):
@@ -537,25 +338,19 @@ def _h_relu6(ctx, node, target, args, kwargs):
 
 def _h_leaky_relu(ctx, node, target, args, kwargs):
     slope = args[1] if len(args) > 1 else kwargs.get("negative_slope", 0.01)
-    if _is_lin(slope):
-        raise _Unsupported("has a variable slope")
-    x = args[0]  # leaky(x) = s*x + (1 - s)*relu(x), exact for any slope s
-    return ctx.add(ctx.scale(x, slope), ctx.scale(ctx.relu(x, node.name), 1 - float(slope)))
+    return affine.leaky_relu(ctx, args[0], slope, node.name)
 
 
 def _h_abs(ctx, node, target, args, kwargs):
-    x = args[0]  # |x| = 2 relu(x) - x
-    return ctx.add(ctx.scale(ctx.relu(x, node.name), 2.0), x, alpha=-1)
+    return affine.absolute(ctx, args[0], node.name)
 
 
 def _h_maximum(ctx, node, target, args, kwargs):
-    a, b = args[:2]  # max(a, b) = b + relu(a - b)
-    return ctx.add(b, ctx.relu(ctx.add(a, b, alpha=-1), node.name))
+    return affine.maximum(ctx, args[0], args[1], node.name)
 
 
 def _h_minimum(ctx, node, target, args, kwargs):
-    a, b = args[:2]  # min(a, b) = a - relu(a - b)
-    return ctx.add(a, ctx.relu(ctx.add(a, b, alpha=-1), node.name), alpha=-1)
+    return affine.minimum(ctx, args[0], args[1], node.name)
 
 
 def _h_batch_norm(ctx, node, target, args, kwargs):
