@@ -8,7 +8,8 @@ A checkpoint is a ``torch.save``'d dict of plain data (loadable with
 
 ``meta`` carries what the planners and the compiler need: state/action dims, history,
 normalisation, data ranges, training metrics. ``load_model`` also opens
-``torch.export.save`` programs (``.pt2``), recognised by their content.
+``torch.export.save`` programs (``.pt2``), recognised by their content, and ONNX models
+(``.onnx``: protobuf data, read with ``onnx.load`` and checked with ``onnx.checker``).
 
 Loading never unpickles arbitrary objects: checkpoints go through
 ``torch.load(weights_only=True)``; ``torch.export.load`` itself would unpickle with
@@ -191,20 +192,27 @@ def _zip_names(path: Path) -> list[str] | None:
 
 
 def load_model(path):
-    """Load a model file: ``(model, meta)`` for an nn2mip checkpoint or a ``torch.export`` program.
+    """Load a model file: ``(model, meta)`` for an nn2mip checkpoint, a ``torch.export`` program
+    or an ONNX model (an ``onnx.ModelProto``).
 
-    The kind is recognised from the content, not only the suffix; ``meta`` is ``{}`` for
-    an exported program. Anything else (text, random bytes, a numpy archive, a pickle)
-    raises ModelFileError saying what the file is and what is expected.
+    Checkpoints and programs are recognised from the content, not only the suffix; ONNX
+    models by the suffix ``.onnx`` (protobuf has no signature), then parsed and checked.
+    ``meta`` is ``{}`` for an exported program or an ONNX model. Anything else (text, random
+    bytes, a numpy archive, a pickle) raises ModelFileError saying what the file is and what
+    is expected.
     """
     path = Path(path)
     if not path.exists():
         raise ModelFileError(f"{path}: no such file")
     if path.is_dir():
         raise ModelFileError(f"{path} is a directory, not a model file")
+    if path.suffix.lower() == ".onnx":
+        from nn2mip.frontends import onnx as onnx_frontend
+
+        return onnx_frontend.load(path), {}
     names = _zip_names(path)
-    expected = ("expected an nn2mip checkpoint (nn2mip.checkpoint.save_checkpoint, .pt) or a torch.export "
-                "program (torch.export.save, .pt2)")
+    expected = ("expected an nn2mip checkpoint (nn2mip.checkpoint.save_checkpoint, .pt), a torch.export "
+                "program (torch.export.save, .pt2) or an ONNX model (.onnx)")
     if names is None:
         raise ModelFileError(f"{path} is not a model file (not a zip archive: text, raw bytes, a plain pickle "
                              f"or a legacy torch.save file); {expected}")

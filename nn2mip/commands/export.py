@@ -21,7 +21,7 @@ widened by 10%) when it records them; 'nn2mip inspect MODEL' shows what it recor
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("export", help="compile a model file into a horizon-unrolled MIP (.mps / .lp)",
                               description=DESCRIPTION)
-    p.add_argument("model", metavar="MODEL", help="an nn2mip checkpoint or a torch.export program (.pt2)")
+    p.add_argument("model", metavar="MODEL", help="an nn2mip checkpoint, a torch.export program (.pt2) or an ONNX model (.onnx)")
     p.add_argument("--horizon", type=int, help="steps to unroll; omit for a plain network (--input-bounds)")
     p.add_argument("--state-dim", type=int, help="state size (default: the checkpoint's obs_dim)")
     p.add_argument("--action-dim", type=int, help="action size (default: the checkpoint's action_dim)")

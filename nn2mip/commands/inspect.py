@@ -15,7 +15,7 @@ and a before/after summary (units by kind, binaries)."""
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("inspect", help="show a model's dimensions and its IR before and after each pass",
                               description=DESCRIPTION)
-    p.add_argument("model", metavar="MODEL", help="an nn2mip checkpoint or a torch.export program (.pt2)")
+    p.add_argument("model", metavar="MODEL", help="an nn2mip checkpoint, a torch.export program (.pt2) or an ONNX model (.onnx)")
     p.add_argument("--input-bounds", metavar="LO,HI|FILE.npy",
                    help="bounds of the concatenated input ('LO,HI' scalars or a .npy of shape (2, n)); default: "
                         "from the checkpoint's data ranges and action range when recorded")
@@ -86,8 +86,14 @@ def describe(path, model, meta: dict, graph) -> list[str]:
     meta = dict(meta or {})
     from torch.export import ExportedProgram
 
-    exported = isinstance(model, ExportedProgram)
-    kind = "torch.export program" if exported else f"nn2mip checkpoint of a {type(model).__name__}"
+    from nn2mip.frontends import onnx as onnx_frontend
+
+    is_onnx = onnx_frontend.accepts(model)
+    exported = isinstance(model, ExportedProgram) or is_onnx
+    if is_onnx:
+        kind = f"ONNX model (opset {onnx_frontend.opset(model)}{', from ' + model.producer_name if model.producer_name else ''})"
+    else:
+        kind = "torch.export program" if exported else f"nn2mip checkpoint of a {type(model).__name__}"
     rows = [("task", _task(meta))]
     needs = []  # the export options the metadata does not answer
     for key, flag in (("obs_dim", "--state-dim"), ("action_dim", "--action-dim")):
