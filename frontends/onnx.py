@@ -376,17 +376,15 @@ def _transpose2(v):
 
 
 def _h_gemm(ctx, node, ins, attrs):
+    """``alpha * A' @ B' + beta * C``, ``A'``/``B'`` transposed by ``transA``/``transB``."""
     a, b = ins[0], ins[1]
     c = ins[2] if len(ins) > 2 else None
     if attrs.get("transA", 0):
         a = _transpose2(a)
     if attrs.get("transB", 0):
         b = _transpose2(b)
-    y = ctx.scale(_matmul(a, b), float(attrs.get("alpha", 1.0))) if not (is_lin(a) and is_lin(b)) else None
-    if c is None:
-        return y
-    return ctx.add(y, ctx.scale(_float(c), float(attrs.get("beta", 1.0))) if not is_lin(c)
-                   else ctx.scale(c, float(attrs.get("beta", 1.0))))
+    y = ctx.scale(_matmul(a, b), float(attrs.get("alpha", 1.0)))
+    return y if c is None else ctx.add(y, ctx.scale(_float(c), float(attrs.get("beta", 1.0))))
 
 
 def _h_flatten(ctx, node, ins, attrs):
