@@ -227,8 +227,8 @@ class _Lowering(AffineBuilder):
                     "(batch) dimension may be dynamic: export with static shapes")
         shape = tuple(shape)
         size = int(np.prod(shape)) if shape else 1
-        n = self.graph.add_input(_ident(vi.name, "x") if _ident(vi.name, "x") not in self.graph.nx
-                                 else self.graph.fresh("x"), size)
+        ident = _ident(vi.name, "x")
+        n = self.graph.add_input(ident if ident not in self.graph.nx else self.graph.fresh(ident + "_"), size)
         self.graph.meta["input_shapes"][n] = shape
         return self.identity_of(n, shape)
 
@@ -401,14 +401,14 @@ def _h_reshape(ctx, node, ins, attrs):
     return _reshape(x, np.empty(x.shape).reshape(shape).shape)  # numpy resolves -1 and checks the size
 
 
-def _axes(node, ins, attrs, rank: int):
+def _axes(ins, attrs, rank: int):
     axes = _ints(ins[1], "axes") if len(ins) > 1 and ins[1] is not None else attrs.get("axes")
     return None if axes is None else sorted(int(a) + rank if int(a) < 0 else int(a) for a in axes)
 
 
 def _h_squeeze(ctx, node, ins, attrs):
     x = ins[0]
-    axes = _axes(node, ins, attrs, len(x.shape))
+    axes = _axes(ins, attrs, len(x.shape))
     if axes is None:
         axes = [i for i, s in enumerate(x.shape) if s == 1]
     if any(x.shape[a] != 1 for a in axes):
@@ -420,7 +420,7 @@ def _h_unsqueeze(ctx, node, ins, attrs):
     x = ins[0]
     rank = len(x.shape) + len(_ints(ins[1], "axes") if len(ins) > 1 else attrs.get("axes", ()))
     shape = list(x.shape)
-    for a in _axes(node, ins, attrs, rank):
+    for a in _axes(ins, attrs, rank):
         shape.insert(a, 1)
     return _reshape(x, shape)
 
