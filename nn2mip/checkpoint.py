@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import io
 import pickle
+import re
 import threading
 import zipfile
 from pathlib import Path
@@ -55,13 +56,19 @@ def save_checkpoint(path, model, meta: dict | None = None, force: bool = False) 
     return Path(path)
 
 
+_ADVICE = re.compile(r"[^.]*(weights_only\W*(set to\W*|=\W*)?False|In PyTorch 2\.6|trusted source|documentation of "
+                     r"torch\.load)[^.]*\.\s*", re.IGNORECASE)
+
+
 def _first_line(exc: BaseException) -> str:
-    """The informative line of an exception (torch's weights_only refusal names the global)."""
+    """The informative line of an exception: torch's weights_only refusal names the global it
+    refused; its advice to reload with ``weights_only=False`` (unsafe) is dropped."""
     lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
     for ln in lines:
-        if "Unsupported global" in ln or "Unsupported operand" in ln:
+        if "unsupported global" in ln.lower() or "Unsupported operand" in ln:
             return f"{type(exc).__name__}: {ln}"
-    return f"{type(exc).__name__}: {lines[0] if lines else ''}"
+    kept = [t for t in (_ADVICE.sub("", ln).strip() for ln in lines) if t]
+    return f"{type(exc).__name__}: {kept[0] if kept else 'the file does not load'}"
 
 
 def load_checkpoint(path):
@@ -174,12 +181,82 @@ def safe_export_load(path):
     """``torch.export.load(path)`` without unpickling arbitrary objects (see the module docstring)."""
     path = Path(path)
     try:
-        data = io.BytesIO(path.read_bytes())  # a buffer: torch insists on a .pt2 suffix for paths
-        with _weights_only_loading():
-            return torch.export.load(data)
+        return _export_load_bytes(path.read_bytes())  # a buffer: torch insists on a .pt2 suffix for paths
     except Exception as exc:
         raise ModelFileError(f"{path} does not load as a torch.export program (torch.export.save) without "
                              f"unpickling arbitrary objects: {_first_line(exc)}") from None
+
+
+def _export_load_bytes(data: bytes):
+    with _weights_only_loading():
+        return torch.export.load(io.BytesIO(data))
+
+
+class ExportedModel(torch.nn.Module):
+    """A ``torch.export`` program as a module the planners can call, batch and pickle.
+
+    An ``ExportedProgram`` cannot be called (``program.module()`` can), runs only the batch
+    size it was exported with unless that dimension was exported as dynamic, and does not
+    survive pickling to a worker process (its graph renames a placeholder called ``input``
+    and no longer matches its signature). This wrapper calls ``program.module()`` in chunks
+    of the exported batch size (vectorised with ``torch.vmap`` for batch size 1), lowers through the program itself (``nn2mip_lower``, so the
+    MIP is exactly the exported function), and pickles as the program's saved bytes, read
+    back with the same refusal to unpickle arbitrary objects as :func:`safe_export_load`.
+    """
+
+    def __init__(self, program):
+        super().__init__()
+        if not isinstance(program, torch.export.ExportedProgram):
+            raise ModelFileError(f"ExportedModel wraps a torch.export.ExportedProgram, got {type(program).__name__}")
+        user = [n for n in program.graph.nodes if n.op == "placeholder"
+                and n.name in set(program.graph_signature.user_inputs)]
+        if len(user) != 1:
+            raise ModelFileError(f"the torch.export program takes {len(user)} inputs; a dynamics model takes one, "
+                                 "the flat window concat(states, actions)")
+        shape = getattr(user[0].meta.get("val"), "shape", ())
+        self.program = program
+        self.inner = program.module()
+        #: the batch size the program was exported with when it is static, else None
+        self.batch = int(shape[0]) if len(shape) == 2 and isinstance(shape[0], int) else None
+        self.in_dim = int(shape[-1]) if len(shape) and isinstance(shape[-1], int) else None
+        self._vmap = True
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b = self.batch
+        if b is None or x.shape[0] == b:
+            return self.inner(x)
+        if b == 1 and self._vmap:
+            try:  # one row at a time, vectorised: the program sees (1, in) per row
+                return torch.vmap(lambda row: self.inner(row[None])[0])(x)
+            except Exception:  # an op without a batching rule: fall back to the loop, for good
+                self._vmap = False
+        outs = []
+        for start in range(0, x.shape[0], b):
+            chunk = x[start:start + b]
+            short = b - chunk.shape[0]
+            if short:  # pad the last chunk with copies of its first row; trimmed below
+                chunk = torch.cat([chunk, chunk[:1].expand(short, -1)])
+            outs.append(self.inner(chunk)[:b - short])
+        return torch.cat(outs)
+
+    def train(self, mode: bool = True):
+        """Only the flag: an exported program has no training mode (its module refuses ``train()``)."""
+        self.training = bool(mode)
+        return self
+
+    def nn2mip_lower(self, **options):
+        from nn2mip.lowering import find_frontend
+
+        return find_frontend(self.program).lower(self.program, **options)
+
+    def __reduce__(self):
+        buf = io.BytesIO()
+        torch.export.save(self.program, buf)
+        return (_exported_model_from_bytes, (buf.getvalue(),))
+
+
+def _exported_model_from_bytes(data: bytes) -> ExportedModel:
+    return ExportedModel(_export_load_bytes(data))
 
 
 def _zip_names(path: Path) -> list[str] | None:

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import re
 import sys
 
 from nn2mip.errors import Nn2mipError
@@ -22,8 +24,21 @@ COMMANDS = {
 }
 
 
+# values such as "-1,1" or "-0.5,2" or "-1e3" (comma lists of numbers): argparse takes only "-1" and
+# "-.5" for negative numbers and would read "-1,1" as an unknown option
+NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf\b)[\w.+\-,]*$", re.IGNORECASE)
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose options accept negative comma lists (``--state-bounds -1,1``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = NEGATIVE_VALUE
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="nn2mip", description=__doc__.split("\n")[0])
+    parser = Parser(prog="nn2mip", description=__doc__.split("\n")[0])
     from nn2mip import __version__
     parser.add_argument("--version", action="version", version=f"nn2mip {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -52,14 +67,38 @@ def main(argv=None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0 if args.command is None else 2
+    _announce_on_console()
     try:
         return int(args.func(args) or 0)
-    except (Nn2mipError, FileExistsError, FileNotFoundError) as exc:
+    except (Nn2mipError, FileExistsError, FileNotFoundError, IsADirectoryError, NotADirectoryError,
+            PermissionError) as exc:
         print(f"nn2mip {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def _announce_on_console() -> None:
+    """Notes nn2mip logs for the user (e.g. "created folder runs/x") go to stderr as plain lines."""
+    log = logging.getLogger("nn2mip")
+    if not any(isinstance(h, _StderrHandler) for h in log.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("nn2mip: %(message)s"))
+        log.addHandler(handler)
+    log.setLevel(logging.INFO)
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is when a message comes (tests capture it)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value):
+        pass
 
 
 if __name__ == "__main__":

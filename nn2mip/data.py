@@ -14,6 +14,7 @@ Schema (version 1)::
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,6 +76,67 @@ def _validate(obs, actions, meta, where: str):
         raise DatasetError(f"{where}: contains NaN or infinite values")
 
 
+def _describe_bad_file(path: Path, kind: str) -> str | None:
+    """Why ``path`` cannot be a ``kind`` (``.npz`` / ``.npy``) file at all, or None."""
+    if not path.exists():
+        return f"{path}: no such file"
+    if path.is_dir():
+        return f"{path} is a directory, not a {kind} file"
+    if path.stat().st_size == 0:
+        return f"{path} is empty (0 bytes), not a {kind} file"
+    return None
+
+
+def _load_failure(exc: Exception) -> str:
+    """One line on why numpy could not read an array, without numpy's advice to allow pickles."""
+    text = str(exc)
+    if "allow_pickle" in text or "pickle" in text.lower():
+        return "it holds pickled Python objects (an object array), and nn2mip reads numeric arrays only"
+    if isinstance(exc, (EOFError, zipfile.BadZipFile)) or "truncated" in text.lower() or "EOF" in text:
+        return "it is truncated or damaged"
+    first = text.strip().splitlines()[0] if text.strip() else type(exc).__name__
+    return f"it does not read as a numpy array ({first})"
+
+
+def load_npz(path, what: str = "numpy archive", expected: str = "") -> dict:
+    """All arrays of an ``.npz`` file as ``{name: ndarray}``, never unpickling anything.
+
+    A missing, empty, truncated or foreign file, or one holding object arrays, raises
+    :class:`DatasetError` with one line: the file, what is wrong, and ``expected`` (what
+    the caller needs, e.g. "an nn2mip dataset from `nn2mip collect`").
+    """
+    path = Path(path)
+    tail = f"; expected {expected}" if expected else ""
+    why = _describe_bad_file(path, ".npz")
+    if why is None and not zipfile.is_zipfile(path):
+        why = f"{path} is not a {what}: not a complete .npz (zip) archive (truncated, or another kind of file)"
+    if why is not None:
+        raise DatasetError(why + tail)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return {name: f[name] for name in f.files}
+    except Exception as exc:  # zip/CRC errors, EOF, object arrays, bad headers: all one line
+        raise DatasetError(f"{path} cannot be read as a {what} (.npz): {_load_failure(exc)}{tail}") from None
+
+
+def load_npy(path, what: str = "array", expected: str = "") -> np.ndarray:
+    """A numeric ``.npy`` array (float), never unpickling; :class:`DatasetError` in one line otherwise."""
+    path = Path(path)
+    tail = f"; expected {expected}" if expected else ""
+    why = _describe_bad_file(path, ".npy")
+    if why is not None:
+        raise DatasetError(f"{what}: {why}{tail}")
+    try:
+        arr = np.load(path, allow_pickle=False)
+        if isinstance(arr, np.lib.npyio.NpzFile):
+            arr.close()
+            raise ValueError("it is an .npz archive, not a single .npy array")
+        return np.asarray(arr, dtype=float)
+    except Exception as exc:
+        reason = str(exc) if "npz archive" in str(exc) else _load_failure(exc)
+        raise DatasetError(f"{what}: {path} cannot be read as a numeric .npy file: {reason}{tail}") from None
+
+
 def save_dataset(path, obs, actions, meta: dict, force: bool = False) -> Path:
     """Write a dataset atomically (refuses to overwrite without ``force``)."""
     from nn2mip import __version__
@@ -97,12 +159,22 @@ def load_dataset(path, task: str | None = None) -> Dataset:
     path = Path(path)
     if not path.exists():
         raise DatasetError(f"{path}: no such dataset; make one with `nn2mip collect TASK -o {path}`")
+    expected = "an nn2mip dataset (.npz with obs, actions and meta arrays, from `nn2mip collect`)"
+    arrays = load_npz(path, "dataset", expected)
+    missing = [k for k in ("obs", "actions", "meta") if k not in arrays]
+    if missing:
+        raise DatasetError(f"{path} is not an nn2mip dataset: it has no {', '.join(missing)} array "
+                           f"(it holds {', '.join(sorted(arrays)) or 'no arrays'}); expected {expected[3:]}")
     try:
-        with np.load(path, allow_pickle=False) as f:
-            obs, actions, meta = f["obs"], f["actions"], json.loads(str(f["meta"]))
-    except (KeyError, ValueError, OSError) as exc:
-        raise DatasetError(f"{path} is not an nn2mip dataset (expected obs, actions and meta arrays): {exc}") from exc
-    if meta.get("version", 0) > SCHEMA_VERSION:
+        meta = json.loads(str(arrays["meta"]))
+        if not isinstance(meta, dict):
+            raise ValueError("not a JSON object")
+    except ValueError as exc:
+        raise DatasetError(f"{path}: its meta array is not the JSON metadata of an nn2mip dataset ({exc})") from None
+    obs, actions = arrays["obs"], arrays["actions"]
+    if not (np.issubdtype(obs.dtype, np.number) and np.issubdtype(actions.dtype, np.number)):
+        raise DatasetError(f"{path}: obs and actions must be numeric arrays, got {obs.dtype} and {actions.dtype}")
+    if not isinstance(meta.get("version", 0), int) or meta.get("version", 0) > SCHEMA_VERSION:
         raise DatasetError(f"{path} has dataset version {meta.get('version')}; this nn2mip reads up to "
                            f"{SCHEMA_VERSION}: upgrade nn2mip")
     if task is not None and meta.get("task") != task:

@@ -58,7 +58,7 @@ import numpy as np
 from nn2mip import costs as _costs
 from nn2mip.emit import EmitRecord, check_emittable, emit, safe_name
 from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
-from nn2mip.fileio import check_writable
+from nn2mip.fileio import check_writable, default_mode, ensure_parent
 from nn2mip.ir import Graph
 from nn2mip.solvers import SolveResult, backend, make_model, no_cyclic_gc, solve_model, solver_info
 
@@ -107,7 +107,9 @@ def write_model(model: mip.Model, path, force: bool = False) -> Path:
             raise Nn2mipError(f"writing {path}: the solver backend produced {sorted(map(os.path.basename, produced))}")
         src = produced[0]
         is_gz = src.endswith(".gz")
+        ensure_parent(path)
         fd, staged = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=str(path.parent))
+        os.chmod(staged, default_mode())  # mkstemp's 0600 is a temporary file's mode, not an output's
         with os.fdopen(fd, "wb") as fo:
             if fmt == ".mps.gz" and not is_gz:
                 with open(src, "rb") as fi, gzip.GzipFile(fileobj=fo, mode="wb") as gz:
@@ -184,10 +186,31 @@ def _bounds_pair(bounds, size: int, what: str):
     except ValueError:
         raise ShapeError(f"{what}: lo and hi must be scalars or have {size} entries, got shapes "
                          f"{np.shape(lo)} and {np.shape(hi)}") from None
+    for label, a in (("lower", lo), ("upper", hi)):
+        if np.isnan(a).any():
+            raise ShapeError(f"{what}: {label} bound of entry {int(np.argmax(np.isnan(a)))} is NaN; give numbers "
+                             "(an unbounded side is -inf / inf)")
+    if np.any(lo == np.inf) or np.any(hi == -np.inf):
+        i = int(np.argmax((lo == np.inf) | (hi == -np.inf)))
+        raise ShapeError(f"{what}: entry {i} has bounds [{lo[i]}, {hi[i]}], which no number lies in")
     if np.any(lo > hi):
         i = int(np.argmax(lo > hi))
         raise ShapeError(f"{what}: entry {i} has lower bound {lo[i]} above upper bound {hi[i]}")
     return lo, hi
+
+
+def _finite(values, what: str) -> np.ndarray:
+    """``values`` as a float array, or ShapeError naming the first NaN / infinite entry."""
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ShapeError(f"{what} must be numbers, got {type(values).__name__}") from None
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = f" at index {idx[0] if len(idx) == 1 else idx}" if idx else ""
+        raise ShapeError(f"{what} must be finite, got {arr[idx] if idx else float(arr)}{where}")
+    return arr
 
 
 def _inf(v: float) -> float:
@@ -477,7 +500,10 @@ class Program(_Base):
         if len(vals) != self.m or any(len(v) < 1 for v in vals):
             raise ShapeError(f"action_values must be one list of values for all {self.m} action dims, "
                              "or one non-empty list per action dim")
-        return [np.asarray(sorted(set(float(x) for x in v))) for v in vals]
+        out = [np.asarray(sorted(set(float(x) for x in v))) for v in vals]
+        for i, v in enumerate(out):
+            _finite(v, f"action_values of action dimension {i}")
+        return out
 
     def _parse_initial(self, states_hist, actions_hist=None):
         s = np.asarray(states_hist, dtype=float)
@@ -812,13 +838,23 @@ class Program(_Base):
             raise ShapeError(f"unknown norm {norm!r}; use one of {_costs.NORMS}")
         if exact and norm != "l2sq":
             raise ShapeError(f"exact=True is for norm='l2sq'; {norm!r} is already exact as a linear program")
-        goal = np.asarray(goal, dtype=float)
+        goal = _finite(goal, "goal")
         if goal.shape not in ((self.n,), (self.H, self.n)):
             raise ShapeError(f"goal must have shape ({self.n},) or ({self.H}, {self.n}), got {goal.shape}")
-        sw = np.asarray(step_weights, dtype=float)
+        sw = _finite(step_weights, "step_weights")
         if sw.shape not in ((), (self.H - 1,)):
             raise ShapeError(f"step_weights must be a scalar or have H-1 = {self.H - 1} entries, got {sw.shape}")
-        weights = np.append(np.broadcast_to(sw, (self.H - 1,)), float(terminal_weight))
+        terminal_weight = float(_finite(terminal_weight, "terminal_weight"))
+        if dim_weights is not None:
+            dim_weights = _finite(dim_weights, "dim_weights")
+            if dim_weights.shape not in ((), (self.n,)):
+                raise ShapeError(f"dim_weights must be a scalar or have state_dim = {self.n} entries, got "
+                                 f"{dim_weights.shape}")
+        if np.any(sw < 0) or terminal_weight < 0 or (dim_weights is not None and np.any(dim_weights < 0)):
+            raise ShapeError("cost weights must be non-negative (a negative weight makes the cost non-convex)")
+        if int(pieces) < 1:
+            raise ShapeError(f"pieces must be at least 1, got {pieces}")
+        weights = np.append(np.broadcast_to(sw, (self.H - 1,)), terminal_weight)
         replacing = self._objective_spec is not None
         if replacing:
             self._check_untouched("minimize_distance (replacing the objective)")

@@ -28,6 +28,10 @@ from nn2mip.data import Dataset, DatasetError, data_ranges, load_dataset, make_w
 from nn2mip.errors import Nn2mipError
 
 
+class TrainingArgumentError(Nn2mipError, ValueError):
+    """A training budget or setting that cannot be used (zero epochs, a non-positive rate)."""
+
+
 class TrainingError(Nn2mipError, FloatingPointError):
     """A training run that diverged (non-finite loss), with what to change."""
 
@@ -193,6 +197,12 @@ def train_dynamics(dataset, model=None, hidden=(256, 256, 256), history: int = 1
     from nn2mip.evaluation import max_horizon, persistence_error, prediction_error
     from nn2mip.models.mlp import DynamicsMLP
 
+    for key, val in (("epochs", epochs), ("patience", patience), ("batch_size", batch_size), ("rollout", rollout),
+                     ("history", history)):
+        if int(val) < 1:  # zero epochs would return (and save) an untrained model
+            raise TrainingArgumentError(f"{key} must be at least 1, got {val}")
+    if not (np.isfinite(lr) and lr > 0):
+        raise TrainingArgumentError(f"lr must be a positive number, got {lr}")
     ds, ds_path = _as_dataset(dataset)
     if ds.episodes < 2:
         raise DatasetError(f"training needs at least 2 episodes to hold some out for validation, the dataset has "

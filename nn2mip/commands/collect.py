@@ -16,11 +16,13 @@ def add_parser(subparsers):
         description=f"Collect random pushes / actions from a task. Default sizes (the paper's): {sizes}.")
     p.add_argument("task", help=f"task name: {', '.join(sorted(TASKS))} (pushing = push_t), or pwa "
                                "(the PWA recovery samples; --env function=pwa1|pwa2, default 1,600)")
-    p.add_argument("--transitions", "-n", type=int, default=None, help="number of transitions (default: the paper's)")
+    from nn2mip.commands.arguments import positive_count
+
+    p.add_argument("--transitions", "-n", type=positive_count, default=None, help="number of transitions (default: the paper's)")
     p.add_argument("--quick", action="store_true", help="a small dataset (a few thousand transitions) for trying things")
     p.add_argument("-o", "--output", default=None, help="output .npz (default: data/TASK.npz)")
-    p.add_argument("--episode-length", type=int, default=None, help="actions per episode (default: the task's)")
-    p.add_argument("--workers", "-j", type=int, default=None, help="processes (default: the CPU count, at most 8)")
+    p.add_argument("--episode-length", type=positive_count, default=None, help="actions per episode (default: the task's)")
+    p.add_argument("--workers", "-j", type=positive_count, default=None, help="processes (default: the CPU count, at most 8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                    help="task constructor argument, e.g. --env n_colors=3 --env n_per_color=2 (repeatable)")

@@ -14,6 +14,7 @@ import argparse
 import numpy as np
 import torch
 
+from nn2mip.commands.arguments import non_negative_number, positive_count, positive_number
 from nn2mip.control.factory import PLANNER_NAMES
 
 
@@ -27,16 +28,16 @@ def add_parser(subparsers):
     p.add_argument("--planner", default="mip", help=f"one of {', '.join(PLANNER_NAMES)}, or a comma list "
                    "(e.g. mip,mppi): the planners run side by side on the same seeds and goals, episodes "
                    "interleaved, and the first is the reference of the printed ratios")
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--steps", type=int, default=None, help="steps per episode (default: the task's episode length)")
-    p.add_argument("--horizon", type=int, default=5)
-    p.add_argument("--time-limit", type=float, default=1.0, help="seconds per re-plan (MIP time limit, "
+    p.add_argument("--episodes", type=positive_count, default=20)
+    p.add_argument("--steps", type=positive_count, default=None, help="steps per episode (default: the task's episode length)")
+    p.add_argument("--horizon", type=positive_count, default=5)
+    p.add_argument("--time-limit", type=positive_number, default=1.0, help="seconds per re-plan (MIP time limit, "
                    "sampler time budget)")
-    p.add_argument("--replan-every", type=int, default=1)
+    p.add_argument("--replan-every", type=positive_count, default=1)
     p.add_argument("--norm", choices=("l1", "linf", "l2sq"), default="l1")
-    p.add_argument("--terminal-weight", type=float, default=0.0)
+    p.add_argument("--terminal-weight", type=non_negative_number, default=0.0)
     p.add_argument("--solver", default="cbc", help="MIP solver: cbc, highs, gurobi")
-    p.add_argument("--gap", type=float, default=1e-4)
+    p.add_argument("--gap", type=non_negative_number, default=1e-4)
     p.add_argument("--solver-option", action="append", default=[], metavar="KEY=VALUE",
                    help="MIP solver option, repeatable: CBC's python-mip attributes (cuts=0, preprocess=0, "
                    "emphasis=optimality, max_nodes=..., seed=...) or raw CBC parameters (cbc:heur=off); HiGHS "
@@ -88,10 +89,30 @@ def load_task(task: str, model_path):
 
     model, meta = load_model(model_path)
     env = make(task)
+    if isinstance(model, torch.export.ExportedProgram):
+        model = _exported_dynamics(model, model_path, env)
     if meta.get("obs_dim") not in (None, env.obs_dim) or meta.get("action_dim") not in (None, env.action_dim):
         raise Nn2mipError(f"{model_path} was trained on obs_dim={meta.get('obs_dim')}, action_dim="
                           f"{meta.get('action_dim')} but task {task!r} has {env.obs_dim}, {env.action_dim}")
     return env, model, meta
+
+
+def _exported_dynamics(program, path, env):
+    """A torch.export program as a planner's model (callable, batched, picklable for the worker),
+    refused up front when it cannot be a flat-window dynamics model of ``env``."""
+    from nn2mip.checkpoint import ExportedModel
+    from nn2mip.errors import Nn2mipError
+
+    try:
+        model = ExportedModel(program)
+    except Nn2mipError as exc:
+        raise Nn2mipError(f"{path}: {exc}") from None
+    want = env.obs_dim + env.action_dim
+    if model.in_dim is not None and model.in_dim != want:
+        raise Nn2mipError(f"{path} takes {model.in_dim} inputs, but a dynamics model of this task takes obs_dim "
+                          f"{env.obs_dim} + action_dim {env.action_dim} = {want} (a .pt2 file records no history, "
+                          "so history 1 is assumed); save longer histories with nn2mip.checkpoint.save_checkpoint")
+    return model.eval()
 
 
 def _load_ensemble(task: str, paths):

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nn2mip.commands.arguments import positive_count
 from nn2mip.errors import Nn2mipError, ShapeError
 
 
@@ -20,10 +21,10 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("export", help="compile a model file into a horizon-unrolled MIP (.mps / .lp)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("model", metavar="MODEL", help="an nn2mip checkpoint or a torch.export program (.pt2)")
-    p.add_argument("--horizon", type=int, help="steps to unroll; omit for a plain network (--input-bounds)")
-    p.add_argument("--state-dim", type=int, help="state size (default: the checkpoint's obs_dim)")
-    p.add_argument("--action-dim", type=int, help="action size (default: the checkpoint's action_dim)")
-    p.add_argument("--history", type=int, help="history window h (default: the checkpoint's, else 1)")
+    p.add_argument("--horizon", type=positive_count, help="steps to unroll; omit for a plain network (--input-bounds)")
+    p.add_argument("--state-dim", type=positive_count, help="state size (default: the checkpoint's obs_dim)")
+    p.add_argument("--action-dim", type=positive_count, help="action size (default: the checkpoint's action_dim)")
+    p.add_argument("--history", type=positive_count, help="history window h (default: the checkpoint's, else 1)")
     p.add_argument("--state-bounds", metavar="LO,HI|FILE.npy",
                    help="box of every state: 'LO,HI' scalars or a .npy of shape (2, state_dim)")
     p.add_argument("--action-bounds", metavar="LO,HI|FILE.npy", help="box of every action, as --state-bounds")
@@ -45,13 +46,9 @@ def parse_vector(text: str, what: str) -> np.ndarray:
     if text is None:
         return None
     if text.endswith(".npy"):
-        path = Path(text)
-        if not path.exists():
-            raise ShapeError(f"{what}: {path}: no such file")
-        try:
-            return np.asarray(np.load(path, allow_pickle=False), dtype=float)
-        except Exception as exc:
-            raise ShapeError(f"{what}: {path} is not a numeric .npy file ({exc})") from None
+        from nn2mip.data import load_npy
+
+        return load_npy(Path(text), what)
     try:
         return np.array([float(v) for v in text.split(",") if v.strip()], dtype=float)
     except ValueError:

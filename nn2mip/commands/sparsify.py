@@ -14,6 +14,7 @@ import argparse
 import copy
 from pathlib import Path
 
+from nn2mip.commands.arguments import non_negative_count, non_negative_number, positive_count, positive_number
 from nn2mip.errors import Nn2mipError
 
 QUICK = {"epochs_initial": 5, "epochs_search": 2, "epochs_per_round": 2, "epochs_polish": 1}
@@ -47,26 +48,26 @@ def add_parser(subparsers) -> None:
     p.add_argument("--model", default=None, metavar="MODEL.pt",
                    help="start from a trained DynamicsMLP checkpoint (nn2mip train) instead of training the "
                         "full model; its hidden widths and history are used")
-    p.add_argument("--epochs-initial", type=int, default=200, help="epochs of the full ReLU model (default 200)")
-    p.add_argument("--epochs-search", type=int, default=None,
+    p.add_argument("--epochs-initial", type=non_negative_count, default=200, help="epochs of the full ReLU model (default 200)")
+    p.add_argument("--epochs-search", type=positive_count, default=None,
                    help="epochs learning the gates with all units free (default: --epochs-per-round)")
-    p.add_argument("--epochs-per-round", type=int, default=400, help="fine-tuning epochs per round (default 400)")
-    p.add_argument("--epochs-polish", type=int, default=0,
+    p.add_argument("--epochs-per-round", type=positive_count, default=400, help="fine-tuning epochs per round (default 400)")
+    p.add_argument("--epochs-polish", type=non_negative_count, default=0,
                    help="weights-only epochs on each saved model with its kinds frozen (default 0)")
-    p.add_argument("--lam-relu", type=float, default=2e-3, help="weight of sum pi^ReLU (default 2e-3, pushing)")
-    p.add_argument("--lam-id", type=float, default=1e-4, help="weight of sum pi^ID (default 1e-4)")
-    p.add_argument("--lam-reg", type=float, default=3e-4, help="weight of the L1+L2 weight penalty (default 3e-4)")
-    p.add_argument("--lr", type=float, default=5e-4, help="Adam learning rate of the weights (default 5e-4)")
-    p.add_argument("--lr-gates", type=float, default=1e-2, help="Adam learning rate of the gate logits (default 1e-2)")
-    p.add_argument("--tau", type=float, default=1.0, help="Gumbel-softmax temperature (default 1)")
+    p.add_argument("--lam-relu", type=non_negative_number, default=2e-3, help="weight of sum pi^ReLU (default 2e-3, pushing)")
+    p.add_argument("--lam-id", type=non_negative_number, default=1e-4, help="weight of sum pi^ID (default 1e-4)")
+    p.add_argument("--lam-reg", type=non_negative_number, default=3e-4, help="weight of the L1+L2 weight penalty (default 3e-4)")
+    p.add_argument("--lr", type=positive_number, default=5e-4, help="Adam learning rate of the weights (default 5e-4)")
+    p.add_argument("--lr-gates", type=positive_number, default=1e-2, help="Adam learning rate of the gate logits (default 1e-2)")
+    p.add_argument("--tau", type=positive_number, default=1.0, help="Gumbel-softmax temperature (default 1)")
     p.add_argument("--soft", action="store_true", help="soft Gumbel samples instead of straight-through one-hot")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--history", type=int, default=1, help="trajectory data: past steps the model reads (default 1)")
-    p.add_argument("--rollout", type=int, default=1,
+    p.add_argument("--batch-size", type=positive_count, default=256)
+    p.add_argument("--history", type=positive_count, default=1, help="trajectory data: past steps the model reads (default 1)")
+    p.add_argument("--rollout", type=positive_count, default=1,
                    help="trajectory data: autoregressive steps in the loss (default 1: one-step prediction, "
                         "as the paper trains its sparsified models)")
     p.add_argument("--val-fraction", type=float, default=0.1, help="held-out fraction (episodes or rows)")
-    p.add_argument("--retries", type=int, default=0,
+    p.add_argument("--retries", type=non_negative_count, default=0,
                    help="redo a round up to N times when its validation error jumps 10x (default 0)")
     p.add_argument("--baseline", action="store_true", help="also run L1 channel pruning at the same budgets")
     p.add_argument("--seed", type=int, default=0)
@@ -76,14 +77,19 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _is_supervised(path) -> bool:
-    import numpy as np
+SUPERVISED = "an .npz with arrays X (N, in) and Y (N, out)"
 
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            return "X" in f.files and "Y" in f.files
-    except (OSError, ValueError):
-        return False
+
+def _arrays(path) -> dict:
+    """The data file's arrays (one clear line on a missing, damaged or foreign file)."""
+    from nn2mip.data import load_npz
+
+    return load_npz(path, "data file", f"a trajectory dataset (`nn2mip collect`) or {SUPERVISED}")
+
+
+def _is_supervised(path) -> bool:
+    arrays = _arrays(path)
+    return "X" in arrays and "Y" in arrays
 
 
 def _supervised(args):
@@ -94,8 +100,15 @@ def _supervised(args):
     from nn2mip.sparsify import SparseMLP
     from nn2mip.sparsify.modules import fold_normalization
 
-    with np.load(args.data, allow_pickle=False) as f:
-        X, Y = np.asarray(f["X"], np.float32), np.asarray(f["Y"], np.float32)
+    arrays = _arrays(args.data)
+    try:
+        X, Y = np.asarray(arrays["X"], np.float32), np.asarray(arrays["Y"], np.float32)
+    except (TypeError, ValueError):
+        raise SparsifyArgumentError(f"{args.data}: X and Y must be numeric arrays; expected {SUPERVISED}") from None
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
+        raise SparsifyArgumentError(f"{args.data}: X or Y contains NaN or infinite values")
+    if len(X) < 2:
+        raise SparsifyArgumentError(f"{args.data}: {len(X)} rows; training and validation need at least 2")
     if X.ndim != 2 or Y.ndim not in (1, 2) or X.shape[0] != Y.shape[0]:
         raise SparsifyArgumentError(f"{args.data}: X must be (N, in) and Y (N, out) with the same N; got {X.shape}, "
                                     f"{Y.shape}")
@@ -212,4 +225,7 @@ def run(args) -> int:
 
 
 def _save(spec, out: Path, meta_of, force: bool) -> None:
+    from nn2mip.fileio import ensure_parent
+
+    ensure_parent(out / "spectrum.json")  # announces a new folder
     spec.save(out, force=force, meta_fn=meta_of)

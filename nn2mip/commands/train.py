@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from nn2mip.commands.arguments import positive_count, positive_number
 from nn2mip.errors import Nn2mipError
 
 MODELS = ("mlp",)
@@ -34,12 +35,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--model", choices=MODELS, default="mlp", help="model class (default: mlp)")
     p.add_argument("--hidden", type=_int_list, default=[256, 256, 256],
                    help="hidden widths, comma-separated (default: 256,256,256; '' for an affine model)")
-    p.add_argument("--history", type=int, default=1, help="past (state, action) pairs the model reads (default 1)")
-    p.add_argument("--rollout", type=int, default=5, help="autoregressive steps in the loss (default 5)")
-    p.add_argument("--epochs", type=int, default=None, help="maximum epochs (default 200; 10 with --quick)")
-    p.add_argument("--lr", type=float, default=5e-4, help="Adam learning rate (default 5e-4, the paper's)")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--patience", type=int, default=None,
+    p.add_argument("--history", type=positive_count, default=1, help="past (state, action) pairs the model reads (default 1)")
+    p.add_argument("--rollout", type=positive_count, default=5, help="autoregressive steps in the loss (default 5)")
+    p.add_argument("--epochs", type=positive_count, default=None, help="maximum epochs (default 200; 10 with --quick)")
+    p.add_argument("--lr", type=positive_number, default=5e-4, help="Adam learning rate (default 5e-4, the paper's)")
+    p.add_argument("--batch-size", type=positive_count, default=256)
+    p.add_argument("--patience", type=positive_count, default=None,
                    help="stop after this many epochs without a better validation loss (default 20; 5 with --quick)")
     p.add_argument("--val-fraction", type=float, default=0.1, help="fraction of episodes held out (default 0.1)")
     p.add_argument("--frame", choices=("world", "object"), default="world",
@@ -49,7 +50,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--quick", action="store_true", help="a short run (10 epochs) to check the pipeline")
-    p.add_argument("--horizon", type=int, default=10, help="horizon of the reported prediction error (default 10)")
+    p.add_argument("--horizon", type=positive_count, default=10, help="horizon of the reported prediction error (default 10)")
     p.add_argument("--report", default=None, metavar="JSON", help="also write the training report as JSON")
     p.add_argument("-o", "--output", required=True, metavar="MODEL.pt", help="checkpoint to write")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")

@@ -119,6 +119,9 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
         extra["warm_planner"] = make_planner(spec.pop("name"), model, setup, horizon=horizon,
                                              time_limit=spec.pop("time_limit"), seed=seed,
                                              action_region=action_region, **spec)
+    if isinstance(model, torch.export.ExportedProgram):  # not callable, not picklable: wrap it
+        from nn2mip.checkpoint import ExportedModel
+        model = ExportedModel(model).eval()
     compile_kw = {}
     opts = setup.get("model_options")
     if opts and _takes_features(model):

@@ -5,7 +5,8 @@
 episode so a crash never loses finished episodes. A planner that raises mid-episode
 (solver failure, infeasible MIP, a bug) is logged on that step and the loop goes on
 with the previous plan shifted to the current step (``fallback: "shift"``), or a random
-action when there is none yet (``fallback: "random"``). A hard solver crash (SIGSEGV)
+action when there is none yet (``fallback: "random"``); each distinct error is also shown
+on the console once per episode (a warning of logger ``nn2mip``). A hard solver crash (SIGSEGV)
 kills the process unless the planner solves in a child process (``isolate=True``).
 
 History padding: before ``h`` states have been observed the window is filled with
@@ -16,6 +17,7 @@ box, or the first discrete value), as the planners need a full window.
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections import deque
 
@@ -25,6 +27,8 @@ from nn2mip.control.base import shift_plan
 from nn2mip.fileio import atomic_path, check_writable, to_jsonable
 
 GOAL_STREAM = 7919  # goals of seed s come from default_rng([s, GOAL_STREAM])
+
+log = logging.getLogger("nn2mip")
 
 
 _jsonable = to_jsonable
@@ -76,6 +80,7 @@ def run_episode(env, planner, goal=None, steps: int = 20, replan_every: int = 1,
     t_start = time.perf_counter()
     initial_metrics = env.metrics(np.asarray(obs, float), goal)
     records, plan, plan_age = [], None, 0
+    reported = set()  # planner errors already shown on the console this episode
     if frames is not None:
         frames.append(env.render())
     if observations is not None:
@@ -98,6 +103,11 @@ def run_episode(env, planner, goal=None, steps: int = 20, replan_every: int = 1,
                 else:
                     plan, plan_age = np.asarray(env.sample_action(rng), float).reshape(1, -1), 0
                     rec["fallback"] = "random"
+                if rec["error"] not in reported:  # a fallback is never silent; each distinct error once
+                    reported.add(rec["error"])
+                    what = "a random action" if rec["fallback"] == "random" else "the previous plan, shifted"
+                    log.warning("planner %r failed at step %d of episode seed %s (%s); the episode goes on with "
+                                "%s (every fallback is in the log)", planner.name, t, seed, rec["error"], what)
             rec["seconds"] = time.perf_counter() - t0
             st = dict(planner.last_stats or {})
             for k in ("status", "objective", "model_objective", "gap", "best_bound", "binaries", "relu_binaries",
@@ -195,6 +205,8 @@ def run_episodes(env, planner, episodes: int = 20, steps: int = 20, seed: int = 
     at the start). ``frames``: a list that receives the first episode's rendered images.
     Returns ``{"meta", "episodes", "summary"}``.
     """
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
     if out is not None:
         check_writable(out, force)
     payload = {"meta": dict(meta or {}), "episodes": [], "summary": {}}
@@ -223,6 +235,8 @@ def run_comparison(env, planners: dict, episodes: int = 20, steps: int = 20, see
     ``name / reference`` and the median per-step seconds of each.
     Returns ``{"meta", "planners": {name: {"episodes", "summary"}}, "comparison"}``.
     """
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
     if out is not None:
         check_writable(out, force)
     names = list(planners)
