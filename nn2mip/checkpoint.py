@@ -66,7 +66,8 @@ def _first_line(exc: BaseException) -> str:
     lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
     for ln in lines:
         if "unsupported global" in ln.lower() or "Unsupported operand" in ln:
-            return f"{type(exc).__name__}: {ln}"
+            # torch goes on to suggest allowlisting the global "if you trust" it: not our advice
+            return f"{type(exc).__name__}: {ln.split('. Please use', 1)[0].rstrip('.')}"
     kept = [t for t in (_ADVICE.sub("", ln).strip() for ln in lines) if t]
     return f"{type(exc).__name__}: {kept[0] if kept else 'the file does not load'}"
 

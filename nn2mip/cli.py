@@ -36,6 +36,10 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = NEGATIVE_VALUE
 
+    def error(self, message: str):
+        """One line on stderr, exit code 2 (argparse's default also prints the whole usage)."""
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(prog="nn2mip", description=__doc__.split("\n")[0])

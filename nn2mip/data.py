@@ -110,6 +110,12 @@ def load_npz(path, what: str = "numpy archive", expected: str = "") -> dict:
     why = _describe_bad_file(path, ".npz")
     if why is None and not zipfile.is_zipfile(path):
         why = f"{path} is not a {what}: not a complete .npz (zip) archive (truncated, or another kind of file)"
+    if why is None:
+        with zipfile.ZipFile(path) as z:
+            foreign = [n for n in z.namelist() if not n.endswith(".npy")]
+        if foreign:
+            why = (f"{path} is a zip archive but not a {what} (.npz): {len(foreign)} of its members are not numpy "
+                   f"arrays (e.g. {foreign[0]!r}; a torch checkpoint is a zip archive too)")
     if why is not None:
         raise DatasetError(why + tail)
     try:
@@ -164,7 +170,7 @@ def load_dataset(path, task: str | None = None) -> Dataset:
     missing = [k for k in ("obs", "actions", "meta") if k not in arrays]
     if missing:
         raise DatasetError(f"{path} is not an nn2mip dataset: it has no {', '.join(missing)} array "
-                           f"(it holds {', '.join(sorted(arrays)) or 'no arrays'}); expected {expected[3:]}")
+                           f"(it holds {', '.join(sorted(arrays)[:6]) or 'no arrays'}); expected {expected}")
     try:
         meta = json.loads(str(arrays["meta"]))
         if not isinstance(meta, dict):

@@ -9,7 +9,6 @@ import os
 import tempfile
 from pathlib import Path
 
-
 log = logging.getLogger("nn2mip")
 
 

@@ -56,6 +56,7 @@ import mip
 import numpy as np
 
 from nn2mip import costs as _costs
+from nn2mip import sizing as _sizing
 from nn2mip.emit import EmitRecord, check_emittable, emit, safe_name
 from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
 from nn2mip.fileio import check_writable, default_mode, ensure_parent
@@ -63,6 +64,7 @@ from nn2mip.ir import Graph
 from nn2mip.solvers import SolveResult, backend, make_model, no_cyclic_gc, solve_model, solver_info
 
 WRITE_FORMATS = (".mps", ".lp", ".mps.gz")
+DEFAULT_MAX_SIZE = _sizing.DEFAULT_MAX_SIZE
 
 
 # ---------------------------------------------------------------------- writing
@@ -451,8 +453,9 @@ class Program(_Base):
     def __init__(self, base: Graph, horizon: int, state_dim: int, action_dim: int, history: int = 1,
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
                  bounds_through_time: bool = True, retighten_passes=None, solver: str = "cbc",
-                 name: str = "plan"):
+                 name: str = "plan", progress: bool = False):
         self._init_base(solver)
+        self.progress = bool(progress)  # a progress bar over the steps of each build
         if int(horizon) < 1:
             raise ShapeError(f"horizon must be >= 1, got {horizon}")
         if int(history) < 1:
@@ -633,7 +636,11 @@ class Program(_Base):
         free_box = (np.concatenate(f_lo + A_lo[h - 1:]), np.concatenate(f_hi + A_hi[h - 1:]))
         self.graphs, self.records, self.binaries_per_step = [], [], []
         self.bounds_empty = []
-        for t in range(H):
+        steps = range(H)
+        if getattr(self, "progress", False):
+            from tqdm.auto import tqdm
+            steps = tqdm(steps, desc="building steps", unit="step", leave=False)
+        for t in steps:
             lo = np.concatenate(S_lo[t:t + h] + A_lo[t:t + h])
             hi = np.concatenate(S_hi[t:t + h] + A_hi[t:t + h])
             g = self.base.copy()
@@ -949,7 +956,8 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     action_dim: int | None = None, history: int = 1, state_bounds=None, action_bounds=None,
                     action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
-                    step_passes=None, **lower_options):
+                    step_passes=None, max_size: int | None = DEFAULT_MAX_SIZE, progress: bool = False,
+                    **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
     Args:
@@ -976,6 +984,11 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             ``SymbolicBounds`` in the list gets the window's linear forms.
         frontend, debug, lower_options: forwarded to :func:`nn2mip.lower`.
         solver: the backend the model is built on (``solve`` may switch; see there).
+        max_size: refuse (:class:`~nn2mip.sizing.ProgramTooLargeError`, before building) a
+            program whose estimated size (:func:`nn2mip.sizing.estimate`: MIP nonzeros plus the
+            coefficients bound propagation carries, which grow with the horizon squared) is
+            past this; ``None`` for no limit.
+        progress: show a progress bar over the steps while building.
     """
     from nn2mip.lowering import lower
 
@@ -1003,9 +1016,14 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise MissingBoundsError("bounds_through_time=False (the naive build, passes=None) needs finite "
                                      "state_bounds=(lo, hi) for every step")
+    if int(horizon) >= 1 and base.input_size == int(history) * (int(state_dim) + int(action_dim)):
+        est = _sizing.estimate(base, horizon, state_dim, action_dim, history, initial_fixed=initial is not None,
+                               bounds_through_time=btt)
+        _sizing.check(est, max_size or None)
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
-                   bounds_through_time=btt, retighten_passes=step_passes, solver=solver, name=name or "plan")
+                   bounds_through_time=btt, retighten_passes=step_passes, solver=solver, name=name or "plan",
+                   progress=progress)
 
 
 __all__ = ["compile_program", "Program", "NetworkProgram", "Solution", "write_model", "safe_name"]

@@ -32,8 +32,10 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import logging
 import math
 import os
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -97,6 +99,7 @@ def make_model(solver: str = "cbc", name: str = "nn2mip") -> mip.Model:
             import highsbox  # noqa: F401 - python-mip finds libhighs through it
         except ImportError as exc:
             raise SolverError("solver 'highs' needs the highsbox package: pip install highsbox") from exc
+        _import_mip_highs()
     try:
         model = mip.Model(name=name, solver_name=on)
     except Exception as exc:  # backends raise assorted types (InterfaceingError, OSError, ...)
@@ -110,6 +113,29 @@ def make_model(solver: str = "cbc", name: str = "nn2mip") -> mip.Model:
                           "Use solver='cbc' (embedded) or solver='highs'") from exc
     model.verbose = 0
     return model
+
+
+class _HighsFallbackNote(logging.Filter):
+    """Drops python-mip's note that highspy's library has no C API and highsbox is used instead:
+    nn2mip asks for highsbox on purpose. Its other messages (the fallback failing too) pass."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("HiGHS C API not accessible")
+
+
+def _import_mip_highs() -> None:
+    """Import ``mip.highs`` (which logs the note at import) with the note filtered out."""
+    if "mip.highs" in sys.modules:
+        return
+    note = _HighsFallbackNote()
+    highs_log = logging.getLogger("mip.highs")
+    highs_log.addFilter(note)
+    try:
+        import mip.highs  # noqa: F401
+    except Exception:  # python-mip's own error surfaces when the model is made
+        pass
+    finally:
+        highs_log.removeFilter(note)
 
 
 def backend(solver: str) -> str:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nn2mip.commands.arguments import positive_count
+from nn2mip.commands.arguments import non_negative_count, positive_count
 from nn2mip.errors import Nn2mipError, ShapeError
 
 
@@ -36,6 +36,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--norm", default="l1", choices=["l1", "linf", "l2sq"], help="distance to the goal")
     p.add_argument("--passes", default="default", choices=["default", "none"], help="'none': the naive build")
     p.add_argument("--solver", default="cbc", choices=["cbc", "highs", "gurobi"], help="backend that writes the file")
+    p.add_argument("--max-size", type=non_negative_count, default=None, metavar="N",
+                   help="refuse a program whose estimated size (nonzeros + bound-propagation coefficients, which "
+                        "grow with the horizon squared) is past N (default 50,000,000; 0: no limit)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar while building")
     p.add_argument("-o", "--output", required=True, help="output path ending in .mps, .lp or .mps.gz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=run)
@@ -55,11 +59,21 @@ def parse_vector(text: str, what: str) -> np.ndarray:
         raise ShapeError(f"{what}: expected a comma-separated list of numbers or a .npy file, got {text!r}") from None
 
 
+def _finite(arr, what: str):
+    """``arr`` (or None) if every entry is a finite number, else ShapeError naming the first bad one."""
+    if arr is not None and not np.all(np.isfinite(arr)):
+        i = int(np.argmax(~np.isfinite(np.ravel(arr))))
+        raise ShapeError(f"{what}: entry {i} is {np.ravel(arr)[i]}; give finite numbers")
+    return arr
+
+
 def parse_bounds(text: str, what: str, size: int | None = None):
     """``"LO,HI"`` scalars or a .npy of shape (2, size) -> (lo, hi)."""
     if text is None:
         return None
     arr = parse_vector(text, what)
+    if np.isnan(arr).any():
+        raise ShapeError(f"{what}: NaN is not a bound; give numbers (-inf / inf for an unbounded side)")
     if arr.shape == (2,):
         return float(arr[0]), float(arr[1])
     if arr.ndim == 2 and arr.shape[0] == 2 and (size is None or arr.shape[1] == size):
@@ -101,21 +115,27 @@ def run(args) -> int:
     ab = parse_bounds(args.action_bounds, "--action-bounds", m)
     if ab is None and meta.get("action_low") is not None and meta.get("action_high") is not None:
         ab = (np.asarray(meta["action_low"], float), np.asarray(meta["action_high"], float))
-    values = parse_vector(args.action_values, "--action-values")
+    values = _finite(parse_vector(args.action_values, "--action-values"), "--action-values")
     initial = None
     if args.initial is not None:
-        y0 = parse_vector(args.initial, "--initial")
+        y0 = _finite(parse_vector(args.initial, "--initial"), "--initial")
         if y0.ndim == 1 and h > 1 and y0.size == h * n:
             y0 = y0.reshape(h, n)
-        u = parse_vector(args.initial_actions, "--initial-actions")
+        u = _finite(parse_vector(args.initial_actions, "--initial-actions"), "--initial-actions")
         if u is not None and u.ndim == 1 and h > 1:
             u = u.reshape(h - 1, m) if u.size == (h - 1) * m else u
         initial = (y0, u)
+    from nn2mip.fileio import check_writable
+    from nn2mip.sizing import DEFAULT_MAX_SIZE
+
+    check_writable(args.output, args.force)  # before a long build
+    goal = None if args.goal is None else _finite(parse_vector(args.goal, "--goal"), "--goal")
+    max_size = DEFAULT_MAX_SIZE if args.max_size is None else (args.max_size or None)
     prog = nn2mip.compile(model, horizon=args.horizon, state_dim=n, action_dim=m, history=h, state_bounds=sb,
                           action_bounds=ab, action_values=None if values is None else list(values),
-                          initial=initial, passes=passes, solver=args.solver)
-    if args.goal is not None:
-        goal = parse_vector(args.goal, "--goal")
+                          initial=initial, passes=passes, solver=args.solver, max_size=max_size,
+                          progress=not args.no_progress and args.horizon >= 50)
+    if goal is not None:
         if goal.ndim == 1 and goal.size == args.horizon * n and goal.size != n:
             goal = goal.reshape(args.horizon, n)
         prog.minimize_distance(goal, norm=args.norm)

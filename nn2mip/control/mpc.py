@@ -28,7 +28,7 @@ from nn2mip.fileio import atomic_path, check_writable, to_jsonable
 
 GOAL_STREAM = 7919  # goals of seed s come from default_rng([s, GOAL_STREAM])
 
-log = logging.getLogger("nn2mip")
+logger = logging.getLogger("nn2mip")
 
 
 _jsonable = to_jsonable
@@ -106,7 +106,7 @@ def run_episode(env, planner, goal=None, steps: int = 20, replan_every: int = 1,
                 if rec["error"] not in reported:  # a fallback is never silent; each distinct error once
                     reported.add(rec["error"])
                     what = "a random action" if rec["fallback"] == "random" else "the previous plan, shifted"
-                    log.warning("planner %r failed at step %d of episode seed %s (%s); the episode goes on with "
+                    logger.warning("planner %r failed at step %d of episode seed %s (%s); the episode goes on with "
                                 "%s (every fallback is in the log)", planner.name, t, seed, rec["error"], what)
             rec["seconds"] = time.perf_counter() - t0
             st = dict(planner.last_stats or {})
