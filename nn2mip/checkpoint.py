@@ -197,10 +197,10 @@ class ExportedModel(torch.nn.Module):
     """A ``torch.export`` program as a module the planners can call, batch and pickle.
 
     An ``ExportedProgram`` cannot be called (``program.module()`` can), runs only the batch
-    size it was exported with unless that dimension was exported as dynamic, and does not
+    size it was exported with (one row, for a dynamics model nn2mip lowers), and does not
     survive pickling to a worker process (its graph renames a placeholder called ``input``
-    and no longer matches its signature). This wrapper calls ``program.module()`` in chunks
-    of the exported batch size (vectorised with ``torch.vmap`` for batch size 1), lowers through the program itself (``nn2mip_lower``, so the
+    and no longer matches its signature). This wrapper calls ``program.module()`` row by row
+    on a batch (vectorised with ``torch.vmap``), lowers through the program itself (``nn2mip_lower``, so the
     MIP is exactly the exported function), and pickles as the program's saved bytes, read
     back with the same refusal to unpickle arbitrary objects as :func:`safe_export_load`.
     """
@@ -215,30 +215,26 @@ class ExportedModel(torch.nn.Module):
             raise ModelFileError(f"the torch.export program takes {len(user)} inputs; a dynamics model takes one, "
                                  "the flat window concat(states, actions)")
         shape = getattr(user[0].meta.get("val"), "shape", ())
+        if len(shape) == 2 and isinstance(shape[0], int) and shape[0] != 1:
+            raise ModelFileError(f"the torch.export program was exported with a batch of {shape[0]} rows; nn2mip "
+                                 "lowers the whole exported input, so export a dynamics model with a batch of one "
+                                 "row, torch.export.export(model, (torch.zeros(1, n + m),))")
         self.program = program
         self.inner = program.module()
-        #: the batch size the program was exported with when it is static, else None
-        self.batch = int(shape[0]) if len(shape) == 2 and isinstance(shape[0], int) else None
+        #: whether the program runs one row at a time (exported with a static batch of 1)
+        self.single_row = len(shape) == 2 and shape[0] == 1
         self.in_dim = int(shape[-1]) if len(shape) and isinstance(shape[-1], int) else None
         self._vmap = True
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        b = self.batch
-        if b is None or x.shape[0] == b:
+        if not self.single_row or x.shape[0] == 1:
             return self.inner(x)
-        if b == 1 and self._vmap:
+        if self._vmap:
             try:  # one row at a time, vectorised: the program sees (1, in) per row
                 return torch.vmap(lambda row: self.inner(row[None])[0])(x)
             except Exception:  # an op without a batching rule: fall back to the loop, for good
                 self._vmap = False
-        outs = []
-        for start in range(0, x.shape[0], b):
-            chunk = x[start:start + b]
-            short = b - chunk.shape[0]
-            if short:  # pad the last chunk with copies of its first row; trimmed below
-                chunk = torch.cat([chunk, chunk[:1].expand(short, -1)])
-            outs.append(self.inner(chunk)[:b - short])
-        return torch.cat(outs)
+        return torch.cat([self.inner(x[i:i + 1]) for i in range(x.shape[0])])
 
     def train(self, mode: bool = True):
         """Only the flag: an exported program has no training mode (its module refuses ``train()``)."""

@@ -65,7 +65,8 @@ def estimate(graph, horizon: int, state_dim: int, action_dim: int, history: int 
         columns = H * free0 + m * H * (H + 1) // 2  # sum over steps of the free variables so far
         units = s.affine_units + s.relu + s.id + n  # forms per step: each unit's, while it is built
         forms = 2 * n * columns + 2 * units * (free0 + m * H)  # every state's (lo, hi) forms + the widest step's
-    return Estimate(H, H * per_step_vars, H * per_step_rows, H * per_step_nz, int(forms))
+    window = h * n + (h - 1) * m  # the initial window's variables
+    return Estimate(H, H * per_step_vars + window, H * per_step_rows, H * per_step_nz, int(forms))
 
 
 def check(est: Estimate, max_size: int | None) -> None:

@@ -208,3 +208,47 @@ def test_concurrent_export_loads_restore_torch_load(tmp_path):
         t.join()
     assert not errors
     assert torch.load is real_load
+
+
+def test_refusal_drops_torchs_advice_to_load_unsafely(tmp_path):
+    path = tmp_path / "evil.pt"
+    torch.save({"x": Evil()}, path)
+    with pytest.raises(ModelFileError) as info:
+        load_model(path)
+    text = str(info.value)
+    assert "Unsupported global" in text and "pickle" in text.lower()  # names the refused global
+    for advice in ("weights_only=False", "weights_only` set to `False", "add_safe_globals", "trusted source"):
+        assert advice not in text
+
+
+def _exported_mlp(batch: int):
+    torch.manual_seed(3)
+    net = nn.Sequential(nn.Linear(3, 6), nn.ReLU(), nn.Linear(6, 2)).eval()
+    return net, torch.export.export(net, (torch.zeros(batch, 3),))
+
+
+def test_exported_model_calls_any_batch_and_survives_pickling():
+    """A .pt2 program exported with one row runs on any batch, pickles (as a worker process
+    receives it) and lowers to the same function."""
+    net, ep = _exported_mlp(1)
+    model = checkpoint.ExportedModel(ep)
+    x = torch.randn(7, 3)
+    with torch.no_grad():
+        want = net(x)
+        np.testing.assert_allclose(model(x).numpy(), want.numpy(), rtol=1e-6, atol=1e-6)
+        again = pickle.loads(pickle.dumps(model))
+        np.testing.assert_allclose(again(x).numpy(), want.numpy(), rtol=1e-6, atol=1e-6)
+    assert again.eval() is again and not again.training  # the exported module itself refuses train()
+    g = nn2mip.lower(again, input_bounds=(-1, 1))
+    X = np.random.default_rng(0).uniform(-1, 1, size=(20, 3))
+    with torch.no_grad():
+        np.testing.assert_allclose(g.evaluate(X), net(torch.tensor(X, dtype=torch.float32)).numpy(), atol=1e-5)
+
+
+def test_exported_model_needs_one_row_and_one_input():
+    with pytest.raises(ModelFileError, match="batch of 4 rows"):
+        checkpoint.ExportedModel(_exported_mlp(4)[1])
+    m = Residual().to(F64).eval()
+    ep = torch.export.export(m, (torch.zeros(1, 2, dtype=F64), torch.zeros(1, 1, dtype=F64)))
+    with pytest.raises(ModelFileError, match="takes 2 inputs"):
+        checkpoint.ExportedModel(ep)

@@ -76,3 +76,29 @@ def test_data_ranges_per_dimension():
     np.testing.assert_allclose(r["obs_min"], ds.obs.min(axis=(0, 1)))
     np.testing.assert_allclose(r["action_max"], ds.actions.max(axis=(0, 1)))
     assert all(isinstance(v, float) for v in r["obs_max"])
+
+
+@pytest.mark.parametrize("content,match", [
+    (b"", r"empty \(0 bytes\)"),
+    (b"\x93NUMPY random bytes" * 20, r"not a complete \.npz"),
+    ("truncated", r"not a complete \.npz"),
+    ("object_array", r"pickled Python objects"),
+    ("no_obs", r"has no obs, actions array"),
+])
+def test_damaged_and_foreign_dataset_files_are_one_clear_line(tmp_path, content, match):
+    from nn2mip.data import DatasetError, load_dataset, save_dataset
+
+    path = tmp_path / "d.npz"
+    if content == "truncated":
+        save_dataset(tmp_path / "good.npz", np.zeros((2, 3, 1)), np.zeros((2, 2, 1)), {"task": "t"})
+        path.write_bytes((tmp_path / "good.npz").read_bytes()[:200])
+    elif content == "object_array":
+        np.savez(path, obs=np.array([{"a": 1}], dtype=object))
+    elif content == "no_obs":
+        np.savez(path, meta=np.array("{}"))
+    else:
+        path.write_bytes(content)
+    with pytest.raises(DatasetError, match=match) as info:
+        load_dataset(path)
+    text = str(info.value)
+    assert "\n" not in text and "allow_pickle" not in text and str(path) in text

@@ -209,3 +209,17 @@ def test_highs_options_reach_highs():
 def test_solver_options_must_be_a_dict():
     with pytest.raises(SolverError, match="dict"):
         solver_options.check_solver_options("cbc", [("cuts", 0)])
+
+
+def test_highs_models_print_no_fallback_note():
+    """python-mip logs "HiGHS C API not accessible ... Falling back to highsbox" when it loads
+    HiGHS through highsbox, which nn2mip does on purpose: nn2mip's calls show no such note."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("highsbox")
+    code = "from nn2mip.solvers import make_model; m = make_model('highs'); print(m.solver_name)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "HIGHS" in proc.stdout.upper()
+    assert "C API not accessible" not in proc.stderr and "Falling back" not in proc.stderr

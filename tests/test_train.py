@@ -197,3 +197,14 @@ def test_cli_train_object_frame_for_a_pushing_task(tmp_path, monkeypatch, capsys
                  "-o", str(tmp_path / "lin.pt")]) == 2
     err = capsys.readouterr().err
     assert "--frame world" in err and not (tmp_path / "lin.pt").exists()
+
+
+@pytest.mark.parametrize("kw,match", [({"epochs": 0}, "epochs must be at least 1"),
+                                      ({"patience": 0}, "patience must be at least 1"),
+                                      ({"lr": float("nan")}, "lr must be a positive number")])
+def test_an_empty_training_budget_is_refused(kw, match):
+    """Zero epochs used to return (and the CLI to save) an untrained model."""
+    from nn2mip.train import TrainingArgumentError
+
+    with pytest.raises(TrainingArgumentError, match=match):
+        train_dynamics(_linear_dataset(E=4, T=6), hidden=[4], rollout=2, progress=False, **kw)

@@ -129,3 +129,37 @@ def test_control_command_plans_on_the_mean_of_repeated_models(tmp_path, capsys):
     assert main(["control", "push_t", "--model", str(paths[0]), "--model", str(wrong),
                  "-o", str(tmp_path / "w.json")]) == 2
     assert "obs_dim=3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("worker", [True, False], ids=["worker", "in_process"])
+def test_control_runs_a_torch_export_model(tmp_path, capsys, worker):
+    """A .pt2 dynamics model plans like a checkpoint: in the MIP worker process (the program is
+    sent to it as its saved bytes) and in process (called through program.module()); no step
+    falls back."""
+    import torch
+
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(12, 8), torch.nn.ReLU(), torch.nn.Linear(8, 8)).eval()
+    path = tmp_path / "push.pt2"  # push_t: 8 states, 4 actions, a finite observation box for the bounds
+    torch.export.save(torch.export.export(net, (torch.zeros(1, 12),)), str(path))
+    out = tmp_path / "log.json"
+    planners = "mip" if worker else "mip,mppi"
+    rc = main(["control", "push_t", "--model", str(path), "--planner", planners, "--episodes", "1", "--steps", "2",
+               "--horizon", "2", "--time-limit", "0.5", "--warm-start", "shift", "-o", str(out), "--no-progress",
+               "--solver-process" if worker else "--no-solver-process"])
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads(out.read_text())
+    runs = [res] if worker else list(res["planners"].values())
+    for run in runs:
+        steps = [s for e in run["episodes"] for s in e["steps"]]
+        assert len(steps) == 2 and all(s["error"] is None and s["fallback"] is None for s in steps), steps
+
+
+def test_control_refuses_a_torch_export_model_of_another_size(tmp_path, capsys):
+    import torch
+
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4)).eval()
+    path = tmp_path / "small.pt2"
+    torch.export.save(torch.export.export(net, (torch.zeros(1, 3),)), str(path))
+    assert main(["control", "cartpole", "--model", str(path), "-o", str(tmp_path / "o.json")]) == 2
+    assert "takes 3 inputs" in capsys.readouterr().err

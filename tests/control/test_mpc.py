@@ -116,3 +116,21 @@ def test_history_two_is_padded_and_shifted():
     assert seen[0][0].shape == (2, 1) and seen[0][1].shape == (1, 1)
     assert seen[0][0].tolist() == [[0.0], [0.0]] and seen[0][1].tolist() == [[0.0]]
     assert seen[2][0][:, 0].tolist() == [0.0, 0.0] and seen[2][1].shape == (1, 1)
+
+
+def test_fallbacks_are_shown_on_the_console(caplog):
+    """A planner failure is never silent: the first of each distinct error says what the loop does."""
+    env = pwa_env(start=[-2.0])
+    p = Flaky(env.dynamics, horizon=4, state_dim=1, action_dim=1, samples=20, iterations=1, fail_on={1, 2, 3})
+    with caplog.at_level("WARNING", logger="nn2mip"):
+        res = run_episode(env, p, goal=[1.0], steps=3, seed=0)
+    assert [r["fallback"] for r in res["steps"]] == ["random", "shift", "shift"]
+    shown = [r.getMessage() for r in caplog.records if r.name == "nn2mip"]
+    assert len(shown) == 1 and "a random action" in shown[0] and "simulated" in shown[0]
+
+
+def test_zero_episodes_are_refused():
+    env = pwa_env(start=[0.0])
+    p = MPPI(env.dynamics, horizon=2, state_dim=1, action_dim=1, samples=10, iterations=1)
+    with pytest.raises(ValueError, match="episodes must be at least 1"):
+        run_episodes(env, p, episodes=0, steps=1, progress=False)
