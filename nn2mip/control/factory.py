@@ -112,6 +112,9 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
 
     if name not in PLANNERS:
         raise Nn2mipError(f"unknown planner {name!r}; choose one of {', '.join(PLANNER_NAMES)}")
+    if isinstance(model, torch.export.ExportedProgram):  # not callable, not picklable: wrap it
+        from nn2mip.checkpoint import ExportedModel
+        model = ExportedModel(model).eval()
     if isinstance(extra.get("warm_planner"), dict):
         spec = dict(extra["warm_planner"])
         if "name" not in spec or "time_limit" not in spec:
@@ -119,9 +122,6 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
         extra["warm_planner"] = make_planner(spec.pop("name"), model, setup, horizon=horizon,
                                              time_limit=spec.pop("time_limit"), seed=seed,
                                              action_region=action_region, **spec)
-    if isinstance(model, torch.export.ExportedProgram):  # not callable, not picklable: wrap it
-        from nn2mip.checkpoint import ExportedModel
-        model = ExportedModel(model).eval()
     compile_kw = {}
     opts = setup.get("model_options")
     if opts and _takes_features(model):
