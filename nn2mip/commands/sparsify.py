@@ -88,8 +88,15 @@ def _arrays(path) -> dict:
 
 
 def _is_supervised(path) -> bool:
-    arrays = _arrays(path)
-    return "X" in arrays and "Y" in arrays
+    """Whether the file holds X and Y arrays (read from the archive's names; a damaged file is
+    explained by the loader that reads it next)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            return {"X.npy", "Y.npy"} <= set(z.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return False
 
 
 def _supervised(args):

@@ -99,7 +99,8 @@ def _snapshot(root: Path) -> dict:
 
 
 def _children() -> set[int]:
-    """Live (non-zombie) processes whose parent is this one."""
+    """Live (non-zombie) processes whose parent is this one, except multiprocessing's resource
+    tracker (one per interpreter once a process is spawned; it exits with the interpreter)."""
     me, out = str(os.getpid()), set()
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -110,7 +111,12 @@ def _children() -> set[int]:
             continue
         fields = stat.rsplit(")", 1)[1].split()
         if fields[1] == me and fields[0] != "Z":
-            out.add(int(entry))
+            try:
+                cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"multiprocessing.resource_tracker" not in cmdline:
+                out.add(int(entry))
     return out
 
 
