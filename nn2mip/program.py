@@ -56,9 +56,10 @@ import mip
 import numpy as np
 
 from nn2mip import costs as _costs
+from nn2mip import sizing as _sizing
 from nn2mip.emit import EmitRecord, check_emittable, emit, safe_name
 from nn2mip.errors import MissingBoundsError, Nn2mipError, ShapeError
-from nn2mip.fileio import check_writable
+from nn2mip.fileio import check_writable, default_mode, ensure_parent
 from nn2mip.ir import Graph
 from nn2mip.solvers import (
     SolveResult,
@@ -71,6 +72,7 @@ from nn2mip.solvers import (
 )
 
 WRITE_FORMATS = (".mps", ".lp", ".mps.gz")
+DEFAULT_MAX_SIZE = _sizing.DEFAULT_MAX_SIZE
 
 
 # ---------------------------------------------------------------------- writing
@@ -123,7 +125,9 @@ def write_model(model: mip.Model, path, force: bool = False) -> Path:
             text = fi.read().decode("latin-1")
         maximize = model.sense == mip.MAXIMIZE
         text = _lp_with_portable_sections(text) if native == ".lp" else _mps_with_sense(text, maximize)
+        ensure_parent(path)
         fd, staged = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=str(path.parent))
+        os.chmod(staged, default_mode())  # mkstemp's 0600 is a temporary file's mode, not an output's
         with os.fdopen(fd, "wb") as fo:
             if fmt == ".mps.gz":
                 with gzip.GzipFile(fileobj=fo, mode="wb") as gz:
@@ -234,10 +238,31 @@ def _bounds_pair(bounds, size: int, what: str):
     except ValueError:
         raise ShapeError(f"{what}: lo and hi must be scalars or have {size} entries, got shapes "
                          f"{np.shape(lo)} and {np.shape(hi)}") from None
+    for label, a in (("lower", lo), ("upper", hi)):
+        if np.isnan(a).any():
+            raise ShapeError(f"{what}: {label} bound of entry {int(np.argmax(np.isnan(a)))} is NaN; give numbers "
+                             "(an unbounded side is -inf / inf)")
+    if np.any(lo == np.inf) or np.any(hi == -np.inf):
+        i = int(np.argmax((lo == np.inf) | (hi == -np.inf)))
+        raise ShapeError(f"{what}: entry {i} has bounds [{lo[i]}, {hi[i]}], which no number lies in")
     if np.any(lo > hi):
         i = int(np.argmax(lo > hi))
         raise ShapeError(f"{what}: entry {i} has lower bound {lo[i]} above upper bound {hi[i]}")
     return lo, hi
+
+
+def _finite(values, what: str) -> np.ndarray:
+    """``values`` as a float array, or ShapeError naming the first NaN / infinite entry."""
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ShapeError(f"{what} must be numbers, got {type(values).__name__}") from None
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = f" at index {idx[0] if len(idx) == 1 else idx}" if idx else ""
+        raise ShapeError(f"{what} must be finite, got {arr[idx] if idx else float(arr)}{where}")
+    return arr
 
 
 def _inf(v: float) -> float:
@@ -481,8 +506,9 @@ class Program(_Base):
     def __init__(self, base: Graph, horizon: int, state_dim: int, action_dim: int, history: int = 1,
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
                  bounds_through_time: bool = True, retighten_passes=None, solver: str = "cbc",
-                 name: str = "plan"):
+                 name: str = "plan", progress: bool = False):
         self._init_base(solver)
+        self.progress = bool(progress)  # a progress bar over the steps of each build
         if int(horizon) < 1:
             raise ShapeError(f"horizon must be >= 1, got {horizon}")
         if int(history) < 1:
@@ -530,7 +556,10 @@ class Program(_Base):
         if len(vals) != self.m or any(len(v) < 1 for v in vals):
             raise ShapeError(f"action_values must be one list of values for all {self.m} action dims, "
                              "or one non-empty list per action dim")
-        return [np.asarray(sorted(set(float(x) for x in v))) for v in vals]
+        out = [np.asarray(sorted(set(float(x) for x in v))) for v in vals]
+        for i, v in enumerate(out):
+            _finite(v, f"action_values of action dimension {i}")
+        return out
 
     def _parse_initial(self, states_hist, actions_hist=None):
         s = np.asarray(states_hist, dtype=float)
@@ -660,7 +689,11 @@ class Program(_Base):
         free_box = (np.concatenate(f_lo + A_lo[h - 1:]), np.concatenate(f_hi + A_hi[h - 1:]))
         self.graphs, self.records, self.binaries_per_step = [], [], []
         self.bounds_empty = []
-        for t in range(H):
+        steps = range(H)
+        if getattr(self, "progress", False):
+            from tqdm.auto import tqdm
+            steps = tqdm(steps, desc="building steps", unit="step", leave=False)
+        for t in steps:
             lo = np.concatenate(S_lo[t:t + h] + A_lo[t:t + h])
             hi = np.concatenate(S_hi[t:t + h] + A_hi[t:t + h])
             g = self.base.copy()
@@ -865,13 +898,23 @@ class Program(_Base):
             raise ShapeError(f"unknown norm {norm!r}; use one of {_costs.NORMS}")
         if exact and norm != "l2sq":
             raise ShapeError(f"exact=True is for norm='l2sq'; {norm!r} is already exact as a linear program")
-        goal = np.asarray(goal, dtype=float)
+        goal = _finite(goal, "goal")
         if goal.shape not in ((self.n,), (self.H, self.n)):
             raise ShapeError(f"goal must have shape ({self.n},) or ({self.H}, {self.n}), got {goal.shape}")
-        sw = np.asarray(step_weights, dtype=float)
+        sw = _finite(step_weights, "step_weights")
         if sw.shape not in ((), (self.H - 1,)):
             raise ShapeError(f"step_weights must be a scalar or have H-1 = {self.H - 1} entries, got {sw.shape}")
-        weights = np.append(np.broadcast_to(sw, (self.H - 1,)), float(terminal_weight))
+        terminal_weight = float(_finite(terminal_weight, "terminal_weight"))
+        if dim_weights is not None:
+            dim_weights = _finite(dim_weights, "dim_weights")
+            if dim_weights.shape not in ((), (self.n,)):
+                raise ShapeError(f"dim_weights must be a scalar or have state_dim = {self.n} entries, got "
+                                 f"{dim_weights.shape}")
+        if np.any(sw < 0) or terminal_weight < 0 or (dim_weights is not None and np.any(dim_weights < 0)):
+            raise ShapeError("cost weights must be non-negative (a negative weight makes the cost non-convex)")
+        if int(pieces) < 1:
+            raise ShapeError(f"pieces must be at least 1, got {pieces}")
+        weights = np.append(np.broadcast_to(sw, (self.H - 1,)), terminal_weight)
         replacing = self._objective_spec is not None
         if replacing:
             self._check_untouched("minimize_distance (replacing the objective)")
@@ -966,7 +1009,8 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     action_dim: int | None = None, history: int = 1, state_bounds=None, action_bounds=None,
                     action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
-                    step_passes=None, **lower_options):
+                    step_passes=None, max_size: int | None = DEFAULT_MAX_SIZE, progress: bool = False,
+                    **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
     Args:
@@ -993,6 +1037,11 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             ``SymbolicBounds`` in the list gets the window's linear forms.
         frontend, debug, lower_options: forwarded to :func:`nn2mip.lower`.
         solver: the backend the model is built on (``solve`` may switch; see there).
+        max_size: refuse (:class:`~nn2mip.sizing.ProgramTooLargeError`, before building) a
+            program whose estimated size (:func:`nn2mip.sizing.estimate`: MIP nonzeros plus the
+            coefficients bound propagation carries, which grow with the horizon squared) is
+            past this; ``None`` for no limit.
+        progress: show a progress bar over the steps while building.
     """
     from nn2mip.lowering import lower
 
@@ -1020,9 +1069,14 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise MissingBoundsError("bounds_through_time=False (the naive build, passes=None) needs finite "
                                      "state_bounds=(lo, hi) for every step")
+    if int(horizon) >= 1 and base.input_size == int(history) * (int(state_dim) + int(action_dim)):
+        est = _sizing.estimate(base, horizon, state_dim, action_dim, history, initial_fixed=initial is not None,
+                               bounds_through_time=btt)
+        _sizing.check(est, max_size or None)
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
-                   bounds_through_time=btt, retighten_passes=step_passes, solver=solver, name=name or "plan")
+                   bounds_through_time=btt, retighten_passes=step_passes, solver=solver, name=name or "plan",
+                   progress=progress)
 
 
 __all__ = ["compile_program", "Program", "NetworkProgram", "Solution", "write_model", "safe_name"]

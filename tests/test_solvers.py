@@ -337,3 +337,17 @@ def test_good_limits_are_accepted():
     assert solvers.check_limits(np.float32(0.5), 0) == (0.5, 0.0)
     sol = small_plan().solve(time_limit=2, gap=0)
     assert sol.status == "optimal" and sol.bound_source == "solver"
+
+
+def test_highs_models_print_no_fallback_note():
+    """python-mip logs "HiGHS C API not accessible ... Falling back to highsbox" when it loads
+    HiGHS through highsbox, which nn2mip does on purpose: nn2mip's calls show no such note."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("highsbox")
+    code = "from nn2mip.solvers import make_model; m = make_model('highs'); print(m.solver_name)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "HIGHS" in proc.stdout.upper()
+    assert "C API not accessible" not in proc.stderr and "Falling back" not in proc.stderr
