@@ -112,3 +112,77 @@ def plot_frames(frames, path, distances=None, panels: int = 4, title: str | None
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
     return idx
+
+
+def plot_planner_episodes(logs: dict, path, force: bool = False, title: str | None = None):
+    """Episodes of several planners from the same starts: distance to the goal per step (thin:
+    each episode, thick: the mean) and each episode's final distance side by side.
+
+    ``logs`` maps a planner name to its episode logs (``run_episode``), episode k of every
+    planner starting alike. Returns the PNG's path.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6), gridspec_kw={"width_ratios": [1.4, 1]})
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    width = 0.8 / max(len(logs), 1)
+    for i, (name, eps) in enumerate(logs.items()):
+        c = colors[i % len(colors)]
+        curves = [[e["initial_metrics"]["distance"], *[np.nan if r.get("distance") is None else r["distance"]
+                                                       for r in e["steps"]]] for e in eps]
+        for d in curves:
+            a1.plot(range(len(d)), d, color=c, alpha=0.3, lw=1)
+        n = min(len(d) for d in curves)
+        a1.plot(range(n), np.nanmean([d[:n] for d in curves], axis=0), color=c, lw=2.5, label=f"{name.upper()} mean")
+        fin = [e["metrics"]["distance"] for e in eps]
+        a2.bar(np.arange(len(fin)) + i * width, fin, width, color=c, label=name.upper())
+    a1.set_xlabel("push")
+    a1.set_ylabel("distance to the goal")
+    a1.grid(alpha=0.3)
+    a1.legend(fontsize=8)
+    k = max(len(v) for v in logs.values())
+    a2.set_xticks(np.arange(k) + width * (len(logs) - 1) / 2, [str(j) for j in range(k)])
+    a2.set_xlabel("episode (same start and goal for every planner)")
+    a2.set_ylabel("final distance")
+    a2.grid(alpha=0.3, axis="y")
+    a2.legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path, force=force, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def save_episode_gif(frames, distances, path, fps: int = 2, force: bool = False, label: str = ""):
+    """One episode as a GIF (matplotlib's PillowWriter): each rendered frame titled with its
+    step and distance to the goal. ``distances``: one per step (after it), so ``frames`` has one
+    more (the start). Returns the GIF's path."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    frames = [np.asarray(f, dtype=np.uint8) for f in frames if f is not None]
+    if not frames:
+        raise ValueError("no frames to write: the env's render() returned nothing")
+    dist = [None, *distances][:len(frames)]
+    fig, ax = plt.subplots(figsize=(3.2, 3.4))
+    ax.set_axis_off()
+    im = ax.imshow(frames[0])
+    head = ax.set_title("", fontsize=9)
+
+    def show(i):
+        im.set_data(frames[i])
+        d = "" if dist[i] is None else f", distance {dist[i]:.0f}"
+        head.set_text(f"{label} {'start' if i == 0 else f'push {i}'}{d}".strip())
+        return im, head
+
+    anim = FuncAnimation(fig, show, frames=len(frames), blit=False)
+    with atomic_path(path, force=force, suffix=".gif") as tmp:
+        anim.save(str(tmp), writer=PillowWriter(fps=fps), dpi=80)
+    plt.close(fig)
+    return path
