@@ -124,6 +124,7 @@ def plot_planner_episodes(logs: dict, path, force: bool = False, title: str | No
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.6), gridspec_kw={"width_ratios": [1.4, 1]})
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -138,6 +139,7 @@ def plot_planner_episodes(logs: dict, path, force: bool = False, title: str | No
         a1.plot(range(n), np.nanmean([d[:n] for d in curves], axis=0), color=c, lw=2.5, label=f"{name.upper()} mean")
         fin = [e["metrics"]["distance"] for e in eps]
         a2.bar(np.arange(len(fin)) + i * width, fin, width, color=c, label=name.upper())
+    a1.xaxis.set_major_locator(MaxNLocator(integer=True))
     a1.set_xlabel("push")
     a1.set_ylabel("distance to the goal")
     a1.grid(alpha=0.3)
