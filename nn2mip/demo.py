@@ -312,6 +312,7 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
     out = prepare_out(out_dir, force)
     torch.manual_seed(cfg.seed)
     clock = _Clock()
+    load_start = os.getloadavg()[0]
     files = {}
     n = cfg.n_objects
 
@@ -410,6 +411,7 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
                "mip": {"model_relus": spec.relu_counts[-1], "objects": n, "horizon": cfg.horizon, **sizes},
                "control": control, "verdict": verdict, "seconds": sec, "cpu_seconds": cpu,
                "torch_threads": torch.get_num_threads(),
+               "machine": {"cpus": os.cpu_count(), "load_1min_start": load_start, "load_1min_end": os.getloadavg()[0]},
                "files": {k: str(v) for k, v in files.items()}}
     report = format_sorting_report(summary)
     _write_text(files["report"], report + "\n")
@@ -450,6 +452,8 @@ def format_sorting_report(s: dict) -> str:
              f"{mc['step_seconds_median']:.2f} s of the {cfg['time_limit']:g} s"
              + (f"; under the model its plan beat its MPPI warm start on {cmp_['better']} of {cmp_['steps']} "
                 f"pushes (worse on {cmp_['worse']})" if cmp_ else ""))
+    if max(c[p]["step_seconds_median"] for p in c) > 1.5 * cfg["time_limit"]:
+        L.append("            (pushes overran their time limit: the machine is busy; see the load below)")
     L += ["", f"  closed loop: {cfg['episodes']} episodes x {cfg['pushes_per_object'] * n} pushes, the same starts "
               f"and goals, {cfg['time_limit']:g} s per push for both; sum over objects of the distance to the goal "
               "(lower is better)",
@@ -461,9 +465,11 @@ def format_sorting_report(s: dict) -> str:
     moved = all(c[p]["final_distance_mean"] < c[p]["initial_distance_mean"] for p in c)
     L += ["", "  verdict   " + _verdict_text(v, moved, s["quick"], n)]
     L += ["", "  files"] + [f"    {k:<11} {p}" for k, p in s["files"].items()]
+    m = s["machine"]
     L += ["", "  seconds   " + ", ".join(f"{k} {x:.1f}" for k, x in sec.items()),
           "  CPU s     " + ", ".join(f"{k} {x:.1f}" for k, x in s["cpu_seconds"].items())
-          + f" (torch {s['torch_threads']} thread{'s' if s['torch_threads'] > 1 else ''})"]
+          + f" (torch {s['torch_threads']} thread{'s' if s['torch_threads'] > 1 else ''}; {m['cpus']} CPUs, "
+          f"load {m['load_1min_start']:.1f} at the start, {m['load_1min_end']:.1f} at the end)"]
     return "\n".join(L)
 
 
