@@ -135,8 +135,10 @@ def plot_planner_episodes(logs: dict, path, force: bool = False, title: str | No
                                                        for r in e["steps"]]] for e in eps]
         for d in curves:
             a1.plot(range(len(d)), d, color=c, alpha=0.3, lw=1)
-        n = min(len(d) for d in curves)
-        a1.plot(range(n), np.nanmean([d[:n] for d in curves], axis=0), color=c, lw=2.5, label=f"{name.upper()} mean")
+        # an episode that ended early (goal reached) keeps its last distance in the mean
+        n = max(len(d) for d in curves)
+        padded = [d + [d[-1]] * (n - len(d)) for d in curves]
+        a1.plot(range(n), np.nanmean(padded, axis=0), color=c, lw=2.5, label=f"{name.upper()} mean")
         fin = [e["metrics"]["distance"] for e in eps]
         a2.bar(np.arange(len(fin)) + i * width, fin, width, color=c, label=name.upper())
     a1.xaxis.set_major_locator(MaxNLocator(integer=True))
