@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from nn2mip import sizing
 from nn2mip.emit import check_emittable
 from nn2mip.errors import MissingBoundsError, ShapeError
 from nn2mip.lowering import lower
@@ -18,7 +19,8 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     action_dim: int | None = None, history: int = 1, state_bounds=None, action_bounds=None,
                     action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
-                    step_passes=None, **lower_options):
+                    step_passes=None, max_size: int | None = sizing.DEFAULT_MAX_SIZE, progress: bool = False,
+                    **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
     Args:
@@ -45,6 +47,11 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             ``SymbolicBounds`` in the list gets the window's linear forms.
         frontend, debug, lower_options: forwarded to :func:`nn2mip.lower`.
         solver: the backend the model is built on (``solve`` may switch; see there).
+        max_size: refuse (:class:`~nn2mip.sizing.ProgramTooLargeError`, before building) a
+            program whose estimated size (:func:`nn2mip.sizing.estimate`: MIP nonzeros plus the
+            coefficients bound propagation carries, which grow with the horizon squared) is
+            past this; ``None`` for no limit.
+        progress: show a progress bar over the steps while building.
     """
     if horizon is None:
         for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
@@ -70,6 +77,11 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             raise MissingBoundsError("bounds_through_time=False (the naive build, passes=None) needs finite "
                                      "state_bounds=(lo, hi) for every step")
+    if int(horizon) >= 1 and base.input_size == int(history) * (int(state_dim) + int(action_dim)):
+        est = sizing.estimate(base, horizon, state_dim, action_dim, history, initial_fixed=initial is not None,
+                              bounds_through_time=btt)
+        sizing.check(est, max_size or None)
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
-                   bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan")
+                   bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan",
+                   progress=progress)
