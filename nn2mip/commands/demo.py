@@ -1,4 +1,4 @@
-"""``nn2mip demo``: the main job end to end (see :mod:`nn2mip.demo`)."""
+"""``nn2mip demo``: the main job end to end (see :mod:`nn2mip.experiments.demo`)."""
 
 from __future__ import annotations
 
@@ -26,19 +26,19 @@ def add_parser(sub):
 def run(args) -> int:
     progress = not args.no_progress
     if args.which == "pwa":
-        from nn2mip.demo import small_model_threads
+        from nn2mip.experiments.demo import small_model_threads
         from nn2mip.sparsify.pwa_demo import run as run_pwa
 
         with small_model_threads(1):
             run_pwa(quick=args.quick, out_dir=args.out or "results/pwa", progress=progress, force=args.force)
         return 0
     if args.which == "push":
-        from nn2mip.demo import run_push_demo
+        from nn2mip.experiments.demo import run_push_demo
 
         run_push_demo(args.out or "runs/demo_push", quick=args.quick, force=args.force, solver=args.solver,
                       progress=progress)
         return 0
-    from nn2mip.demo import run_sorting_demo
+    from nn2mip.experiments.demo import run_sorting_demo
 
     run_sorting_demo(args.out or "runs/demo", quick=args.quick, force=args.force, solver=args.solver,
                      progress=progress)

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from nn2mip.cli import main
-from nn2mip.demo import SORTING_FILES, prepare_out
+from nn2mip.experiments.demo import SORTING_FILES, prepare_out
 from nn2mip.fileio import FileExistsNoForceError
 
 

@@ -205,7 +205,7 @@ def _train_full(model, train, val, cfg: SortingDemoConfig, progress: bool) -> di
 
 def _prediction(models: dict, ds, horizon: int) -> dict:
     """Per-object position errors of each model and of "no motion" on held-out episodes."""
-    from nn2mip.control.sorting_run import prediction_errors
+    from nn2mip.experiments.sorting.run import prediction_errors
 
     out = {}
     for name, m in models.items():
