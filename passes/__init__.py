@@ -3,10 +3,10 @@
 ``default_passes()`` is the pipeline ``nn2mip.lower`` runs (to a fixpoint):
 dead-unit elimination, identity folding (with affine chain merging), sound interval
 bounds, stable ReLU removal, symbolic (DeepPoly/CROWN linear-relaxation) bounds.
-``bound_passes()`` are the interval-only bounds passes for re-tightening a graph whose
-input bounds changed (before symbolic bounds through time, ``nn2mip.compile``'s per-step
-default; :class:`nn2mip.program.Program` now runs interval + symbolic + stable ReLU per
-step, with the window's states as linear forms of the plan's actions).
+``step_passes()`` is the per-step pipeline ``nn2mip.compile`` runs on every horizon step's
+graph copy once the window's bounds are set: interval bounds reset to the window, symbolic
+bounds (the window's states as linear forms of the plan's actions), stable ReLU removal;
+``step_passes(symbolic=False)`` is the interval-only one.
 Opt-in: :class:`LpBounds` (two LPs per unstable ReLU) and :class:`DataBounds`
 (UNSOUND bounds from a dataset, recorded in ``graph.meta["unsound_bounds"]``).
 """
@@ -18,6 +18,7 @@ from nn2mip.passes.interval_bounds import IntervalBounds
 from nn2mip.passes.lp_bounds import LpBounds
 from nn2mip.passes.stable_relu import StableRelu
 from nn2mip.passes.symbolic_bounds import SymbolicBounds
+from nn2mip.pipeline import DEFAULT, build_pipeline
 from nn2mip.registry import passes as registry
 
 for _p in (DropZero, FoldIdentity, IntervalBounds, SymbolicBounds, StableRelu, LpBounds, DataBounds):
@@ -25,14 +26,19 @@ for _p in (DropZero, FoldIdentity, IntervalBounds, SymbolicBounds, StableRelu, L
 
 
 def default_passes() -> list:
-    """The default pipeline, run to a fixpoint by the pass manager."""
-    return [DropZero(), FoldIdentity(), IntervalBounds(), StableRelu(), SymbolicBounds()]
+    """The default pipeline (:data:`nn2mip.pipeline.DEFAULT_PIPELINE`), run to a fixpoint by the
+    pass manager: drop zero units, fold identities, interval bounds, stable ReLUs, symbolic bounds."""
+    return build_pipeline(DEFAULT)
 
 
-def bound_passes(reset: bool = True) -> list:
-    """Bounds-only passes for re-tightening a graph whose input bounds changed."""
-    return [IntervalBounds(reset=reset), StableRelu()]
+def step_passes(symbolic: bool = True) -> list:
+    """The per-step pipeline (``nn2mip.compile(..., step_passes=)``): passes that only tighten
+    bounds or relabel provably stable units, re-run on each step's graph copy once its window
+    bounds are set. ``symbolic=False``: interval bounds and stable ReLU removal only."""
+    if not symbolic:
+        return [IntervalBounds(reset=True), StableRelu()]
+    return [IntervalBounds(reset=True), SymbolicBounds(), StableRelu()]
 
 
 __all__ = ["DropZero", "FoldIdentity", "IntervalBounds", "SymbolicBounds", "StableRelu", "LpBounds", "DataBounds",
-           "default_passes", "bound_passes", "registry"]
+           "default_passes", "step_passes", "registry"]

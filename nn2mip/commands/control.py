@@ -172,7 +172,7 @@ def run(args) -> int:
               gap=args.gap, trust_region=args.trust_region, retighten=not args.no_retighten,
               warm_start=None if args.warm_start == "none" else args.warm_start)
     if "mip" in names and solver_options:  # a typo fails here, before any episode (and the worker starts)
-        from nn2mip.solver_options import check_solver_options
+        from nn2mip.solvers import check_solver_options
         check_solver_options(args.solver, solver_options)
     planners = {n: _planner(n, model, setup, args, {**kw, "solver_options": solver_options} if n == "mip" else kw)
                 for n in names}

@@ -31,7 +31,7 @@ def test_non_finite_goals_are_refused(goal):
     ({"dim_weights": [1.0, np.nan]}, "dim_weights must be finite"),
     ({"dim_weights": [1.0, 1.0, 1.0]}, "dim_weights must be a scalar or have state_dim"),
     ({"terminal_weight": -1.0}, "non-negative"),
-    ({"norm": "l2sq", "pieces": 0}, "pieces must be at least 1"),
+    ({"norm": "l2sq", "breakpoints": 0}, "breakpoints must be at least 1"),
 ])
 def test_bad_cost_weights_are_refused(kw, match):
     with pytest.raises(ShapeError, match=match):
