@@ -10,6 +10,7 @@ import copy
 import functools
 import importlib
 import logging
+import os
 import re
 import sys
 import textwrap
@@ -139,6 +140,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of stdout went away (`nn2mip inspect m.pt | head`): stop quietly, as cat does;
+        # stdout is pointed at devnull so Python's flush at exit does not raise a second time
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 def _announce_on_console() -> None:

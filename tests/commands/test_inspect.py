@@ -85,3 +85,18 @@ def test_inspect_a_torch_export_program(tmp_path, capsys):
     assert field(out, "input, output") == "3, 2 numbers"
     assert field(out, "hidden") == "5 ReLU, 0 identity, 0 zero units"
     assert field(out, "obs_dim") == "not recorded: export needs --state-dim"
+
+
+def test_a_closed_stdout_pipe_ends_quietly(dynamics_ckpt):
+    """``nn2mip inspect m.pt | head -1``: the reader leaves early; no BrokenPipeError traceback."""
+    import subprocess
+    import sys
+
+    path, _ = dynamics_ckpt
+    proc = subprocess.Popen([sys.executable, "-m", "nn2mip.cli", "inspect", str(path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.read(1)  # the command has started printing
+    proc.stdout.close()  # the reader goes away, like `head` after its first line
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) in (0, 141), err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
