@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import io
 import pickle
+import re
 import threading
 import zipfile
 from pathlib import Path
@@ -56,13 +57,20 @@ def save_checkpoint(path, model, meta: dict | None = None, force: bool = False) 
     return Path(path)
 
 
+_ADVICE = re.compile(r"[^.]*(weights_only\W*(set to\W*|=\W*)?False|In PyTorch 2\.6|trusted source|documentation of "
+                     r"torch\.load)[^.]*\.\s*", re.IGNORECASE)
+
+
 def _first_line(exc: BaseException) -> str:
-    """The informative line of an exception (torch's weights_only refusal names the global)."""
+    """The informative line of an exception: torch's weights_only refusal names the global it
+    refused; its advice to reload with ``weights_only=False`` (unsafe) is dropped."""
     lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
     for ln in lines:
-        if "Unsupported global" in ln or "Unsupported operand" in ln:
-            return f"{type(exc).__name__}: {ln}"
-    return f"{type(exc).__name__}: {lines[0] if lines else ''}"
+        if "unsupported global" in ln.lower() or "Unsupported operand" in ln:
+            # torch goes on to suggest allowlisting the global "if you trust" it: not our advice
+            return f"{type(exc).__name__}: {ln.split('. Please use', 1)[0].rstrip('.')}"
+    kept = [t for t in (_ADVICE.sub("", ln).strip() for ln in lines) if t]
+    return f"{type(exc).__name__}: {kept[0] if kept else 'the file does not load'}"
 
 
 def load_checkpoint(path):
@@ -175,12 +183,78 @@ def safe_export_load(path):
     """``torch.export.load(path)`` without unpickling arbitrary objects (see the module docstring)."""
     path = Path(path)
     try:
-        data = io.BytesIO(path.read_bytes())  # a buffer: torch insists on a .pt2 suffix for paths
-        with _weights_only_loading():
-            return torch.export.load(data)
+        return _export_load_bytes(path.read_bytes())  # a buffer: torch insists on a .pt2 suffix for paths
     except Exception as exc:
         raise ModelFileError(f"{path} does not load as a torch.export program (torch.export.save) without "
                              f"unpickling arbitrary objects: {_first_line(exc)}") from None
+
+
+def _export_load_bytes(data: bytes):
+    with _weights_only_loading():
+        return torch.export.load(io.BytesIO(data))
+
+
+class ExportedModel(torch.nn.Module):
+    """A ``torch.export`` program as a module the planners can call, batch and pickle.
+
+    An ``ExportedProgram`` cannot be called (``program.module()`` can), runs only the batch
+    size it was exported with (one row, for a dynamics model nn2mip lowers), and does not
+    survive pickling to a worker process (its graph renames a placeholder called ``input``
+    and no longer matches its signature). This wrapper calls ``program.module()`` row by row
+    on a batch (vectorised with ``torch.vmap``), lowers through the program itself (``nn2mip_lower``, so the
+    MIP is exactly the exported function), and pickles as the program's saved bytes, read
+    back with the same refusal to unpickle arbitrary objects as :func:`safe_export_load`.
+    """
+
+    def __init__(self, program):
+        super().__init__()
+        if not isinstance(program, torch.export.ExportedProgram):
+            raise ModelFileError(f"ExportedModel wraps a torch.export.ExportedProgram, got {type(program).__name__}")
+        user = [n for n in program.graph.nodes if n.op == "placeholder"
+                and n.name in set(program.graph_signature.user_inputs)]
+        if len(user) != 1:
+            raise ModelFileError(f"the torch.export program takes {len(user)} inputs; a dynamics model takes one, "
+                                 "the flat window concat(states, actions)")
+        shape = getattr(user[0].meta.get("val"), "shape", ())
+        if len(shape) == 2 and isinstance(shape[0], int) and shape[0] != 1:
+            raise ModelFileError(f"the torch.export program was exported with a batch of {shape[0]} rows; nn2mip "
+                                 "lowers the whole exported input, so export a dynamics model with a batch of one "
+                                 "row, torch.export.export(model, (torch.zeros(1, n + m),))")
+        self.program = program
+        self.inner = program.module()
+        #: whether the program runs one row at a time (exported with a static batch of 1)
+        self.single_row = len(shape) == 2 and shape[0] == 1
+        self.in_dim = int(shape[-1]) if len(shape) and isinstance(shape[-1], int) else None
+        self._vmap = True
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.single_row or x.shape[0] == 1:
+            return self.inner(x)
+        if self._vmap:
+            try:  # one row at a time, vectorised: the program sees (1, in) per row
+                return torch.vmap(lambda row: self.inner(row[None])[0])(x)
+            except Exception:  # an op without a batching rule: fall back to the loop, for good
+                self._vmap = False
+        return torch.cat([self.inner(x[i:i + 1]) for i in range(x.shape[0])])
+
+    def train(self, mode: bool = True):
+        """Only the flag: an exported program has no training mode (its module refuses ``train()``)."""
+        self.training = bool(mode)
+        return self
+
+    def nn2mip_lower(self, **options):
+        from nn2mip.lowering import find_frontend
+
+        return find_frontend(self.program).lower(self.program, **options)
+
+    def __reduce__(self):
+        buf = io.BytesIO()
+        torch.export.save(self.program, buf)
+        return (_exported_model_from_bytes, (buf.getvalue(),))
+
+
+def _exported_model_from_bytes(data: bytes) -> ExportedModel:
+    return ExportedModel(_export_load_bytes(data))
 
 
 def _zip_names(path: Path) -> list[str] | None:

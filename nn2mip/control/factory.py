@@ -116,6 +116,9 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
     from nn2mip.registry import planners
 
     planner_cls = planners.get(name)  # an unknown name: a RegistryError listing the known ones
+    if isinstance(model, torch.export.ExportedProgram):  # not callable, not picklable: wrap it
+        from nn2mip.checkpoint import ExportedModel
+        model = ExportedModel(model).eval()
     if isinstance(extra.get("warm_planner"), dict):
         spec = dict(extra["warm_planner"])
         if "name" not in spec or "time_limit" not in spec:

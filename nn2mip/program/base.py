@@ -38,10 +38,31 @@ def bounds_pair(bounds, size: int, what: str):
     except ValueError:
         raise ShapeError(f"{what}: lo and hi must be scalars or have {size} entries, got shapes "
                          f"{np.shape(lo)} and {np.shape(hi)}") from None
+    for label, a in (("lower", lo), ("upper", hi)):
+        if np.isnan(a).any():
+            raise ShapeError(f"{what}: {label} bound of entry {int(np.argmax(np.isnan(a)))} is NaN; give numbers "
+                             "(an unbounded side is -inf / inf)")
+    if np.any(lo == np.inf) or np.any(hi == -np.inf):
+        i = int(np.argmax((lo == np.inf) | (hi == -np.inf)))
+        raise ShapeError(f"{what}: entry {i} has bounds [{lo[i]}, {hi[i]}], which no number lies in")
     if np.any(lo > hi):
         i = int(np.argmax(lo > hi))
         raise ShapeError(f"{what}: entry {i} has lower bound {lo[i]} above upper bound {hi[i]}")
     return lo, hi
+
+
+def finite(values, what: str) -> np.ndarray:
+    """``values`` as a float array, or ShapeError naming the first NaN / infinite entry."""
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ShapeError(f"{what} must be numbers, got {type(values).__name__}") from None
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = f" at index {idx[0] if len(idx) == 1 else idx}" if idx else ""
+        raise ShapeError(f"{what} must be finite, got {arr[idx] if idx else float(arr)}{where}")
+    return arr
 
 
 def mip_bound(v: float) -> float:

@@ -55,7 +55,7 @@ from nn2mip.passes.interval_bounds import propagate
 from nn2mip.passes.symbolic_bounds import LinearForms
 from nn2mip.pipeline import PassManager
 from nn2mip.program import costs
-from nn2mip.program.base import ProgramBase, bounds_pair, mip_bound, record_start
+from nn2mip.program.base import ProgramBase, bounds_pair, finite, mip_bound, record_start
 from nn2mip.program.solution import Solution, values_of
 from nn2mip.solvers import SolveResult, make_model, no_cyclic_gc
 
@@ -72,8 +72,9 @@ class Program(ProgramBase):
     def __init__(self, base: Graph, horizon: int, state_dim: int, action_dim: int, history: int = 1,
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
                  bounds_through_time: bool = True, step_passes=None, solver: str = "cbc",
-                 name: str = "plan"):
+                 name: str = "plan", progress: bool = False):
         self._init_base(solver)
+        self.progress = bool(progress)  # a progress bar over the steps of each build
         if int(horizon) < 1:
             raise ShapeError(f"horizon must be >= 1, got {horizon}")
         if int(history) < 1:
@@ -122,7 +123,10 @@ class Program(ProgramBase):
         if len(vals) != self.m or any(len(v) < 1 for v in vals):
             raise ShapeError(f"action_values must be one list of values for all {self.m} action dims, "
                              "or one non-empty list per action dim")
-        return [np.asarray(sorted(set(float(x) for x in v))) for v in vals]
+        out = [np.asarray(sorted(set(float(x) for x in v))) for v in vals]
+        for i, v in enumerate(out):
+            finite(v, f"action_values of action dimension {i}")
+        return out
 
     def _parse_initial(self, states_hist, actions_hist=None):
         s = np.asarray(states_hist, dtype=float)
@@ -240,7 +244,11 @@ class Program(ProgramBase):
         free_box = (np.concatenate(f_lo + A_lo[h - 1:]), np.concatenate(f_hi + A_hi[h - 1:]))
         self.graphs, self.records, self.binaries_per_step = [], [], []
         self.bounds_empty = []
-        for t in range(H):
+        steps = range(H)
+        if getattr(self, "progress", False):
+            from tqdm.auto import tqdm
+            steps = tqdm(steps, desc="building steps", unit="step", leave=False)
+        for t in steps:
             lo = np.concatenate(S_lo[t:t + h] + A_lo[t:t + h])
             hi = np.concatenate(S_hi[t:t + h] + A_hi[t:t + h])
             g = self.base.copy()
@@ -437,13 +445,23 @@ class Program(ProgramBase):
             raise ShapeError(f"unknown norm {norm!r}; use one of {costs.NORMS}")
         if exact and norm != "l2sq":
             raise ShapeError(f"exact=True is for norm='l2sq'; {norm!r} is already exact as a linear program")
-        goal = np.asarray(goal, dtype=float)
+        goal = finite(goal, "goal")
         if goal.shape not in ((self.n,), (self.H, self.n)):
             raise ShapeError(f"goal must have shape ({self.n},) or ({self.H}, {self.n}), got {goal.shape}")
-        sw = np.asarray(step_weights, dtype=float)
+        sw = finite(step_weights, "step_weights")
         if sw.shape not in ((), (self.H - 1,)):
             raise ShapeError(f"step_weights must be a scalar or have H-1 = {self.H - 1} entries, got {sw.shape}")
-        weights = np.append(np.broadcast_to(sw, (self.H - 1,)), float(terminal_weight))
+        terminal_weight = float(finite(terminal_weight, "terminal_weight"))
+        if dim_weights is not None:
+            dim_weights = finite(dim_weights, "dim_weights")
+            if dim_weights.shape not in ((), (self.n,)):
+                raise ShapeError(f"dim_weights must be a scalar or have state_dim = {self.n} entries, got "
+                                 f"{dim_weights.shape}")
+        if np.any(sw < 0) or terminal_weight < 0 or (dim_weights is not None and np.any(dim_weights < 0)):
+            raise ShapeError("cost weights must be non-negative (a negative weight makes the cost non-convex)")
+        if int(breakpoints) < 1:
+            raise ShapeError(f"breakpoints must be at least 1, got {breakpoints}")
+        weights = np.append(np.broadcast_to(sw, (self.H - 1,)), terminal_weight)
         replacing = self._objective_spec is not None
         if replacing:
             self._check_untouched("minimize_distance (replacing the objective)")

@@ -4,6 +4,9 @@ options, whose types are read and values set through that C API."""
 
 from __future__ import annotations
 
+import logging
+import sys
+
 import mip
 
 from nn2mip.errors import SolverError
@@ -18,6 +21,30 @@ def load() -> None:
         import highsbox  # noqa: F401 - python-mip finds libhighs through it
     except ImportError as exc:
         raise SolverError("solver 'highs' needs the highsbox package: pip install highsbox") from exc
+    _import_mip_highs()
+
+
+class _HighsFallbackNote(logging.Filter):
+    """Drops python-mip's note that highspy's library has no C API and highsbox is used instead:
+    nn2mip asks for highsbox on purpose. Its other messages (the fallback failing too) pass."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("HiGHS C API not accessible")
+
+
+def _import_mip_highs() -> None:
+    """Import ``mip.highs`` (which logs the note at import) with the note filtered out."""
+    if "mip.highs" in sys.modules:
+        return
+    note = _HighsFallbackNote()
+    highs_log = logging.getLogger("mip.highs")
+    highs_log.addFilter(note)
+    try:
+        import mip.highs  # noqa: F401
+    except Exception:  # python-mip's own error surfaces when the model is made
+        pass
+    finally:
+        highs_log.removeFilter(note)
 
 
 def new_model(name: str = "nn2mip") -> mip.Model:

@@ -13,7 +13,7 @@ from pathlib import Path
 import mip
 
 from nn2mip.errors import Nn2mipError
-from nn2mip.fileio import check_writable
+from nn2mip.fileio import check_writable, default_mode, ensure_parent
 from nn2mip.solvers import highs
 
 WRITE_FORMATS = (".mps", ".lp", ".mps.gz")
@@ -68,7 +68,9 @@ def write_model(model: mip.Model, path, force: bool = False) -> Path:
             text = fi.read().decode("latin-1")
         maximize = model.sense == mip.MAXIMIZE
         text = _lp_with_portable_sections(text) if native == ".lp" else _mps_with_sense(text, maximize)
+        ensure_parent(path)
         fd, staged = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=str(path.parent))
+        os.chmod(staged, default_mode())  # mkstemp's 0600 is a temporary file's mode, not an output's
         with os.fdopen(fd, "wb") as fo:
             if fmt == ".mps.gz":
                 with gzip.GzipFile(fileobj=fo, mode="wb") as gz:
