@@ -46,11 +46,17 @@ class EmitRecord:
     """What one :func:`emit` call created, for warm starts and statistics.
 
     ``values`` maps node name -> ``(V, c)`` (see the module docstring); ``binaries``
-    maps an act node name -> ``(unit indices, binary vars)``.
+    maps an act node name -> ``(unit indices, binary vars)`` and ``parents`` an act node with
+    binaries -> its parent node. With ``keep_rows`` (what formulations that cut over a ReLU's
+    inputs ask for, :mod:`nn2mip.formulations`) ``affine`` maps an affine node name ->
+    ``(units with a row, their input column indices, their weight rows, their biases)``.
     """
 
     values: dict = field(default_factory=dict)
     binaries: dict = field(default_factory=dict)
+    keep_rows: bool = False
+    affine: dict = field(default_factory=dict)
+    parents: dict = field(default_factory=dict)
     n_vars: int = 0
     n_rows: int = 0
     n_binaries: int = 0
@@ -235,6 +241,8 @@ def _emit_affine(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: 
     val[pos] = -sub[rr, cc]
     rows.extend(idx, val, starts, [mip.EQUAL] * live.size, bias[live],
                 [safe_name(f"{prefix}{name}_r{i}") for i in live.tolist()])
+    if rec.keep_rows:
+        rec.affine[name] = (live, colidx, sub, bias[live])
     rec.n_vars += live.size
     rec.n_rows += live.size
     return V, c
@@ -288,6 +296,7 @@ def _emit_act(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str
         names = [f"{b}_m{r}" for b in bases for r in (1, 2, 3)]
         rows.extend(idx, val, starts, [mip.LESS_OR_EQUAL, mip.GREATER_OR_EQUAL, mip.LESS_OR_EQUAL] * k, rhs, names)
         rec.binaries[name] = (units, bins)
+        rec.parents[name] = p
         rec.n_vars += 2 * k
         rec.n_rows += 3 * k
         rec.n_binaries += k

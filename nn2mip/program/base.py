@@ -10,6 +10,7 @@ import numpy as np
 
 from nn2mip.emit import EmitRecord
 from nn2mip.errors import Nn2mipError, ShapeError
+from nn2mip.formulations import get_formulation
 from nn2mip.ir import Graph
 from nn2mip.program.solution import Solution, Stats
 from nn2mip.solvers import (
@@ -69,9 +70,14 @@ class ProgramBase:
     solver: str
     model: mip.Model
 
-    def _init_base(self, solver: str):
+    def _init_base(self, solver: str, formulation="bigm"):
         solver_info(solver)  # an unknown name fails here, before anything is built
         self.solver = solver.lower()
+        #: how unstable ReLUs are written (:mod:`nn2mip.formulations`)
+        self.formulation = get_formulation(formulation)
+        self._cuts: list = []
+        #: the :class:`~nn2mip.formulations.CutReport` of the last cut loop (None: none ran)
+        self.cut_report = None
         self._builders: list = []
         self._counts = (0, 0)
         self._objective_spec = None
@@ -127,7 +133,33 @@ class ProgramBase:
         self.model.objective = mip.xsum(c * by_name[n] for n, c in terms.items()) + const
         self.model.sense = sense
 
+    def _new_record(self) -> EmitRecord:
+        return EmitRecord(keep_rows=self.formulation.keeps_rows)
+
+    def _emit_records(self) -> list:  # pragma: no cover - overridden
+        return []
+
+    def strengthen(self, time_limit: float | None = None):
+        """Add the formulation's valid inequalities for the model as it stands (its objective
+        and variable bounds); returns the :class:`~nn2mip.formulations.CutReport`, None for
+        big-M. :meth:`solve` calls it; cuts from an earlier call are dropped first, since the
+        bounds they were derived from may have changed."""
+        self._drop_cuts()
+        cuts, report = self.formulation.strengthen(self.model, self._emit_records(), time_limit=time_limit)
+        self._cuts = cuts
+        self._counts = (self._counts[0] + len(cuts), self._counts[1])
+        self.cut_report = report
+        return report
+
+    def _drop_cuts(self):
+        if self._cuts:
+            if all(c.idx >= 0 for c in self._cuts):
+                self.model.remove(self._cuts)
+            self._counts = (self._counts[0] - len(self._cuts), self._counts[1])
+            self._cuts = []
+
     def _after_build(self):
+        self._cuts, self.cut_report = [], None  # a rebuilt model has none
         if self._objective_spec is not None:
             self._apply_objective()
         for fn in self._builders:
@@ -186,6 +218,7 @@ class ProgramBase:
                 backend model.
         """
         check_limits(time_limit, gap)  # before any rebuild
+        self._drop_cuts()
         if solver is not None and solver.lower() != self.solver:
             solver_info(solver)
             if backend(solver) == backend(self.solver):  # e.g. cbc and gurobi (via gurobipy) share a model
@@ -195,6 +228,9 @@ class ProgramBase:
                 self.solver = solver.lower()
                 self._rebuild()
         start = self._start(warm_start) if warm_start is not None else None
+        report = self.strengthen(time_limit) if self.formulation.keeps_rows else None
+        if report is not None and time_limit is not None:  # the cut loop spends the solve's time
+            time_limit = max(time_limit - report.seconds, 0.01)
         self.model.verbose = 1 if verbose else 0
         options = {**(self.solver_options or {}), **(solver_options or {})}
         res = solve_model(self.model, time_limit=time_limit, gap=gap, start=start, tolerances=tolerances,

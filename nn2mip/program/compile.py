@@ -8,6 +8,7 @@ import numpy as np
 
 from nn2mip.emit import check_emittable
 from nn2mip.errors import MissingBoundsError, ShapeError
+from nn2mip.formulations import get_formulation
 from nn2mip.lowering import lower
 from nn2mip.program.base import bounds_pair
 from nn2mip.program.horizon import Program
@@ -18,7 +19,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     action_dim: int | None = None, history: int = 1, state_bounds=None, action_bounds=None,
                     action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
-                    step_passes=None, **lower_options):
+                    step_passes=None, formulation="bigm", **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
     Args:
@@ -45,7 +46,12 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             ``SymbolicBounds`` in the list gets the window's linear forms.
         frontend, debug, lower_options: forwarded to :func:`nn2mip.lower`.
         solver: the backend the model is built on (``solve`` may switch; see there).
+        formulation: how unstable ReLUs are written: ``"bigm"`` (the default) or ``"ideal"``
+            (big-M plus the ideal-formulation cuts of Anderson et al. 2020, separated at the
+            root before every solve), or a :class:`nn2mip.formulations.Formulation` instance
+            (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`.
     """
+    formulation = get_formulation(formulation)  # an unknown name fails before any lowering
     if horizon is None:
         for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
                          ("action_bounds", action_bounds), ("action_values", action_values), ("initial", initial)):
@@ -54,7 +60,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         graph = lower(model, input_bounds=input_bounds, frontend=frontend, passes=passes, debug=debug,
                       **lower_options)
         check_emittable(graph)  # fail here, naming the node, not midway through emit
-        return NetworkProgram(graph, solver=solver, name=name or "net")
+        return NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
     if input_bounds is not None:
         raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")
     if state_dim is None or action_dim is None:
@@ -72,4 +78,5 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                                      "state_bounds=(lo, hi) for every step")
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
-                   bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan")
+                   bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan",
+                   formulation=formulation)

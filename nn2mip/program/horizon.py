@@ -47,7 +47,7 @@ import dataclasses
 import mip
 import numpy as np
 
-from nn2mip.emit import EmitRecord, emit
+from nn2mip.emit import emit
 from nn2mip.errors import ShapeError
 from nn2mip.ir import Graph
 from nn2mip.passes import IntervalBounds, SymbolicBounds, step_passes
@@ -72,8 +72,8 @@ class Program(ProgramBase):
     def __init__(self, base: Graph, horizon: int, state_dim: int, action_dim: int, history: int = 1,
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
                  bounds_through_time: bool = True, step_passes=None, solver: str = "cbc",
-                 name: str = "plan"):
-        self._init_base(solver)
+                 name: str = "plan", formulation="bigm"):
+        self._init_base(solver, formulation)
         if int(horizon) < 1:
             raise ShapeError(f"horizon must be >= 1, got {horizon}")
         if int(history) < 1:
@@ -261,7 +261,7 @@ class Program(ProgramBase):
             if not self.bounds_through_time:
                 nlo, nhi = self.slo.copy(), self.shi.copy()
             self._constrain_outputs(g, nlo, nhi)
-            rec = EmitRecord()
+            rec = self._new_record()
             out = emit(g, model, parts, prefix=f"t{t}_", record=rec)
             svars = self._state_vars(t + 1, out, nlo, nhi)
             empty = nlo > nhi
@@ -285,6 +285,9 @@ class Program(ProgramBase):
         self.past_states = np.stack(S_vars[:h - 1]) if h > 1 else np.empty((0, n), dtype=object)
         self.past_actions = np.stack(A_vars[:h - 1]) if h > 1 else np.empty((0, m), dtype=object)
         self.state_bounds_per_step = (np.stack(S_lo[h - 1:]), np.stack(S_hi[h - 1:]))
+
+    def _emit_records(self) -> list:
+        return self.records
 
     def _window_vars(self, letter: str, values, box, count: int):
         """Bounds and variables of the ``count`` past window entries (``s`` states or ``u``

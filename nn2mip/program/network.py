@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nn2mip.emit import EmitRecord, emit
+from nn2mip.emit import emit
 from nn2mip.errors import ShapeError
 from nn2mip.ir import Graph
 from nn2mip.program.base import ProgramBase, mip_bound, record_start
@@ -15,8 +15,8 @@ from nn2mip.solvers import SolveResult, make_model, no_cyclic_gc
 class NetworkProgram(ProgramBase):
     """A network emitted once: ``inputs`` and ``outputs`` are object arrays of Var/LinExpr."""
 
-    def __init__(self, graph: Graph, solver: str = "cbc", name: str = "net"):
-        self._init_base(solver)
+    def __init__(self, graph: Graph, solver: str = "cbc", name: str = "net", formulation="bigm"):
+        self._init_base(solver, formulation)
         self.graph = graph
         self.name = name
         self._fixed_inputs = None
@@ -35,7 +35,7 @@ class NetworkProgram(ProgramBase):
             s = g.node(n)["size"]
             parts.append(self.inputs[start:start + s])
             start += s
-        self.record = EmitRecord()
+        self.record = self._new_record()
         self.outputs = emit(g, self.model, parts, prefix="", record=self.record)
         self._apply_fixed_inputs()  # fix_inputs survives a rebuild (a solve on another backend)
 
@@ -55,6 +55,9 @@ class NetworkProgram(ProgramBase):
     def _apply_fixed_inputs(self):
         for v, val in zip(self.inputs, self._fixed_inputs if self._fixed_inputs is not None else ()):
             self._fix(v, val)
+
+    def _emit_records(self) -> list:
+        return [self.record]
 
     def _start(self, warm_start):
         x = np.asarray(warm_start, dtype=float).reshape(-1)

@@ -1,0 +1,46 @@
+"""What every formulation provides: :class:`Formulation` and the :class:`CutReport` of a cut loop."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class CutReport:
+    """What one root cut loop did: LP bounds per round (the first is the plain relaxation's),
+    cuts added per round, and the seconds it took."""
+
+    bounds: list = field(default_factory=list)
+    cuts_per_round: list = field(default_factory=list)
+    seconds: float = 0.0
+    lp_status: str = ""
+
+    @property
+    def cuts(self) -> int:
+        """Cuts added in all."""
+        return int(sum(self.cuts_per_round))
+
+    @property
+    def root_bound(self) -> float:
+        """The LP bound after the last round (NaN when no LP solved)."""
+        return self.bounds[-1] if self.bounds else float("nan")
+
+
+class Formulation:
+    """How unstable ReLUs are written. Emission always writes the big-M rows (``nn2mip.emit``);
+    a formulation may add valid inequalities on top, before a solve, through :meth:`strengthen`.
+
+    ``keeps_rows`` asks emit to record each affine node's rows (``EmitRecord.affine``), which
+    inequalities over a ReLU's inputs need.
+    """
+
+    name = ""
+    keeps_rows = False
+
+    def strengthen(self, model, records, time_limit: float | None = None) -> tuple[list, CutReport | None]:
+        """Add valid inequalities to ``model`` for the units in ``records`` (``EmitRecord`` s);
+        return the added ``mip.Constr`` s and a report (None when the formulation adds nothing)."""
+        return [], None
+
+    def __repr__(self):
+        return f"{type(self).__name__}()"
