@@ -57,6 +57,8 @@ def add_parser(subparsers):
                    "SIGABRT in a heuristic, once hanging after the abort) is logged, the episode goes on with the "
                    "shifted plan and the worker restarts; a hung solve is killed after max(60 s, 10 x "
                    "--time-limit). Default: on for the MIP planner, off for the samplers")
+    p.add_argument("--formulation", default="bigm", metavar="NAME",
+                   help="MIP: ReLU formulation, 'bigm' (default) or 'ideal' (big-M plus root cuts, nn2mip.formulations)")
     p.add_argument("--trust-region", action="store_true", help="keep MIP-predicted states in the data's box")
     p.add_argument("--warm-start", choices=("mppi", "shift", "none"), default="mppi",
                    help="MIP warm start: the cheaper of a quick MPPI plan and the shifted previous plan "
@@ -150,7 +152,11 @@ def run(args) -> int:
     if "mip" in names and solver_options:  # a typo fails here, before any episode (and the worker starts)
         from nn2mip.solvers import check_solver_options
         check_solver_options(args.solver, solver_options)
-    planners = {n: _planner(n, model, setup, args, {**kw, "solver_options": solver_options} if n == "mip" else kw)
+    if "mip" in names:
+        from nn2mip.formulations import get_formulation
+        get_formulation(args.formulation)  # an unknown name fails before any episode
+    mip_kw = {**kw, "solver_options": solver_options, "formulation": args.formulation}
+    planners = {n: _planner(n, model, setup, args, mip_kw if n == "mip" else kw)
                 for n in names}
     steps = args.steps
     if steps is None:
@@ -162,7 +168,7 @@ def run(args) -> int:
                 "time_limit": args.time_limit, "norm": args.norm, "solver": args.solver, "seed": args.seed,
                 "steps": steps, "replan_every": args.replan_every, "trust_region": args.trust_region,
                 "solver_process": {n: _isolated(n, args) for n in names}, "retighten": not args.no_retighten,
-                "warm_start": args.warm_start, "solver_options": solver_options}
+                "warm_start": args.warm_start, "solver_options": solver_options, "formulation": args.formulation}
     if args.gif:
         check_writable(args.gif, args.force)
     frames = [] if args.gif else None

@@ -38,6 +38,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--passes", default="default", choices=["default", "none"],
                    help="'default': the compiler's passes (the default); 'none': the naive build")
     p.add_argument("--solver", default="cbc", choices=["cbc", "highs", "gurobi"], help="backend that writes the file")
+    p.add_argument("--formulation", default="bigm", metavar="NAME",
+                   help="ReLU formulation: 'bigm' (default) or 'ideal' (big-M plus the ideal-formulation cuts "
+                        "separated at the root LP of the written problem)")
     p.add_argument("-o", "--output", required=True, help="output path ending in .mps, .lp or .mps.gz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=run)
@@ -93,8 +96,8 @@ def run(args) -> int:
         if args.input_bounds is None:
             raise Nn2mipError("give --horizon H (a dynamics model) or --input-bounds LO,HI (a plain network)")
         prog = nn2mip.compile(model, input_bounds=parse_bounds(args.input_bounds, "--input-bounds"), passes=passes,
-                              solver=args.solver)
-        path = prog.write(args.output, force=args.force)
+                              solver=args.solver, formulation=args.formulation)
+        path = _write(prog, args)
         print(f"wrote {path}: network, {_stats(prog)}")
         return 0
     n = args.state_dim or meta.get("obs_dim") or meta.get("state_dim")
@@ -119,16 +122,24 @@ def run(args) -> int:
         initial = (y0, u)
     prog = nn2mip.compile(model, horizon=args.horizon, state_dim=n, action_dim=m, history=h, state_bounds=sb,
                           action_bounds=ab, action_values=None if values is None else list(values),
-                          initial=initial, passes=passes, solver=args.solver)
+                          initial=initial, passes=passes, solver=args.solver, formulation=args.formulation)
     if args.goal is not None:
         goal = parse_vector(args.goal, "--goal")
         if goal.ndim == 1 and goal.size == args.horizon * n and goal.size != n:
             goal = goal.reshape(args.horizon, n)
         prog.minimize_distance(goal, norm=args.norm)
-    path = prog.write(args.output, force=args.force)
+    path = _write(prog, args)
     print(f"wrote {path}: horizon {args.horizon}, {_stats(prog)}, binaries per step {prog.binaries_per_step}"
           + ("" if initial is not None else " (initial state free inside the state bounds)"))
     return 0
+
+
+def _write(prog, args):
+    from nn2mip.fileio import check_writable
+
+    check_writable(args.output, args.force)  # before the cut loop's work
+    prog.strengthen()  # the formulation's cuts (none for big-M) become rows of the file
+    return prog.write(args.output, force=args.force)
 
 
 def _stats(prog) -> str:

@@ -147,3 +147,24 @@ def test_inspect_runs_the_pipeline_given_by_name(ckpt, capsys):
     rc, out, err = run_cli(["inspect", path, "--passes", "interval_bounds,stable_relus"], capsys)
     assert rc == 2 and "unknown pass 'stable_relus'; known:" in err and "symbolic_bounds" in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_export_ideal_formulation_writes_its_cuts_and_keeps_the_optimum(ckpt, tmp_path, capsys):
+    args = [ckpt[0], "--horizon", 3, "--state-bounds=-5,5", "--action-bounds=-1,1", "--initial", "0.1,-0.2",
+            "--goal", "1,0.5"]
+    rows = {}
+    for f in ("bigm", "ideal"):
+        out = tmp_path / f"{f}.mps"
+        rc, _, err = run_cli(["export", *args, "--formulation", f, "-o", out], capsys)
+        assert rc == 0, err
+        status, obj, h = highs_optimum(out)
+        rows[f] = (h.getNumRow(), obj)
+    assert rows["ideal"][0] > rows["bigm"][0]
+    assert abs(rows["ideal"][1] - rows["bigm"][1]) < 1e-6
+
+
+def test_export_unknown_formulation_is_one_line_error(ckpt, tmp_path, capsys):
+    rc, _, err = run_cli(["export", ckpt[0], "--horizon", 2, "--state-bounds=-5,5", "--action-bounds=-1,1",
+                          "--formulation", "hull", "-o", tmp_path / "x.mps"], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert "bigm, ideal" in err and not (tmp_path / "x.mps").exists()

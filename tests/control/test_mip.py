@@ -218,3 +218,23 @@ def test_action_cost_reaches_every_planner_and_the_mip_stays_exact():
         np.testing.assert_allclose(scored, evaluate(model, *hist, plans.numpy(), cost, goal), rtol=1e-5, atol=1e-5)
     gd = GradientDescent(model, cost=Cost("l1", action_weight=50.0), **box).plan(hist, goal)
     assert np.abs(gd).max() < 0.05  # the action term's gradient drives every action to 0
+
+
+def test_ideal_formulation_plan_equals_brute_force_through_the_factory():
+    from nn2mip.control.factory import make_planner
+
+    model = pwa_model()
+    cost = Cost("l1")
+    setup = {"state_dim": 1, "action_dim": 1, "history": 1, "action_low": np.array([-1.0]),
+             "action_high": np.array([1.0]), "action_values": VALUES, "state_bounds": (np.array([-3.0]), np.array([3.0]))}
+    p = make_planner("mip", model, setup, horizon=H, time_limit=20.0, gap=0.0, cost=cost, formulation="ideal")
+    assert p.program.formulation.name == "ideal"
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        y0, goal = rng.uniform(-2.5, 2.5), rng.uniform(-2.5, 2.5, 1)
+        hist = (np.array([[y0]]), np.zeros((0, 1)))
+        plan = p.plan(hist, goal)
+        best, _ = brute_force(model, hist, goal, cost)
+        assert p.last_stats["status"] == "optimal"
+        assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
+        np.testing.assert_allclose(p.last_solution.states, predict(model, *hist, plan), atol=1e-6)
