@@ -8,12 +8,13 @@ from dataclasses import dataclass, field
 @dataclass
 class CutReport:
     """What one root cut loop did: LP bounds per round (the first is the plain relaxation's),
-    cuts added per round, and the seconds it took."""
+    cuts added per round, how many stayed in the model (``kept``) and the seconds it took."""
 
     bounds: list = field(default_factory=list)
     cuts_per_round: list = field(default_factory=list)
     seconds: float = 0.0
     lp_status: str = ""
+    kept: int = 0
 
     @property
     def cuts(self) -> int:

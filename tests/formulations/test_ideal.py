@@ -122,7 +122,11 @@ def test_ideal_cuts_tighten_the_root_lp_bound():
         report = ideal.strengthen()
         assert report.bounds[0] == pytest.approx(lp_bigm, abs=1e-7)  # the same model before cuts
         assert report.root_bound <= lp_bigm + 1e-7
-        assert report.cuts > 0
+        assert report.cuts > 0 and 0 < report.kept <= report.cuts
+        # the cuts left after pruning the slack ones still give that bound
+        assert ideal.model.optimize(relax=True) == mip.OptimizationStatus.OPTIMAL
+        assert ideal.model.objective_value == pytest.approx(report.root_bound, abs=1e-6)
+        assert ideal.model.num_rows == bigm.model.num_rows + report.kept
         gains.append(lp_bigm - report.root_bound)
     assert max(gains) > 1e-3
 
