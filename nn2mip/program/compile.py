@@ -9,6 +9,7 @@ import numpy as np
 from nn2mip import sizing
 from nn2mip.emit import check_emittable
 from nn2mip.errors import MissingBoundsError, ShapeError
+from nn2mip.formulations import get_formulation
 from nn2mip.lowering import lower
 from nn2mip.program.base import bounds_pair
 from nn2mip.program.horizon import Program
@@ -20,6 +21,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
                     step_passes=None, max_size: int | None = sizing.DEFAULT_MAX_SIZE, progress: bool = False,
+                    formulation="bigm",
                     **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
@@ -52,7 +54,12 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             coefficients bound propagation carries, which grow with the horizon squared) is
             past this; ``None`` for no limit.
         progress: show a progress bar over the steps while building.
+        formulation: how unstable ReLUs are written: ``"bigm"`` (the default) or ``"ideal"``
+            (big-M plus the ideal-formulation cuts of Anderson et al. 2020, separated at the
+            root before every solve), or a :class:`nn2mip.formulations.Formulation` instance
+            (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`.
     """
+    formulation = get_formulation(formulation)  # an unknown name fails before any lowering
     if horizon is None:
         for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
                          ("action_bounds", action_bounds), ("action_values", action_values), ("initial", initial)):
@@ -61,7 +68,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         graph = lower(model, input_bounds=input_bounds, frontend=frontend, passes=passes, debug=debug,
                       **lower_options)
         check_emittable(graph)  # fail here, naming the node, not midway through emit
-        return NetworkProgram(graph, solver=solver, name=name or "net")
+        return NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
     if input_bounds is not None:
         raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")
     if state_dim is None or action_dim is None:
@@ -84,4 +91,4 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
                    bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan",
-                   progress=progress)
+                   progress=progress, formulation=formulation)
