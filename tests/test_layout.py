@@ -32,3 +32,14 @@ def test_cli_entry_point_runs():
     out = subprocess.run([sys.executable, "-m", "nn2mip.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert "export" in out.stdout and "demo" in out.stdout
+
+
+def test_every_package_folder_is_listed_in_pyproject():
+    """pyproject lists its packages explicitly (the passes/ and frontends/ mapping needs it), so a new
+    subpackage left out of the list would be missing from a non-editable install."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(("nn2mip", *p.parent.relative_to(ROOT / "nn2mip").parts)).rstrip(".")
+             for p in (ROOT / "nn2mip").rglob("__init__.py")}
+    assert found - listed == set(), f"add {sorted(found - listed)} to [tool.setuptools] packages in pyproject.toml"

@@ -106,9 +106,9 @@ def test_demo_out_that_is_a_file_is_a_clear_error(tmp_path, capsys):
 def test_prepare_out_with_force_keeps_other_files(tmp_path):
     (tmp_path / "notes.txt").write_text("keep me")
     with pytest.raises(FileExistsNoForceError):
-        prepare_out(tmp_path, force=False)
-    assert prepare_out(tmp_path, force=True) == tmp_path
+        prepare_out(tmp_path, force=False, files=SORTING_FILES)
+    assert prepare_out(tmp_path, force=True, files=SORTING_FILES) == tmp_path
     assert (tmp_path / "notes.txt").read_text() == "keep me"
     new = tmp_path / "a" / "b"
-    assert prepare_out(new, force=False) == new and new.is_dir()
-    assert prepare_out(new, force=False) == new  # an empty folder is fine
+    assert prepare_out(new, force=False, files=SORTING_FILES) == new and new.is_dir()
+    assert prepare_out(new, force=False, files=SORTING_FILES) == new  # an empty folder is fine

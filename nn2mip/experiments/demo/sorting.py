@@ -1,42 +1,27 @@
-"""``nn2mip demo``: the main job end to end, in minutes on a 2-core CPU.
-
-The default task is object sorting (pymunk discs of two colours pushed into their colours'
-goal discs), the task where this project's own closed-loop runs put the MIP planner ahead
-of MPPI at equal time per step (README, "sorting": the 8-ReLU GNN, horizon 1). The demo:
-
-1. collects random pushes with 2 objects;
-2. trains a graph network (:class:`~nn2mip.models.gnn.InteractionGNN`, every unit a ReLU)
-   on them, with resting far objects added so it generalises to more objects;
-3. sparsifies it in rounds (each unit: ReLU, identity or zero) down to a few ReLUs;
-4. compiles the sparse model for 4 objects into a MIP (sizes naive vs after the passes);
-5. runs closed-loop MPC episodes, MIP (CBC) vs MPPI at the same seconds per step, from the
-   same starts and goals, and reports which one ended closer to the goals.
-
-``--quick`` (what CI runs) is a smaller version of the same pipeline on 2 objects. ``nn2mip
-demo push`` runs the pushing pipeline instead (where the MIP and MPPI are about even) and
-``nn2mip demo pwa`` the sparsifier's piecewise-affine recovery.
-
-Every number the report prints is in ``summary.json``; the run refuses to write into a folder
-that holds anything without ``force``.
-"""
+"""``nn2mip demo`` (the default): object sorting end to end — data, a graph network, its spectrum,
+a MIP, and MIP-MPC against MPPI at equal time per push (see :mod:`nn2mip.experiments.demo`)."""
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import json
 import os
 import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from nn2mip.fileio import FileExistsNoForceError, atomic_path, to_jsonable
+from nn2mip.experiments.demo.common import (
+    Clock,
+    prepare_out,
+    say,
+    small_model_threads,
+    write_json,
+    write_text,
+)
 
 # the sorting experiment's closed loop, 8-ReLU GNN, horizon 1, 1.5 s per push, 100 episodes
-# (README, "sorting, GNN at the issue's 100 epochs per round"): mean final distance MIP vs MPPI
+# (README and docs/results.md, sorting with 100 epochs per round): mean final distance MIP vs MPPI
 PROJECT_RESULT = {2: "84 vs 94 (MIP closer in 74 of 100)", 3: "123 vs 145 (MIP closer in 65 of 100)",
                   4: "195 vs 225 (MIP closer in 62 of 100)"}
 
@@ -92,75 +77,6 @@ class SortingDemoConfig:
         return self.n_colors * self.n_per_color
 
 
-class _Clock:
-    """Wall and CPU seconds of consecutive stages (CPU: this process, all its threads, and its
-    finished child processes). On a busy machine the wall time grows with the load; the CPU
-    time is about what an idle one needs."""
-
-    def __init__(self):
-        self.wall, self.cpu = {}, {}
-        self._start = self._mark = self._now()
-
-    @staticmethod
-    def _now() -> tuple[float, float]:
-        t = os.times()
-        return time.perf_counter(), t.user + t.system + t.children_user + t.children_system
-
-    def lap(self, name: str) -> None:
-        now = self._now()
-        self.wall[name] = now[0] - self._mark[0]
-        self.cpu[name] = now[1] - self._mark[1]
-        self._mark = now
-
-    def totals(self) -> tuple[dict, dict]:
-        now = self._now()
-        return ({**self.wall, "total": now[0] - self._start[0]}, {**self.cpu, "total": now[1] - self._start[1]})
-
-
-def _say(msg: str) -> None:
-    print(f"[nn2mip demo] {msg}", flush=True)
-
-
-@contextlib.contextmanager
-def small_model_threads(n: int = 1):
-    """torch intra-op threads for the demo's small models (restored afterwards).
-
-    Matrices of a few dozen units gain nothing from several threads, and on a machine whose
-    cores are busy, torch's default (one thread per core) makes every thread wait for the
-    slowest: ``demo --quick`` beside 4 busy processes spent 11.1 s in sparsify with the
-    default threads and 1.3 s with one.
-    """
-    old = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
-
-
-def prepare_out(out, force: bool, files=SORTING_FILES) -> Path:
-    """The output folder, checked: an existing file is an error; a folder that holds anything
-    is refused without ``force`` (with it only the demo's own ``files`` are replaced)."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise FileExistsNoForceError(f"--out {out} is a file, not a folder; give a folder (e.g. --out runs/demo)")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        mine = sorted(p.name for p in out.iterdir() if p.name in files)
-        what = "an earlier demo run" if "summary.json" in mine else "files"
-        raise FileExistsNoForceError(f"--out {out} already holds {what}; pass --force to overwrite the demo's files "
-                                     f"({', '.join(files)}) there, or choose an empty --out")
-    out.mkdir(parents=True, exist_ok=True)
-    return out
-
-
-def _write_json(path: Path, obj) -> None:
-    with atomic_path(path, force=True) as tmp:
-        tmp.write_text(json.dumps(to_jsonable(obj), indent=1))
-
-
-def _write_text(path: Path, text: str) -> None:
-    with atomic_path(path, force=True) as tmp:
-        tmp.write_text(text)
 
 
 # ---------------------------------------------------------------------------- training
@@ -309,14 +225,14 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
     from nn2mip.train import WindowLoader
 
     cfg = config or (SortingDemoConfig.quick() if quick else SortingDemoConfig())
-    out = prepare_out(out_dir, force)
+    out = prepare_out(out_dir, force, SORTING_FILES)
     torch.manual_seed(cfg.seed)
-    clock = _Clock()
+    clock = Clock()
     load_start = os.getloadavg()[0]
     files = {}
     n = cfg.n_objects
 
-    _say(f"1/5 collecting {cfg.transitions} random pushes with 2 objects (pymunk) ...")
+    say(f"1/5 collecting {cfg.transitions} random pushes with 2 objects (pymunk) ...")
     ds = collect("sorting", transitions=cfg.transitions, seed=cfg.seed, workers=1, progress=progress,
                  n_colors=2, n_per_color=1)
     files["data"] = save_dataset(out / "data.npz", ds.obs, ds.actions, ds.meta, force=True)
@@ -338,7 +254,7 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
     train = FarObjectLoader(WindowLoader(train_ds, 1, 1, cfg.batch_size, shuffle=True, seed=cfg.seed),
                             cfg.far_objects, cfg.seed, ws, float(kw["object_radius"]), float(kw["pusher_radius"]))
     val = WindowLoader(val_ds, 1, 1, 4096, shuffle=False)
-    _say(f"2/5 training a graph network ({model.relu_count()} ReLUs) on the one-step error, {cfg.epochs} epochs ...")
+    say(f"2/5 training a graph network ({model.relu_count()} ReLUs) on the one-step error, {cfg.epochs} epochs ...")
     training = _train_full(model, train, val, cfg, progress)
     model.eval()
     pts = ds.obs.reshape(-1, 2)
@@ -350,7 +266,7 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
                                           force=True)
     clock.lap("train")
 
-    _say(f"3/5 sparsifying in rounds to {list(cfg.schedule)} ReLUs (Gumbel-softmax ReLU / identity / zero) ...")
+    say(f"3/5 sparsifying in rounds to {list(cfg.schedule)} ReLUs (Gumbel-softmax ReLU / identity / zero) ...")
     spec = sparsify(copy.deepcopy(model).train(), train, val, schedule=list(cfg.schedule), pretrained=True,
                     epochs_initial=0, epochs_search=cfg.epochs_search, epochs_per_round=cfg.epochs_per_round,
                     lam_relu=cfg.lam_relu, lam_id=cfg.lam_id, lam_reg=cfg.lam_reg, lr=cfg.lr, loss_fn=rollout_loss,
@@ -360,7 +276,7 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
     pred = _prediction({"full": model, "sparse": sparse}, held_out, cfg.eval_horizon)
     clock.lap("sparsify")
 
-    _say(f"4/5 compiling the {spec.relu_counts[-1]}-ReLU model for {n} objects into a horizon-{cfg.horizon} MIP ...")
+    say(f"4/5 compiling the {spec.relu_counts[-1]}-ReLU model for {n} objects into a horizon-{cfg.horizon} MIP ...")
     lo, hi = pts.min(0), pts.max(0)
     span = hi - lo
     pos_bounds = (np.maximum(lo - 0.1 * span, 0.0), np.minimum(hi + 0.1 * span, ws))
@@ -375,7 +291,7 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
     clock.lap("compile")
 
     steps = cfg.pushes_per_object * n
-    _say(f"5/5 closed loop: {cfg.episodes} episodes x {steps} pushes, MIP ({solver}) vs MPPI, "
+    say(f"5/5 closed loop: {cfg.episodes} episodes x {steps} pushes, MIP ({solver}) vs MPPI, "
          f"{cfg.time_limit:g} s per push for both, the same starts and goals ...")
     from tqdm.auto import tqdm
 
@@ -386,7 +302,7 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
         ep = run_episode(env, planners[p], steps=steps, seed=seeds[k], frames=frames if (k, p) == (0, "mip") else None)
         logs[p].append(ep)
         # after every episode: a solver that fails later leaves the finished episodes' logs
-        _write_json(out / "episodes.json", {"config": asdict(cfg), "seeds": seeds, "episodes": logs})
+        write_json(out / "episodes.json", {"config": asdict(cfg), "seeds": seeds, "episodes": logs})
     files["episodes"] = out / "episodes.json"
     clock.lap("control")
     control = {p: _episode_summary(v) for p, v in logs.items()}
@@ -414,8 +330,8 @@ def _run_sorting(out_dir, quick, force, solver, progress, config) -> dict:
                "machine": {"cpus": os.cpu_count(), "load_1min_start": load_start, "load_1min_end": os.getloadavg()[0]},
                "files": {k: str(v) for k, v in files.items()}}
     report = format_sorting_report(summary)
-    _write_text(files["report"], report + "\n")
-    _write_json(files["summary"], summary)
+    write_text(files["report"], report + "\n")
+    write_json(files["summary"], summary)
     print(report, flush=True)
     return summary
 
@@ -492,145 +408,3 @@ def _verdict_text(v: dict, moved: bool, quick: bool, n_objects: int) -> str:
 
 
 # ---------------------------------------------------------------------------- pushing
-@dataclass
-class DemoConfig:
-    """Sizes of the pushing demo (``nn2mip demo push``)."""
-
-    transitions: int = 20000
-    hidden: tuple = (128, 128)
-    history: int = 1
-    rollout: int = 3
-    epochs: int = 40
-    schedule: tuple = (24, 12)
-    epochs_per_round: int = 30
-    horizon: int = 2
-    episodes: int = 3
-    steps: int = 6
-    time_limit: float = 1.0
-    # small ReLU/ID penalties: 2e-3 turned all but 0-2 units into identities (examples/push_experiment.py)
-    lam_relu: float = 1e-5
-    lam_id: float = 1e-5
-    seed: int = 0
-    workers: int = 2
-
-    @classmethod
-    def quick(cls) -> "DemoConfig":
-        return cls(transitions=1000, hidden=(48, 48), rollout=2, epochs=8, schedule=(12, 6),
-                   epochs_per_round=3, horizon=2, episodes=1, steps=2, time_limit=1.0)
-
-
-PUSH_FILES = ("push_t.npz", "full.pt", "episodes.json", "summary.json")
-
-
-def run_push_demo(out_dir, quick: bool = False, force: bool = False, solver: str = "cbc",
-                  progress: bool = True) -> dict:
-    """Run the pushing pipeline; write artefacts and ``summary.json`` under ``out_dir``."""
-    with small_model_threads(1):
-        return _run_push(out_dir, quick, force, solver, progress)
-
-
-def _run_push(out_dir, quick, force, solver, progress) -> dict:
-    import nn2mip
-    from nn2mip.checkpoint import save_checkpoint
-    from nn2mip.control.factory import make_planner, planner_setup
-    from nn2mip.control.mpc import run_comparison
-    from nn2mip.control.region import PushRegion
-    from nn2mip.data import save_dataset
-    from nn2mip.envs import make
-    from nn2mip.envs.collect import collect
-    from nn2mip.models.mlp import DynamicsMLP
-    from nn2mip.sparsify import sparsify
-    from nn2mip.train import checkpoint_meta, rollout_loss, split_windows, train_dynamics
-
-    cfg = DemoConfig.quick() if quick else DemoConfig()
-    out = prepare_out(out_dir, force, PUSH_FILES)
-    torch.manual_seed(cfg.seed)
-    t_start = time.perf_counter()
-    timings = {}
-
-    _say(f"1/5 collecting {cfg.transitions} random pushes of the T (pymunk) ...")
-    t0 = time.perf_counter()
-    ds = collect("push_t", transitions=cfg.transitions, seed=cfg.seed, workers=cfg.workers, progress=progress)
-    save_dataset(out / "push_t.npz", ds.obs, ds.actions, ds.meta, force=True)
-    timings["collect"] = time.perf_counter() - t0
-
-    _say(f"2/5 training a ReLU dynamics MLP {list(cfg.hidden)} on the {cfg.rollout}-step rollout error ...")
-    t0 = time.perf_counter()
-    full, report = train_dynamics(ds, hidden=cfg.hidden, history=cfg.history, rollout=cfg.rollout,
-                                  epochs=cfg.epochs, lr=1e-3, batch_size=128, seed=cfg.seed, progress=progress)
-    save_checkpoint(out / "full.pt", full, checkpoint_meta(full, ds, report), force=True)
-    timings["train"] = time.perf_counter() - t0
-
-    _say(f"3/5 sparsifying in rounds {list(cfg.schedule)} (Gumbel-softmax ReLU / identity / zero) ...")
-    t0 = time.perf_counter()
-    # the paper's order: the full ReLU model first, then rounds that start from its weights
-    gated = DynamicsMLP(ds.obs_dim, ds.action_dim, hidden=cfg.hidden, history=cfg.history, gated=True)
-    missing = gated.load_state_dict(full.state_dict(), strict=False).missing_keys
-    assert all(k.endswith((".logits", ".fixed")) for k in missing), missing
-    train_w, val_w = split_windows(ds, cfg.history, cfg.rollout, seed=cfg.seed)
-    spectrum = sparsify(gated, train_w, val_w, schedule=list(cfg.schedule), pretrained=True,
-                        epochs_per_round=cfg.epochs_per_round, lam_relu=cfg.lam_relu, lam_id=cfg.lam_id, lam_reg=3e-4,
-                        lr=1e-3, loss_fn=rollout_loss, batch_size=128, progress=progress, seed=cfg.seed)
-    sparse = spectrum.models[-1]
-    meta = checkpoint_meta(sparse, ds, None)
-    save_checkpoint(out / f"sparse_{spectrum.relu_counts[-1]}.pt", sparse, meta, force=True)
-    timings["sparsify"] = time.perf_counter() - t0
-
-    _say(f"4/5 compiling the {spectrum.relu_counts[-1]}-ReLU model into a horizon-{cfg.horizon} MIP ...")
-    t0 = time.perf_counter()
-    setup = planner_setup(meta)
-    env = make("push_t")
-    obs0, _ = env.reset(seed=cfg.seed)
-    compile_kw = dict(horizon=cfg.horizon, state_dim=ds.obs_dim, action_dim=ds.action_dim, history=cfg.history,
-                      state_bounds=setup["state_bounds"], action_bounds=(setup["action_low"], setup["action_high"]))
-    naive = nn2mip.compile(sparse, passes=None, **compile_kw)
-    prog = nn2mip.compile(sparse, initial=obs0, **compile_kw)
-    compiled = {"naive": naive.stats(), "default": prog.stats()}
-    timings["compile"] = time.perf_counter() - t0
-
-    _say(f"5/5 closed-loop MPC: {cfg.episodes} episode(s) of {cfg.steps} pushes, MIP ({solver}) vs MPPI, "
-         f"{cfg.time_limit:g} s per step ...")
-    t0 = time.perf_counter()
-    # every planner pushes inside the data's support: start near the T, bounded length (paper §3.5)
-    C, c0 = env.center_map()
-    region = PushRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, ds.action_dim),
-                            C, c0, quantile=0.95, workspace=env.workspace, end=True)
-    planners = {name: make_planner(name, sparse, setup, horizon=cfg.horizon, time_limit=cfg.time_limit,
-                                   solver=solver, seed=cfg.seed, action_region=region) for name in ("mip", "mppi")}
-    cmp = run_comparison(env, planners, episodes=cfg.episodes, steps=cfg.steps, seed=cfg.seed,
-                         out=out / "episodes.json", force=True, progress=progress)
-    results = {name: slot["summary"] for name, slot in cmp["planners"].items()}
-    timings["control"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - t_start
-
-    summary = {"config": asdict(cfg), "quick": quick, "solver": solver,
-               "spectrum": {"relu_counts": spectrum.relu_counts, "val_errors": spectrum.val_errors},
-               "training": {k: report[k] for k in ("epochs_run", "best_epoch", "best_val_loss", "stopped_early",
-                                                   "train_loss", "val_loss", "seconds", "val_metrics",
-                                                   "val_metrics_no_motion") if k in report},
-               "compiled": compiled, "control": results, "seconds": timings,
-               "files": {"folder": str(out)}}
-    _write_json(out / "summary.json", summary)
-    print(format_demo(summary))
-    return summary
-
-
-def format_demo(summary: dict) -> str:
-    """The pushing demo's closing report."""
-    sp = summary["spectrum"]
-    lines = ["", "nn2mip demo push — pushing (Push-T, pymunk)", "", "  spectrum (ReLUs : validation rollout loss)"]
-    lines += [f"    {n:>5} : {e:.4g}" for n, e in zip(sp["relu_counts"], sp["val_errors"])]
-    c = summary["compiled"]
-    lines += ["", f"  compiled sparse model, horizon {summary['config']['horizon']}: "
-              f"binaries naive {c['naive'].get('binaries')} -> default passes {c['default'].get('binaries')}"]
-    lines += ["", "  closed loop (final mean keypoint distance to the goal, lower is better)"]
-    for name, s in summary["control"].items():
-        d = s.get("distance_mean", float("nan"))
-        d0 = s.get("initial_distance_mean", float("nan"))
-        st = s.get("step_seconds_median", float("nan"))
-        lines.append(f"    {name:<5} start {d0:8.2f} -> final {d:8.2f}   median step {st:.2f} s")
-    lines += ["", "  on pushing the MIP and MPPI are about even in this project's 20-80-goal runs (README): "
-                  "a few episodes can go either way; `nn2mip demo` (sorting) shows where the MIP leads",
-              f"  files in {summary['files']['folder']}/: push_t.npz, full.pt, sparse_*.pt, episodes.json, summary.json",
-              "", "  seconds: " + ", ".join(f"{k} {v:.1f}" for k, v in summary["seconds"].items())]
-    return "\n".join(lines)
