@@ -112,3 +112,19 @@ def test_prepare_out_with_force_keeps_other_files(tmp_path):
     new = tmp_path / "a" / "b"
     assert prepare_out(new, force=False, files=SORTING_FILES) == new and new.is_dir()
     assert prepare_out(new, force=False, files=SORTING_FILES) == new  # an empty folder is fine
+
+
+def test_quick_push_demo_runs_both_planners_and_records_them(tmp_path):
+    """``nn2mip demo push --quick``: the pushing pipeline end to end, both planners in the summary."""
+    out = tmp_path / "push"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["demo", "push", "--quick", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["control"]) == {"mip", "mppi"}
+    counts = summary["spectrum"]["relu_counts"]
+    assert counts == sorted(counts, reverse=True) and len(counts) >= 2  # full model first, then sparser
+    naive, passed = summary["compiled"]["naive"], summary["compiled"]["default"]
+    assert passed["binaries"] <= naive["binaries"] and passed["rows"] <= naive["rows"]  # passes only remove
+    assert "about even" in buf.getvalue()  # the honest verdict for pushing
