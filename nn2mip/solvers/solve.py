@@ -66,6 +66,12 @@ def _set_params(model: mip.Model, time_limit, gap, tolerances, threads, options=
         setattr(model, key, float(val))
     if threads is not None:
         model.threads = int(threads)
+    if model.solver_name.upper() == "CBC" and "cbc:increment" not in (options or {}):
+        # CBC prunes every node that cannot beat the incumbent by its cutoff increment, and its
+        # default one made a gap-0 "optimal" 2e-5 worse than the optimum (a random 3-2-1 net,
+        # found by the ideal-vs-big-M property test); the increment is the absolute gap asked
+        # for instead, so "optimal" means what the gaps say
+        cbc.set_parameter(model, "increment", repr(float(model.max_mip_gap_abs)))
     if options:
         apply_solver_options(model, options)
 

@@ -353,3 +353,23 @@ def test_highs_models_print_no_fallback_note():
     assert proc.returncode == 0, proc.stderr
     assert "HIGHS" in proc.stdout.upper()
     assert "C API not accessible" not in proc.stderr and "Falling back" not in proc.stderr
+
+
+def test_a_gap_0_cbc_optimum_is_the_optimum_not_within_cbcs_cutoff_increment():
+    """CBC prunes nodes that cannot beat the incumbent by its cutoff increment; with its default,
+    this 3-2-1 net's gap-0 maximum came back "optimal" 2e-5 below the true one. Checked against
+    HiGHS on the same program, and against the net at CBC's own inputs."""
+    torch.manual_seed(519)
+    net = nn.Sequential(nn.Linear(3, 2), nn.ReLU(), nn.Linear(2, 1)).double()
+    c = float(np.random.default_rng(519).normal(size=1)[0])
+    tol = {"integer_tol": 1e-9, "infeas_tol": 1e-9}
+    found = {}
+    for solver in ("cbc", "highs"):
+        prog = nn2mip.compile(net, input_bounds=(-1, 1), solver=solver)
+        prog.model.objective = mip.maximize(c * prog.outputs[0])
+        sol = prog.solve(gap=0, tolerances=tol)
+        assert sol.status == "optimal", sol.message
+        with torch.no_grad():
+            assert c * net(torch.tensor(sol.inputs)).item() == pytest.approx(sol.objective, abs=1e-9)
+        found[solver] = sol.objective
+    assert found["cbc"] == pytest.approx(found["highs"], abs=1e-8)
