@@ -347,7 +347,6 @@ def test_highs_models_print_no_fallback_note():
     import subprocess
     import sys
 
-    pytest.importorskip("highsbox")
     code = "from nn2mip.solvers import make_model; m = make_model('highs'); print(m.solver_name)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
