@@ -43,3 +43,14 @@ def test_every_package_folder_is_listed_in_pyproject():
     found = {".".join(("nn2mip", *p.parent.relative_to(ROOT / "nn2mip").parts)).rstrip(".")
              for p in (ROOT / "nn2mip").rglob("__init__.py")}
     assert found - listed == set(), f"add {sorted(found - listed)} to [tool.setuptools] packages in pyproject.toml"
+
+
+def test_committed_results_stay_within_their_size_budget():
+    """results/ holds summaries and figures, at most 5 MB in all; per-step logs go to runs/."""
+    try:
+        files = subprocess.run(["git", "ls-files", "results"], cwd=ROOT, capture_output=True, text=True,
+                               check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        files = [str(p.relative_to(ROOT)) for p in (ROOT / "results").rglob("*") if p.is_file()]
+    total = sum((ROOT / f).stat().st_size for f in files if (ROOT / f).exists())
+    assert total <= 5_000_000, f"results/ holds {total / 1e6:.2f} MB; keep it within 5 MB"

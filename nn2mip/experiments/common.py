@@ -61,7 +61,21 @@ def save_figure(fig, path, dpi: int = 90) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, force=True, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format="png")
+        palette_png(tmp)
     plt.close(fig)
+    return path
+
+
+def palette_png(path) -> Path:
+    """Rewrite a PNG in place as a 256-colour palette image: plots have few colours, and this
+    makes them about 3x smaller with no visible change (results/ stays within its size budget)."""
+    from PIL import Image
+
+    path = Path(path)
+    with Image.open(path) as im:
+        im.load()
+        q = im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    q.save(path, format="PNG", optimize=True)
     return path
 
 
