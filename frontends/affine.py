@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from nn2mip.ir import Graph
@@ -178,10 +179,16 @@ def joint_linear(target, args, kwargs, summands):
 # ---------------------------------------------------------------------------- building the IR
 class AffineBuilder:
     """Builds an IR :class:`~nn2mip.ir.Graph` from :class:`Lin` values: materialises affine nodes
-    and ReLUs, and does the affine algebra the ReLU rewrites need."""
+    and ReLUs, and does the affine algebra the ReLU rewrites need.
 
-    def __init__(self, graph_name: str):
+    ``approximate``: the checked ``approximate=`` spec (:class:`nn2mip.smooth.Approximate`) that
+    lets :meth:`smooth` replace tanh / sigmoid / softplus / SiLU by piecewise-linear
+    interpolants; None (the default) refuses them.
+    """
+
+    def __init__(self, graph_name: str, approximate=None):
         self.graph = Graph(graph_name)
+        self.approximate = approximate
 
     def max_coefficients(self) -> int:
         """The most coefficients one value may have (a frontend may read its own setting)."""
@@ -220,6 +227,71 @@ class AffineBuilder:
         act_name = hint if hint not in self.graph.nx else self.graph.fresh(hint + "_")
         act = self.graph.add_activation(act_name, pre, "relu")
         return self.identity_of(act, v.shape)
+
+    def smooth(self, v, kind: str, hint: str, beta: float = 1.0):
+        """``kind`` (tanh, sigmoid, softplus, silu) of ``v``: the exact ReLU encoding of its
+        piecewise-linear interpolant over each unit's pre-activation bounds, within the
+        tolerance of ``self.approximate`` (:mod:`nn2mip.smooth`); refused without one."""
+        from nn2mip import smooth
+
+        fn = smooth.function(kind, beta)
+        if not is_lin(v):
+            return torch.as_tensor(fn.f(const_float(v).numpy()), dtype=DTYPE)
+        tol = self.approximate.tolerance(kind) if self.approximate is not None else None
+        if tol is None:
+            raise Unsupported(smooth.refusal(kind), final=True)
+        pre = self.materialise(v, hint + "_pre")
+        lo, hi = self.bounds_of(pre)
+        bad = ~(np.isfinite(lo) & np.isfinite(hi))
+        if bad.any():
+            raise Unsupported(f"({kind}) has units {np.flatnonzero(bad)[:10].tolist()} with an infinite pre-activation "
+                              "bound: the interpolant needs a finite interval; pass input_bounds=(lo, hi) "
+                              "(CLI --input-bounds)", final=True)
+        ip = smooth.interpolate(fn, lo, hi, tol)
+        g, n = self.graph, lo.size
+        weights = {pre: np.diag(ip.slope0)}
+        if ip.relus:
+            unit = np.concatenate([np.full(j.size, i) for i, j in enumerate(ip.jumps)])
+            shifts = np.concatenate([p[1:-1] for p in ip.points])
+            S = np.zeros((unit.size, n))
+            S[np.arange(unit.size), unit] = 1.0
+            h = g.add_affine(g.fresh(hint + "_shift"), {pre: S}, -shifts)
+            r = g.add_activation(hint if hint not in g.nx else g.fresh(hint + "_"), h, "relu")
+            D = np.zeros((n, unit.size))
+            D[unit, np.arange(unit.size)] = np.concatenate(ip.jumps)
+            weights[r] = D
+        out = g.add_affine(g.fresh(hint + "_pwl"), weights, ip.value0 - ip.slope0 * ip.lo)
+        # the interpolant's range (at its breakpoints) is a sound, tight bound on the output
+        rlo, rhi = ip.range()
+        g.node(out)["lb"] = rlo - 1e-9 * (1 + np.abs(rlo))
+        g.node(out)["ub"] = rhi + 1e-9 * (1 + np.abs(rhi))
+        g.meta.setdefault("approximations", []).append({
+            "node": out, "op": kind if beta == 1.0 else f"{kind}(beta={beta:g})", "units": int(n),
+            "tolerance": float(tol), "max_error": ip.max_error, "pieces": ip.pieces, "relus": ip.relus,
+            "interval": (float(lo.min()), float(hi.max())) if n else (0.0, 0.0)})
+        return self.identity_of(out, v.shape)
+
+    def bounds_of(self, node: str):
+        """Sound bounds ``(lo, hi)`` of ``node`` of the graph built so far (interval, then symbolic
+        bounds), from the spec's input bounds; every node's bounds are tightened on the way."""
+        from nn2mip.lowering import set_bounds
+        from nn2mip.passes.interval_bounds import propagate
+        from nn2mip.passes.symbolic_bounds import propagate_symbolic
+
+        g = self.graph
+        ib = getattr(self.approximate, "input_bounds", None)
+        if ib is not None:
+            set_bounds(g, ib)
+        work = g.copy()
+        work.outputs = [node]
+        with np.errstate(invalid="ignore"):
+            propagate(work)
+            if np.isfinite(work.input_bounds()[0]).any() or np.isfinite(work.input_bounds()[1]).any():
+                propagate_symbolic(work, want_output_forms=True)
+        for n in work.nx.nodes:
+            if work.op(n) != "input":
+                g.node(n)["lb"], g.node(n)["ub"] = work.node(n)["lb"], work.node(n)["ub"]
+        return work.node(node)["lb"].copy(), work.node(node)["ub"].copy()
 
     # ------------------------------------------------------------------ algebra used by handlers
     def add(self, a, b, alpha=1):

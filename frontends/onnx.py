@@ -45,6 +45,9 @@ OPSETS = (13, 21)
 SUPPORTED_OPS = ("Abs", "Add", "BatchNormalization", "Clip", "Concat", "Constant", "Div", "Flatten", "Gemm",
                  "Identity", "LeakyRelu", "MatMul", "Max", "Min", "Mul", "Neg", "PRelu", "Relu", "Reshape",
                  "Shape", "Slice", "Squeeze", "Sub", "Transpose", "Unsqueeze")
+#: smooth ops lowered as piecewise-linear interpolants when ``approximate=`` asks (nn2mip.smooth);
+#: ``Mul(x, Sigmoid(x))`` (how torch exports SiLU) is read as SiLU
+APPROXIMATED_OPS = ("Sigmoid", "Softplus", "Tanh")
 _CONVOLUTIONS = {"Conv", "ConvTranspose", "ConvInteger", "QLinearConv", "MaxPool", "AveragePool", "LpPool",
                  "GlobalMaxPool", "GlobalAveragePool", "GlobalLpPool", "MaxRoiPool", "MaxUnpool"}
 _RANDOM = {"RandomNormal", "RandomNormalLike", "RandomUniform", "RandomUniformLike", "Bernoulli", "Multinomial"}
@@ -105,8 +108,12 @@ def _check(model, what: str, error=UnsupportedModelError) -> None:
         raise error(f"{what} is not a valid ONNX model (onnx.checker: {_first_line(exc)})") from None
 
 
-def lower(model, *, graph_name: str = "net") -> Graph:
+def lower(model, *, graph_name: str = "net", approximate=None) -> Graph:
     """Lower an ONNX model (an ``onnx.ModelProto`` or a ``.onnx`` path) to a :class:`~nn2mip.ir.Graph`.
+
+    ``approximate``: ``{"tanh": tol, "sigmoid": tol, "softplus": tol, "silu": tol}`` (any subset)
+    or an :class:`nn2mip.smooth.Approximate` with the input bounds: Tanh, Sigmoid, Softplus and
+    ``Mul(x, Sigmoid(x))`` become piecewise-linear interpolants within ``tol`` (:mod:`nn2mip.smooth`).
 
     Raises:
         ModelFileError: a path that does not hold a valid ONNX model.
@@ -123,8 +130,11 @@ def lower(model, *, graph_name: str = "net") -> Graph:
         raise UnsupportedModelError(f"the onnx frontend lowers an onnx.ModelProto or a .onnx path, got "
                                     f"{type(model).__name__}")
     model = _supported_opset(model)
+    from nn2mip.smooth import as_spec
+
+    spec = as_spec(approximate)
     with torch.no_grad():
-        return _Lowering(model, graph_name).run()
+        return _Lowering(model, graph_name, spec).run()
 
 
 def opset(model) -> int:
@@ -158,8 +168,8 @@ def _ident(text: str, fallback: str) -> str:
 
 # ---------------------------------------------------------------------------- lowering
 class _Lowering(AffineBuilder):
-    def __init__(self, model, graph_name: str):
-        super().__init__(graph_name)
+    def __init__(self, model, graph_name: str, approximate=None):
+        super().__init__(graph_name, approximate)
         self.model = model
         self.opset = opset(model)
         self.env: dict = {}
@@ -178,6 +188,11 @@ class _Lowering(AffineBuilder):
                 self.env[vi.name] = self.add_input(vi)
         if not self.graph.inputs:
             raise UnsupportedModelError("the ONNX graph has no inputs (every graph input is an initializer)")
+        self.consumers: dict = {}
+        for node in g.node:
+            for i in node.input:
+                self.consumers.setdefault(i, []).append(node)
+        self.graph_outputs = {vi.name for vi in g.output}
         for index, node in enumerate(g.node):
             try:
                 outs = self.visit(node)
@@ -240,7 +255,7 @@ class _Lowering(AffineBuilder):
         ins = [self.env[i] if i else None for i in node.input]
         if not any(is_lin(v) for v in ins):
             return self.fold(node, ins)
-        handler = _HANDLERS.get(node.op_type)
+        handler = _HANDLERS.get(node.op_type) or _SMOOTH_HANDLERS.get(node.op_type)
         if handler is None:
             if node.op_type in _CONVOLUTIONS:
                 raise Unsupported("is a convolution or pooling op, which the onnx frontend does not lower yet; "
@@ -346,8 +361,35 @@ def _h_sub(ctx, node, ins, attrs):
     return ctx.add(_float(ins[0]), _float(ins[1]), alpha=-1)
 
 
+class _SigmoidOf:
+    """``Sigmoid(x)`` whose every consumer is ``Mul(x, Sigmoid(x))``: lowered there as SiLU."""
+
+    def __init__(self, x):
+        self.x = x
+
+
+def _h_sigmoid(ctx, node, ins, attrs):
+    src, out = node.input[0], node.output[0]
+    users = ctx.consumers.get(out, [])
+    if users and out not in ctx.graph_outputs and all(
+            u.op_type == "Mul" and sorted(u.input) == sorted([src, out]) for u in users):
+        return _SigmoidOf(ins[0])
+    return ctx.smooth(ins[0], "sigmoid", ctx.hint(node))
+
+
+def _h_tanh(ctx, node, ins, attrs):
+    return ctx.smooth(ins[0], "tanh", ctx.hint(node))
+
+
+def _h_softplus(ctx, node, ins, attrs):
+    return ctx.smooth(ins[0], "softplus", ctx.hint(node))
+
+
 def _h_mul(ctx, node, ins, attrs):
     a, b = ins
+    pending = [v for v in ins if isinstance(v, _SigmoidOf)]
+    if pending:  # x * sigmoid(x): SiLU (_h_sigmoid made sure this is the only use)
+        return ctx.smooth(pending[0].x, "silu", ctx.hint(node))
     if is_lin(a) and is_lin(b):
         raise Unsupported("multiplies two input-dependent tensors (nonlinear); only products with constants "
                           "are affine")
@@ -481,6 +523,8 @@ _HANDLERS = {
     "Shape": _h_shape,
 }
 assert set(_HANDLERS) | {"Constant"} == set(SUPPORTED_OPS)
+_SMOOTH_HANDLERS = {"Sigmoid": _h_sigmoid, "Softplus": _h_softplus, "Tanh": _h_tanh}
+assert set(_SMOOTH_HANDLERS) == set(APPROXIMATED_OPS)
 
 
 def _message(node, index: int, why: str) -> str:
@@ -488,4 +532,5 @@ def _message(node, index: int, why: str) -> str:
     return (f"onnx: op {node.op_type} ({where}) {why}. Supported ops on input-dependent values: "
             f"{', '.join(SUPPORTED_OPS)}; any op on constants alone is folded. Nonlinear ops other than ReLU "
             "(Sigmoid, Tanh, Softmax, ...) have no exact MIP encoding: replace them by ReLU, or leave them out "
-            "of the part of the model that is compiled.")
+            "of the part of the model that is compiled; Tanh, Sigmoid, Softplus and SiLU (Mul(x, Sigmoid(x))) "
+            "compile as piecewise-linear interpolants with approximate={'tanh': 0.01, ...}.")

@@ -55,8 +55,8 @@ def accepts(model) -> bool:
 
 # ---------------------------------------------------------------------------- lowering context
 class _Lowering(AffineBuilder):
-    def __init__(self, ep, graph_name: str):
-        super().__init__(graph_name)
+    def __init__(self, ep, graph_name: str, approximate=None):
+        super().__init__(graph_name, approximate)
         self.ep = ep
         self.env: dict = {}
 
@@ -177,8 +177,11 @@ class _Lowering(AffineBuilder):
         if target is operator.getitem:
             seq, idx = args
             return seq[idx]
-        flat = torch.utils._pytree.tree_leaves((args, kwargs), is_leaf=_is_lin)
         packet = getattr(target, "overloadpacket", None)
+        pending = [a for a in args if isinstance(a, _SigmoidOf)]
+        if pending:  # x * sigmoid(x), SiLU written out (_h_sigmoid made sure this is the only use)
+            return self.smooth(pending[0].x, "silu", node.name)
+        flat = torch.utils._pytree.tree_leaves((args, kwargs), is_leaf=_is_lin)
         if packet in _NONDETERMINISTIC:
             raise _Unsupported("draws random numbers; export the model in eval mode")
         if not any(_is_lin(x) for x in flat):
@@ -306,6 +309,40 @@ def _h_relu(ctx, node, target, args, kwargs):
     # the materialised pre-activation node): measured on gated SparseMLPs, referencing it
     # kept masked ReLU units alive through the passes (33 vs 21 binaries).
     return ctx.relu(args[0], node.name)
+
+
+class _SigmoidOf:
+    """``sigmoid(x)`` whose every use is ``x * sigmoid(x)``: lowered there as SiLU."""
+
+    def __init__(self, x):
+        self.x = x
+
+
+def _is_silu_mul(user, sig, src) -> bool:
+    return (user.op == "call_function" and getattr(user.target, "overloadpacket", None) is aten.mul
+            and len(user.args) == 2 and set(user.args) == {sig, src} and not user.kwargs)
+
+
+def _h_sigmoid(ctx, node, target, args, kwargs):
+    src = node.args[0]
+    users = list(node.users)
+    if users and isinstance(src, torch.fx.Node) and all(_is_silu_mul(u, node, src) for u in users):
+        return _SigmoidOf(args[0])
+    return ctx.smooth(args[0], "sigmoid", node.name)
+
+
+def _h_tanh(ctx, node, target, args, kwargs):
+    return ctx.smooth(args[0], "tanh", node.name)
+
+
+def _h_silu(ctx, node, target, args, kwargs):
+    return ctx.smooth(args[0], "silu", node.name)
+
+
+def _h_softplus(ctx, node, target, args, kwargs):
+    beta = args[1] if len(args) > 1 else kwargs.get("beta", 1.0)
+    # torch is linear where beta * x > threshold (default 20): within 2e-9 of softplus, far below any tolerance
+    return ctx.smooth(args[0], "softplus", node.name, beta=float(beta))
 
 
 def _clamp(ctx, node, x, lo, hi):
@@ -440,6 +477,9 @@ _HANDLERS.update({
     aten.minimum: _h_minimum, aten.fmax: _h_maximum, aten.fmin: _h_minimum,
     aten.batch_norm: _h_batch_norm, aten._native_batch_norm_legit_no_training: _h_batch_norm,
 })
+# smooth activations: refused unless lower(..., approximate=) asks for their interpolants (nn2mip.smooth)
+_SMOOTH = {aten.tanh: _h_tanh, aten.sigmoid: _h_sigmoid, aten.silu: _h_silu, aten.softplus: _h_softplus}
+_HANDLERS.update(_SMOOTH)
 for _p in _ops("zeros_like", "ones_like", "full_like", "empty_like", "new_zeros", "new_ones", "new_full",
                "new_empty", "sym_size", "sym_numel", "sym_stride", "size"):
     _HANDLERS[_p] = _h_like if _p not in _ops("sym_size", "sym_numel", "sym_stride", "size") else \
@@ -466,8 +506,13 @@ _NONDETERMINISTIC = set(_ops("rand", "randn", "rand_like", "randn_like", "bernou
 
 
 def supported_ops() -> list[str]:
-    """Names of the ATen ops this frontend lowers when their operand depends on the inputs."""
-    return sorted({str(p).replace("aten.", "") for p in _HANDLERS})
+    """Names of the ATen ops this frontend lowers exactly when their operand depends on the inputs."""
+    return sorted({str(p).replace("aten.", "") for p in _HANDLERS if p not in _SMOOTH})
+
+
+def approximated_ops() -> list[str]:
+    """Names of the smooth ATen ops lowered as interpolants when ``approximate=`` asks for them."""
+    return sorted(str(p).replace("aten.", "") for p in _SMOOTH)
 
 
 _SUPPORTED_SHORT = ("linear/addmm/mm/matmul/einsum by constants, add/sub/neg, mul/div by constants, "
@@ -508,11 +553,13 @@ def _message(node, why: str) -> str:
     return (f"torch_export: {what} {why}. "
             f"Supported on input-dependent values: {_SUPPORTED_SHORT}. Nonlinear ops other than ReLU "
             "(tanh, sigmoid, max-pool, products of variables, ...) have no exact MIP encoding: replace them "
-            "by ReLU, or move them out of the part of the model that is compiled.")
+            "by ReLU, or move them out of the part of the model that is compiled; tanh, sigmoid, softplus "
+            "and silu compile as piecewise-linear interpolants with approximate={'tanh': 0.01, ...}.")
 
 
 # ---------------------------------------------------------------------------- entry point
-def lower(model, *, example_inputs=None, decompose: bool | None = None, graph_name: str = "net") -> Graph:
+def lower(model, *, example_inputs=None, decompose: bool | None = None, graph_name: str = "net",
+          approximate=None) -> Graph:
     """Lower a ``torch.export.ExportedProgram`` to a :class:`~nn2mip.ir.Graph`.
 
     Args:
@@ -525,6 +572,11 @@ def lower(model, *, example_inputs=None, decompose: bool | None = None, graph_na
             if an op is unsupported, retry on the decomposed program (the error, if
             any, names the op of the original program).
         graph_name: name of the returned graph.
+        approximate: ``{"tanh": tol, "sigmoid": tol, "softplus": tol, "silu": tol}`` (any
+            subset) or an :class:`nn2mip.smooth.Approximate` with the input bounds: those
+            activations become piecewise-linear interpolants within ``tol`` of the function
+            over each unit's pre-activation bounds (:mod:`nn2mip.smooth`; the graph's inputs
+            need finite bounds, from the spec). None: they are refused.
 
     Raises:
         UnsupportedModelError: an op that has no exact piecewise-linear encoding, naming
@@ -546,15 +598,18 @@ def lower(model, *, example_inputs=None, decompose: bool | None = None, graph_na
         raise UnsupportedModelError(f"torch_export lowers a torch.export.ExportedProgram, got "
                                     f"{type(model).__name__}; export it with torch.export.export(model, (x,)) "
                                     "or pass example_inputs=(x,) with the module")
+    from nn2mip.smooth import as_spec
+
+    spec = as_spec(approximate)
     with torch.no_grad():
-        return _lower(model, decompose, graph_name)
+        return _lower(model, decompose, graph_name, spec)
 
 
-def _lower(model, decompose, graph_name):
+def _lower(model, decompose, graph_name, spec=None):
     if decompose:
-        return _Lowering(model.run_decompositions(), graph_name).run()
+        return _Lowering(model.run_decompositions(), graph_name, spec).run()
     try:
-        return _Lowering(model, graph_name).run()
+        return _Lowering(model, graph_name, spec).run()
     except UnsupportedModelError as first:
         if decompose is False or getattr(first, "final", False):
             raise
@@ -563,6 +618,6 @@ def _lower(model, decompose, graph_name):
         except Exception:
             raise first from None
         try:
-            return _Lowering(decomposed, graph_name).run()
+            return _Lowering(decomposed, graph_name, spec).run()
         except UnsupportedModelError:
             raise first from None

@@ -43,7 +43,8 @@ def _unsupported(path: str, m, why: str = "is not supported by the torch_sequent
         f"layer {path} ({type(m).__name__}) {why}; supported layers: {SUPPORTED}. Other feed-forward "
         "ReLU code: export it and lower the program, "
         "nn2mip.lower(torch.export.export(model.eval(), (example_input,))) (frontend torch_export); "
-        "nonlinear layers other than ReLU (Tanh, Sigmoid, ...) have no exact MIP encoding.")
+        "nonlinear layers other than ReLU (Tanh, Sigmoid, ...) have no exact MIP encoding; Tanh, Sigmoid, "
+        "Softplus and SiLU compile as piecewise-linear interpolants with approximate={'tanh': 0.01, ...}.")
 
 
 def _kinds(path: str, m) -> np.ndarray:
@@ -67,17 +68,26 @@ def _in_features(model: nn.Sequential) -> int:
 
 
 def lower(model: nn.Sequential, input_size: int | None = None, *, graph_name: str = "net",
-          name_: str | None = None) -> Graph:
+          name_: str | None = None, approximate=None) -> Graph:
     """Lower ``model`` into a :class:`~nn2mip.ir.Graph` with one input node ``x``.
 
     Args:
         model: the ``nn.Sequential``.
         input_size: the input width, when the first layer does not tell it.
         graph_name: name of the returned graph (``name_`` is an older spelling).
+        approximate: smooth activations as interpolants (:mod:`nn2mip.smooth`): the model
+            is then exported and lowered by the torch_export frontend, which builds them.
     """
     if not isinstance(model, nn.Sequential):
         raise UnsupportedModelError(f"torch_sequential lowers nn.Sequential, got {type(model).__name__}")
     layers = list(_flatten(model))
+    if approximate is not None:
+        from nn2mip.frontends import torch_export
+
+        size = int(input_size) if input_size is not None else _in_features(model)
+        dtype = next((p.dtype for p in model.parameters()), torch.float64)
+        return torch_export.lower(model, example_inputs=(torch.zeros(1, size, dtype=dtype),),
+                                  graph_name=name_ or graph_name, approximate=approximate)
     for path, m in layers:  # check every layer first: report the first unsupported one by position
         if isinstance(m, nn.Dropout) and m.training and m.p > 0:
             raise _unsupported(path, m, "is dropout in training mode; call model.eval() first")

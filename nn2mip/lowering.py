@@ -69,7 +69,7 @@ def _check_options(fe, model, options: dict) -> None:
 
 
 def lower(model, input_bounds=None, *, frontend: str | None = None, passes="default",
-          debug: bool = False, **options) -> Graph:
+          debug: bool = False, approximate=None, **options) -> Graph:
     """Lower a torch model (or an IR graph) to an optimised :class:`~nn2mip.ir.Graph`.
 
     Args:
@@ -82,6 +82,12 @@ def lower(model, input_bounds=None, *, frontend: str | None = None, passes="defa
             with options as ``"interval_bounds(reset=True)"``; or a list of names and Pass
             objects (:func:`nn2mip.pipeline.build_pipeline`). Run to a fixpoint.
         debug: lint and check the function after every pass.
+        approximate: ``{"tanh": tol, "sigmoid": tol, "softplus": tol, "silu": tol}`` (any
+            subset): those activations become piecewise-linear interpolants within ``tol`` of
+            the function over each unit's pre-activation bounds, which come from
+            ``input_bounds`` (:mod:`nn2mip.smooth`; ``graph.meta["approximations"]`` records the
+            realised errors). None (default): they are refused. Frontends torch_export, onnx
+            and torch_sequential take it.
         options: forwarded to the frontend (e.g. ``input_size=`` for torch_sequential,
             ``decompose=`` for torch_export).
 
@@ -99,6 +105,8 @@ def lower(model, input_bounds=None, *, frontend: str | None = None, passes="defa
     else:
         fe = find_frontend(model, frontend)
         _check_options(fe, model, options)
+        if approximate is not None:
+            options["approximate"] = _approximate_option(fe, approximate, input_bounds)
         graph = fe.lower(model, **options)
         if not isinstance(graph, Graph):
             raise UnsupportedModelError(f"frontend {getattr(fe, 'name', fe)!r} returned a "
@@ -107,6 +115,21 @@ def lower(model, input_bounds=None, *, frontend: str | None = None, passes="defa
         set_bounds(graph, input_bounds)
     graph.lint()
     return run_passes(graph, passes, debug=debug)
+
+
+def _approximate_option(fe, approximate, input_bounds):
+    """The checked ``approximate=`` spec carrying the input bounds, for a frontend that takes it."""
+    from nn2mip.smooth import as_spec
+
+    spec = as_spec(approximate, input_bounds)
+    try:
+        takes = "approximate" in inspect.signature(fe.lower).parameters
+    except (TypeError, ValueError):
+        takes = False
+    if not takes:
+        raise UnsupportedModelError(f"frontend {getattr(fe, 'name', fe)!r} does not approximate smooth activations; "
+                                    "approximate= works with the torch_export, onnx and torch_sequential frontends")
+    return spec
 
 
 def set_bounds(graph: Graph, input_bounds) -> None:

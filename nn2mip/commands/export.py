@@ -46,6 +46,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--formulation", default="bigm", metavar="NAME",
                    help="ReLU formulation: 'bigm' (default) or 'ideal' (big-M plus the ideal-formulation cuts "
                         "separated at the root LP of the written problem)")
+    p.add_argument("--approximate", metavar="NAME=TOL,...",
+                   help="plain networks: compile tanh / sigmoid / softplus / silu as piecewise-linear interpolants "
+                        "within TOL of the function (e.g. 'tanh=0.01,sigmoid=0.01'; nn2mip.smooth)")
     p.add_argument("-o", "--output", required=True, help="output path ending in .mps, .lp or .mps.gz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=run)
@@ -106,11 +109,14 @@ def run(args) -> int:
     if args.horizon is None:
         if args.input_bounds is None:
             raise Nn2mipError("give --horizon H (a dynamics model) or --input-bounds LO,HI (a plain network)")
+        extra = {} if args.approximate is None else {"approximate": args.approximate}
         prog = nn2mip.compile(model, input_bounds=parse_bounds(args.input_bounds, "--input-bounds"), passes=passes,
-                              solver=args.solver, formulation=args.formulation)
+                              solver=args.solver, formulation=args.formulation, **extra)
         path = _write(prog, args)
         print(f"wrote {path}: network, {_stats(prog)}")
         return 0
+    if args.approximate is not None:
+        raise Nn2mipError("--approximate compiles plain networks (--input-bounds, no --horizon)")
     n = args.state_dim or meta.get("obs_dim") or meta.get("state_dim")
     m = args.action_dim or meta.get("action_dim")
     if n is None or m is None:

@@ -25,6 +25,9 @@ def add_parser(subparsers) -> None:
                         "e.g. 'drop_zero,fold_identity,interval_bounds(reset=True)'; 'default' is the default "
                         "pipeline (default: %(default)s). Built-in passes: drop_zero, fold_identity, "
                         "interval_bounds, stable_relu, symbolic_bounds, lp_bounds, plus plugins' (nn2mip.passes)")
+    p.add_argument("--approximate", metavar="NAME=TOL,...",
+                   help="compile tanh / sigmoid / softplus / silu as piecewise-linear interpolants within TOL "
+                        "(e.g. 'tanh=0.01'; needs --input-bounds) and show each approximated layer's error bound")
     p.set_defaults(func=run)
 
 
@@ -37,7 +40,17 @@ def run(args) -> int:
     pipeline = build_pipeline(args.passes)  # a typo fails before the model loads
     model, _meta = load_model(args.model)
     fe = find_frontend(model)
-    graph = fe.lower(model)
+    if args.approximate is not None:
+        from nn2mip.errors import MissingBoundsError
+        from nn2mip.lowering import _approximate_option
+
+        if args.input_bounds is None:
+            raise MissingBoundsError("--approximate needs --input-bounds LO,HI: the interpolants are built over "
+                                     "the units' pre-activation bounds")
+        spec = _approximate_option(fe, args.approximate, parse_bounds(args.input_bounds, "--input-bounds"))
+        graph = fe.lower(model, approximate=spec)
+    else:
+        graph = fe.lower(model)
     print("\n".join(describe(args.model, model, _meta, graph)))
     print()
     if args.input_bounds is not None:
@@ -59,6 +72,12 @@ def run(args) -> int:
         print(pm.format_log())
     print()
     print(graph.summary(before=first, title=f"summary of {args.model}"))
+    from nn2mip.smooth import report_lines
+
+    approx = report_lines(graph)
+    if approx:
+        print("approximated activations (piecewise-linear interpolants; max error = realised, tol = stated bound):")
+        print("\n".join(approx))
     if args.input_bounds is None and graph.summary().unbounded_relu:
         print("note: without --input-bounds ReLU units have no finite bounds; stable units cannot be found")
     return 0

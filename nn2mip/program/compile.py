@@ -58,6 +58,9 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             (big-M plus the ideal-formulation cuts of Anderson et al. 2020, separated at the
             root before every solve), or a :class:`nn2mip.formulations.Formulation` instance
             (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`.
+        approximate (a lower option): ``{"tanh": 0.01, ...}`` compiles tanh / sigmoid / softplus /
+            SiLU as piecewise-linear interpolants within that maximum error over each unit's
+            pre-activation bounds (:mod:`nn2mip.smooth`); plain networks (``input_bounds=``) only.
     """
     formulation = get_formulation(formulation)  # an unknown name fails before any lowering
     if horizon is None:
@@ -71,6 +74,12 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         return NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
     if input_bounds is not None:
         raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")
+    if lower_options.get("approximate") is not None:
+        from nn2mip.smooth import ApproximationError
+
+        raise ApproximationError("approximate= compiles plain networks (input_bounds=(lo, hi), no horizon=): the "
+                                 "interpolants are built over bounds known when the model is lowered, and the "
+                                 "per-step bounds of a horizon program are not")
     if state_dim is None or action_dim is None:
         raise ShapeError("horizon= needs state_dim= and action_dim= (the dynamics input is "
                          "concat(history states, history actions))")
