@@ -55,6 +55,10 @@ class EmitRecord:
     values: dict = field(default_factory=dict)
     binaries: dict = field(default_factory=dict)
     keep_rows: bool = False
+    #: how unstable ReLUs are written (``Formulation.encoding``): "bigm", "sos1" or "max"
+    encoding: str = "bigm"
+    #: act node -> (unit indices, slack vars s = x-) of the "sos1" encoding
+    slacks: dict = field(default_factory=dict)
     affine: dict = field(default_factory=dict)
     parents: dict = field(default_factory=dict)
     n_vars: int = 0
@@ -270,6 +274,9 @@ def _emit_act(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str
     # a constant pre-activation (no variable) was evaluated above and needs none
     needs, unbounded = binary_relus(kinds, lo, u)
     unstable = needs & is_var
+    if rec.encoding != "bigm":
+        _emit_complementary(model, name, np.flatnonzero(unstable), Vp, cp, lo, u, V, prefix, rec, rows)
+        return V, c
     if (unbounded & is_var).any():
         raise _missing_bounds(name, p, np.flatnonzero(unbounded & is_var), prefix)
     units = np.flatnonzero(unstable)
@@ -304,18 +311,66 @@ def _emit_act(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str
     return V, c
 
 
+def model_extras(model: mip.Model) -> dict:
+    """What a model holds beyond rows, for a backend copy to add (:func:`nn2mip.solvers.gurobi.to_gurobipy`):
+    ``{"sos1": [(y, s), ...], "max0": [(y, x), ...]}`` by column index (``y = max(x, 0)``)."""
+    extras = getattr(model, "_nn2mip_extras", None)
+    if extras is None:
+        extras = {"sos1": [], "max0": []}
+        model._nn2mip_extras = extras
+    return extras
+
+
+def _emit_complementary(model, name, units, Vp, cp, lo, u, V, prefix, rec, rows):
+    """Unstable ReLUs without big-M: ``x = y - s`` with SOS1 ``{y, s}`` ("sos1"), or Gurobi's
+    ``y = max_(x, 0)`` ("max"). Finite bounds become the variables' bounds; infinite ones are fine."""
+    if units.size == 0:
+        return
+    extras = model_extras(model)
+    ys, ss = [], []
+    for j in units.tolist():
+        base = safe_name(f"{prefix}{name}_{j}")
+        y = model.add_var(name=base, lb=0.0, ub=_finite_or_inf(max(float(u[j]), 0.0)))
+        ys.append(y)
+        xv, cj = Vp[j], float(cp[j])
+        if rec.encoding == "sos1":
+            s = model.add_var(name=base + "_s", lb=0.0, ub=_finite_or_inf(max(-float(lo[j]), 0.0)))
+            ss.append(s)
+            # y - s - x_var = c  (x = x_var + c)
+            rows.extend([y.idx, s.idx, xv.idx], [1.0, -1.0, -1.0], [0, 3], [mip.EQUAL], [cj], [base + "_c"])
+            model.add_sos([(y, 1.0), (s, 2.0)], 1)
+            extras["sos1"].append((y.idx, s.idx))
+        else:  # "max": max_ takes variables, so x = x_var + c needs its own column when c != 0
+            if cj != 0.0:
+                t = model.add_var(name=base + "_x", lb=_finite_or_inf(lo[j]), ub=_finite_or_inf(u[j]))
+                rows.extend([t.idx, xv.idx], [1.0, -1.0], [0, 2], [mip.EQUAL], [cj], [base + "_xd"])
+                rec.n_vars += 1
+                rec.n_rows += 1
+                xv = t
+            extras["max0"].append((y.idx, xv.idx))
+    V[units] = np.array(ys, dtype=object)
+    if ss:
+        rec.slacks[name] = (units, ss)
+        rec.n_rows += units.size
+    rec.n_vars += len(ys) + len(ss)
+
+
 def _missing_bounds(name: str, parent: str, idx: np.ndarray, prefix: str = "") -> MissingBoundsError:
     return MissingBoundsError(
         f"node {name!r}{' (' + prefix.rstrip('_') + ')' if prefix else ''}: ReLU units "
         f"{idx[:10].tolist()}{'...' if idx.size > 10 else ''} ({idx.size} in all) may take both signs and have "
         f"an infinite pre-activation bound (from {parent!r}); big-M needs finite bounds. Pass "
-        "input_bounds=(lo, hi) (or state_bounds= / action_bounds=) so the bound passes can propagate them")
+        "input_bounds=(lo, hi) (or state_bounds= / action_bounds=) so the bound passes can propagate them, "
+        "or compile with solver='gurobi' and formulation='sos1' or 'gurobi-max', which need no bounds")
 
 
-def check_emittable(graph: Graph) -> None:
+def check_emittable(graph: Graph, encoding: str = "bigm") -> None:
     """Raise :class:`~nn2mip.errors.MissingBoundsError` before any emission if a ReLU unit that
     needs a binary (:func:`nn2mip.ir.binary_relus`: ``lb < 0 < ub``) has an infinite bound,
-    naming the first such node, its units and the fix; what :func:`emit` would raise midway."""
+    naming the first such node, its units and the fix; what :func:`emit` would raise midway.
+    The encodings without big-M (``"sos1"``, ``"max"``) need no bounds: nothing to check."""
+    if encoding != "bigm":
+        return
     for n in graph.topo():
         if graph.op(n) == "act":
             _, bad = graph.binary_relus(n)

@@ -45,7 +45,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar while building")
     p.add_argument("--formulation", default="bigm", metavar="NAME",
                    help="ReLU formulation: 'bigm' (default) or 'ideal' (big-M plus the ideal-formulation cuts "
-                        "separated at the root LP of the written problem)")
+                        "separated at the root LP of the written problem); 'sos1' and 'gurobi-max' solve in "
+                        "memory only (MPS/LP files drop SOS and general constraints)")
     p.add_argument("--approximate", metavar="NAME=TOL,...",
                    help="plain networks: compile tanh / sigmoid / softplus / silu as piecewise-linear interpolants "
                         "within TOL of the function (e.g. 'tanh=0.01,sigmoid=0.01'; nn2mip.smooth)")

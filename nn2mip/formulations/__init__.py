@@ -4,6 +4,10 @@
 * ``"ideal"`` (:class:`Ideal`): big-M plus the ideal-formulation inequalities of Anderson et
   al. (2020) over each unstable ReLU's input box, separated in rounds at the root LP before
   every solve.
+* ``"sos1"`` (:class:`Sos1`): ``x = y - s`` with an SOS1 set ``{y, s}``, no big-M (Gurobi; CBC's
+  SOS branching proved wrong optima, see :mod:`nn2mip.formulations.sos1`).
+* ``"gurobi-max"`` (:class:`GurobiMax`): Gurobi's general constraint ``y = max_(x, 0)``
+  (``solver="gurobi"`` through gurobipy).
 
 :data:`FORMULATIONS` maps a name to its class; :func:`get_formulation` takes a name or an
 instance (``Ideal(rounds=5, time_budget=0.5)``).
@@ -15,9 +19,11 @@ from nn2mip.errors import Nn2mipError
 from nn2mip.formulations.base import CutReport, Formulation
 from nn2mip.formulations.bigm import BigM
 from nn2mip.formulations.ideal import Ideal
+from nn2mip.formulations.sos1 import GurobiMax, Sos1
 
 #: formulation name -> class
 FORMULATIONS = {BigM.name: BigM, Ideal.name: Ideal}
+FORMULATIONS.update({Sos1.name: Sos1, GurobiMax.name: GurobiMax})
 
 
 class FormulationError(Nn2mipError, ValueError):
@@ -35,3 +41,4 @@ def get_formulation(formulation) -> Formulation:
 
 
 __all__ = ["FORMULATIONS", "BigM", "CutReport", "Formulation", "FormulationError", "Ideal", "get_formulation"]
+__all__ += ["GurobiMax", "Sos1"]

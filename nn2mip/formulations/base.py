@@ -37,6 +37,26 @@ class Formulation:
 
     name = ""
     keeps_rows = False
+    #: how emit writes an unstable ReLU: ``"bigm"`` (rows and a binary), ``"sos1"`` (a slack and
+    #: an SOS1 pair, :mod:`nn2mip.formulations.sos1`) or ``"max"`` (Gurobi's ``max_(x, 0)``)
+    encoding = "bigm"
+    #: the solvers it can be solved with (None: all)
+    solvers: tuple | None = None
+
+    def check_solver(self, solver: str) -> None:
+        """Raise :class:`~nn2mip.formulations.FormulationError` when ``solver`` cannot take it."""
+        if self.solvers is not None and str(solver).lower() not in self.solvers:
+            from nn2mip.formulations import FormulationError
+
+            raise FormulationError(self.solver_message(solver))
+
+    def needs_bounds(self, solver: str) -> bool:
+        """Whether unstable ReLUs need finite pre-activation bounds on ``solver`` (big-M does)."""
+        return self.encoding == "bigm"  # SOS1 and max_ need none (their solvers take unbounded units)
+
+    def solver_message(self, solver: str) -> str:
+        return (f"formulation {self.name!r} needs solver {' or '.join(repr(s) for s in self.solvers)}, not "
+                f"{solver!r}; formulation='bigm' works with every solver")
 
     def strengthen(self, model, records, time_limit: float | None = None) -> tuple[list, CutReport | None]:
         """Add valid inequalities to ``model`` for the units in ``records`` (``EmitRecord`` s);

@@ -83,6 +83,11 @@ def record_start(graph: Graph, rec: EmitRecord, x, pairs: dict) -> None:
         pre = vals[p][0]
         for j, a in zip(units, bins):
             pairs[a.idx] = (a, 1.0 if pre[j] > 0 else 0.0)
+    for n, (units, slacks) in rec.slacks.items():  # the "sos1" encoding: s = x-
+        (p,) = graph.parents(n)
+        pre = vals[p][0]
+        for j, s in zip(units, slacks):
+            pairs[s.idx] = (s, max(-float(pre[j]), 0.0))
 
 
 class ProgramBase:
@@ -96,6 +101,7 @@ class ProgramBase:
         self.solver = solver.lower()
         #: how unstable ReLUs are written (:mod:`nn2mip.formulations`)
         self.formulation = get_formulation(formulation)
+        self.formulation.check_solver(self.solver)
         self._cuts: list = []
         #: the :class:`~nn2mip.formulations.CutReport` of the last cut loop (None: none ran)
         self.cut_report = None
@@ -155,7 +161,7 @@ class ProgramBase:
         self.model.sense = sense
 
     def _new_record(self) -> EmitRecord:
-        return EmitRecord(keep_rows=self.formulation.keeps_rows)
+        return EmitRecord(keep_rows=self.formulation.keeps_rows, encoding=self.formulation.encoding)
 
     def _emit_records(self) -> list:  # pragma: no cover - overridden
         return []
@@ -242,6 +248,7 @@ class ProgramBase:
         self._drop_cuts()
         if solver is not None and solver.lower() != self.solver:
             solver_info(solver)
+            self.formulation.check_solver(solver)
             if backend(solver) == backend(self.solver):  # e.g. cbc and gurobi (via gurobipy) share a model
                 self.solver = solver.lower()
             else:
@@ -269,4 +276,10 @@ class ProgramBase:
 
     def write(self, path, force: bool = False) -> Path:
         """Write the model to exactly ``path`` (.mps, .lp or .mps.gz); never overwrites without ``force``."""
+        if self.formulation.encoding != "bigm":
+            from nn2mip.formulations import FormulationError
+
+            raise FormulationError(f"formulation {self.formulation.name!r} has SOS / general constraints, which "
+                                   "the MPS/LP writers of python-mip's backends drop (the file would be a "
+                                   "different problem); write with formulation='bigm' or 'ideal'")
         return write_model(self.model, path, force=force)

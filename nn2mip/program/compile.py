@@ -56,7 +56,8 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         progress: show a progress bar over the steps while building.
         formulation: how unstable ReLUs are written: ``"bigm"`` (the default) or ``"ideal"``
             (big-M plus the ideal-formulation cuts of Anderson et al. 2020, separated at the
-            root before every solve), or a :class:`nn2mip.formulations.Formulation` instance
+            root before every solve), ``"sos1"`` (SOS1 complementarity, no big-M: solver="gurobi"),
+            ``"gurobi-max"`` (Gurobi's max_ general constraint, solver="gurobi"), or a :class:`nn2mip.formulations.Formulation` instance
             (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`.
         approximate (a lower option): ``{"tanh": 0.01, ...}`` compiles tanh / sigmoid / softplus /
             SiLU as piecewise-linear interpolants within that maximum error over each unit's
@@ -70,7 +71,9 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                 raise ShapeError(f"{key}= needs horizon=; for a plain network pass input_bounds=(lo, hi)")
         graph = lower(model, input_bounds=input_bounds, frontend=frontend, passes=passes, debug=debug,
                       **lower_options)
-        check_emittable(graph)  # fail here, naming the node, not midway through emit
+        formulation.check_solver(solver)
+        # fail here, naming the node, not midway through emit
+        check_emittable(graph, "bigm" if formulation.needs_bounds(solver) else formulation.encoding)
         return NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
     if input_bounds is not None:
         raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")

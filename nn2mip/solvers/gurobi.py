@@ -186,7 +186,22 @@ def to_gurobipy(model: mip.Model):
     g.ModelSense = gp.GRB.MAXIMIZE if model.sense == mip.MAXIMIZE else gp.GRB.MINIMIZE
     g.ObjCon = float(model.objective_const)
     g.update()
+    add_extras(g, getattr(model, "_nn2mip_extras", None))
     return g
+
+
+def add_extras(g, extras) -> None:
+    """Add what the python-mip model holds beyond rows (:func:`nn2mip.emit.model_extras`): the
+    SOS1 pairs ``{y, s}`` (the copy reads rows only) and the ``y = max_(x, 0)`` general constraints."""
+    if not extras or not (extras.get("sos1") or extras.get("max0")):
+        return
+    gp = gurobipy_module()
+    x = g.getVars()
+    for y, s in extras.get("sos1", ()):
+        g.addSOS(gp.GRB.SOS_TYPE1, [x[y], x[s]], [1.0, 2.0])
+    for y, v in extras.get("max0", ()):
+        g.addGenConstrMax(x[y], [x[v]], constant=0.0)
+    g.update()
 
 
 def _cbc_internals(model) -> bool:

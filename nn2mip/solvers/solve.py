@@ -187,6 +187,18 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
     if quadratic and not through_gurobipy(model, solver):
         raise SolverError(f"a quadratic objective needs solver='gurobi' through gurobipy (pip install gurobipy); "
                           f"{solver!r} solves linear models here: use the tangent-plane l2sq cost instead")
+    extras = getattr(model, "_nn2mip_extras", None) or {}
+    if extras.get("max0") and not through_gurobipy(model, solver):
+        raise SolverError(f"the model holds Gurobi max_ general constraints (formulation 'gurobi-max'), which "
+                          f"only solver='gurobi' through gurobipy solves, not {solver!r}")
+    if extras.get("sos1") and not through_gurobipy(model, solver) and _unbounded_sos(model, extras["sos1"]):
+        raise SolverError("an SOS1 pair (formulation 'sos1') has a variable with an infinite bound, and CBC's SOS "
+                          "branching returns 'infeasible' on such models; give input_bounds=(lo, hi) so every "
+                          "ReLU has finite bounds, or solve with solver='gurobi', which takes unbounded SOS sets")
+    if isolate and (extras.get("max0") or extras.get("sos1")):
+        raise SolverError("isolate=True sends the model to the child process as an MPS file, which does not "
+                          "carry its SOS / general constraints (formulations 'sos1', 'gurobi-max'); solve "
+                          "without isolate, or with formulation='bigm'")
     if isolate:
         res = _solve_isolated(model, time_limit, gap, start, tolerances, threads, solver, quadratic, options)
     elif through_gurobipy(model, solver):
@@ -204,6 +216,11 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
         res.message = res.message or msg
     res.seconds = time.perf_counter() - t0
     return res
+
+
+def _unbounded_sos(model: mip.Model, pairs) -> bool:
+    cols = model.vars
+    return any(cols[j].ub >= mip.INF for pair in pairs for j in pair)
 
 
 def _child_main(job_path: str) -> None:
