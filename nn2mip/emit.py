@@ -361,7 +361,7 @@ def _missing_bounds(name: str, parent: str, idx: np.ndarray, prefix: str = "") -
         f"{idx[:10].tolist()}{'...' if idx.size > 10 else ''} ({idx.size} in all) may take both signs and have "
         f"an infinite pre-activation bound (from {parent!r}); big-M needs finite bounds. Pass "
         "input_bounds=(lo, hi) (or state_bounds= / action_bounds=) so the bound passes can propagate them, "
-        "or compile with solver='gurobi' and formulation='sos1' or 'gurobi-max', which need no bounds")
+        "or compile with solver='gurobi' and formulation='sos1' or 'gurobi-max', which need none")
 
 
 def check_emittable(graph: Graph, encoding: str = "bigm") -> None:

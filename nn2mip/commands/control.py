@@ -61,7 +61,7 @@ def add_parser(subparsers):
                    "--time-limit). Default: on for the MIP planner, off for the samplers")
     p.add_argument("--formulation", default="bigm", metavar="NAME",
                    help="MIP: ReLU formulation, 'bigm' (default) or 'ideal' (big-M plus root cuts, nn2mip.formulations), "
-                        "'sos1' (SOS1 complementarity, --solver gurobi) or 'gurobi-max' (--solver gurobi)")
+                        "'sos1' (SOS1 complementarity, CBC/Gurobi) or 'gurobi-max' (--solver gurobi)")
     p.add_argument("--trust-region", action="store_true", help="keep MIP-predicted states in the data's box")
     p.add_argument("--warm-start", choices=("mppi", "shift", "none"), default="mppi",
                    help="MIP warm start: the cheaper of a quick MPPI plan and the shifted previous plan "

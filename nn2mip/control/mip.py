@@ -63,7 +63,7 @@ class MIPPlanner(Planner):
             re-tightening rebuilds (``Program.solver_options``).
         formulation: how unstable ReLUs are written: ``"bigm"`` (default) or ``"ideal"`` (big-M
             plus root cuts, :mod:`nn2mip.formulations`); the cut loop's time counts against
-            ``time_limit``; ``"sos1"`` and ``"gurobi-max"`` (Gurobi) need no big-M.
+            ``time_limit``; ``"sos1"`` (CBC, Gurobi; not with ``isolate=True``) and ``"gurobi-max"`` (Gurobi) need no big-M.
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
         action_region: a :class:`~nn2mip.control.region.PushRegion` (or any object with its
             ``add_to_mip`` / ``violation`` / ``project_plan`` methods) constraining the actions.

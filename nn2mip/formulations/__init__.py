@@ -4,8 +4,8 @@
 * ``"ideal"`` (:class:`Ideal`): big-M plus the ideal-formulation inequalities of Anderson et
   al. (2020) over each unstable ReLU's input box, separated in rounds at the root LP before
   every solve.
-* ``"sos1"`` (:class:`Sos1`): ``x = y - s`` with an SOS1 set ``{y, s}``, no big-M (Gurobi; CBC's
-  SOS branching proved wrong optima, see :mod:`nn2mip.formulations.sos1`).
+* ``"sos1"`` (:class:`Sos1`): ``x = y - s`` with an SOS1 set ``{y, s}``, no big-M (CBC with
+  finite bounds, Gurobi).
 * ``"gurobi-max"`` (:class:`GurobiMax`): Gurobi's general constraint ``y = max_(x, 0)``
   (``solver="gurobi"`` through gurobipy).
 

@@ -52,7 +52,7 @@ class Formulation:
 
     def needs_bounds(self, solver: str) -> bool:
         """Whether unstable ReLUs need finite pre-activation bounds on ``solver`` (big-M does)."""
-        return self.encoding == "bigm"  # SOS1 and max_ need none (their solvers take unbounded units)
+        return self.encoding == "bigm"
 
     def solver_message(self, solver: str) -> str:
         return (f"formulation {self.name!r} needs solver {' or '.join(repr(s) for s in self.solvers)}, not "

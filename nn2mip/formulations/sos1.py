@@ -5,13 +5,15 @@
 nonzero), so ``y = x+`` and ``s = x-``. The solver branches on the set instead of on a binary,
 and no bound enters the rows: a unit with an infinite pre-activation bound can be emitted
 (finite bounds still become the variables' bounds, ``y <= u``, ``s <= -l``, which keep the LP
-relaxation bounded). Solved by Gurobi (through gurobipy, which gets the sets copied with the
-model), unbounded units included. Refused on the other backends: HiGHS has no SOS constraints,
-and CBC, which takes them (python-mip ``Model.add_sos``), proved wrong optima with them: on
-random 2-6-5-1 nets over ``[-1, 1]^2`` it returned "optimal" with a bound 0.03-0.12 worse than
-big-M's optimum (and Gurobi's, on the same rows and sets) in 3 of 8 seeds and senses, with
-presolve, preprocessing, cuts and heuristics off alike; and with an infinite bound in a set it
-answered "infeasible" on feasible models.
+relaxation bounded). HiGHS has no SOS constraints: refused. CBC takes them (python-mip
+``Model.add_sos``) with two limits, measured on random ReLU nets against big-M: with
+``integer_tol`` 1e-9 its SOS branching returned "optimal" with a wrong bound (0.03-0.12 above
+the optimum, 3 of 20 2-6-5-1 nets and senses; none of 20 at 3e-9 or 1e-8, none of 30 3-8-8-1
+nets at the default 1e-6 or at 1e-8), so a solve with SOS sets on CBC refuses ``integer_tol``
+below :data:`CBC_MIN_INTEGER_TOL`; and a set with an infinite bound made it answer
+"infeasible" on a feasible model, so on CBC every unit needs finite bounds
+(:meth:`Sos1.needs_bounds`). Gurobi (through gurobipy, which gets the sets copied with the
+model) takes unbounded units.
 
 ``"gurobi-max"`` (:class:`GurobiMax`): ``y = max_(x, 0)`` as a Gurobi general constraint
 (``Model.addGenConstrMax``), which Gurobi reformulates itself; only ``solver="gurobi"``
@@ -26,20 +28,25 @@ from __future__ import annotations
 
 from nn2mip.formulations.base import Formulation
 
+#: the smallest ``integer_tol`` a CBC solve with SOS sets accepts (1e-9 gave wrong optima, above)
+CBC_MIN_INTEGER_TOL = 1e-8
+
 
 class Sos1(Formulation):
-    """``x = y - s``, ``y, s >= 0``, SOS1 ``{y, s}`` per unstable ReLU: no big-M, no binary (Gurobi)."""
+    """``x = y - s``, ``y, s >= 0``, SOS1 ``{y, s}`` per unstable ReLU: no big-M, no binary."""
 
     name = "sos1"
     encoding = "sos1"
-    solvers = ("gurobi",)
+    solvers = ("cbc", "gurobi")
+
+    def needs_bounds(self, solver: str) -> bool:
+        return str(solver).lower() != "gurobi"  # CBC: see the module docstring
 
     def solver_message(self, solver: str) -> str:
         if str(solver).lower() == "highs":
-            return ("formulation 'sos1' needs SOS constraints, which HiGHS does not have; use solver='gurobi', or "
-                    "formulation='bigm' with HiGHS")
-        return (f"formulation 'sos1' solves with solver='gurobi' only: CBC's SOS branching proved wrong optima on "
-                f"random ReLU nets (nn2mip.formulations.sos1); use formulation='bigm' or 'ideal' with {solver!r}")
+            return ("formulation 'sos1' needs SOS constraints, which HiGHS does not have; use solver='cbc' or "
+                    "'gurobi', or formulation='bigm' with HiGHS")
+        return super().solver_message(solver)
 
 
 class GurobiMax(Formulation):

@@ -56,7 +56,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         progress: show a progress bar over the steps while building.
         formulation: how unstable ReLUs are written: ``"bigm"`` (the default) or ``"ideal"``
             (big-M plus the ideal-formulation cuts of Anderson et al. 2020, separated at the
-            root before every solve), ``"sos1"`` (SOS1 complementarity, no big-M: solver="gurobi"),
+            root before every solve), ``"sos1"`` (SOS1 complementarity, no big-M: CBC, Gurobi),
             ``"gurobi-max"`` (Gurobi's max_ general constraint, solver="gurobi"), or a :class:`nn2mip.formulations.Formulation` instance
             (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`.
         approximate (a lower option): ``{"tanh": 0.01, ...}`` compiles tanh / sigmoid / softplus /

@@ -195,6 +195,14 @@ def solve_model(model: mip.Model, *, time_limit=None, gap=None, start=None, tole
         raise SolverError("an SOS1 pair (formulation 'sos1') has a variable with an infinite bound, and CBC's SOS "
                           "branching returns 'infeasible' on such models; give input_bounds=(lo, hi) so every "
                           "ReLU has finite bounds, or solve with solver='gurobi', which takes unbounded SOS sets")
+    if extras.get("sos1") and not through_gurobipy(model, solver) and model.solver_name.upper() == "CBC":
+        from nn2mip.formulations.sos1 import CBC_MIN_INTEGER_TOL
+
+        itol = (tolerances or {}).get("integer_tol")
+        if itol is not None and float(itol) < CBC_MIN_INTEGER_TOL:
+            raise SolverError(f"integer_tol={itol:g} with SOS sets (formulation 'sos1') on CBC: below "
+                              f"{CBC_MIN_INTEGER_TOL:g} its SOS branching returned wrong optima "
+                              "(nn2mip.formulations.sos1); use integer_tol >= 1e-8, solver='gurobi', or 'bigm'")
     if isolate and (extras.get("max0") or extras.get("sos1")):
         raise SolverError("isolate=True sends the model to the child process as an MPS file, which does not "
                           "carry its SOS / general constraints (formulations 'sos1', 'gurobi-max'); solve "

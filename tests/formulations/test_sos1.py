@@ -8,11 +8,12 @@ import torch
 from torch import nn
 
 import nn2mip
-from nn2mip.errors import SolverError
+from nn2mip.errors import MissingBoundsError, SolverError
 from nn2mip.formulations import FORMULATIONS, FormulationError, GurobiMax, Sos1, get_formulation
 
 F64 = torch.float64
 TOL = {"integer_tol": 1e-9, "infeas_tol": 1e-9}
+SOS_TOL = {"integer_tol": 1e-8, "infeas_tol": 1e-9}  # CBC with SOS sets: see nn2mip.formulations.sos1
 
 
 def random_net(seed, sizes=(3, 8, 6, 1)):
@@ -31,7 +32,7 @@ def forward(model, x):
 def optimum(model, formulation, sense, solver="cbc"):
     prog = nn2mip.compile(model, input_bounds=(-1, 1), formulation=formulation, solver=solver)
     prog.model.objective = sense * prog.outputs[0]
-    sol = prog.solve(tolerances=TOL, gap=0.0)
+    sol = prog.solve(tolerances=TOL if formulation == "bigm" else SOS_TOL, gap=0.0)
     assert sol.status == "optimal", sol.message
     x = np.asarray(sol.inputs, float)
     assert abs(sol.outputs[0] - forward(model, x)[0]) <= 1e-6  # the optimiser is a real input
@@ -43,12 +44,57 @@ def test_registered_by_name():
     assert isinstance(get_formulation("SOS1"), Sos1)
 
 
-def test_refused_where_the_solver_cannot_take_it():
+@pytest.mark.parametrize("seed", range(3))
+def test_sos1_is_exact_on_fixed_inputs(seed):
+    model = random_net(seed)
+    prog = nn2mip.compile(model, input_bounds=(-1, 1), formulation="sos1")
+    big = nn2mip.compile(model, input_bounds=(-1, 1))
+    assert prog.stats["binaries"] == 0 < big.stats["binaries"]  # no binaries: the SOS sets branch
+    for x in np.random.default_rng(seed).uniform(-1, 1, (3, 3)):
+        prog.fix_inputs(x)
+        sol = prog.solve(tolerances=SOS_TOL)
+        assert sol.status == "optimal", sol.message
+        np.testing.assert_allclose(sol.outputs, forward(model, x), atol=1e-7)
+
+
+@pytest.mark.parametrize("seed", range(10, 16))  # 12 and 13: where CBC went wrong at integer_tol 1e-9
+@pytest.mark.parametrize("sense", [1, -1])
+def test_sos1_optimum_equals_big_m(seed, sense):
+    model = random_net(seed, (2, 6, 5, 1))
+    a, _ = optimum(model, "bigm", sense)
+    b, _ = optimum(model, "sos1", sense)
+    assert abs(a - b) <= 1e-6 * (1 + abs(a)), (a, b)
+
+
+def test_sos1_warm_start_and_horizon_program():
+    model = random_net(7, (3, 6, 2))  # dynamics: state 2 + action 1 -> next state 2
+    objs = {}
+    for f in ("bigm", "sos1"):
+        prog = nn2mip.compile(model, horizon=2, state_dim=2, action_dim=1, state_bounds=(-3, 3),
+                              action_bounds=(-1, 1), initial=np.array([0.3, -0.2]), formulation=f)
+        prog.model.objective = prog.states[-1][0]
+        sol = prog.solve(tolerances=SOS_TOL, warm_start=np.zeros((2, 1)))
+        assert sol.status == "optimal", sol.message
+        objs[f] = sol.objective
+    assert abs(objs["bigm"] - objs["sos1"]) <= 1e-6
+
+
+def test_refused_where_the_solver_cannot_take_it(tmp_path):
     with pytest.raises(FormulationError, match="HiGHS does not have.*'bigm'"):
         nn2mip.compile(random_net(0), input_bounds=(-1, 1), formulation="sos1", solver="highs")
-    # CBC takes SOS sets but proved wrong optima with them (nn2mip.formulations.sos1)
-    with pytest.raises(FormulationError, match="solver='gurobi' only.*wrong optima"):
-        nn2mip.compile(random_net(0), input_bounds=(-1, 1), formulation="sos1", solver="cbc")
+    prog = nn2mip.compile(random_net(0), input_bounds=(-1, 1), formulation="sos1")
+    with pytest.raises(FormulationError, match="HiGHS"):
+        prog.solve(solver="highs")
+    # CBC's SOS branching returned wrong optima at integer_tol 1e-9, and 'infeasible' with an infinite bound
+    with pytest.raises(SolverError, match="integer_tol=1e-09.*wrong optima"):
+        prog.solve(tolerances=TOL)
+    with pytest.raises(MissingBoundsError, match="solver='gurobi'"):
+        nn2mip.compile(random_net(0), formulation="sos1")
+    # MPS/LP files drop SOS sets, and an isolated solve travels as one
+    with pytest.raises(FormulationError, match="drop"):
+        prog.write(tmp_path / "m.mps")
+    with pytest.raises(SolverError, match="isolate"):
+        prog.solve(isolate=True)
 
 
 def test_gurobi_max_needs_gurobi():
@@ -85,43 +131,6 @@ def test_on_gurobi_exact_and_equal_to_big_m(formulation):
     np.testing.assert_allclose(sol.outputs, forward(model, x), atol=1e-6)
     with pytest.raises(FormulationError):
         prog.solve(solver="cbc" if formulation == "gurobi-max" else "highs")
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_sos1_is_exact_on_fixed_inputs(seed):
-    _gurobi()
-    model = random_net(seed)
-    prog = nn2mip.compile(model, input_bounds=(-1, 1), formulation="sos1", solver="gurobi")
-    big = nn2mip.compile(model, input_bounds=(-1, 1))
-    assert prog.stats["binaries"] == 0 < big.stats["binaries"]  # no binaries: the SOS sets branch
-    for x in np.random.default_rng(seed).uniform(-1, 1, (3, 3)):
-        prog.fix_inputs(x)
-        sol = prog.solve(tolerances=TOL)
-        assert sol.status == "optimal", sol.message
-        np.testing.assert_allclose(sol.outputs, forward(model, x), atol=1e-7)
-
-
-def test_sos1_warm_start_and_horizon_program():
-    _gurobi()
-    model = random_net(7, (3, 6, 2))  # dynamics: state 2 + action 1 -> next state 2
-    objs = {}
-    for f, solver in (("bigm", "cbc"), ("sos1", "gurobi")):
-        prog = nn2mip.compile(model, horizon=2, state_dim=2, action_dim=1, state_bounds=(-3, 3),
-                              action_bounds=(-1, 1), initial=np.array([0.3, -0.2]), formulation=f, solver=solver)
-        prog.model.objective = prog.states[-1][0]
-        sol = prog.solve(tolerances=TOL, warm_start=np.zeros((2, 1)))
-        assert sol.status == "optimal", sol.message
-        objs[f] = sol.objective
-    assert abs(objs["bigm"] - objs["sos1"]) <= 1e-6
-
-
-def test_files_and_isolated_solves_are_refused(tmp_path):
-    _gurobi()
-    prog = nn2mip.compile(random_net(0), input_bounds=(-1, 1), formulation="sos1", solver="gurobi")
-    with pytest.raises(FormulationError, match="drop"):
-        prog.write(tmp_path / "m.mps")
-    with pytest.raises(SolverError, match="isolate"):
-        prog.solve(isolate=True)
 
 
 @pytest.mark.parametrize("formulation", ["sos1", "gurobi-max"])
