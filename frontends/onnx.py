@@ -13,7 +13,9 @@ node in ``onnx.reference``) or an affine expression over IR nodes
 (:class:`nn2mip.frontends.affine.Lin`), as in :mod:`.torch_export`; linear ops map the
 coefficients exactly with the matching torch op. ``LeakyRelu``, ``PRelu``, ``Clip``,
 ``Abs``, ``Max`` and ``Min`` become ReLUs through the shared exact rewrites of
-:mod:`.affine`. Any other op on an input-dependent value raises
+:mod:`.affine`. ``Tanh``, ``Sigmoid``, ``Softplus`` and ``Mul(x, Sigmoid(x))`` (SiLU) become
+piecewise-linear interpolants within a stated error only when ``approximate=`` asks
+(:mod:`nn2mip.smooth`). Any other op on an input-dependent value raises
 :class:`~nn2mip.errors.UnsupportedModelError` naming the op, the node (name and index) and
 the supported ops. Models of opsets 13-21 are read as they are; others are converted with
 ``onnx.version_converter`` first.

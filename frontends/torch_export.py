@@ -17,7 +17,10 @@ Piecewise-linear ops that are exact compositions of ReLUs are lowered through Re
 ``hardtanh``, ``relu6``, ``maximum``/``minimum``). Anything else that is nonlinear in
 a variable (tanh, sigmoid, max-pool, a product of two variable tensors, ...) raises
 :class:`~nn2mip.errors.UnsupportedModelError` naming the op, the node, its source line
-and the supported ops: nothing is ever approximated silently.
+and the supported ops: nothing is ever approximated silently. Only when asked,
+``lower(..., approximate={"tanh": tol, ...})`` lowers tanh, sigmoid, softplus and silu (also
+written ``x * sigmoid(x)``) as piecewise-linear interpolants within ``tol``
+(:meth:`~nn2mip.frontends.affine.AffineBuilder.smooth`, :mod:`nn2mip.smooth`).
 
 Inputs: each user input of the program becomes one IR input node of the flattened
 example shape (so a batch dimension of size 1 disappears), in the program's argument
