@@ -274,14 +274,13 @@ class AffineBuilder:
     def bounds_of(self, node: str):
         """Sound bounds ``(lo, hi)`` of ``node`` of the graph built so far (interval, then symbolic
         bounds), from the spec's input bounds; every node's bounds are tightened on the way."""
-        from nn2mip.lowering import set_bounds
         from nn2mip.passes.interval_bounds import propagate
         from nn2mip.passes.symbolic_bounds import propagate_symbolic
 
         g = self.graph
         ib = getattr(self.approximate, "input_bounds", None)
         if ib is not None:
-            set_bounds(g, ib)
+            _set_input_bounds(g, ib)
         work = g.copy()
         work.outputs = [node]
         with np.errstate(invalid="ignore"):
@@ -302,6 +301,22 @@ class AffineBuilder:
         if not is_lin(a):
             return const_float(a) * const_float(c)
         return multilinear(aten.mul.Tensor, (a, const_float(c)), {})
+
+
+def _set_input_bounds(graph: Graph, bounds) -> None:
+    """``(lo, hi)`` (scalars or one entry per input) on the graph's concatenated input; the shape
+    check of :func:`nn2mip.lowering.set_bounds` (not imported: lowering imports the frontends)."""
+    from nn2mip.errors import ShapeError
+
+    n = graph.input_size
+    try:
+        lo, hi = bounds
+        lo = np.broadcast_to(np.asarray(lo, float), (n,))
+        hi = np.broadcast_to(np.asarray(hi, float), (n,))
+    except (TypeError, ValueError):
+        raise ShapeError(f"input_bounds must be a pair (lo, hi) of scalars or arrays of length {n} (the "
+                         "model's concatenated input)") from None
+    graph.set_input_bounds(lo, hi)
 
 
 # ---------------------------------------------------------------------------- exact ReLU rewrites

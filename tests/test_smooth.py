@@ -207,6 +207,11 @@ def test_a_frontend_without_the_option_is_refused():
         _approximate_option(Plain, {"tanh": 0.1}, (-1, 1))
 
 
+def test_input_bounds_of_the_wrong_size_are_a_clear_error():
+    with pytest.raises(Nn2mipError, match="input_bounds must be a pair.*length 3"):
+        nn2mip.compile(one_layer("tanh"), input_bounds=(np.zeros(2), np.ones(2)), approximate={"tanh": 0.01})
+
+
 # ---------------------------------------------------------------------------- ONNX
 onnx = pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
