@@ -200,7 +200,7 @@ def test_infeasible_goal_is_a_status():
 def test_time_limit_statuses_and_warm_start():
     prog, goal = hard_plan()
     assert prog.stats["binaries"] > 50
-    none = prog.solve(time_limit=0.0, threads=1)
+    none = prog.solve(time_limit=1e-4, threads=1)  # the smallest limit solve() takes: stops before any incumbent
     assert none.status == "no_solution" and np.all(np.isnan(none.actions)), none.message
     ws = np.zeros((6, 1))
     ws_cost = costs.exact_cost(prog.rollout(ws)[1:], goal, "l1")
