@@ -12,6 +12,8 @@ out of the rows, and lets ID units reuse their parent's variable instead of a co
 
 * ``affine`` nodes become continuous variables carrying the node's bounds plus one
   equality row each (``y - W x = b``). A unit whose row has no variable term is a constant.
+* ``max`` nodes (max pooling): exact, one binary per undominated candidate of a window
+  (:func:`_emit_max`); a window with one candidate is that candidate.
 * ``act`` nodes: ZERO units are the constant 0, ID units alias the parent's value, and
   ReLU units with finite pre-activation bounds ``l < 0 < u`` get the paper's big-M with
   one binary ``a``::
@@ -36,9 +38,10 @@ from dataclasses import dataclass, field
 
 import mip
 import numpy as np
+import scipy.sparse as sp
 
 from nn2mip.errors import MissingBoundsError, ShapeError
-from nn2mip.ir import ID, RELU, Graph, binary_relus
+from nn2mip.ir import ID, RELU, Graph, binary_relus, is_sparse, max_binaries, max_candidates
 
 
 @dataclass
@@ -57,6 +60,8 @@ class EmitRecord:
     keep_rows: bool = False
     affine: dict = field(default_factory=dict)
     parents: dict = field(default_factory=dict)
+    #: max node name -> (windows with binaries, one list of candidate units per window, one list of binaries)
+    maxes: dict = field(default_factory=dict)
     n_vars: int = 0
     n_rows: int = 0
     n_binaries: int = 0
@@ -191,14 +196,16 @@ def _emit_affine(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: 
     # constant parts of the parents fold into the bias; the Var columns are concatenated
     bias = d["bias"].astype(float).copy()
     cols, mats = [], []
+    any_sparse = False
     for p in parents:
         W = graph.weight(p, name)
+        any_sparse |= is_sparse(W)
         Vp, cp = vals[p]
         bias += W @ cp
         mask = np.array([v is not None for v in Vp], dtype=bool)
         if mask.any():
             cols.append(Vp[mask])
-            mats.append(W[:, mask])
+            mats.append(sp.csr_array(W[:, mask]))
     size = d["size"]
     V = np.empty(size, dtype=object)
     c = np.zeros(size)
@@ -206,19 +213,21 @@ def _emit_affine(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: 
         c[:] = bias
         return V, c
     varcols = np.concatenate(cols)
-    Wc = np.concatenate(mats, axis=1)
+    # one CSR matrix over the Var columns, dense layers and sparse (convolution) ones alike
+    Wc = sp.hstack(mats, format="csr") if len(mats) > 1 else mats[0]
     # the same Var may reach a node twice (an ID unit aliasing a skip's source): merge columns
     ids = np.fromiter((v.idx for v in varcols), dtype=np.int64, count=varcols.size)
     uniq, first, inv = np.unique(ids, return_index=True, return_inverse=True)
     if uniq.size != ids.size:
-        merged = np.zeros((size, uniq.size))
-        np.add.at(merged.T, inv, Wc.T)
-        Wc, varcols, colidx = merged, varcols[first], uniq
+        S = sp.csr_array((np.ones(ids.size), (np.arange(ids.size), inv)), shape=(ids.size, uniq.size))
+        Wc, varcols, colidx = sp.csr_array(Wc @ S), varcols[first], uniq
     else:
         colidx = ids
+    Wc.sum_duplicates()
+    Wc.eliminate_zeros()
+    Wc.sort_indices()
     lb, ub = d["lb"], d["ub"]
-    nzm = Wc != 0
-    cnt = nzm.sum(1)
+    cnt = np.diff(Wc.indptr)
     live = np.flatnonzero(cnt)
     c[cnt == 0] = bias[cnt == 0]
     if live.size == 0:
@@ -227,22 +236,24 @@ def _emit_affine(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: 
           for i in live.tolist()]
     V[live] = np.array(ys, dtype=object)
     # CSR rows  y_i - W_i x = b_i : the y column first, then the row's nonzeros
-    sub, cl = Wc[live], cnt[live]
-    rr, cc = np.nonzero(sub)
+    sub = Wc[live]
+    cl = cnt[live]
     starts = np.zeros(live.size + 1, dtype=np.int64)
     starts[1:] = np.cumsum(cl + 1)
     idx = np.empty(starts[-1], dtype=np.int32)
     val = np.empty(starts[-1])
     idx[starts[:-1]] = [y.idx for y in ys]
     val[starts[:-1]] = 1.0
+    rr = np.repeat(np.arange(live.size), cl)
     nz_start = np.repeat(np.cumsum(cl) - cl, cl)
     pos = starts[:-1][rr] + 1 + (np.arange(rr.size) - nz_start)
-    idx[pos] = colidx[cc]
-    val[pos] = -sub[rr, cc]
+    idx[pos] = colidx[sub.indices]
+    val[pos] = -sub.data
     rows.extend(idx, val, starts, [mip.EQUAL] * live.size, bias[live],
                 [safe_name(f"{prefix}{name}_r{i}") for i in live.tolist()])
     if rec.keep_rows:
-        rec.affine[name] = (live, colidx, sub, bias[live])
+        # dense rows for dense layers (as formulations read them), CSR rows for sparse ones
+        rec.affine[name] = (live, colidx, sub if any_sparse else sub.toarray(), bias[live])
     rec.n_vars += live.size
     rec.n_rows += live.size
     return V, c
@@ -304,6 +315,76 @@ def _emit_act(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str
     return V, c
 
 
+def _emit_max(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str, rec: EmitRecord,
+              rows: _Rows):
+    """``y = max_j x_j`` per window, exact: over the undominated candidates ``S`` of a window
+    (:func:`nn2mip.ir.max_candidates`) one binary ``z_j`` each, ``sum z = 1`` and
+
+        y >= x_j,    y <= x_j + (max_{k != j} u_k - l_j) (1 - z_j)      for j in S;
+
+    a window with one candidate is that candidate (no binary, no variable)."""
+    d = graph.node(name)
+    (p,) = graph.parents(name)
+    Vp, cp = vals[p]
+    lo, u = graph.node(p)["lb"], graph.node(p)["ub"]
+    ptr, idx = d["ptr"], d["idx"]
+    cand = max_candidates(lo, u, ptr, idx)
+    size = d["size"]
+    V = np.empty(size, dtype=object)
+    c = np.zeros(size)
+    r_idx, r_val, r_starts, r_sense, r_rhs, r_names = [], [], [0], [], [], []
+    wins, units, binaries = [], [], []
+
+    def row(cols, coefs, sense, rhs, nm):
+        r_idx.extend(cols)
+        r_val.extend(coefs)
+        r_starts.append(len(r_idx))
+        r_sense.append(sense)
+        r_rhs.append(rhs)
+        r_names.append(nm)
+
+    for w in range(size):
+        js = idx[ptr[w]:ptr[w + 1]][cand[ptr[w]:ptr[w + 1]]]
+        if js.size == 1:
+            V[w], c[w] = Vp[js[0]], cp[js[0]]
+            continue
+        is_var = np.array([Vp[j] is not None for j in js], dtype=bool)
+        if not is_var.any():  # every candidate a constant: the max is one too
+            c[w] = float(np.max(cp[js]))
+            continue
+        lj, uj = lo[js].astype(float), u[js].astype(float)
+        if not (np.all(np.isfinite(lj)) and np.all(np.isfinite(uj))):
+            raise MissingBoundsError(
+                f"node {name!r}{' (' + prefix.rstrip('_') + ')' if prefix else ''}: max window {w} reads units "
+                f"{js.tolist()} of {p!r}, which have an infinite bound; exact max emission needs finite bounds. Pass "
+                "input_bounds=(lo, hi) so the bound passes can propagate them")
+        base = safe_name(f"{prefix}{name}_{w}")
+        y = model.add_var(name=base, lb=float(lj.max()), ub=float(uj.max()))
+        zs = [model.add_var(name=f"{base}_z{k}", var_type=mip.BINARY) for k in range(js.size)]
+        V[w] = y
+        # the largest upper bound among the *other* candidates, per candidate
+        order = np.argsort(-uj, kind="stable")
+        top, second = uj[order[0]], uj[order[1]]
+        others = np.where(np.arange(js.size) == order[0], second, top)
+        row([z.idx for z in zs], [1.0] * js.size, mip.EQUAL, 1.0, f"{base}_one")
+        for k, j in enumerate(js.tolist()):
+            M = max(float(others[k] - lj[k]), 0.0)
+            xv = [Vp[j].idx] if is_var[k] else []
+            xc = [-1.0] if is_var[k] else []
+            row([y.idx] + xv, [1.0] + xc, mip.GREATER_OR_EQUAL, float(cp[j]), f"{base}_ge{k}")
+            row([y.idx] + xv + [zs[k].idx], [1.0] + xc + [M], mip.LESS_OR_EQUAL, float(cp[j]) + M, f"{base}_le{k}")
+        wins.append(w)
+        units.append(js)
+        binaries.append(zs)
+        rec.n_vars += 1 + js.size
+        rec.n_rows += 1 + 2 * js.size
+        rec.n_binaries += js.size
+    if r_names:
+        rows.extend(r_idx, r_val, r_starts, r_sense, r_rhs, r_names)
+        rec.maxes[name] = (np.asarray(wins, dtype=np.int64), units, binaries)
+    return V, c
+
+
 def _missing_bounds(name: str, parent: str, idx: np.ndarray, prefix: str = "") -> MissingBoundsError:
     return MissingBoundsError(
         f"node {name!r}{' (' + prefix.rstrip('_') + ')' if prefix else ''}: ReLU units "
@@ -321,10 +402,17 @@ def check_emittable(graph: Graph) -> None:
             _, bad = graph.binary_relus(n)
             if bad.any():
                 raise _missing_bounds(n, graph.parents(n)[0], np.flatnonzero(bad))
+        elif graph.op(n) == "max":
+            (p,) = graph.parents(n)
+            _, bad = max_binaries(graph.node(p)["lb"], graph.node(p)["ub"], graph.node(n)["ptr"], graph.node(n)["idx"])
+            if bad:
+                raise MissingBoundsError(
+                    f"node {n!r}: {bad} max windows read units of {p!r} with an infinite bound; exact max emission "
+                    "needs finite bounds. Pass input_bounds=(lo, hi) so the bound passes can propagate them")
 
 
 #: node op -> emitter; extend it to teach emit a new op
-EMITTERS = {"affine": _emit_affine, "act": _emit_act}
+EMITTERS = {"affine": _emit_affine, "act": _emit_act, "max": _emit_max}
 
 
 def emit(graph: Graph, model: mip.Model, inputs, prefix: str = "", record: EmitRecord | None = None) -> np.ndarray:

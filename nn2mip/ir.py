@@ -1,6 +1,6 @@
 """The IR: a piecewise-linear network as a ``networkx.DiGraph`` of layers.
 
-The IR knows nothing about solvers (compare OMLT's network definition). Three node ops:
+The IR knows nothing about solvers (compare OMLT's network definition). Four node ops:
 
 ``input``
     a vector fed from outside; ``size`` units.
@@ -13,6 +13,15 @@ The IR knows nothing about solvers (compare OMLT's network definition). Three no
     an element-wise activation of its single parent, one *kind* per unit:
     ``RELU``, ``ID`` (identity) or ``ZERO``. A layer may mix the three kinds, which is
     what the sparsifier produces.
+``max``
+    ``y_i = max_{j in window_i} x_j`` over a window of units of its single parent (max
+    pooling). The windows are stored flat, CSR style: node attributes ``ptr`` (``size + 1``
+    offsets) and ``idx`` (parent unit indices), window ``i`` being
+    ``idx[ptr[i]:ptr[i + 1]]``; every window is non-empty.
+
+Edge matrices are dense ``numpy`` arrays or ``scipy.sparse`` CSR arrays (convolutions and
+pooling: a 3x3 kernel on a 28x28 image has 9 nonzeros per row, not 784); every consumer
+takes both, through the helpers below (:func:`nnz`, :func:`used_cols`, :func:`pos_neg`, ...).
 
 Every node carries per-unit bounds ``lb`` and ``ub`` of its *output* (``-inf``/``+inf``
 when unknown). The pre-activation bounds of an ``act`` node are its parent's bounds.
@@ -30,13 +39,115 @@ from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
+import scipy.sparse as sp
 
 from nn2mip.errors import IRLintError, ShapeError
 
 RELU, ID, ZERO = 0, 1, 2
 KIND_NAMES = {RELU: "relu", ID: "id", ZERO: "zero"}
 KIND_CODES = {v: k for k, v in KIND_NAMES.items()}
-OPS = ("input", "affine", "act")
+OPS = ("input", "affine", "act", "max")
+
+
+# ---------------------------------------------------------------------------- edge matrices
+def is_sparse(W) -> bool:
+    """Whether an edge matrix is a ``scipy.sparse`` matrix (stored as a CSR array)."""
+    return sp.issparse(W)
+
+
+def as_weight(W):
+    """An edge matrix as the IR stores it: a float 2-D numpy array, or a canonical float CSR
+    array (duplicates summed, explicit zeros dropped) for sparse input."""
+    if sp.issparse(W):
+        W = sp.csr_array(W, dtype=float, copy=True)
+        W.sum_duplicates()
+        W.eliminate_zeros()
+        return W
+    return np.atleast_2d(np.asarray(W, dtype=float))
+
+
+def nnz(W) -> int:
+    """Nonzero entries of an edge matrix."""
+    if sp.issparse(W):
+        return int(np.count_nonzero(W.data))
+    return int(np.count_nonzero(W))
+
+
+def dense(W) -> np.ndarray:
+    """An edge matrix as a dense numpy array (only for matrices known to be small)."""
+    return W.toarray() if sp.issparse(W) else np.asarray(W)
+
+
+def used_cols(W) -> np.ndarray:
+    """Per column: whether it has a nonzero entry."""
+    if sp.issparse(W):
+        out = np.zeros(W.shape[1], bool)
+        c = sp.coo_array(W)
+        out[c.col[c.data != 0]] = True
+        return out
+    return np.any(W != 0, axis=0)
+
+
+def used_rows(W) -> np.ndarray:
+    """Per row: whether it has a nonzero entry."""
+    if sp.issparse(W):
+        out = np.zeros(W.shape[0], bool)
+        c = sp.coo_array(W)
+        out[c.row[c.data != 0]] = True
+        return out
+    return np.any(W != 0, axis=1)
+
+
+def pos_neg(W):
+    """``(W+, W-)``: the positive and negative parts, of the same storage as ``W``."""
+    if sp.issparse(W):
+        return W.maximum(0).tocsr(), W.minimum(0).tocsr()
+    return np.maximum(W, 0.0), np.minimum(W, 0.0)
+
+
+def zero_cols(W, mask):
+    """``W`` with the columns ``mask`` (boolean) set to zero; a new matrix."""
+    if sp.issparse(W):
+        return as_weight(W @ sp.diags_array((~np.asarray(mask)).astype(float)))
+    W = W.copy()
+    W[:, mask] = 0.0
+    return W
+
+
+def same_storage(M, *like):
+    """``M`` (a product or sum of edge matrices) sparse when one of ``like`` is, else dense."""
+    if any(sp.issparse(W) for W in like):
+        return as_weight(sp.csr_array(M) if not sp.issparse(M) else M)
+    return np.asarray(M.toarray() if sp.issparse(M) else M, dtype=float)
+
+
+# ---------------------------------------------------------------------------- max windows
+def window_max(values: np.ndarray, ptr: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``out[..., i] = max(values[..., idx[ptr[i]:ptr[i+1]]])`` (every window non-empty)."""
+    return np.maximum.reduceat(values[..., idx], ptr[:-1], axis=-1)
+
+
+def max_candidates(plb, pub, ptr, idx) -> np.ndarray:
+    """Per entry of ``idx``: whether that element can be its window's maximum under the parent
+    bounds ``[plb, pub]``. An element whose upper bound is below another element's lower bound
+    never is (it is *dominated*); ties are kept. At least one element per window survives (the
+    one of largest lower bound). NaN bounds prove nothing: such elements survive."""
+    plb, pub = np.asarray(plb, float), np.asarray(pub, float)
+    best_lb = np.maximum.reduceat(plb[idx], ptr[:-1])
+    rep = np.repeat(best_lb, np.diff(ptr))
+    return ~(pub[idx] < rep)
+
+
+def max_binaries(plb, pub, ptr, idx):
+    """``(binaries, unbounded)`` of a max node: the binaries exact emission needs (one per
+    candidate of a window with two or more candidates) and how many of those windows have an
+    infinite candidate bound (emission refuses them)."""
+    cand = max_candidates(plb, pub, ptr, idx)
+    count = np.add.reduceat(cand.astype(np.int64), ptr[:-1])
+    multi = count >= 2
+    fin = np.isfinite(np.asarray(plb, float)[idx]) & np.isfinite(np.asarray(pub, float)[idx])
+    bad = np.add.reduceat((cand & ~fin).astype(np.int64), ptr[:-1]) > 0
+    return int(count[multi].sum()), int((multi & bad).sum())
 
 
 def as_kinds(kinds, size: int | None = None) -> np.ndarray:
@@ -100,18 +211,23 @@ class Summary:
     nonzeros: int
     before: "Summary | None" = field(default=None, repr=False)
     title: str = ""
+    max_units: int = 0  # outputs of max (pooling) nodes
+    max_binaries: int = 0  # one per undominated candidate of a window with two or more (:func:`max_binaries`)
 
     @property
     def binaries(self) -> int:
-        """ReLU units that need a binary (:func:`binary_relus`): lb < 0 < ub. With no
-        ``unbounded_relu`` this is the number of binaries emission creates."""
-        return self.unstable_relu + self.unbounded_relu
+        """ReLU units that need a binary (:func:`binary_relus`: lb < 0 < ub) plus the max
+        nodes' binaries. With no ``unbounded_relu`` this is the number of binaries emission
+        creates."""
+        return self.unstable_relu + self.unbounded_relu + self.max_binaries
 
     def _rows(self):
         return [("nodes", self.nodes), ("input units", self.inputs), ("output units", self.outputs),
                 ("affine units", self.affine_units), ("relu units", self.relu), ("id units", self.id),
                 ("zero units", self.zero), ("binaries", self.binaries),
-                ("unbounded relu", self.unbounded_relu), ("weights (nonzeros)", self.nonzeros)]
+                ("unbounded relu", self.unbounded_relu), ("weights (nonzeros)", self.nonzeros)] + (
+                    [("max units", self.max_units), ("max binaries", self.max_binaries)]
+                    if self.max_units or (self.before is not None and self.before.max_units) else [])
 
     def __str__(self) -> str:
         rows = self._rows()
@@ -165,7 +281,7 @@ class Graph:
         self._check_new(name)
         if not weights:
             raise ShapeError(f"affine node {name!r} needs at least one parent")
-        mats = {p: np.atleast_2d(np.asarray(W, dtype=float)) for p, W in weights.items()}
+        mats = {p: as_weight(W) for p, W in weights.items()}
         size = next(iter(mats.values())).shape[0]
         for p, W in mats.items():
             if p not in self.nx:
@@ -190,6 +306,32 @@ class Graph:
         plb, pub = self.nx.nodes[parent]["lb"], self.nx.nodes[parent]["ub"]
         lb, ub = activation_bounds(k, plb, pub)
         self.nx.add_node(name, op="act", size=size, kinds=k, lb=lb, ub=ub)
+        self.nx.add_edge(parent, name)
+        return name
+
+    def add_max(self, name: str, parent: str, windows=None, *, ptr=None, idx=None) -> str:
+        """Add ``y_i = max(x[windows[i]])`` over units of ``parent`` (max pooling).
+
+        ``windows``: a sequence of non-empty index sequences; or give the flat CSR-style
+        arrays ``ptr`` and ``idx`` instead (see the module docstring)."""
+        self._check_new(name)
+        if parent not in self.nx:
+            raise ShapeError(f"max node {name!r}: parent {parent!r} does not exist")
+        if windows is None:
+            ptr, idx = np.asarray(ptr, dtype=np.int64).copy(), np.asarray(idx, dtype=np.int64).copy()
+        else:
+            wins = [np.asarray(w, dtype=np.int64).reshape(-1) for w in windows]
+            ptr = np.zeros(len(wins) + 1, dtype=np.int64)
+            ptr[1:] = np.cumsum([w.size for w in wins])
+            idx = np.concatenate(wins) if wins else np.zeros(0, np.int64)
+        psize = self.nx.nodes[parent]["size"]
+        if ptr.size < 2 or ptr[0] != 0 or np.any(np.diff(ptr) < 1) or ptr[-1] != idx.size:
+            raise ShapeError(f"max node {name!r}: every window needs at least one element")
+        if idx.size and (idx.min() < 0 or idx.max() >= psize):
+            raise ShapeError(f"max node {name!r}: window indices must lie in [0, {psize}) (the parent's units)")
+        d = self.nx.nodes[parent]
+        self.nx.add_node(name, op="max", size=int(ptr.size - 1), ptr=ptr, idx=idx,
+                         lb=window_max(d["lb"], ptr, idx), ub=window_max(d["ub"], ptr, idx))
         self.nx.add_edge(parent, name)
         return name
 
@@ -289,8 +431,12 @@ class Graph:
             if d["op"] == "affine":
                 y = np.broadcast_to(d["bias"], (next(iter(vals.values())).shape[0], d["size"])).copy()
                 for p in self.nx.predecessors(n):
-                    y += vals[p] @ self.nx.edges[p, n]["W"].T
+                    W = self.nx.edges[p, n]["W"]
+                    y += (W @ vals[p].T).T if sp.issparse(W) else vals[p] @ W.T
                 vals[n] = y
+            elif d["op"] == "max":
+                (p,) = self.nx.predecessors(n)
+                vals[n] = window_max(vals[p], d["ptr"], d["idx"])
             else:
                 (p,) = self.nx.predecessors(n)
                 vals[n] = apply_activation(d["kinds"], vals[p])
@@ -341,8 +487,24 @@ class Graph:
                     if W is None or W.shape != (size, g.nodes[p]["size"]):
                         raise IRLintError(f"edge {p!r}->{n!r}: weight shape "
                                           f"{None if W is None else W.shape} != ({size}, {g.nodes[p]['size']})")
-                    if not np.all(np.isfinite(W)):
+                    if not np.all(np.isfinite(W.data if sp.issparse(W) else W)):
                         raise IRLintError(f"edge {p!r}->{n!r}: non-finite weights")
+            elif op == "max":
+                if len(preds) != 1:
+                    raise IRLintError(f"max node {n!r} must have exactly one parent, has {preds}")
+                ptr, idx = d.get("ptr"), d.get("idx")
+                psize = g.nodes[preds[0]]["size"]
+                if (ptr is None or idx is None or np.shape(ptr) != (size + 1,) or ptr[0] != 0
+                        or np.any(np.diff(ptr) < 1) or ptr[-1] != np.size(idx)):
+                    raise IRLintError(f"max node {n!r}: windows (ptr, idx) malformed: {size} non-empty windows "
+                                      "expected")
+                if np.size(idx) and (np.min(idx) < 0 or np.max(idx) >= psize):
+                    raise IRLintError(f"max node {n!r}: a window index is outside the parent's {psize} units")
+                if require_bounds:
+                    p = g.nodes[preds[0]]
+                    _, bad = max_binaries(p["lb"], p["ub"], ptr, idx)
+                    if bad:
+                        raise IRLintError(f"max node {n!r}: {bad} windows have candidates with infinite bounds")
             else:
                 if len(preds) != 1:
                     raise IRLintError(f"activation {n!r} must have exactly one parent, has {preds}")
@@ -366,11 +528,16 @@ class Graph:
     def summary(self, before: "Graph | None" = None, title: str = "") -> Summary:
         """Unit counts by kind and binaries; with ``before``, a side-by-side comparison."""
         g = self.nx
-        relu = idn = zero = unstable = unbounded = affine = nnz = 0
+        relu = idn = zero = unstable = unbounded = affine = nonzeros = max_units = max_bin = 0
         for n, d in g.nodes(data=True):
             if d["op"] == "affine":
                 affine += d["size"]
-                nnz += sum(int(np.count_nonzero(g.edges[p, n]["W"])) for p in g.predecessors(n))
+                nonzeros += sum(nnz(g.edges[p, n]["W"]) for p in g.predecessors(n))
+            elif d["op"] == "max":
+                (p,) = g.predecessors(n)
+                k, _ = max_binaries(g.nodes[p]["lb"], g.nodes[p]["ub"], d["ptr"], d["idx"])
+                max_units += d["size"]
+                max_bin += k
             elif d["op"] == "act":
                 k = d["kinds"]
                 (p,) = g.predecessors(n)
@@ -382,7 +549,8 @@ class Graph:
                 unstable += int((needs & ~inf).sum())
         s = Summary(nodes=g.number_of_nodes(), inputs=self.input_size, outputs=self.output_size,
                     affine_units=affine, relu=relu, id=idn, zero=zero, unstable_relu=unstable,
-                    unbounded_relu=unbounded, nonzeros=nnz, title=title or f"graph {self.name!r}")
+                    unbounded_relu=unbounded, nonzeros=nonzeros, title=title or f"graph {self.name!r}",
+                    max_units=max_units, max_binaries=max_bin)
         if before is not None:
             s.before = before.summary()
         return s
@@ -396,8 +564,14 @@ class Graph:
             if d["op"] == "input":
                 lines.append(f"  {n} = input({d['size']})  bounds {bounds}")
             elif d["op"] == "affine":
-                terms = " + ".join(f"W{self.nx.edges[p, n]['W'].shape}@{p}" for p in self.nx.predecessors(n))
+                terms = " + ".join(f"W{self.nx.edges[p, n]['W'].shape}"
+                                   f"{'[sparse]' if sp.issparse(self.nx.edges[p, n]['W']) else ''}@{p}"
+                                   for p in self.nx.predecessors(n))
                 lines.append(f"  {n} = affine({d['size']}) {terms} + b  bounds {bounds}")
+            elif d["op"] == "max":
+                (p,) = self.nx.predecessors(n)
+                lines.append(f"  {n} = max({p}) over {d['size']} windows of {int(np.max(np.diff(d['ptr'])))} "
+                             f"at most  bounds {bounds}")
             else:
                 (p,) = self.nx.predecessors(n)
                 k = d["kinds"]

@@ -41,7 +41,8 @@ class Pass:
 DEFAULT = "default"
 #: the default pipeline ``nn2mip.lower`` runs, by registered pass name
 #: (``nn2mip.passes.default_passes()`` builds it)
-DEFAULT_PIPELINE = ("drop_zero", "fold_identity", "interval_bounds", "stable_relu", "symbolic_bounds")
+DEFAULT_PIPELINE = ("drop_zero", "fold_identity", "interval_bounds", "stable_relu", "symbolic_bounds",
+                    "dominated_max")
 
 
 def build_pipeline(spec) -> list:

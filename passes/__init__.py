@@ -2,7 +2,8 @@
 
 ``default_passes()`` is the pipeline ``nn2mip.lower`` runs (to a fixpoint):
 dead-unit elimination, identity folding (with affine chain merging), sound interval
-bounds, stable ReLU removal, symbolic (DeepPoly/CROWN linear-relaxation) bounds.
+bounds, stable ReLU removal, symbolic (DeepPoly/CROWN linear-relaxation) bounds, dominated
+max-pooling elements dropped.
 ``step_passes()`` is the per-step pipeline ``nn2mip.compile`` runs on every horizon step's
 graph copy once the window's bounds are set: interval bounds reset to the window, symbolic
 bounds (the window's states as linear forms of the plan's actions), stable ReLU removal;
@@ -12,6 +13,7 @@ Opt-in: :class:`LpBounds` (two LPs per unstable ReLU) and :class:`DataBounds`
 """
 
 from nn2mip.passes.data_bounds import DataBounds
+from nn2mip.passes.dominated_max import DominatedMax
 from nn2mip.passes.drop_zero import DropZero
 from nn2mip.passes.fold_identity import FoldIdentity
 from nn2mip.passes.interval_bounds import IntervalBounds
@@ -21,7 +23,7 @@ from nn2mip.passes.symbolic_bounds import SymbolicBounds
 from nn2mip.pipeline import DEFAULT, build_pipeline
 from nn2mip.registry import passes as registry
 
-for _p in (DropZero, FoldIdentity, IntervalBounds, SymbolicBounds, StableRelu, LpBounds, DataBounds):
+for _p in (DropZero, FoldIdentity, IntervalBounds, SymbolicBounds, StableRelu, LpBounds, DataBounds, DominatedMax):
     registry.register(_p.name, _p)
 
 
@@ -41,4 +43,4 @@ def step_passes(symbolic: bool = True) -> list:
 
 
 __all__ = ["DropZero", "FoldIdentity", "IntervalBounds", "SymbolicBounds", "StableRelu", "LpBounds", "DataBounds",
-           "default_passes", "step_passes", "registry"]
+           "default_passes", "step_passes", "registry", "DominatedMax"]

@@ -27,7 +27,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from nn2mip.ir import ZERO, Graph, apply_activation
+from nn2mip.ir import ZERO, Graph, apply_activation, max_candidates, nnz, used_cols, used_rows, zero_cols
 from nn2mip.pipeline import Pass
 
 
@@ -48,12 +48,15 @@ def fold_constants(graph: Graph) -> bool:
                 cmask, cval = const[p]
                 if cmask.any():
                     cols = W[:, cmask]
-                    if np.any(cols != 0):
+                    if nnz(cols):
                         d["bias"] = d["bias"] + cols @ cval[cmask]
-                        W[:, cmask] = 0.0
+                        W = graph.nx.edges[p, n]["W"] = zero_cols(W, cmask)
                         changed = True
-                rows_nonzero |= np.any(W != 0, axis=1)
+                rows_nonzero |= used_rows(W)
             const[n] = (~rows_nonzero, d["bias"].copy())
+        elif d["op"] == "max":
+            # a max of constants stays a node (emission evaluates it); its units are not folded
+            const[n] = (np.zeros(size, bool), np.zeros(size))
         else:
             (p,) = graph.parents(n)
             pmask, pval = const[p]
@@ -69,10 +72,23 @@ def consumer_need(graph: Graph, n: str, but: str | None = None) -> np.ndarray:
         if c == but:
             continue
         if graph.op(c) == "affine":
-            need |= np.any(graph.weight(n, c) != 0, axis=0)
+            need |= used_cols(graph.weight(n, c))
+        elif graph.op(c) == "max":
+            need |= _max_reads(graph, c, consumer_need(graph, c))
         else:
             need |= (graph.node(c)["kinds"] != ZERO) & consumer_need(graph, c)
     return need
+
+
+def _max_reads(graph: Graph, m: str, live: np.ndarray) -> np.ndarray:
+    """Units of max node ``m``'s parent that its ``live`` windows read (their candidates)."""
+    d = graph.node(m)
+    (p,) = graph.parents(m)
+    ptr, idx = d["ptr"], d["idx"]
+    cand = max_candidates(graph.node(p)["lb"], graph.node(p)["ub"], ptr, idx)
+    out = np.zeros(graph.node(p)["size"], bool)
+    out[idx[cand & np.repeat(live, np.diff(ptr))]] = True
+    return out
 
 
 def split_parents(graph: Graph) -> bool:
@@ -125,7 +141,9 @@ def liveness(graph: Graph) -> dict[str, np.ndarray]:
         for c in graph.children(n):
             if graph.op(c) == "affine":
                 W = graph.weight(n, c)
-                mask |= np.any(W[live[c]] != 0, axis=0)
+                mask |= used_cols(W[live[c]])
+            elif graph.op(c) == "max":
+                mask |= _max_reads(graph, c, live[c])
             else:
                 mask |= live[c]
         live[n] = mask
@@ -157,18 +175,22 @@ def shrink(graph: Graph, live: dict[str, np.ndarray]) -> bool:
             for p in graph.parents(n):
                 e = graph.nx.edges[p, n]
                 e["W"] = e["W"][keep]
+        elif d["op"] == "max":
+            _keep_windows(d, keep)
         else:
             d["kinds"] = d["kinds"][keep]
         for c in graph.children(n):
             if graph.op(c) == "affine":
                 e = graph.nx.edges[n, c]
                 e["W"] = e["W"][:, keep]
+            elif graph.op(c) == "max":
+                _renumber_windows(graph, c, n, keep)
     for n in list(graph.nx.nodes):
         if graph.op(n) != "affine":
             continue
         parents = graph.parents(n)
         for p in parents:
-            if not np.any(graph.weight(p, n)) and len(graph.parents(n)) > 1:
+            if not nnz(graph.weight(p, n)) and len(graph.parents(n)) > 1:
                 graph.nx.remove_edge(p, n)
                 changed = True
         if not graph.parents(n):
@@ -176,6 +198,38 @@ def shrink(graph: Graph, live: dict[str, np.ndarray]) -> bool:
             anchor = graph.inputs[0]
             graph.nx.add_edge(anchor, n, W=np.zeros((graph.node(n)["size"], graph.node(anchor)["size"])))
     return changed
+
+
+def _keep_windows(d: dict, keep: np.ndarray) -> None:
+    """Keep the windows ``keep`` of max node data ``d``."""
+    ptr, idx = d["ptr"], d["idx"]
+    lens = np.diff(ptr)
+    d["idx"] = idx[np.repeat(keep, lens)]
+    d["ptr"] = np.concatenate([[0], np.cumsum(lens[keep])]).astype(np.int64)
+
+
+def _renumber_windows(graph: Graph, m: str, p: str, keep: np.ndarray) -> None:
+    """Parent ``p`` of max node ``m`` keeps only its units ``keep``: drop from every window the
+    elements that went (non-candidates, or windows that die with ``m``'s own shrink) and
+    renumber the rest."""
+    d = graph.node(m)
+    new = np.cumsum(keep) - 1
+    ptr, idx = d["ptr"], d["idx"]
+    ok = keep[idx]
+    lens = np.add.reduceat(ok.astype(np.int64), ptr[:-1])
+    if np.any(lens == 0):
+        # a window whose elements all went is dead (liveness keeps a live window's candidates):
+        # give it a placeholder element; m's own shrink removes it
+        empty = np.flatnonzero(lens == 0)
+        first = np.flatnonzero(keep)[0] if keep.any() else 0
+        ok[ptr[empty]] = True
+        idx = idx.copy()
+        idx[ptr[empty]] = first
+        lens[empty] = 1
+        new = new.copy()
+        new[first] = 0
+    d["idx"] = new[idx[ok]].astype(np.int64)
+    d["ptr"] = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
 
 
 @dataclass

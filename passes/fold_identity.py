@@ -28,8 +28,9 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
-from nn2mip.ir import ID, RELU, Graph
+from nn2mip.ir import ID, RELU, Graph, nnz, same_storage, used_cols, zero_cols
 from nn2mip.passes.drop_zero import consumer_need
 from nn2mip.pipeline import Pass
 
@@ -42,7 +43,9 @@ def acts_to_affine(graph: Graph) -> bool:
         if d["op"] != "act" or np.any(d["kinds"] == RELU):
             continue
         (p,) = graph.parents(n)
-        D = np.diag((d["kinds"] == ID).astype(float))
+        diag = (d["kinds"] == ID).astype(float)
+        # a wide layer (past a convolution) gets a sparse diagonal, never a size x size block
+        D = sp.csr_array(sp.diags_array(diag)) if d["size"] > 512 else np.diag(diag)
         d["op"] = "affine"
         d["bias"] = np.zeros(d["size"])
         del d["kinds"]
@@ -58,7 +61,8 @@ def _rows_used_by_others(graph: Graph, p: str, but: str) -> np.ndarray:
 
 def _add_weight(graph: Graph, src: str, dst: str, W: np.ndarray) -> None:
     if graph.nx.has_edge(src, dst):
-        graph.nx.edges[src, dst]["W"] = graph.weight(src, dst) + W
+        old = graph.weight(src, dst)
+        graph.nx.edges[src, dst]["W"] = same_storage(old + W, old, W)
     else:
         graph.nx.add_edge(src, dst, W=W)
 
@@ -72,7 +76,7 @@ def redirect_identity(graph: Graph) -> bool:
             continue
         idm = d["kinds"] == ID
         readers = [c for c in graph.children(a)
-                   if graph.op(c) == "affine" and np.any(graph.weight(a, c)[:, idm] != 0)]
+                   if graph.op(c) == "affine" and used_cols(graph.weight(a, c))[idm].any()]
         if not readers:
             continue
         (p,) = graph.parents(a)
@@ -83,12 +87,11 @@ def redirect_identity(graph: Graph) -> bool:
         for c in readers:
             Wac = graph.weight(a, c)
             if src == p:
-                W = np.zeros((Wac.shape[0], graph.node(p)["size"]))
-                W[:, idm] = Wac[:, idm]
+                W = zero_cols(Wac, ~idm)  # the ID columns, in p's unit order (a's units are p's)
             else:
                 W = Wac[:, idm].copy()
             _add_weight(graph, src, c, W)
-            Wac[:, idm] = 0.0
+            graph.nx.edges[a, c]["W"] = zero_cols(Wac, idm)
         changed = True
     return changed
 
@@ -105,22 +108,23 @@ def _split_rows(graph: Graph, p: str, rows: np.ndarray) -> str:
 
 
 def _nnz(W) -> int:
-    return int(np.count_nonzero(W))
+    return nnz(W)
 
 
 def try_inline(graph: Graph, p: str, c: str, max_growth: float) -> bool:
     """Inline the affine edge ``p -> c`` when the nonzero rule allows it."""
     Wpc = graph.weight(p, c)
-    used = np.any(Wpc != 0, axis=0)
+    used = used_cols(Wpc)
     dying = used & ~_rows_used_by_others(graph, p, c)
     new, old = {}, _nnz(Wpc)
     for q in graph.parents(p):
         Wqp = graph.weight(q, p)
-        M = Wpc[:, used] @ Wqp[used]
+        M = same_storage(Wpc[:, used] @ Wqp[used], Wpc, Wqp)
         old += _nnz(Wqp[dying])
         if graph.nx.has_edge(q, c):
-            old += _nnz(graph.weight(q, c))
-            M = M + graph.weight(q, c)
+            Wqc = graph.weight(q, c)
+            old += _nnz(Wqc)
+            M = same_storage(M + Wqc, M, Wqc)
         new[q] = M
     if sum(_nnz(M) for M in new.values()) > max_growth * old:
         return False

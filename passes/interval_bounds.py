@@ -11,20 +11,29 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
-from nn2mip.ir import Graph, activation_bounds
+from nn2mip.ir import Graph, activation_bounds, pos_neg, window_max
 from nn2mip.pipeline import Pass
 
 _OUTWARD = 1e-9
 
 
 def interval_affine(W: np.ndarray, lb: np.ndarray, ub: np.ndarray):
-    """Bounds of ``W @ x`` for ``lb <= x <= ub`` (no bias); infinite bounds handled, no NaN."""
-    Wp, Wn = np.maximum(W, 0.0), np.minimum(W, 0.0)
+    """Bounds of ``W @ x`` for ``lb <= x <= ub`` (no bias); infinite bounds handled, no NaN.
+    ``W`` dense or ``scipy.sparse``."""
+    Wp, Wn = pos_neg(W)
     lb_f = np.where(np.isfinite(lb), lb, 0.0)
     ub_f = np.where(np.isfinite(ub), ub, 0.0)
     lo = Wp @ lb_f + Wn @ ub_f
     hi = Wp @ ub_f + Wn @ lb_f
+    if sp.issparse(W):
+        # a nonzero weight meeting an infinite bound makes that side infinite: count them
+        lb_inf, ub_inf = (~np.isfinite(lb)).astype(float), (~np.isfinite(ub)).astype(float)
+        Pp, Pn = (Wp != 0).astype(float), (Wn != 0).astype(float)
+        lo_inf = (Pp @ lb_inf + Pn @ ub_inf) > 0
+        hi_inf = (Pp @ ub_inf + Pn @ lb_inf) > 0
+        return np.where(lo_inf, -np.inf, lo), np.where(hi_inf, np.inf, hi)
     # a nonzero weight meeting an infinite bound makes that side infinite
     lo_inf = ((Wp > 0) & ~np.isfinite(lb)[None, :]).any(1) | ((Wn < 0) & ~np.isfinite(ub)[None, :]).any(1)
     hi_inf = ((Wp > 0) & ~np.isfinite(ub)[None, :]).any(1) | ((Wn < 0) & ~np.isfinite(lb)[None, :]).any(1)
@@ -46,6 +55,8 @@ def node_interval(graph: Graph, n: str):
             lo, hi = lo + pl, hi + pu
         return widen(lo, hi)
     (p,) = graph.parents(n)
+    if d["op"] == "max":  # exact: the max of the parents' boxes
+        return window_max(graph.node(p)["lb"], d["ptr"], d["idx"]), window_max(graph.node(p)["ub"], d["ptr"], d["idx"])
     return activation_bounds(d["kinds"], graph.node(p)["lb"], graph.node(p)["ub"])
 
 

@@ -13,6 +13,9 @@ feasibility tolerance) are intersected with the unit's bounds; the node then joi
 LP with the tightened box. Each node first gets interval bounds from its (tightened)
 parents, so later relaxations are tighter too. Units of an affine map of the inputs
 alone need no LP: interval bounds of a box are exact there. Bounds only ever tighten.
+Sparse edge matrices (convolutions) go into the LP as they are. A max unit ``y = max_j x_j``
+joins as a column in its interval with the rows ``y >= x_j`` over its undominated
+candidates (a sound relaxation; a window with one candidate is that candidate's column).
 
 Backends: ``solver="highspy"`` (default; HiGHS through its Python API, warm-started primal
 simplex after every objective change: 2.5-3x faster than python-mip here, which re-solves
@@ -33,9 +36,10 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
 from nn2mip.errors import SolverError
-from nn2mip.ir import ID, RELU, Graph
+from nn2mip.ir import ID, RELU, Graph, max_candidates
 from nn2mip.passes.interval_bounds import node_interval, propagate
 from nn2mip.pipeline import Pass
 
@@ -148,12 +152,13 @@ def _inf(a) -> np.ndarray:
 
 def _csr(blocks, size: int, lead_cols: np.ndarray, lead_val: float = 1.0):
     """Rows ``lead_val * z_i + sum_blocks W[i] @ x[cols]`` in CSR form (zero entries dropped)."""
-    mats = [W for W, _ in blocks] + [np.eye(size) * lead_val]
+    mats = [sp.csr_array(W) for W, _ in blocks] + [sp.eye_array(size, format="csr") * lead_val]
     cmap = np.concatenate([c for _, c in blocks] + [lead_cols]).astype(np.int64)
-    M = np.hstack(mats)
-    r, j = np.nonzero(M)
+    M = sp.hstack(mats, format="coo")
+    keep = M.data != 0
+    r, j, v = M.row[keep].astype(np.int64), M.col[keep].astype(np.int64), M.data[keep]
     # an ID unit is its parent's column, so a node reading both gets one column twice: sum them
-    r, c, v = _merge_duplicates(r, cmap[j], M[r, j])
+    r, c, v = _merge_duplicates(r, cmap[j], v)
     starts = np.searchsorted(r, np.arange(size))
     return starts, c, v
 
@@ -223,6 +228,9 @@ class LpBounds(Pass):
             if d["op"] == "act":
                 col[n] = self._add_act(lp, graph, n, col)
                 continue
+            if d["op"] == "max":
+                col[n] = self._add_max(lp, graph, n, col)
+                continue
             # the objective of unit i is W[i] @ parents + b: tighten before adding n's own rows,
             # so the LPs of this layer do not carry its (dense) rows
             terms = [(graph.weight(p, n)[:, col[p] >= 0], col[p][col[p] >= 0]) for p in graph.parents(n)]
@@ -285,12 +293,41 @@ class LpBounds(Pass):
         lp.add_rows(np.asarray(lo), np.asarray(hi), starts, np.asarray(cols), np.asarray(vals))
         return out
 
+    def _add_max(self, lp, graph: Graph, n: str, col: dict) -> np.ndarray:
+        d = graph.node(n)
+        (p,) = graph.parents(n)
+        pc = col[p]
+        ptr, idx = d["ptr"], d["idx"]
+        cand = max_candidates(graph.node(p)["lb"], graph.node(p)["ub"], ptr, idx)
+        count = np.add.reduceat(cand.astype(np.int64), ptr[:-1])
+        out = np.full(d["size"], -1, dtype=np.int64)
+        for w in np.flatnonzero(count == 1):
+            (j,) = idx[ptr[w]:ptr[w + 1]][cand[ptr[w]:ptr[w + 1]]]
+            out[w] = pc[j]
+        multi = np.flatnonzero(count >= 2)
+        if multi.size == 0:
+            return out
+        ys = lp.add_cols(d["lb"][multi], d["ub"][multi])
+        out[multi] = ys
+        starts, cols, vals = [], [], []
+        for y, w in zip(ys.tolist(), multi.tolist()):
+            for j in idx[ptr[w]:ptr[w + 1]][cand[ptr[w]:ptr[w + 1]]].tolist():
+                if pc[j] < 0:  # the constant 0: y >= 0 is in y's interval already
+                    continue
+                starts.append(len(cols))  # y - x_j >= 0
+                cols += [int(y), int(pc[j])]
+                vals += [1.0, -1.0]
+        if starts:
+            k = len(starts)
+            lp.add_rows(np.zeros(k), np.full(k, np.inf), starts, np.asarray(cols), np.asarray(vals))
+        return out
+
     def _tighten(self, lp, d: dict, i: int, terms, left, stats) -> bool:
         """Max then min of unit ``i`` (``terms``: its weights on LP columns); intersect."""
         stats["units"] += 1
         left = np.inf if left is None else left
         cols = np.concatenate([c for _, c in terms])
-        coefs = np.concatenate([W[i] for W, _ in terms])
+        coefs = np.concatenate([_row(W, i) for W, _ in terms])
         _, cols, coefs = _merge_duplicates(np.zeros(cols.size, np.int64), cols, coefs)
         b = d["bias"][i]
         lb0, ub0 = d["lb"][i], d["ub"][i]
@@ -324,6 +361,11 @@ class LpBounds(Pass):
         return {n: (v > 0).any(0) & (v < 0).any(0) for n, v in vals.items()}
 
 
+def _row(W, i: int) -> np.ndarray:
+    """Row ``i`` of an edge matrix, dense."""
+    return W[[i]].toarray().ravel() if sp.issparse(W) else W[i]
+
+
 def _unstable(graph: Graph, n: str) -> np.ndarray:
     """Units of ``n`` that feed an unstable ReLU of one of its activation children."""
     d = graph.node(n)
@@ -331,7 +373,15 @@ def _unstable(graph: Graph, n: str) -> np.ndarray:
     for c in graph.children(n):
         if graph.op(c) == "act":
             mask |= graph.node(c)["kinds"] == RELU
-    return mask & (d["lb"] < 0) & (d["ub"] > 0)
+    mask &= (d["lb"] < 0) & (d["ub"] > 0)
+    for c in graph.children(n):
+        if graph.op(c) == "max":  # the candidates of windows that still need binaries
+            cd = graph.node(c)
+            ptr, idx = cd["ptr"], cd["idx"]
+            cand = max_candidates(d["lb"], d["ub"], ptr, idx)
+            multi = np.repeat(np.add.reduceat(cand.astype(np.int64), ptr[:-1]) >= 2, np.diff(ptr))
+            mask[idx[cand & multi]] = True
+    return mask
 
 
 def _intersect(d: dict, lo, hi) -> bool:

@@ -12,7 +12,10 @@ to the inputs, and only then takes the worst case over the input box:
 * an unstable ReLU ``y = relu(z)`` has the upper bound ``y <= u (z - l) / (u - l)`` (the
   chord) and the lower bound ``y >= a z`` with ``a = 1`` if ``u > -l`` else ``0`` (the
   DeepPoly choice); a positive coefficient takes the lower bound when bounding from
-  below, a negative one the upper bound, and the other way round from above.
+  below, a negative one the upper bound, and the other way round from above;
+* a max unit ``y = max_j x_j`` has the lower bound ``y >= x_k`` (``k`` the candidate of
+  largest lower bound) and the upper bound ``y <= max_j u_j`` (a constant); a window with
+  a single undominated candidate is that candidate, exactly.
 
 Nodes are visited in topological order and each unit that feeds an unstable ReLU (and
 each output unit) gets the back-substituted bounds, intersected with the interval ones
@@ -30,7 +33,9 @@ ready to be the next step's state forms. Without forms the free variables are th
 inputs themselves.
 
 Cost: one back-substitution per node that needs it, with as many rows as the node has
-unstable units: matrix products of those rows with every weight matrix above the node.
+unstable units: matrix products of those rows with every weight matrix above the node
+(sparse ones included). The rows go in blocks of at most :data:`ROW_BLOCK` numbers per
+coefficient matrix, so memory grows with the widest node, not with its square.
 A dense 12-256-256-256-8 net takes ~20 ms. Results are widened outward by
 ``1e-9 (1 + |v| + scale)`` (``scale`` the magnitude of the summed terms) so that float
 rounding never makes them unsound.
@@ -42,12 +47,15 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
-from nn2mip.ir import ID, RELU, Graph
+from nn2mip.ir import ID, RELU, Graph, max_candidates
 from nn2mip.passes.interval_bounds import interval_affine, node_interval
 from nn2mip.pipeline import Pass
 
 _OUTWARD = 1e-9
+#: back-substitute at most this many (rows x units) coefficients at once
+ROW_BLOCK = 4_000_000
 
 
 @dataclass
@@ -142,6 +150,9 @@ class _Backsub:
                 for p in g.parents(n):
                     self._add(coef, pending, p, L @ g.weight(p, n))
                 continue
+            if d["op"] == "max":
+                const += self._max(n, L, coef, pending)
+                continue
             (p,) = g.parents(n)
             pl, pu = g.node(p)["lb"], g.node(p)["ub"]
             k = d["kinds"]
@@ -170,6 +181,41 @@ class _Backsub:
                 const[(Ln[:, up_inf] < 0).any(1)] = -np.inf
             self._add(coef, pending, p, Lp * alpha + Ln * s)
         return Lam, const
+
+    def _max(self, n: str, L: np.ndarray, coef, pending) -> np.ndarray:
+        """Substitute through max node ``n``: ``y >= x_k`` (the candidate of largest lower
+        bound), ``y <= max u`` (exact where one candidate is left); returns the constant."""
+        g = self.g
+        d = g.node(n)
+        (p,) = g.parents(n)
+        pl, pu = g.node(p)["lb"], g.node(p)["ub"]
+        ptr, idx = d["ptr"], d["idx"]
+        cand = max_candidates(pl, pu, ptr, idx)
+        single = np.add.reduceat(cand.astype(np.int64), ptr[:-1]) == 1
+        lbs = np.where(cand, pl[idx], -np.inf)
+        lbs = np.where(np.isnan(lbs), -np.inf, lbs)
+        # per window the first position of its largest candidate lower bound
+        best = np.maximum.reduceat(lbs, ptr[:-1])
+        hit = cand & (lbs == np.repeat(best, np.diff(ptr)))
+        pos = np.flatnonzero(hit)
+        win = np.repeat(np.arange(d["size"]), np.diff(ptr))[pos]
+        first = np.unique(win, return_index=True)[1]
+        k = np.empty(d["size"], dtype=np.int64)
+        k[win[first]] = idx[pos[first]]
+        ubs = np.maximum.reduceat(np.where(cand, pu[idx], -np.inf), ptr[:-1])
+        Lp, Ln = np.maximum(L, 0.0), np.minimum(L, 0.0)
+        X = Lp + Ln * single
+        P = sp.csr_array((np.ones(d["size"]), (np.arange(d["size"]), k)), shape=(d["size"], g.node(p)["size"]))
+        self._add(coef, pending, p, X @ P)
+        const = np.zeros(L.shape[0])
+        multi = ~single
+        if multi.any():
+            fin = multi & np.isfinite(ubs)
+            const += Ln[:, fin] @ ubs[fin]
+            inf = multi & ~np.isfinite(ubs)
+            if inf.any():
+                const[(Ln[:, inf] < 0).any(1)] = -np.inf
+        return const
 
     def _add(self, coef, pending, p, M):
         if p in coef:
@@ -212,6 +258,27 @@ def _bound_rows(bs: _Backsub, target: str, rows: np.ndarray, size: int, forms, f
     return lo, hi, form_parts
 
 
+def _bound_rows_blocked(bs: _Backsub, target: str, rows: np.ndarray, size: int, forms, f_box, x_lb, x_ub,
+                        want_forms: bool = False):
+    """:func:`_bound_rows` over blocks of rows, so that no coefficient matrix of the
+    back-substitution holds more than about :data:`ROW_BLOCK` numbers."""
+    width = max([bs.g.node(n)["size"] for n in bs.order] + [1])
+    step = max(1, ROW_BLOCK // width)
+    if rows.size <= step:
+        return _bound_rows(bs, target, rows, size, forms, f_box, x_lb, x_ub, want_forms)
+    los, his, parts = [], [], []
+    for s in range(0, rows.size, step):
+        lo, hi, p = _bound_rows(bs, target, rows[s:s + step], size, forms, f_box, x_lb, x_ub, want_forms)
+        los.append(lo)
+        his.append(hi)
+        parts.append(p)
+    if want_forms and forms is not None:
+        parts = [(np.vstack([q[k][0] for q in parts]), np.concatenate([q[k][1] for q in parts])) for k in (0, 1)]
+    else:
+        parts = []
+    return np.concatenate(los), np.concatenate(his), parts
+
+
 def propagate_symbolic(graph: Graph, forms: LinearForms | None = None, free_bounds=None,
                        want_output_forms: bool = False):
     """Tighten every node's bounds with back-substituted linear bounds (module doc).
@@ -227,13 +294,17 @@ def propagate_symbolic(graph: Graph, forms: LinearForms | None = None, free_boun
         ``(changed, output_forms)``; ``output_forms`` is None unless asked for.
     """
     x_lb, x_ub = graph.input_bounds()
-    if forms is None:
+    if forms is None and want_output_forms:
         nf = x_lb.size
         forms = LinearForms.free(0, nf, nf)
         free_bounds = (x_lb, x_ub)
+    elif forms is None:
+        # the inputs are the free variables: the box bound is all there is (and no identity
+        # forms of inputs x inputs numbers are built)
+        free_bounds = (x_lb, x_ub)
     elif free_bounds is None:
         raise ValueError("propagate_symbolic: forms= needs free_bounds=(f_lo, f_hi)")
-    if forms.size != x_lb.size:
+    if forms is not None and forms.size != x_lb.size:
         raise ValueError(f"propagate_symbolic: forms bound {forms.size} inputs, the graph has {x_lb.size}")
     f_box = (np.asarray(free_bounds[0], float), np.asarray(free_bounds[1], float))
     bs = _Backsub(graph)
@@ -250,8 +321,8 @@ def propagate_symbolic(graph: Graph, forms: LinearForms | None = None, free_boun
         if n in outputs:
             rows = np.arange(d["size"])
         if rows.size:
-            slo, shi, parts = _bound_rows(bs, n, rows, d["size"], forms, f_box, x_lb, x_ub,
-                                          want_forms=n in outputs)
+            slo, shi, parts = _bound_rows_blocked(bs, n, rows, d["size"], forms, f_box, x_lb, x_ub,
+                                                  want_forms=n in outputs)
             with np.errstate(invalid="ignore"):
                 lo[rows] = np.fmax(lo[rows], slo)
                 hi[rows] = np.fmin(hi[rows], shi)
@@ -282,6 +353,11 @@ def _rows_needing(graph: Graph, n: str, lo, hi) -> np.ndarray:
         cd = graph.node(c)
         if cd["op"] == "act":
             need |= (cd["kinds"] == RELU) & (lo < 0) & (hi > 0)
+        elif cd["op"] == "max":  # the candidates of windows that still need binaries
+            ptr, idx = cd["ptr"], cd["idx"]
+            cand = max_candidates(lo, hi, ptr, idx)
+            multi = np.repeat(np.add.reduceat(cand.astype(np.int64), ptr[:-1]) >= 2, np.diff(ptr))
+            need[idx[cand & multi]] = True
     return np.flatnonzero(need)
 
 

@@ -32,7 +32,9 @@ class Formulation:
     a formulation may add valid inequalities on top, before a solve, through :meth:`strengthen`.
 
     ``keeps_rows`` asks emit to record each affine node's rows (``EmitRecord.affine``), which
-    inequalities over a ReLU's inputs need.
+    inequalities over a ReLU's inputs need (dense arrays for dense layers, CSR arrays for
+    sparse ones). Max (pooling) nodes are written exactly by emission in every formulation
+    (``EmitRecord.maxes``); a formulation may strengthen them too.
     """
 
     name = ""

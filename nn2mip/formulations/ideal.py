@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import mip
 import numpy as np
+import scipy.sparse as sp
 
 from nn2mip.formulations.base import CutReport, Formulation
 
@@ -64,13 +65,18 @@ def relu_units(records) -> ReluUnits:
             V = rec.values[act][0]
             for j, a in zip(units, bins):
                 r = where[int(j)]
-                nz = np.flatnonzero(rows[r])
+                if sp.issparse(rows):  # a convolution's rows, CSR
+                    nz = rows.indices[rows.indptr[r]:rows.indptr[r + 1]]
+                    wr = rows.data[rows.indptr[r]:rows.indptr[r + 1]]
+                else:
+                    nz = np.flatnonzero(rows[r])
+                    wr = rows[r, nz]
                 ys.append(V[j].idx)
                 zs.append(a.idx)
                 bs.append(bias[r])
                 counts.append(nz.size)
                 cols.append(colidx[nz])
-                ws.append(rows[r, nz])
+                ws.append(wr)
     starts = np.zeros(len(counts) + 1, dtype=np.int64)
     starts[1:] = np.cumsum(counts)
     return ReluUnits(np.asarray(ys, np.int64), np.asarray(zs, np.int64), np.asarray(bs, float), starts,

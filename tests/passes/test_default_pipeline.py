@@ -82,6 +82,7 @@ def test_relu_network_with_only_relus_between_affines_has_fewer_nodes(gen):
 def test_every_pass_is_registered_by_name():
     from nn2mip.passes import (
         DataBounds,
+        DominatedMax,
         DropZero,
         FoldIdentity,
         IntervalBounds,
@@ -90,7 +91,9 @@ def test_every_pass_is_registered_by_name():
         SymbolicBounds,
         registry,
     )
-    for cls in (DropZero, FoldIdentity, IntervalBounds, StableRelu, SymbolicBounds, LpBounds, DataBounds):
+
+    for cls in (DropZero, FoldIdentity, IntervalBounds, StableRelu, SymbolicBounds, LpBounds, DataBounds,
+                DominatedMax):
         assert registry.get(cls.name) is cls
     assert [p.name for p in default_passes()] == ["drop_zero", "fold_identity", "interval_bounds", "stable_relu",
-                                                  "symbolic_bounds"]
+                                                  "symbolic_bounds", "dominated_max"]
