@@ -14,8 +14,11 @@ coefficient tensors exactly, by running the very same ATen op on them under
 
 Piecewise-linear ops that are exact compositions of ReLUs are lowered through ReLUs
 (``clamp(x, a, b) = a + relu(x - a) - relu(x - b)``, ``leaky_relu``, ``abs``,
-``hardtanh``, ``relu6``, ``maximum``/``minimum``). Anything else that is nonlinear in
-a variable (tanh, sigmoid, max-pool, a product of two variable tensors, ...) raises
+``hardtanh``, ``relu6``, ``maximum``/``minimum``). Convolutions (1-3 d, stride, padding,
+dilation, groups), average pooling, adaptive average pooling and constant padding are affine
+with sparse coefficients (:mod:`nn2mip.frontends.conv`); max pooling becomes an IR ``max``
+node. Anything else that is nonlinear in a variable (tanh, sigmoid, a product of two variable
+tensors, ...) raises
 :class:`~nn2mip.errors.UnsupportedModelError` naming the op, the node, its source line
 and the supported ops: nothing is ever approximated silently.
 
@@ -195,8 +198,8 @@ class _Lowering(AffineBuilder):
             if packet in _NONLINEAR:
                 raise _Unsupported("is nonlinear and not piecewise-linear through ReLUs", final=True)
             if packet in _CONVOLUTIONS:
-                raise _Unsupported("is a convolution, which this frontend does not lower (its dense "
-                                   "affine IR would be large); use nn.Linear layers on flattened vectors",
+                raise _Unsupported("is a transposed convolution, which this frontend does not lower; "
+                                   "use conv1d/conv2d/conv3d (or nn.Linear layers on flattened vectors)",
                                    final=True)
             raise _Unsupported("is not supported")
         out = handler(self, node, target, args, kwargs)
@@ -373,6 +376,81 @@ def _h_batch_norm(ctx, node, target, args, kwargs):
     return (y, torch.zeros(0, dtype=DTYPE), torch.zeros(0, dtype=DTYPE))
 
 
+def _spatial(weight_or_kernel) -> int:
+    return int(weight_or_kernel.ndim) - 2 if isinstance(weight_or_kernel, torch.Tensor) else len(weight_or_kernel)
+
+
+def _h_conv(ctx, node, target, args, kwargs):
+    """``conv{1,2,3}d(x, w, b, stride, padding, dilation, groups)`` and ``convolution(x, w, b, stride,
+    padding, dilation, transposed, output_padding, groups)``: sparse affine."""
+    names = ("input", "weight", "bias", "stride", "padding", "dilation", "transposed", "output_padding", "groups") \
+        if target.overloadpacket in (aten.convolution, aten._convolution) else \
+        ("input", "weight", "bias", "stride", "padding", "dilation", "groups")
+    a = dict(zip(names, args))
+    a.update(kwargs)
+    if a.get("transposed"):
+        raise _Unsupported("is a transposed convolution, which this frontend does not lower", final=True)
+    x, w = a["input"], a["weight"]
+    if _is_lin(w):
+        raise _Unsupported("has an input-dependent kernel; only the convolved tensor may depend on the inputs")
+    d = _spatial(w)
+    stride, dilation = a.get("stride", 1), a.get("dilation", 1)
+    padding = a.get("padding", 0)
+    lo = hi = padding
+    if isinstance(padding, str):  # conv2d(..., padding="same" | "valid")
+        if padding == "valid":
+            lo = hi = 0
+        else:
+            k = list(w.shape[2:])
+            dil = [int(dilation)] * d if isinstance(dilation, int) else list(dilation)
+            if len(dil) == 1:
+                dil = dil * d
+            total = [dil[i] * (k[i] - 1) for i in range(d)]
+            lo, hi = [t // 2 for t in total], [t - t // 2 for t in total]
+    return affine.convolve(x, w, a.get("bias"), stride, lo, hi, dilation, int(a.get("groups", 1) or 1))
+
+
+def _h_avg_pool(ctx, node, target, args, kwargs):
+    names = ("input", "kernel_size", "stride", "padding", "ceil_mode", "count_include_pad", "divisor_override")
+    a = dict(zip(names, args))
+    a.update(kwargs)
+    k = a["kernel_size"]
+    return affine.pool_average(a["input"], k, a.get("stride") or None, a.get("padding", 0), None,
+                               a.get("ceil_mode", False), a.get("count_include_pad", True),
+                               a.get("divisor_override"), 1, spatial_dims=len(k) if not isinstance(k, int) else None)
+
+
+def _h_adaptive_avg_pool(ctx, node, target, args, kwargs):
+    x, size = args[0], args[1] if len(args) > 1 else kwargs["output_size"]
+    size = [size] if isinstance(size, int) else list(size)
+    return affine.pool_adaptive(x, size, len(size))
+
+
+def _h_max_pool(ctx, node, target, args, kwargs):
+    names = ("input", "kernel_size", "stride", "padding", "dilation", "ceil_mode")
+    a = dict(zip(names, args))
+    a.update(kwargs)
+    k = a["kernel_size"]
+    out = affine.pool_max(ctx, a["input"], k, a.get("stride") or None, a.get("padding", 0), None,
+                          a.get("dilation", 1), a.get("ceil_mode", False), hint=node.name,
+                          spatial_dims=len(k) if not isinstance(k, int) else None)
+    if "with_indices" in str(target.overloadpacket):
+        return (out, torch.zeros(0, dtype=torch.long))  # the indices: nothing reads them in a lowered model
+    return out
+
+
+def _h_constant_pad(ctx, node, target, args, kwargs):
+    x, pad = args[0], list(args[1])
+    value = args[2] if len(args) > 2 else kwargs.get("value", 0.0)
+    if _is_lin(value):
+        raise _Unsupported("pads with an input-dependent value")
+    rank = len(x.shape)
+    lo, hi = [0] * rank, [0] * rank
+    for i in range(len(pad) // 2):  # torch order: the last dimension first
+        lo[rank - 1 - i], hi[rank - 1 - i] = int(pad[2 * i]), int(pad[2 * i + 1])
+    return affine.pad_constant(x, lo, hi, float(value))
+
+
 def _copy(args):
     """Functional ``copy(dst, src)``: ``src`` broadcast to ``dst``'s shape; ``dst``'s values do not matter."""
     dst, src = args[0], args[1]
@@ -440,6 +518,18 @@ _HANDLERS.update({
     aten.minimum: _h_minimum, aten.fmax: _h_maximum, aten.fmin: _h_minimum,
     aten.batch_norm: _h_batch_norm, aten._native_batch_norm_legit_no_training: _h_batch_norm,
 })
+for _p in _ops("conv1d", "conv2d", "conv3d", "convolution", "_convolution"):
+    _HANDLERS[_p] = _h_conv
+for _p in _ops("avg_pool1d", "avg_pool2d", "avg_pool3d"):
+    _HANDLERS[_p] = _h_avg_pool
+for _p in _ops("adaptive_avg_pool1d", "adaptive_avg_pool2d", "adaptive_avg_pool3d", "_adaptive_avg_pool2d",
+               "_adaptive_avg_pool3d"):
+    _HANDLERS[_p] = _h_adaptive_avg_pool
+for _p in _ops("max_pool1d", "max_pool2d", "max_pool3d", "max_pool1d_with_indices", "max_pool2d_with_indices",
+               "max_pool3d_with_indices"):
+    _HANDLERS[_p] = _h_max_pool
+for _p in _ops("constant_pad_nd"):
+    _HANDLERS[_p] = _h_constant_pad
 for _p in _ops("zeros_like", "ones_like", "full_like", "empty_like", "new_zeros", "new_ones", "new_full",
                "new_empty", "sym_size", "sym_numel", "sym_stride", "size"):
     _HANDLERS[_p] = _h_like if _p not in _ops("sym_size", "sym_numel", "sym_stride", "size") else \
@@ -455,12 +545,11 @@ for _p, _spec in (("slice", (0, 1)), ("slice_copy", (0, 1)), ("slice_scatter", (
 
 _NONLINEAR = set(_ops("tanh", "sigmoid", "exp", "log", "softmax", "_softmax", "log_softmax", "gelu", "silu",
                       "elu", "selu", "softplus", "mish", "hardswish", "hardsigmoid", "sin", "cos", "pow", "sqrt",
-                      "rsqrt", "reciprocal", "max_pool1d", "max_pool2d", "max_pool2d_with_indices", "max",
+                      "rsqrt", "reciprocal", "max",
                       "min", "amax", "amin", "sort", "topk", "argmax", "layer_norm", "native_layer_norm",
                       "var", "var_mean", "std", "floor", "ceil", "round", "sign", "gt", "lt", "ge", "le",
                       "eq", "ne"))
-_CONVOLUTIONS = set(_ops("convolution", "conv1d", "conv2d", "conv3d", "conv_transpose1d", "conv_transpose2d",
-                         "_convolution"))
+_CONVOLUTIONS = set(_ops("conv_transpose1d", "conv_transpose2d", "conv_transpose3d"))
 _NONDETERMINISTIC = set(_ops("rand", "randn", "rand_like", "randn_like", "bernoulli", "native_dropout",
                              "randint", "normal", "multinomial"))
 
@@ -474,7 +563,9 @@ _SUPPORTED_SHORT = ("linear/addmm/mm/matmul/einsum by constants, add/sub/neg, mu
                     "cat/stack/slice/select/narrow/index_select, view/reshape/flatten/(un)squeeze/permute/"
                     "transpose, sum/mean, where/masked_fill with constant masks, relu, clamp/hardtanh/relu6/"
                     "leaky_relu/abs/maximum/minimum (through ReLUs), batch_norm in eval mode, dropout in eval "
-                    "mode, identity ops (clone/detach/contiguous/alias/to); any op on constants alone is folded")
+                    "mode, identity ops (clone/detach/contiguous/alias/to), conv1d/conv2d/conv3d, avg_pool, "
+                    "adaptive_avg_pool, max_pool (exact, binaries), constant padding; any op on constants alone "
+                    "is folded")
 
 
 def _where(node) -> str:
@@ -507,7 +598,7 @@ def _message(node, why: str) -> str:
         what = f"{'input' if node.op == 'placeholder' else node.op} {node.name!r}{' (' + where + ')' if where else ''}"
     return (f"torch_export: {what} {why}. "
             f"Supported on input-dependent values: {_SUPPORTED_SHORT}. Nonlinear ops other than ReLU "
-            "(tanh, sigmoid, max-pool, products of variables, ...) have no exact MIP encoding: replace them "
+            "(tanh, sigmoid, products of variables, ...) have no exact MIP encoding: replace them "
             "by ReLU, or move them out of the part of the model that is compiled.")
 
 

@@ -302,7 +302,8 @@ def test_lower_with_bounds_and_default_passes():
 def test_supported_ops_list():
     ops = torch_export.supported_ops()
     assert {"relu", "linear", "addmm", "cat", "slice", "view", "where", "mul", "add"} <= set(ops)
-    assert not {"tanh", "sigmoid", "max_pool2d", "conv2d"} & set(ops)
+    assert {"conv1d", "conv2d", "max_pool2d", "avg_pool2d", "adaptive_avg_pool2d", "constant_pad_nd"} <= set(ops)
+    assert not {"tanh", "sigmoid", "conv_transpose2d"} & set(ops)
 
 
 def test_frontend_is_found_and_records_shapes():
@@ -345,15 +346,10 @@ class Square(nn.Module):
         return x * x
 
 
-class MaxPool(nn.Module):
-    def forward(self, x):
-        return nn.functional.max_pool1d(x, 2)
-
-
-class Conv(nn.Module):
+class ConvTranspose(nn.Module):
     def __init__(self):
         super().__init__()
-        self.conv = nn.Conv2d(1, 2, 3)
+        self.conv = nn.ConvTranspose2d(1, 2, 3)
 
     def forward(self, x):
         return self.conv(x)
@@ -367,9 +363,8 @@ class Sigmoid(nn.Module):
 @pytest.mark.parametrize("cls, shape, op, why", [
     (WithTanh, (1, 3), "tanh", "nonlinear"),
     (Square, (1, 3), "mul", "two variable tensors"),
-    (MaxPool, (1, 2, 4), "max_pool", "nonlinear"),
     (Sigmoid, (1, 3), "sigmoid", "nonlinear"),
-    (Conv, (1, 1, 4, 4), "conv2d", "convolution"),
+    (ConvTranspose, (1, 1, 4, 4), "conv_transpose2d", "transposed convolution"),
 ])
 def test_unsupported_ops_name_op_node_and_location(cls, shape, op, why):
     ep = export(cls(), torch.zeros(shape, dtype=F64))
@@ -391,9 +386,10 @@ def test_train_mode_dropout_is_refused():
 
 
 def test_dense_size_limit_is_a_clear_error(monkeypatch):
+    # an input's own coefficients are a sparse identity; a dense layer's are dense and counted
     monkeypatch.setattr(torch_export, "MAX_COEFFICIENTS", 1000)
-    ep = export(random_mlp([40, 2], 0), torch.zeros(1, 40, dtype=F64))
-    with pytest.raises(UnsupportedModelError, match=r"input 'input' creates a tensor of 40 units"):
+    ep = export(random_mlp([40, 30], 0), torch.zeros(1, 40, dtype=F64))
+    with pytest.raises(UnsupportedModelError, match=r"dense coefficients exceed the frontend's limit of 1e\+03"):
         torch_export.lower(ep)
 
 
