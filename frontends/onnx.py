@@ -13,7 +13,8 @@ node in ``onnx.reference``) or an affine expression over IR nodes
 (:class:`nn2mip.frontends.affine.Lin`), as in :mod:`.torch_export`; linear ops map the
 coefficients exactly with the matching torch op. ``LeakyRelu``, ``PRelu``, ``Clip``,
 ``Abs``, ``Max`` and ``Min`` become ReLUs through the shared exact rewrites of
-:mod:`.affine`. Any other op on an input-dependent value raises
+:mod:`.affine`. ``Conv``, ``AveragePool``, ``GlobalAveragePool`` and ``Pad`` (constant mode)
+are affine with sparse coefficients; ``MaxPool`` and ``GlobalMaxPool`` become IR ``max`` nodes. Any other op on an input-dependent value raises
 :class:`~nn2mip.errors.UnsupportedModelError` naming the op, the node (name and index) and
 the supported ops. Models of opsets 13-21 are read as they are; others are converted with
 ``onnx.version_converter`` first.
@@ -44,9 +45,9 @@ OPSETS = (13, 21)
 #: the ops lowered when an operand depends on the inputs (on constants alone, every op folds)
 SUPPORTED_OPS = ("Abs", "Add", "BatchNormalization", "Clip", "Concat", "Constant", "Div", "Flatten", "Gemm",
                  "Identity", "LeakyRelu", "MatMul", "Max", "Min", "Mul", "Neg", "PRelu", "Relu", "Reshape",
-                 "Shape", "Slice", "Squeeze", "Sub", "Transpose", "Unsqueeze")
-_CONVOLUTIONS = {"Conv", "ConvTranspose", "ConvInteger", "QLinearConv", "MaxPool", "AveragePool", "LpPool",
-                 "GlobalMaxPool", "GlobalAveragePool", "GlobalLpPool", "MaxRoiPool", "MaxUnpool"}
+                 "Shape", "Slice", "Squeeze", "Sub", "Transpose", "Unsqueeze",
+                 "AveragePool", "Conv", "GlobalAveragePool", "GlobalMaxPool", "MaxPool", "Pad")
+_CONVOLUTIONS = {"ConvTranspose", "ConvInteger", "QLinearConv", "LpPool", "GlobalLpPool", "MaxRoiPool", "MaxUnpool"}
 _RANDOM = {"RandomNormal", "RandomNormalLike", "RandomUniform", "RandomUniformLike", "Bernoulli", "Multinomial"}
 _FLOAT_TYPES = {1: "float", 10: "float16", 11: "double", 16: "bfloat16"}
 _INSTALL = "the ONNX frontend needs the onnx package: pip install 'nn2mip[onnx]' (or pip install onnx)"
@@ -243,8 +244,8 @@ class _Lowering(AffineBuilder):
         handler = _HANDLERS.get(node.op_type)
         if handler is None:
             if node.op_type in _CONVOLUTIONS:
-                raise Unsupported("is a convolution or pooling op, which the onnx frontend does not lower yet; "
-                                  "use Gemm/MatMul layers on flattened vectors")
+                raise Unsupported("is a convolution or pooling op the onnx frontend does not lower (it lowers "
+                                  "Conv, AveragePool, MaxPool, GlobalAveragePool, GlobalMaxPool and Pad)")
             raise Unsupported("is not supported on input-dependent values")
         out = handler(self, node, ins, _attrs(node))
         for v in out if isinstance(out, tuple) else (out,):
@@ -472,7 +473,102 @@ def _h_shape(ctx, node, ins, attrs):
     return shape[start:None if end is None else int(end)]
 
 
+def _window_pads(node, x_shape, kernel, strides, dilations, attrs):
+    """``(pads_begin, pads_end)`` per spatial dimension from ``pads`` or ``auto_pad``."""
+    d = len(kernel)
+    spatial = list(x_shape[2:])
+    auto = attrs.get("auto_pad", b"NOTSET")
+    auto = auto.decode() if isinstance(auto, bytes) else str(auto)
+    if auto in ("SAME_UPPER", "SAME_LOWER"):
+        lo, hi = [], []
+        for n, k, s_, d_ in zip(spatial, kernel, strides, dilations):
+            total = max((-(-n // s_) - 1) * s_ + (k - 1) * d_ + 1 - n, 0)
+            small, big = total // 2, total - total // 2
+            lo.append(small if auto == "SAME_UPPER" else big)
+            hi.append(big if auto == "SAME_UPPER" else small)
+        return lo, hi
+    if auto == "VALID":
+        return [0] * d, [0] * d
+    pads = [int(p) for p in attrs.get("pads", [0] * (2 * d))]
+    return pads[:d], pads[d:]
+
+
+def _window_attrs(node, x, attrs, kernel=None):
+    if len(x.shape) < 3:
+        raise Unsupported(f"expects a tensor (N, C, *spatial), got shape {tuple(x.shape)}")
+    kernel = [int(k) for k in (kernel if kernel is not None else attrs["kernel_shape"])]
+    d = len(kernel)
+    strides = [int(s_) for s_ in attrs.get("strides", [1] * d)]
+    dilations = [int(s_) for s_ in attrs.get("dilations", [1] * d)]
+    lo, hi = _window_pads(node, x.shape, kernel, strides, dilations, attrs)
+    return kernel, strides, dilations, lo, hi
+
+
+def _h_conv(ctx, node, ins, attrs):
+    x, w = ins[0], ins[1]
+    b = ins[2] if len(ins) > 2 else None
+    if is_lin(w) or is_lin(b):
+        raise Unsupported("has an input-dependent kernel or bias; only the convolved tensor may depend on the inputs")
+    w = _float(w)
+    kernel, strides, dilations, lo, hi = _window_attrs(node, x, attrs, kernel=attrs.get("kernel_shape", w.shape[2:]))
+    return affine.convolve(_float(x), w, None if b is None else _float(b), strides, lo, hi, dilations,
+                           int(attrs.get("group", 1)))
+
+
+def _h_average_pool(ctx, node, ins, attrs):
+    x = ins[0]
+    kernel, strides, dilations, lo, hi = _window_attrs(node, x, attrs)
+    return affine.pool_average(x, kernel, strides, lo, hi, bool(attrs.get("ceil_mode", 0)),
+                               bool(attrs.get("count_include_pad", 0)), None, dilations, spatial_dims=len(kernel))
+
+
+def _h_max_pool(ctx, node, ins, attrs):
+    if len([o for o in node.output if o]) > 1:
+        raise Unsupported("asks for the Indices output of MaxPool, which has no affine meaning")
+    if attrs.get("storage_order", 0):
+        raise Unsupported("has storage_order=1 (column-major indices); only the values are lowered")
+    x = ins[0]
+    kernel, strides, dilations, lo, hi = _window_attrs(node, x, attrs)
+    return affine.pool_max(ctx, x, kernel, strides, lo, hi, dilations, bool(attrs.get("ceil_mode", 0)),
+                           hint=ctx.hint(node), spatial_dims=len(kernel))
+
+
+def _h_global_average_pool(ctx, node, ins, attrs):
+    x = ins[0]
+    return affine.pool_adaptive(x, [1] * (len(x.shape) - 2), len(x.shape) - 2)
+
+
+def _h_global_max_pool(ctx, node, ins, attrs):
+    x = ins[0]
+    return affine.pool_max(ctx, x, list(x.shape[2:]), None, 0, None, 1, False, hint=ctx.hint(node),
+                           spatial_dims=len(x.shape) - 2)
+
+
+def _h_pad(ctx, node, ins, attrs):
+    x = ins[0]
+    mode = attrs.get("mode", b"constant")
+    mode = mode.decode() if isinstance(mode, bytes) else str(mode)
+    if mode != "constant":
+        raise Unsupported(f"pads in mode {mode!r}; only mode 'constant' is lowered")
+    rank = len(x.shape)
+    pads = _ints(ins[1], "pads") if len(ins) > 1 and ins[1] is not None else [int(p) for p in attrs.get("pads", [])]
+    value = 0.0
+    if len(ins) > 2 and ins[2] is not None:
+        if is_lin(ins[2]):
+            raise Unsupported("pads with an input-dependent value")
+        arr = np.asarray(ins[2]).reshape(-1)
+        value = float(arr[0]) if arr.size else 0.0
+    axes = _ints(ins[3], "axes") if len(ins) > 3 and ins[3] is not None else list(range(rank))
+    axes = [a + rank if a < 0 else a for a in axes]
+    lo, hi = [0] * rank, [0] * rank
+    for k, a in enumerate(axes):
+        lo[a], hi[a] = pads[k], pads[k + len(axes)]
+    return affine.pad_constant(x, lo, hi, value)
+
+
 _HANDLERS = {
+    "Conv": _h_conv, "AveragePool": _h_average_pool, "MaxPool": _h_max_pool,
+    "GlobalAveragePool": _h_global_average_pool, "GlobalMaxPool": _h_global_max_pool, "Pad": _h_pad,
     "Identity": _h_identity, "Relu": _h_relu, "LeakyRelu": _h_leaky_relu, "PRelu": _h_prelu, "Abs": _h_abs,
     "Clip": _h_clip, "Max": _extremum(affine.maximum), "Min": _extremum(affine.minimum), "Add": _h_add,
     "Sub": _h_sub, "Mul": _h_mul, "Div": _h_div, "Neg": _h_neg, "MatMul": _h_matmul, "Gemm": _h_gemm,

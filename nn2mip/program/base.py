@@ -83,6 +83,13 @@ def record_start(graph: Graph, rec: EmitRecord, x, pairs: dict) -> None:
         pre = vals[p][0]
         for j, a in zip(units, bins):
             pairs[a.idx] = (a, 1.0 if pre[j] > 0 else 0.0)
+    for n, (_wins, cands, bins) in getattr(rec, "maxes", {}).items():  # max pooling: the argmax's binary
+        (p,) = graph.parents(n)
+        pre = vals[p][0]
+        for js, zs in zip(cands, bins):
+            best = int(np.argmax(pre[js]))
+            for k, z in enumerate(zs):
+                pairs[z.idx] = (z, 1.0 if k == best else 0.0)
 
 
 class ProgramBase:

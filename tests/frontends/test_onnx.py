@@ -230,6 +230,10 @@ def test_each_op_matches_onnxruntime(which):
 
 def test_every_supported_op_has_a_model():
     used = {n.op_type for m in OP_MODELS.values() for n in m.graph.node}
+    # the window ops have their models in tests/frontends/test_conv.py (ONNX_CASES)
+    from tests.frontends.test_conv import ONNX_CASES
+
+    used |= {op for ops, _, _ in ONNX_CASES.values() for op, _, _ in ops}
     assert set(onnx_frontend.SUPPORTED_OPS) <= used, set(onnx_frontend.SUPPORTED_OPS) - used
 
 
@@ -355,17 +359,20 @@ def test_random_graphs_match_onnxruntime(seed):
 
 def test_random_graphs_cover_the_supported_ops():
     used = {n.op_type for s in range(60) for n in random_graph(s)[0].graph.node}
-    assert used >= set(onnx_frontend.SUPPORTED_OPS) - {"Constant", "Shape"}, \
-        set(onnx_frontend.SUPPORTED_OPS) - used
+    # the window ops (on (N, C, *spatial) tensors) are covered by tests/frontends/test_conv.py
+    windows = {"AveragePool", "Conv", "GlobalAveragePool", "GlobalMaxPool", "MaxPool", "Pad"}
+    assert used >= set(onnx_frontend.SUPPORTED_OPS) - {"Constant", "Shape"} - windows, \
+        set(onnx_frontend.SUPPORTED_OPS) - used - windows
 
 
 # ---------------------------------------------------------------------------- refusals
 REFUSED = {
-    "Conv": lambda: make_model([node("Reshape", ["x", "s"], ["r"]), node("Conv", ["r", "w"], ["y"], name="conv1")],
-                               [1, 4], [("s", np.array([1, 1, 2, 2])), ("w", rand(1, 1, 1, 1))]),
-    "MaxPool": lambda: make_model([node("Reshape", ["x", "s"], ["r"]),
-                                   node("MaxPool", ["r"], ["y"], name="pool", kernel_shape=[2, 2])],
-                                  [1, 4], [("s", np.array([1, 1, 2, 2]))]),
+    "ConvTranspose": lambda: make_model([node("Reshape", ["x", "s"], ["r"]),
+                                         node("ConvTranspose", ["r", "w"], ["y"], name="deconv1")],
+                                        [1, 4], [("s", np.array([1, 1, 2, 2])), ("w", rand(1, 1, 1, 1))]),
+    "LpPool": lambda: make_model([node("Reshape", ["x", "s"], ["r"]),
+                                  node("LpPool", ["r"], ["y"], name="pool", kernel_shape=[2, 2])],
+                                 [1, 4], [("s", np.array([1, 1, 2, 2]))]),
     "Sigmoid": lambda: make_model([node("Relu", ["x"], ["r"]), node("Sigmoid", ["r"], ["y"], name="sig")], [1, 4]),
     "Tanh": lambda: make_model([node("Tanh", ["x"], ["y"], name="act")], [1, 4]),
     "Softmax": lambda: make_model([node("Softmax", ["x"], ["y"], name="soft")], [1, 4]),
@@ -390,7 +397,7 @@ def test_unsupported_ops_are_refused_by_name(op):
     msg = str(err.value)
     assert f"op {op} (node {bad[1].name!r}, #{bad[0]})" in msg, msg
     assert "Supported ops" in msg and "Gemm" in msg and "BatchNormalization" in msg
-    if op in ("Conv", "MaxPool"):
+    if op in ("ConvTranspose", "LpPool"):
         assert "convolution or pooling" in msg
 
 
