@@ -118,3 +118,69 @@ def test_binary_relus_is_lb_below_zero_below_ub():
     g = _net()
     IntervalBounds().run(g)
     assert [m.tolist() for m in g.binary_relus("a")] == [[True, False, False], [False, False, False]]
+
+
+# ---------------------------------------------------------------------------- sparse edges, max nodes
+def _pool_net(sparse: bool):
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(0)
+    W = rng.normal(size=(6, 4)) * (rng.random((6, 4)) < 0.5)
+    g = Graph("p")
+    g.add_input("x", 4, -1, 1)
+    g.add_affine("h", {"x": sp.csr_array(W) if sparse else W}, rng.normal(size=6))
+    g.add_activation("a", "h", "relu")
+    g.add_max("m", "a", [[0, 1, 2], [3, 4], [5], [0, 5]])
+    g.add_affine("y", {"m": rng.normal(size=(2, 4)), "x": sp.csr_array(np.eye(2, 4)) if sparse else np.eye(2, 4)})
+    g.set_outputs("y")
+    return g
+
+
+def test_sparse_edges_evaluate_and_count_like_dense_ones():
+    import scipy.sparse as sp
+
+    dense, sparse = _pool_net(False), _pool_net(True)
+    assert sp.issparse(sparse.weight("x", "h")) and not sp.issparse(dense.weight("x", "h"))
+    X = np.random.default_rng(1).uniform(-1, 1, (50, 4))
+    np.testing.assert_allclose(sparse.evaluate(X), dense.evaluate(X), atol=1e-12)
+    assert sparse.summary().nonzeros == dense.summary().nonzeros
+    IntervalBounds().run(dense)
+    IntervalBounds().run(sparse)
+    for n in dense.topo():
+        np.testing.assert_allclose(sparse.node(n)["lb"], dense.node(n)["lb"])
+        np.testing.assert_allclose(sparse.node(n)["ub"], dense.node(n)["ub"])
+    c = sparse.copy()
+    assert sp.issparse(c.weight("x", "h")) and c.weight("x", "h") is not sparse.weight("x", "h")
+    sparse.nx.edges["x", "h"]["W"].data[0] = np.nan
+    with pytest.raises(IRLintError, match="non-finite"):
+        sparse.lint()
+
+
+def test_max_node_evaluates_bounds_and_lints():
+    g = _pool_net(False)
+    vals = g.evaluate_all(np.random.default_rng(2).uniform(-1, 1, (40, 4)))
+    a = vals["a"]
+    want = np.stack([a[:, :3].max(1), a[:, 3:5].max(1), a[:, 5], np.maximum(a[:, 0], a[:, 5])], 1)
+    np.testing.assert_array_equal(vals["m"], want)
+    g.node("a")["kinds"] = np.full(6, ID)  # the max node is then the first with infinite bounds
+    with pytest.raises(IRLintError, match="max node 'm': .* infinite bounds"):
+        g.lint(require_bounds=True)
+    g.node("a")["kinds"] = np.full(6, RELU)
+    IntervalBounds().run(g)
+    g.lint(require_bounds=True)
+    assert np.all(vals["m"] >= g.node("m")["lb"] - 1e-12) and np.all(vals["m"] <= g.node("m")["ub"] + 1e-12)
+    s = g.summary()
+    assert s.max_units == 4 and 0 < s.max_binaries <= 7 and s.binaries == s.unstable_relu + s.max_binaries
+    assert "max units" in str(s) and "max(a)" in str(g)
+    bad = g.copy()
+    bad.node("m")["idx"] = bad.node("m")["idx"] + 5
+    with pytest.raises(IRLintError, match="outside the parent"):
+        bad.lint()
+    bad = g.copy()
+    bad.node("m")["ptr"] = np.array([0, 3, 3, 6, 8])
+    with pytest.raises(IRLintError, match="malformed"):
+        bad.lint()
+    with pytest.raises(ShapeError, match="at least one element"):
+        g.add_max("m2", "a", [[0], []])
+    with pytest.raises(ShapeError, match="parent's units"):
+        g.add_max("m3", "a", [[0, 6]])

@@ -206,3 +206,31 @@ def test_ideal_program_rebuilds_on_another_solver(dynamics):
     highs = prog.solve(solver="highs", gap=0)
     assert cbc.status == highs.status == "optimal"
     assert highs.objective == pytest.approx(cbc.objective, rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_conv_net_with_max_pooling_optimum_in_every_formulation(seed):
+    """Maximise an output of a tiny CNN (conv - relu - maxpool - conv - maxpool - linear) over a
+    box: big-M and ideal on CBC and big-M on HiGHS agree, the optimal input reproduces the optimum
+    in torch, and no sample of the box beats it."""
+    torch.manual_seed(seed)
+    net = nn.Sequential(nn.Conv2d(1, 2, 2), nn.ReLU(), nn.MaxPool2d(2), nn.Conv2d(2, 1, 1), nn.MaxPool2d((2, 1)),
+                        nn.Flatten(), nn.Linear(1, 2)).double().eval()
+    ep = torch.export.export(net, (torch.zeros(1, 1, 5, 4, dtype=torch.float64),))
+    optima = {}
+    for form, solver in (("bigm", "cbc"), ("ideal", "cbc"), ("bigm", "highs")):
+        prog = nn2mip.compile(ep, input_bounds=(-0.5, 0.5), formulation=form, solver=solver)
+        assert prog.stats["binaries"] > 0 and prog.record.maxes  # max pooling binaries
+        prog.model.objective = mip.maximize(prog.outputs[0] + 0)
+        sol = prog.solve(tolerances={"integer_tol": 1e-9, "infeas_tol": 1e-9}, gap=0.0)
+        assert sol.status == "optimal", sol.message
+        optima[(form, solver)] = sol.objective
+        with torch.no_grad():
+            at = net(torch.tensor(np.asarray(sol.inputs).reshape(1, 1, 5, 4))).numpy().ravel()[0]
+        assert at == pytest.approx(sol.objective, abs=1e-6)
+    assert max(optima.values()) - min(optima.values()) <= 1e-6, optima
+    X = np.random.default_rng(seed).uniform(-0.5, 0.5, (20000, 1, 5, 4))
+    X[:1000] = np.sign(X[:1000]) * 0.5  # the box's corners too
+    with torch.no_grad():
+        best = net(torch.tensor(X)).numpy()[:, 0].max()
+    assert best <= optima[("bigm", "cbc")] + 1e-7

@@ -1,6 +1,7 @@
 """The default pipeline: function preserved, binaries never up, no ID/ZERO units left."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -97,3 +98,35 @@ def test_every_pass_is_registered_by_name():
         assert registry.get(cls.name) is cls
     assert [p.name for p in default_passes()] == ["drop_zero", "fold_identity", "interval_bounds", "stable_relu",
                                                   "symbolic_bounds", "dominated_max"]
+
+
+@pytest.mark.parametrize("seed, pool", [(0, True), (1, True), (0, False), (1, False)])
+def test_default_pipeline_on_conv_nets_keeps_the_function(seed, pool, monkeypatch):
+    """Sparse convolution edges and max nodes through drop_zero, fold_identity (stable ReLUs
+    become ID units folded into sparse skips), the bounds and dominated_max: same function,
+    no more binaries."""
+    import torch
+    from torch import nn
+
+    from nn2mip.frontends import affine, torch_export
+    from nn2mip.pipeline import random_points
+
+    monkeypatch.setattr(affine, "SPARSE_EDGE_MIN", 0)
+    torch.manual_seed(seed)
+    # with pool=False the ID units are read by a convolution: fold_identity moves them into sparse skips
+    m = nn.Sequential(nn.Conv2d(1, 3, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2) if pool else nn.AvgPool2d(2),
+                      nn.Conv2d(3, 3, 2), nn.ReLU(), nn.AvgPool2d(2), nn.Flatten(), nn.Linear(3, 2)).double().eval()
+    with torch.no_grad():
+        m[0].bias[:2] += 1.5  # channels that are mostly active: stable ReLUs, ID units to fold
+        m[3].bias[0] -= 3.0  # a dead channel: ZERO units to drop
+    ep = torch.export.export(m, (torch.zeros(1, 1, 6, 6, dtype=torch.float64),))
+    naive = torch_export.lower(ep)
+    naive.set_input_bounds(0.0, 1.0)
+    g, _ = PassManager(default_passes()).run(naive.copy())
+    g.lint(require_bounds=True)
+    X = random_points(g, n=300, seed=seed)
+    np.testing.assert_allclose(g.evaluate(X), naive.evaluate(X), rtol=1e-9, atol=1e-9)
+    with torch.no_grad():
+        want = m(torch.tensor(X.reshape(-1, 1, 6, 6))).numpy()
+    np.testing.assert_allclose(g.evaluate(X), want, rtol=1e-9, atol=1e-9)
+    assert g.summary().binaries <= naive.summary().binaries

@@ -120,3 +120,30 @@ def test_lp_bounds_still_tighten_after_another_highspy_solve_in_the_process():
     lp = LpBounds()
     _, changed = lp.run(g.copy())
     assert changed and lp.stats["tightened"] > 0
+
+
+def test_lp_bounds_on_a_conv_net_with_max_pooling_are_sound(monkeypatch):
+    """Sparse convolution edges and max nodes in the LP: sound, never looser than intervals."""
+    import torch
+    from torch import nn
+
+    from nn2mip.frontends import affine, torch_export
+    from nn2mip.passes.interval_bounds import propagate
+    from nn2mip.pipeline import random_points
+
+    monkeypatch.setattr(affine, "SPARSE_EDGE_MIN", 0)
+    torch.manual_seed(5)
+    m = nn.Sequential(nn.Conv2d(1, 2, 3), nn.ReLU(), nn.MaxPool2d(2), nn.Conv2d(2, 2, 2), nn.ReLU(),
+                      nn.Flatten(), nn.Linear(4, 1)).double().eval()
+    g = torch_export.lower(torch.export.export(m, (torch.zeros(1, 1, 7, 8, dtype=torch.float64),)))
+    g.set_input_bounds(-1.0, 1.0)
+    propagate(g, reset=True)
+    loose = g.copy()
+    lp = LpBounds()
+    g, _ = lp.run(g)
+    assert lp.stats["lps"] > 0
+    vals = g.evaluate_all(random_points(g, n=2000, seed=0))
+    for n in g.topo():
+        d = g.node(n)
+        assert np.all(vals[n] >= d["lb"] - 1e-6) and np.all(vals[n] <= d["ub"] + 1e-6), n
+        assert np.all(d["lb"] >= loose.node(n)["lb"] - 1e-9) and np.all(d["ub"] <= loose.node(n)["ub"] + 1e-9), n

@@ -2,6 +2,7 @@
 function and binaries preserved, linear forms of free variables carried to the outputs."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -164,3 +165,56 @@ def test_forms_carry_correlation_that_a_box_loses():
     np.testing.assert_allclose(sym.result_forms.A_lo, 0.0, atol=1e-12)
     np.testing.assert_allclose([sym.result_forms.c_lo[0], sym.result_forms.c_hi[0]], 0.1, atol=1e-6)
     assert g.node("r")["kinds"].dtype == np.int8 and RELU not in g.node("r")["kinds"]
+
+
+def _cnn_graph(seed, monkeypatch):
+    """A small CNN (conv - relu - maxpool - conv - maxpool of the affine conv - linear) lowered by
+    torch.export with every coefficient block stored sparse."""
+    import torch
+    from torch import nn
+
+    from nn2mip.frontends import affine, torch_export
+
+    monkeypatch.setattr(affine, "SPARSE_EDGE_MIN", 0)
+    torch.manual_seed(seed)
+    m = nn.Sequential(nn.Conv2d(1, 3, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2), nn.Conv2d(3, 2, 2),
+                      nn.MaxPool2d(2, ceil_mode=True), nn.Flatten(), nn.Linear(8, 2)).double().eval()
+    ep = torch.export.export(m, (torch.zeros(1, 1, 8, 8, dtype=torch.float64),))
+    g = torch_export.lower(ep)
+    g.set_input_bounds(-1.0, 1.0)
+    return g
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_conv_and_max_nodes_bounds_are_sound(seed, monkeypatch):
+    """Random inputs in the box lie inside the interval and the symbolic bounds of every node,
+    max nodes and sparse edges included; symbolic bounds are never looser."""
+    import scipy.sparse as sp
+
+    g = _cnn_graph(seed, monkeypatch)
+    assert {g.op(n) for n in g.topo()} == {"input", "affine", "act", "max"}
+    edges = [g.weight(p, n) for n in g.topo() if g.op(n) == "affine" for p in g.parents(n)]
+    assert sum(sp.issparse(W) for W in edges) >= 2  # the convolutions (the linear head is dense)
+    propagate(g, reset=True)
+    vals = g.evaluate_all(random_points(g, n=3000, seed=seed))
+    assert_inside(g, vals)
+    loose = g.copy()
+    SymbolicBounds().run(g)
+    assert_inside(g, vals)
+    assert_not_looser(g, loose)
+
+
+def test_max_relaxation_keeps_the_correlation_with_its_elements():
+    """``z = max(x0, x1) - x0`` is >= 0: intervals say >= -1, the lower bound ``y >= x0`` proves 0;
+    ``w = x0 + x1 - max(x0, x1)`` is <= 1 (the upper bound ``y <= max u``)."""
+    g = Graph("m")
+    g.add_input("x", 2, 0.0, 1.0)
+    g.add_max("y", "x", [[0, 1]])
+    g.add_affine("z", {"y": np.array([[1.0], [-1.0]]), "x": np.array([[-1.0, 0.0], [1.0, 1.0]])}, [0.0, 0.0])
+    g.add_activation("r", "z", "relu")
+    g.set_outputs("r")
+    propagate(g, reset=True)
+    assert g.node("z")["lb"][0] == pytest.approx(-1.0, abs=1e-6)
+    SymbolicBounds().run(g)
+    assert g.node("z")["lb"][0] >= -1e-8 and g.node("z")["ub"][1] <= 2.0 + 1e-8
+    assert_inside(g, g.evaluate_all(random_points(g, n=2000, seed=0)))
