@@ -55,7 +55,7 @@ from nn2mip.pipeline import Pass
 
 _OUTWARD = 1e-9
 #: back-substitute at most this many (rows x units) coefficients at once
-ROW_BLOCK = 4_000_000
+ROW_BLOCK = 1_000_000
 
 
 @dataclass
@@ -318,6 +318,8 @@ def propagate_symbolic(graph: Graph, forms: LinearForms | None = None, free_boun
         lo, hi = node_interval(graph, n)  # from the (already tightened) parents
         lo, hi = np.maximum(lo, d["lb"]), np.minimum(hi, d["ub"])
         rows = _rows_needing(graph, n, lo, hi) if d["op"] == "affine" else np.zeros(0, int)
+        if forms is None and rows.size and all(graph.op(p) == "input" for p in graph.parents(n)):
+            rows = rows[:0]  # an affine map of the input box: its interval bounds are exact already
         if n in outputs:
             rows = np.arange(d["size"])
         if rows.size:
