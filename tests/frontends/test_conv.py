@@ -165,6 +165,40 @@ def test_random_conv_nets_equal_torch(seed):
     check_exact(model, ep, shape, seed=seed, points=4)
 
 
+class Mixed(nn.Module):
+    """Batch norm after a convolution, padding="same" with an even kernel, grouped convolution,
+    a residual sum of two conv branches, a spatial mean, slices, cat and sum."""
+
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(3)
+        self.a = nn.Sequential(nn.Conv2d(2, 4, 3, padding=1), nn.BatchNorm2d(4))
+        self.b = nn.Conv2d(2, 4, 4, padding="same")
+        self.c = nn.Conv2d(4, 4, 3, groups=2, stride=2)
+
+    def forward(self, x):
+        h = torch.relu(self.a(x)) + self.b(x)
+        h = F.max_pool2d(h, 2, stride=1, padding=1)
+        z = torch.relu(self.c(h))
+        return torch.cat([z.mean((2, 3)), h[:, :2, 1:3, ::2].flatten(1), x.flatten(1)[:, :3].sum(1, keepdim=True)], 1)
+
+
+@pytest.mark.parametrize("probe", [False, True])
+def test_mixed_ops_on_sparse_coefficients_equal_torch(probe, monkeypatch):
+    """With ``probe`` every linear op without a sparse rule takes the unit-vector route (no densifying)."""
+    from nn2mip.frontends import affine
+
+    if probe:
+        monkeypatch.setattr(affine, "DENSIFY_LIMIT", 0)
+    model = Mixed().to(F64)
+    model.train()
+    with torch.no_grad():
+        model(torch.randn(16, 2, 9, 9, dtype=F64))  # batch-norm statistics that are not the identity
+    model.eval()
+    ep = torch.export.export(model, (torch.zeros(1, 2, 9, 9, dtype=F64),))
+    check_exact(model, ep, (1, 2, 9, 9), seed=4, points=4)
+
+
 def test_28x28_edges_are_sparse():
     """A 3x3 convolution of a 28x28 image: a CSR edge of 9 nonzeros per row, never a 784-wide dense one."""
     torch.manual_seed(0)
