@@ -24,7 +24,7 @@ def add_parser(subparsers) -> None:
                    help="the pass pipeline, run to a fixpoint: comma-separated pass names with optional options, "
                         "e.g. 'drop_zero,fold_identity,interval_bounds(reset=True)'; 'default' is the default "
                         "pipeline (default: %(default)s). Built-in passes: drop_zero, fold_identity, "
-                        "interval_bounds, stable_relu, symbolic_bounds, lp_bounds, plus plugins' (nn2mip.passes)")
+                        "interval_bounds, stable_relu, symbolic_bounds, lp_bounds, dominated_max, plus plugins' (nn2mip.passes)")
     p.set_defaults(func=run)
 
 
