@@ -88,6 +88,13 @@ def record_start(graph: Graph, rec: EmitRecord, x, pairs: dict) -> None:
         pre = vals[p][0]
         for j, s in zip(units, slacks):
             pairs[s.idx] = (s, max(-float(pre[j]), 0.0))
+    for n, (_wins, cands, bins) in getattr(rec, "maxes", {}).items():  # max pooling: the argmax's binary
+        (p,) = graph.parents(n)
+        pre = vals[p][0]
+        for js, zs in zip(cands, bins):
+            best = int(np.argmax(pre[js]))
+            for k, z in enumerate(zs):
+                pairs[z.idx] = (z, 1.0 if k == best else 0.0)
 
 
 class ProgramBase:
