@@ -14,7 +14,7 @@ from nn2mip.commands.arguments import non_negative_number, positive_count, posit
 
 # nn2mip.control.factory.PLANNER_NAMES, repeated here because importing it loads torch and every
 # planner (tests/commands/test_help.py checks that the two agree)
-PLANNER_NAMES = ("mip", "mppi", "cem", "gd", "random")
+PLANNER_NAMES = ("mip", "mppi", "cem", "gd", "random", "bab")
 
 DESCRIPTION = """\
 Run closed-loop model-predictive control in a task's simulator: --episodes episodes of --steps

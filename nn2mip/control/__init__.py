@@ -3,7 +3,8 @@
 One interface, ``planner.plan(history, goal) -> (H, action_dim) actions``
 (:mod:`nn2mip.control.base`), for every planner built from the same torch model:
 :class:`MIPPlanner` (the model as a MIP, paper §3.5), :class:`MPPI`, :class:`CEM`,
-:class:`GradientDescent` and :class:`RandomShooting`. The shared cost is
+:class:`GradientDescent`, :class:`RandomShooting` and :class:`BaBPlanner` (branch and bound on
+the IR's linear bounds, with a certified gap). The shared cost is
 :class:`Cost`; the MPC loop is :func:`run_episode` / :func:`run_episodes`
 (:func:`~nn2mip.control.mpc.run_comparison` for planners side by side).
 :func:`~nn2mip.control.aggregate.closed_loop_data` turns closed loops into training data
@@ -26,6 +27,7 @@ Typical use, from a checkpoint written by ``nn2mip train`` (or a spectrum model)
 The command line is ``nn2mip control TASK --model M.pt --planner mip,mppi ...``.
 """
 
+from nn2mip.control.bab import BaBPlanner
 from nn2mip.control.base import InfeasiblePlanError, Planner, PlanningError
 from nn2mip.control.costs import Cost
 from nn2mip.control.gd import GradientDescent
@@ -35,9 +37,9 @@ from nn2mip.control.sampling import CEM, MPPI, RandomShooting
 from nn2mip.registry import planners as PLANNERS
 
 for _name, _cls in (("mip", MIPPlanner), ("mppi", MPPI), ("cem", CEM), ("gd", GradientDescent),
-                    ("random", RandomShooting)):
+                    ("random", RandomShooting), ("bab", BaBPlanner)):
     PLANNERS.register(_name, _cls, origin=f"{_cls.__module__}.{_cls.__qualname__}")
 
 __all__ = ["Planner", "PlanningError", "InfeasiblePlanError", "Cost", "MIPPlanner", "MPPI", "CEM",
-           "GradientDescent", "RandomShooting", "run_episode", "run_episodes", "summarize",
+           "GradientDescent", "RandomShooting", "BaBPlanner", "run_episode", "run_episodes", "summarize",
            "format_summary", "PLANNERS"]

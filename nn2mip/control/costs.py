@@ -70,8 +70,8 @@ class Cost:
         """Cost of predicted ``states (B, H+1, S)`` (``states[:, 0]`` is the current state) -> ``(B,)``;
         ``actions (B, H, A)`` are needed when ``action_weight`` is set."""
         horizon = states.shape[1] - 1
-        g = torch.as_tensor(np.asarray(goal, float), dtype=states.dtype)
-        w = torch.as_tensor(self.weights(horizon), dtype=states.dtype)
+        g = torch.as_tensor(np.asarray(goal, float), dtype=states.dtype, device=states.device)
+        w = torch.as_tensor(self.weights(horizon), dtype=states.dtype, device=states.device)
         out = (self.distance(states[:, 1:] - g) * w).sum(-1)
         if self.action_weight:
             if actions is None:

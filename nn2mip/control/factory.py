@@ -18,7 +18,7 @@ from nn2mip.control.costs import Cost
 from nn2mip.errors import Nn2mipError
 
 #: the built-in planners; :data:`nn2mip.registry.planners` holds these and plugins' (group nn2mip.planners)
-PLANNER_NAMES = ("mip", "mppi", "cem", "gd", "random")
+PLANNER_NAMES = ("mip", "mppi", "cem", "gd", "random", "bab")
 
 
 def planner_setup(meta: dict, env=None, margin: float = 0.1) -> dict:
@@ -96,8 +96,8 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
                  cost: Cost | dict | None = None, solver: str = "cbc", isolate: bool = False, seed: int = 0,
                  gap: float = 1e-4, trust_region: bool = False, warm_start: str | None = "mppi",
                  retighten: bool = True, action_region=None, **extra):
-    """A planner by name (``mip``, ``mppi``, ``cem``, ``gd``, ``random``, or a plugin's) with a
-    per-step time budget.
+    """A planner by name (``mip``, ``mppi``, ``cem``, ``gd``, ``random``, ``bab``, or a plugin's) with a
+    per-step time budget (``bab``: :class:`~nn2mip.control.bab.BaBPlanner`, its ``time_budget``).
 
     ``setup`` comes from :func:`planner_setup`. ``trust_region=True`` constrains the MIP's
     predicted states to the data's per-dimension box. ``action_region`` (a
@@ -147,6 +147,12 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
         return planner_cls(model, state_bounds=setup["state_bounds"], time_limit=time_limit or 1.0, gap=gap,
                               solver=solver, isolate=isolate, trust_region=tr, warm_start=warm_start,
                               retighten=retighten, action_region=action_region, **compile_kw, **kw, **extra)
+    if name == "bab":
+        # branch and bound lowers the model for its bounds: the GNN's options as for the MIP
+        if action_region is not None:
+            raise Nn2mipError("the bab planner searches the action box; an action_region (state-dependent "
+                              "rows) is not supported yet: plan without it, or use the MIP planner")
+        return planner_cls(model, time_budget=time_limit, seed=seed, **compile_kw, **kw, **extra)
     if action_region is None:
         return planner_cls(model, time_budget=time_limit, seed=seed, **kw, **extra)
     from nn2mip.control.region import ProjectedModel, RegionPlanner

@@ -26,8 +26,9 @@ def rollout(model, states_hist, actions_hist, actions: torch.Tensor) -> torch.Te
     """
     b, horizon, a_dim = actions.shape
     dtype = actions.dtype
-    s_win = torch.as_tensor(np.asarray(states_hist, float), dtype=dtype).unsqueeze(0).expand(b, -1, -1)
-    a_win = torch.as_tensor(np.asarray(actions_hist, float).reshape(-1, a_dim), dtype=dtype)
+    dev = actions.device  # the histories join the actions' device (a GPU rollout)
+    s_win = torch.as_tensor(np.asarray(states_hist, float), dtype=dtype, device=dev).unsqueeze(0).expand(b, -1, -1)
+    a_win = torch.as_tensor(np.asarray(actions_hist, float).reshape(-1, a_dim), dtype=dtype, device=dev)
     a_win = a_win.unsqueeze(0).expand(b, -1, -1)
     out = [s_win[:, -1]]
     for t in range(horizon):

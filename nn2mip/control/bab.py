@@ -1,0 +1,222 @@
+"""Branch-and-bound planning on the IR's linear bounds (after BaB-ND, Shen et al. 2025).
+
+:class:`BaBPlanner` searches the box of the action sequence ``f = (u_0, ..., u_{H-1})``
+(``H x action_dim`` numbers between ``action_low`` and ``action_high``) for the plan of least
+cost under the model, and proves how far its answer can be from the optimum:
+
+* **lower bounds**: for a batch of subdomains (sub-boxes), the cost's lower bound from linear
+  bound propagation through the horizon-unrolled IR of the model with the history window
+  fixed (:mod:`nn2mip.control.bab_bounds`: any model the compiler lowers, GNNs included);
+* **upper bounds**: a few plans sampled in each new subdomain (its centre and uniform points)
+  scored by a batched rollout of the torch model, after an MPPI warm start over the whole box
+  (``warm_fraction`` of the budget, from the shifted previous plan); the cheapest is the incumbent;
+* **branching**: the ``batch`` open subdomains of least lower bound are split in two, each
+  along its most influential dimension (width x the bound's sensitivity to it); a child's
+  bound is at least its parent's; subdomains whose bound is within ``tolerance`` of the
+  incumbent are pruned;
+* until ``time_budget`` seconds are spent or the gap closes (``gap`` relative, like the MIP's).
+
+The certified lower bound is the least bound over the open subdomains and the pruned ones
+(clamped to the incumbent). ``last_stats``: objective (the incumbent's cost under the model),
+best_bound, gap (relative, ``(objective - best_bound) / max(|objective|, 1e-10)``, as the
+MIP's), gap_abs, status (``"optimal"`` when the gap closed to ``gap``, else ``"feasible"``),
+subdomains (bounded in all), open, pruned, rounds, seconds, warm_objective.
+
+The bound is sound for the IR of the model, which equals the torch model up to float
+rounding; plans are scored with the torch model (its dtype), bounds are computed in float64
+by default. Vectorised in torch over subdomains; ``device="cuda"`` runs bounds and rollouts
+on a GPU (the model is moved there too).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from nn2mip.control.bab_bounds import HorizonBounds, StepNet, check_cost, cost_lower_bound
+from nn2mip.control.base import Planner, PlanningError
+from nn2mip.control.rollout import model_dtype, rollout
+
+
+class BaBPlanner(Planner):
+    """Branch and bound over the action box with IR-derived cost bounds; see the module doc.
+
+    Args:
+        model: the torch dynamics model (flat-window contract), used for rollouts and, unless
+            ``compile_model`` is given, lowered to the IR for the bounds.
+        time_budget: seconds per plan (default 2.0).
+        batch: subdomains split per round (default 64: 128 children bounded at once).
+        samples: plans per new subdomain for the incumbent (default 4: its centre, the corner its
+            linear bound is least at, and ``samples - 1`` uniform points).
+        warm_fraction: share of the budget for the MPPI warm start (default 0.2; 0 for none).
+        gap: relative gap at which the search stops (default 1e-4); tolerance: absolute one
+            (default 1e-6), also the pruning margin.
+        max_subdomains: cap on open subdomains (default 200000): past it the search stops
+            splitting and keeps the certified bound it has.
+        max_rounds: stop after this many branching rounds (None: only the budget and the gap
+            stop it; a fixed count makes runs repeatable, whatever the machine's speed).
+        compile_model, compile_options: the model to lower and :func:`nn2mip.lower`'s options
+            (e.g. ``n_objects``, ``features`` for a GNN), as for :class:`MIPPlanner`.
+        device: torch device for bounds and rollouts (default CPU); dtype: the bounds' dtype.
+        seed: the sampling seed (same seed, same plans at a fixed number of rounds).
+    """
+
+    name = "bab"
+
+    def __init__(self, model, *, time_budget: float | None = 2.0, batch: int = 64, samples: int = 4,
+                 warm_fraction: float = 0.2, gap: float = 1e-4, tolerance: float = 1e-6,
+                 max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
+                 device=None, dtype=torch.float64, seed: int = 0, **kw):
+        super().__init__(model, **kw)
+        if self.action_values is not None:
+            raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "
+                                "discrete action_values: use the MIP planner (exact over the values) or a sampler")
+        check_cost(self.cost)
+        if batch < 1 or samples < 1:
+            raise ValueError("batch and samples must be >= 1")
+        if not 0.0 <= warm_fraction < 1.0:
+            raise ValueError(f"warm_fraction must be in [0, 1); got {warm_fraction}")
+        self.time_budget = 2.0 if time_budget is None else float(time_budget)
+        self.batch, self.samples, self.warm_fraction = int(batch), int(samples), float(warm_fraction)
+        self.gap, self.tolerance, self.max_subdomains = float(gap), float(tolerance), int(max_subdomains)
+        self.max_rounds = None if max_rounds is None else int(max_rounds)
+        self.device = torch.device(device or "cpu")
+        self.dtype = dtype
+        self.seed = int(seed)
+        self.gen = torch.Generator(device=self.device).manual_seed(self.seed)
+        if self.device.type != "cpu" and isinstance(model, torch.nn.Module):
+            self.model = model.to(self.device)
+        self.model_dtype = model_dtype(self.model)
+        try:
+            self._model_device = next(self.model.parameters()).device
+        except (AttributeError, StopIteration, TypeError):
+            self._model_device = torch.device("cpu")
+        from nn2mip.lowering import lower
+
+        with np.errstate(invalid="ignore"):
+            graph = lower(model if compile_model is None else compile_model, input_bounds=None, passes="default",
+                          **(compile_options or {}))
+        self.graph = graph
+        self.bounds = HorizonBounds(StepNet(graph, device=self.device, dtype=dtype), horizon=self.horizon,
+                                    state_dim=self.state_dim, action_dim=self.action_dim, history=self.history)
+        self._warm = None
+        if self.warm_fraction > 0:
+            from nn2mip.control.sampling import MPPI
+            self._warm = MPPI(self.model, horizon=self.horizon, state_dim=self.state_dim,
+                              action_dim=self.action_dim, history=self.history, action_low=self.action_low,
+                              action_high=self.action_high, cost=self.cost, samples=256, seed=self.seed,
+                              time_budget=self.warm_fraction * self.time_budget)
+
+    def reset(self) -> None:
+        """Forget the warm start and reseed."""
+        super().reset()
+        self.gen = torch.Generator(device=self.device).manual_seed(self.seed)
+        if self._warm is not None:
+            self._warm.reset()
+
+    # ---- pieces ---------------------------------------------------------------------------
+    def lower_bounds(self, states, actions, goal, f_lo: torch.Tensor, f_hi: torch.Tensor):
+        """Cost bounds over boxes ``(B, H*A)`` of flattened plans: a
+        :class:`~nn2mip.control.bab_bounds.CostBound` (``lb``, ``sensitivity``, ``corner``)."""
+        forms = self.bounds.states(states, actions, f_lo, f_hi)
+        return cost_lower_bound(self.cost, forms, goal, f_lo, f_hi, self.action_dim)
+
+    def score(self, states, actions, goal, plans: torch.Tensor) -> torch.Tensor:
+        """Costs of ``plans (B, H*A)`` under the torch model (float64 on the planner's device)."""
+        p = plans.reshape(-1, self.horizon, self.action_dim).to(device=self._model_device, dtype=self.model_dtype)
+        with torch.no_grad():
+            c = self.cost.torch(rollout(self.model, states, actions, p), goal, p)
+        return c.to(device=self.device, dtype=self.dtype)
+
+    def _plan(self, states, actions, goal):
+        t0 = time.perf_counter()
+        deadline = t0 + self.time_budget
+        dev, dt = self.device, self.dtype
+        lo = torch.as_tensor(np.tile(self.action_low, self.horizon), dtype=dt, device=dev)[None]
+        hi = torch.as_tensor(np.tile(self.action_high, self.horizon), dtype=dt, device=dev)[None]
+        # incumbent: the warm start (MPPI from the shifted plan) and the box centre
+        cands = [0.5 * (lo + hi)]
+        warm_cost = None
+        if self._warm is not None:
+            if self.previous is not None:
+                self._warm.previous = self.previous.copy()
+            w = self._warm.plan((states, actions), goal)
+            cands.append(torch.as_tensor(w.reshape(1, -1), dtype=dt, device=dev))
+            warm_cost = float(self._warm.last_stats["objective"])
+        if self.previous is not None:
+            cands.append(torch.as_tensor(self.warm_start().reshape(1, -1), dtype=dt, device=dev).clamp(lo, hi))
+        cands = torch.cat(cands)
+        c = self.score(states, actions, goal, cands)
+        i = int(torch.argmin(c))
+        best, best_cost = cands[i].clone(), float(c[i])
+        # the root
+        root = self.lower_bounds(states, actions, goal, lo, hi)
+        pool_lo, pool_hi, pool_lb, pool_sc = lo, hi, root.lb, root.sensitivity * (hi - lo)
+        c = self.score(states, actions, goal, root.corner)
+        if float(c[0]) < best_cost:
+            best, best_cost = root.corner[0].clone(), float(c[0])
+        pruned_min, bounded, rounds, pruned = np.inf, 1, 0, 0
+        capped = False
+        while True:
+            open_min = float(pool_lb.min()) if len(pool_lb) else np.inf
+            bound = min(open_min, pruned_min, best_cost)
+            if best_cost - bound <= max(self.tolerance, self.gap * max(abs(best_cost), 1e-10)) or not len(pool_lb):
+                break
+            if time.perf_counter() >= deadline or (self.max_rounds is not None and rounds >= self.max_rounds):
+                break
+            if len(pool_lb) + 2 * self.batch > self.max_subdomains:
+                capped = True
+                break
+            rounds += 1
+            k = min(self.batch, len(pool_lb))
+            order = torch.argsort(pool_lb)
+            take, keep = order[:k], order[k:]
+            p_lo, p_hi, p_lb, p_sc = pool_lo[take], pool_hi[take], pool_lb[take], pool_sc[take]
+            pool_lo, pool_hi, pool_lb, pool_sc = pool_lo[keep], pool_hi[keep], pool_lb[keep], pool_sc[keep]
+            # split each along its most influential dimension (the widest when the scores tie at 0)
+            width = p_hi - p_lo
+            score = torch.where(p_sc.amax(1, keepdim=True) > 0, p_sc, width)
+            d = torch.argmax(score, dim=1)
+            rows = torch.arange(k, device=dev)
+            mid = 0.5 * (p_lo[rows, d] + p_hi[rows, d])
+            c_lo = torch.cat([p_lo, p_lo.clone()])
+            c_hi = torch.cat([p_hi.clone(), p_hi])
+            c_hi[rows, d] = mid
+            c_lo[k + rows, d] = mid
+            cb = self.lower_bounds(states, actions, goal, c_lo, c_hi)
+            c_lb = torch.maximum(cb.lb, torch.cat([p_lb, p_lb]))  # a child is inside its parent
+            c_sc = cb.sensitivity * (c_hi - c_lo)
+            bounded += 2 * k
+            # new incumbents: each child's centre, the corner its linear bound points to, uniform samples
+            u = torch.rand((2 * k, self.samples - 1, lo.shape[1]), generator=self.gen, dtype=dt, device=dev)
+            plans = torch.cat([(0.5 * (c_lo + c_hi))[:, None], cb.corner[:, None],
+                               c_lo[:, None] + u * (c_hi - c_lo)[:, None]], 1)
+            plans = plans.reshape(-1, lo.shape[1])
+            pc = self.score(states, actions, goal, plans)
+            j = int(torch.argmin(pc))
+            if float(pc[j]) < best_cost:
+                best, best_cost = plans[j].clone(), float(pc[j])
+            # prune: children and open subdomains that cannot beat the incumbent
+            pool_lo = torch.cat([pool_lo, c_lo])
+            pool_hi = torch.cat([pool_hi, c_hi])
+            pool_lb = torch.cat([pool_lb, c_lb])
+            pool_sc = torch.cat([pool_sc, c_sc])
+            dead = pool_lb >= best_cost - self.tolerance
+            if bool(dead.any()):
+                pruned_min = min(pruned_min, float(pool_lb[dead].min()))
+                pruned += int(dead.sum())
+                alive = ~dead
+                pool_lo, pool_hi, pool_lb, pool_sc = pool_lo[alive], pool_hi[alive], pool_lb[alive], pool_sc[alive]
+        open_min = float(pool_lb.min()) if len(pool_lb) else np.inf
+        bound = min(open_min, pruned_min, best_cost)
+        gap_abs = best_cost - bound
+        rel = gap_abs / max(abs(best_cost), 1e-10)
+        closed = gap_abs <= max(self.tolerance, self.gap * max(abs(best_cost), 1e-10))
+        self.last_stats = {"planner": self.name, "seconds": time.perf_counter() - t0, "objective": best_cost,
+                           "best_bound": bound, "gap": rel, "gap_abs": gap_abs,
+                           "status": "optimal" if closed else "feasible", "subdomains": bounded,
+                           "open": int(len(pool_lb)), "pruned": pruned, "rounds": rounds,
+                           "warm_objective": warm_cost, "capped": capped}
+        return best.reshape(self.horizon, self.action_dim).cpu().double().numpy()

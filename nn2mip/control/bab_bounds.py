@@ -1,0 +1,390 @@
+"""Sound lower bounds of the planning cost over boxes of action sequences, batched in torch.
+
+The branch-and-bound planner (:mod:`nn2mip.control.bab`) needs, for each of a batch of
+*subdomains* (boxes ``f_lo <= f <= f_hi`` of the flattened plan ``f = (u_0, ..., u_{H-1})``),
+a number that is provably below the cost of every plan in the box. This module computes it
+from the IR of the dynamics model (any model :func:`nn2mip.lower` takes: MLPs, GNNs, torch
+export programs), unrolled over the horizon with the initial window fixed:
+
+* **Linear bounds through the unroll** (forward mode of the CROWN/DeepPoly relaxation that
+  :mod:`nn2mip.passes.symbolic_bounds` runs backward): every unit carries a lower and an
+  upper linear form in ``f``, ``A_lo f + c_lo <= v <= A_hi f + c_hi``, plus an interval.
+  Affine nodes map forms exactly (positive weights take the lower form, negative the upper);
+  an unstable ReLU with pre-activation interval ``[l, u]`` takes the chord ``u (z - l)/(u - l)``
+  above and ``a z`` below (``a = 1`` if ``u > -l`` else 0). The forms of the predicted state
+  become the next step's window, so correlations survive from step to step. Forward mode
+  costs ``O(units x parents x free variables)`` per layer and step, the free variables being
+  the ``t A`` actions planned so far (``H A`` at most), which is what makes thousands of
+  subdomains a second affordable on a 768-ReLU model. All arithmetic is float64 by default.
+* **The cost from the state forms**, per term (:data:`TERM_BOUNDS`, one entry per norm of
+  :class:`~nn2mip.control.costs.Cost`; new terms, e.g. obstacle penalties, register there):
+  each term ``w |e|`` (``e`` an entry of ``y_t - g`` or an action difference) is bounded
+  below by its interval (``dist(0, [lo, hi])``) or by a linear piece valid everywhere
+  (``e``'s lower form when ``e > 0`` at the box centre, ``-e``'s when ``e < 0``; for
+  ``l2sq`` the tangent at the centre); the linear pieces of all terms are summed and
+  minimised over the box exactly (``min of a sum >= sum of mins``, so this beats the
+  intervals where the pieces are chosen), the rest add their interval bounds. ``linf`` uses
+  intervals only.
+
+At a point box every ReLU is stable, the forms are exact and the bound equals the cost (up to
+float rounding); bounds are widened outward by ``1e-9`` relative to the summed magnitudes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from nn2mip.errors import Nn2mipError, ShapeError
+from nn2mip.ir import ID, RELU, Graph
+
+_OUTWARD = 1e-9
+
+
+class UnsupportedCostError(Nn2mipError, ValueError):
+    """A cost the branch-and-bound planner has no sound lower bound for."""
+
+
+@dataclass
+class Forms:
+    """Batched linear bounds of a vector ``v`` (``k`` entries) in ``nf`` free variables, for
+    ``B`` boxes: ``f @ Al + cl <= v <= f @ Au + cu`` and ``l <= v <= u`` on each box.
+    ``Al, Au``: ``(B, nf, k)`` (free variables first: an affine layer is then one
+    ``(B nf, m) @ (m, k)`` product); ``cl, cu, l, u``: ``(B, k)``."""
+
+    Al: torch.Tensor
+    cl: torch.Tensor
+    Au: torch.Tensor
+    cu: torch.Tensor
+    l: torch.Tensor  # noqa: E741 - the interval's lower end, as in the IR
+    u: torch.Tensor
+
+    @classmethod
+    def constant(cls, values: torch.Tensor, nf: int) -> "Forms":
+        """Known values ``(B, k)``: zero coefficients."""
+        b, k = values.shape
+        z = values.new_zeros((b, nf, k))
+        return cls(z, values, z, values, values, values)
+
+    @classmethod
+    def free(cls, f_lo: torch.Tensor, f_hi: torch.Tensor, start: int, size: int, nf: int) -> "Forms":
+        """``v = f[start:start + size]`` over the boxes ``(B, nf)``."""
+        b = f_lo.shape[0]
+        A = f_lo.new_zeros((b, nf, size))
+        A[:, start + torch.arange(size), torch.arange(size)] = 1.0
+        c = f_lo.new_zeros((b, size))
+        return cls(A, c, A, c, f_lo[:, start:start + size], f_hi[:, start:start + size])
+
+    def pad(self, nf: int) -> "Forms":
+        """The same forms over ``nf`` free variables (the new ones with zero coefficients)."""
+        extra = nf - self.Al.shape[1]
+        if extra <= 0:
+            return self
+        pad = (0, 0, 0, extra)
+        return Forms(torch.nn.functional.pad(self.Al, pad), self.cl, torch.nn.functional.pad(self.Au, pad),
+                     self.cu, self.l, self.u)
+
+    def cat(parts) -> "Forms":  # noqa: N805 - used as Forms.cat(list)
+        parts = list(parts)
+        return Forms(*(torch.cat([getattr(p, k) for p in parts], dim=2 if k[0] == "A" else 1)
+                       for k in ("Al", "cl", "Au", "cu", "l", "u")))
+
+    def slice(self, a: int, b: int) -> "Forms":
+        return Forms(self.Al[:, :, a:b], self.cl[:, a:b], self.Au[:, :, a:b], self.cu[:, a:b], self.l[:, a:b],
+                     self.u[:, a:b])
+
+
+def concretize(A: torch.Tensor, c: torch.Tensor, f_lo: torch.Tensor, f_hi: torch.Tensor, upper: bool):
+    """``min`` (or ``max`` with ``upper``) of ``f @ A + c`` over the boxes, widened outward
+    (``A (B, nf, k)``, ``c (B, k)``)."""
+    nf = A.shape[1]
+    lo, hi = f_lo[:, :nf, None], f_hi[:, :nf, None]
+    Aabs = A.abs()
+    dev = torch.einsum("bn,bnk->bk", 0.5 * (hi - lo)[..., 0], Aabs)
+    v = torch.einsum("bn,bnk->bk", 0.5 * (lo + hi)[..., 0], A) + c + (dev if upper else -dev)
+    scale = torch.einsum("bn,bnk->bk", torch.maximum(lo.abs(), hi.abs())[..., 0], Aabs) + c.abs()
+    eps = _OUTWARD * (1.0 + v.abs() + scale)
+    return v + eps if upper else v - eps
+
+
+class StepNet:
+    """One step of the dynamics model (its IR graph) as torch tensors on ``device``, with the
+    batched forward linear-bound propagation (:meth:`bound`) and plain evaluation (:meth:`forward`)."""
+
+    def __init__(self, graph: Graph, *, device=None, dtype=torch.float64):
+        self.device, self.dtype = torch.device(device or "cpu"), dtype
+        t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dtype, device=self.device)  # noqa: E731
+        self.inputs, start = [], 0
+        for n in graph.inputs:
+            s = graph.node(n)["size"]
+            self.inputs.append((n, start, s))
+            start += s
+        self.input_size = start
+        self.ops = []
+        for n in graph.topo():
+            d = graph.node(n)
+            if d["op"] == "input":
+                continue
+            if d["op"] == "affine":
+                ws = [(p, t(graph.weight(p, n))) for p in graph.parents(n)]
+                self.ops.append(("affine", n, [(p, W, W.abs(), W.clamp(min=0), W.clamp(max=0)) for p, W in ws],
+                                 t(d["bias"])))
+            else:
+                (p,) = graph.parents(n)
+                k = np.asarray(d["kinds"])
+                self.ops.append(("act", n, p, t(k == RELU).bool(), t(k == ID).bool()))
+        self.outputs = list(graph.outputs)
+        self.output_size = sum(graph.node(n)["size"] for n in self.outputs)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The graph's output on a batch ``x (B, input_size)`` (float, the IR's semantics)."""
+        vals = {n: x[:, a:a + s] for n, a, s in self.inputs}
+        for op in self.ops:
+            if op[0] == "affine":
+                _, n, ws, b = op
+                vals[n] = b + sum(vals[p] @ W.T for p, W, *_ in ws)
+            else:
+                _, n, p, relu, ident = op
+                z = vals[p]
+                vals[n] = torch.where(relu, z.clamp(min=0), torch.where(ident, z, torch.zeros_like(z)))
+        return torch.cat([vals[n] for n in self.outputs], dim=1)
+
+    def bound(self, x: Forms, f_lo: torch.Tensor, f_hi: torch.Tensor) -> Forms:
+        """Linear bounds of the output given linear bounds ``x`` of the input (module doc)."""
+        vals = {n: x.slice(a, a + s) for n, a, s in self.inputs}
+        for op in self.ops:
+            if op[0] == "affine":
+                _, n, ws, b = op
+                Al = Au = None
+                cl = cu = l = u = b  # noqa: E741
+                for p, W, Wabs, Wp, Wn in ws:
+                    v = vals[p]
+                    # mid and half-difference of the two forms: W maps the mid exactly, |W| the
+                    # difference (two (B nf, m) @ (m, k) products instead of four)
+                    mid = (0.5 * (v.Al + v.Au)) @ W.T
+                    half = (0.5 * (v.Au - v.Al)) @ Wabs.T
+                    Al = mid - half if Al is None else Al + (mid - half)
+                    Au = mid + half if Au is None else Au + (mid + half)
+                    cl = cl + v.cl @ Wp.T + v.cu @ Wn.T
+                    cu = cu + v.cu @ Wp.T + v.cl @ Wn.T
+                    l = l + v.l @ Wp.T + v.u @ Wn.T  # noqa: E741
+                    u = u + v.u @ Wp.T + v.l @ Wn.T
+                l = torch.maximum(l, concretize(Al, cl, f_lo, f_hi, upper=False))  # noqa: E741
+                u = torch.minimum(u, concretize(Au, cu, f_lo, f_hi, upper=True))
+                vals[n] = Forms(Al, cl, Au, cu, l, torch.maximum(u, l))
+            else:
+                _, n, p, relu, ident = op
+                vals[n] = _relax(vals[p], relu, ident)
+        return Forms.cat([vals[n] for n in self.outputs])
+
+
+def _relax(z: Forms, relu: torch.Tensor, ident: torch.Tensor) -> Forms:
+    """Linear bounds of an activation layer's output (ReLU / ID / ZERO per unit)."""
+    l, u = z.l, z.u  # noqa: E741
+    active = ident | (relu & (l >= 0))
+    unstable = relu & (l < 0) & (u > 0)
+    width = torch.where(unstable, u - l, torch.ones_like(u))
+    s = torch.where(unstable, u / width, active.to(u.dtype))  # upper slope
+    t = torch.where(unstable, -s * l, torch.zeros_like(u))  # upper intercept
+    alpha = torch.where(unstable, (u > -l).to(u.dtype), active.to(u.dtype))  # lower slope
+    out_l = torch.where(relu, l.clamp(min=0), torch.where(ident, l, torch.zeros_like(l)))
+    out_u = torch.where(relu, u.clamp(min=0), torch.where(ident, u, torch.zeros_like(u)))
+    return Forms(z.Al * alpha[:, None], z.cl * alpha, z.Au * s[:, None], z.cu * s + t, out_l, out_u)
+
+
+class HorizonBounds:
+    """The dynamics unrolled over ``horizon`` steps from a fixed window: state forms per box.
+
+    Args:
+        step: the model's :class:`StepNet` (flat-window contract: ``h*S + h*A`` inputs, ``S`` outputs).
+        horizon, state_dim, action_dim, history: the planning contract.
+    """
+
+    def __init__(self, step: StepNet, *, horizon: int, state_dim: int, action_dim: int, history: int = 1):
+        self.step, self.H, self.S, self.A, self.h = step, int(horizon), int(state_dim), int(action_dim), int(history)
+        if step.input_size != self.h * (self.S + self.A) or step.output_size != self.S:
+            raise ShapeError(f"the dynamics model maps {step.input_size} inputs to {step.output_size} outputs, but "
+                             f"history={self.h} x (state_dim={self.S} + action_dim={self.A}) -> state_dim={self.S} "
+                             "is the contract")
+
+    @property
+    def nf(self) -> int:
+        return self.H * self.A
+
+    def states(self, states_hist, actions_hist, f_lo: torch.Tensor, f_hi: torch.Tensor) -> list[Forms]:
+        """Forms of ``y_1 .. y_H`` over the boxes ``(B, H*A)``, each over all ``H*A`` variables."""
+        b, dev, dt = f_lo.shape[0], f_lo.device, f_lo.dtype
+        t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dt, device=dev)  # noqa: E731
+        sh = t(states_hist).reshape(self.h, self.S)
+        ah = t(actions_hist).reshape(-1, self.A)
+        s_win = [Forms.constant(sh[i].expand(b, -1), self.A) for i in range(self.h)]
+        a_win = [Forms.constant(ah[i].expand(b, -1), self.A) for i in range(ah.shape[0])]
+        out = []
+        for k in range(self.H):
+            nf = (k + 1) * self.A  # only the actions planned so far appear in step k's forms
+            a_win = a_win + [Forms.free(f_lo, f_hi, k * self.A, self.A, nf)]
+            x = Forms.cat([p.pad(nf) for p in s_win + a_win[-self.h:]])
+            y = self.step.bound(x, f_lo[:, :nf], f_hi[:, :nf])
+            out.append(y)
+            s_win = (s_win + [y])[-self.h:]
+            a_win = a_win[-(self.h - 1):] if self.h > 1 else []
+        return [y.pad(self.nf) for y in out]
+
+    def rollout(self, states_hist, actions_hist, plans: torch.Tensor) -> torch.Tensor:
+        """The IR's predicted states ``(B, H+1, S)`` under ``plans (B, H, A)`` (the bound's own model)."""
+        b, dev, dt = plans.shape[0], plans.device, plans.dtype
+        t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dt, device=dev)  # noqa: E731
+        s_win = t(states_hist).reshape(self.h, self.S).expand(b, -1, -1)
+        a_win = t(actions_hist).reshape(-1, self.A).expand(b, -1, -1)
+        out = [s_win[:, -1]]
+        for k in range(self.H):
+            a_full = torch.cat([a_win, plans[:, k:k + 1]], dim=1)
+            y = self.step.forward(torch.cat([s_win.reshape(b, -1), a_full.reshape(b, -1)], dim=1))
+            out.append(y)
+            s_win = torch.cat([s_win[:, 1:], y[:, None]], dim=1)
+            a_win = a_full[:, 1:]
+        return torch.stack(out, dim=1)
+
+
+# ---- cost terms ---------------------------------------------------------------------------
+@dataclass
+class Terms:
+    """Cost pieces of ``B`` boxes accumulated by the term bounders: ``lin_G f + lin_c`` (summed
+    linear pieces, minimised jointly at the end) plus ``const`` (interval bounds of the other terms)."""
+
+    G: torch.Tensor  # (B, nf)
+    c: torch.Tensor  # (B,)
+    const: torch.Tensor  # (B,)
+    scale: torch.Tensor  # (B,) magnitude of what was summed, for the outward widening
+    interval: torch.Tensor  # (B,) the sum of every term's interval bound (the fallback)
+
+
+def abs_terms(terms: Terms, e: Forms, weight: torch.Tensor, centre: torch.Tensor, square: bool = False) -> None:
+    """Add ``sum_k weight_k |e_k|`` (or ``weight_k e_k^2`` with ``square``) of expressions ``e``
+    (``(B, K)`` forms) to ``terms``: per entry the better (at the box centre) of its interval
+    bound and a linear piece (module doc). ``weight``: ``(K,)``, non-negative."""
+    zero = torch.zeros_like(e.l)
+    dist = torch.maximum(torch.maximum(e.l, -e.u), zero)  # dist(0, [l, u])
+    interval = dist * dist if square else dist
+    lo_c = (e.Al * centre[:, :, None]).sum(1) + e.cl  # the lower form at the centre
+    hi_c = (e.Au * centre[:, :, None]).sum(1) + e.cu
+    pos = lo_c > 0  # e > 0 near the centre: |e| >= e >= lower form
+    neg = ~pos & (hi_c < 0)
+    if square:
+        # (e)^2 >= 2 d e - d^2 for any d; d > 0 takes e's lower form, d < 0 its upper form
+        d = torch.where(pos, lo_c, torch.where(neg, hi_c, zero))
+        G = torch.where(pos[:, None], 2 * d[:, None] * e.Al, 2 * d[:, None] * e.Au)
+        c = torch.where(pos, 2 * d * e.cl, 2 * d * e.cu) - d * d
+        val_c = d * d
+    else:
+        G = torch.where(pos[:, None], e.Al, -e.Au)
+        c = torch.where(pos, e.cl, -e.cu)
+        val_c = torch.where(pos, lo_c, -hi_c)
+    use = (pos | neg) & (val_c > interval)
+    w = weight.to(e.l.dtype)
+    wl = torch.where(use, w, zero)
+    terms.G = terms.G + (wl[:, None] * G).sum(2)
+    terms.c = terms.c + (wl * c).sum(1)
+    terms.const = terms.const + (torch.where(use, zero, w * interval)).sum(1)
+    terms.interval = terms.interval + (w * interval).sum(1)
+    terms.scale = terms.scale + (w * (e.l.abs() + e.u.abs() + c.abs())).sum(1)
+
+
+def _l1(terms, e, w, centre):
+    abs_terms(terms, e, w, centre)
+
+
+def _l2sq(terms, e, w, centre):
+    abs_terms(terms, e, w, centre, square=True)
+
+
+def _linf(terms, e, w, centre):
+    """``w_t max_i |e_i|`` per step: the largest interval bound (``e`` holds one step's entries)."""
+    dist = torch.maximum(torch.maximum(e.l, -e.u), torch.zeros_like(e.l))
+    terms.const = terms.const + w[0] * dist.amax(1)
+    terms.interval = terms.interval + w[0] * dist.amax(1)
+    terms.scale = terms.scale + w[0] * (e.l.abs() + e.u.abs()).amax(1)
+
+
+#: ``norm -> bounder(terms, e, weights, centre)`` for the goal term of one step: ``e`` the forms
+#: of ``y_t - goal`` ``(B, S)``, ``weights`` ``(S,)`` (the step's weight per entry). A new cost
+#: term registers its bounder here (sound: it must only add lower bounds of its value).
+TERM_BOUNDS = {"l1": _l1, "l2sq": _l2sq, "linf": _linf}
+
+
+def check_cost(cost) -> None:
+    """Refuse a cost with no sound lower bound here (naming what is supported)."""
+    from nn2mip.control.costs import Cost
+
+    if type(cost) is not Cost:
+        raise UnsupportedCostError(f"the branch-and-bound planner bounds nn2mip.control.costs.Cost only, got "
+                                   f"{type(cost).__name__}: its torch cost may differ from Cost's; register a "
+                                   "bounder in nn2mip.control.bab_bounds.TERM_BOUNDS and use a plain Cost")
+    if cost.norm not in TERM_BOUNDS:
+        raise UnsupportedCostError(f"no lower bound for norm {cost.norm!r}; the branch-and-bound planner bounds "
+                                   f"{', '.join(TERM_BOUNDS)}")
+    w = np.asarray(cost.step_weights, float)
+    if np.any(w < 0) or cost.terminal_weight < 0 or cost.action_weight < 0:
+        raise UnsupportedCostError("the branch-and-bound planner needs non-negative step, terminal and action "
+                                   "weights (a negative weight rewards distance: the bound would not be sound)")
+
+
+def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: torch.Tensor,
+                     action_dim: int):
+    """A :class:`CostBound`: lower bounds ``(B,)`` of ``cost`` over the boxes ``(B, nf)`` from the
+    forms of ``y_1 .. y_H`` (:meth:`HorizonBounds.states`), a sensitivity per free variable (the
+    summed linear pieces' coefficients plus the states' mean coefficients) and a candidate plan."""
+    b, nf = f_lo.shape
+    dt, dev = f_lo.dtype, f_lo.device
+    horizon = len(states)
+    g = torch.as_tensor(np.asarray(goal, float), dtype=dt, device=dev)
+    w = cost.weights(horizon)
+    centre = 0.5 * (f_lo + f_hi)
+    zero = f_lo.new_zeros(b)
+    terms = Terms(f_lo.new_zeros((b, nf)), zero, zero.clone(), zero.clone(), zero.clone())
+    bounder = TERM_BOUNDS[cost.norm]
+    influence = f_lo.new_zeros((b, nf))
+    for t, y in enumerate(states):
+        if w[t] == 0:
+            continue
+        e = Forms(y.Al, y.cl - g, y.Au, y.cu - g, y.l - g, y.u - g)
+        bounder(terms, e, torch.full((y.l.shape[1],), float(w[t]), dtype=dt, device=dev), centre)
+        influence = influence + w[t] * (0.5 * (y.Al + y.Au)).abs().sum(2)
+    if cost.action_weight:
+        # the action terms |u_t[i] - u_t[j]| (or |u_t[i]|): exact linear forms of the free variables
+        pairs = cost.action_diff
+        rows = []
+        for t in range(nf // action_dim):
+            if pairs is None:
+                rows += [(t * action_dim + i, None) for i in range(action_dim)]
+            else:
+                rows += [(t * action_dim + i, t * action_dim + j) for i, j in pairs]
+        E = f_lo.new_zeros((len(rows), nf))
+        for r, (i, j) in enumerate(rows):
+            E[r, i] += 1.0
+            if j is not None:
+                E[r, j] -= 1.0
+        A = E.T.expand(b, -1, -1)
+        c = f_lo.new_zeros((b, len(rows)))
+        e = Forms(A, c, A, c, concretize(A, c, f_lo, f_hi, False), concretize(A, c, f_lo, f_hi, True))
+        abs_terms(terms, e, torch.full((len(rows),), float(cost.action_weight), dtype=dt, device=dev), centre)
+    lin = concretize(terms.G[:, :, None], terms.c[:, None], f_lo, f_hi, upper=False)[:, 0]
+    # the chosen pieces may lose to the intervals over the whole box: keep the better bound
+    lb = torch.maximum(lin + terms.const, terms.interval)
+    lb = lb - _OUTWARD * (1.0 + lb.abs() + terms.scale)
+    # the corner minimising the summed linear pieces: a candidate plan (exact where the model is linear)
+    corner = torch.where(terms.G > 0, f_lo, torch.where(terms.G < 0, f_hi, centre))
+    return CostBound(lb, terms.G.abs() + influence, corner)
+
+
+@dataclass
+class CostBound:
+    """What :func:`cost_lower_bound` returns per box: ``lb`` ``(B,)`` the sound lower bound;
+    ``sensitivity`` ``(B, nf)`` how much each free variable moves the bounds (for branching);
+    ``corner`` ``(B, nf)`` the box corner minimising the linear part of the bound (a candidate plan)."""
+
+    lb: torch.Tensor
+    sensitivity: torch.Tensor
+    corner: torch.Tensor
