@@ -50,7 +50,9 @@ class BaBPlanner(Planner):
         batch: subdomains split per round (default 64: 128 children bounded at once).
         samples: plans per new subdomain for the incumbent (default 4: its centre, the corner its
             linear bound is least at, and ``samples - 1`` uniform points).
-        warm_fraction: share of the budget for the MPPI warm start (default 0.2; 0 for none).
+        warm_fraction: share of the budget for the MPPI warm start (default 0.3; 0 for none).
+        warm_options: the warm start's :class:`~nn2mip.control.sampling.MPPI` options (default
+            ``{"samples": 256}``; e.g. a task's tuned noise and temperature).
         gap: relative gap at which the search stops (default 1e-4); tolerance: absolute one
             (default 1e-6), also the pruning margin.
         max_subdomains: cap on open subdomains (default 200000): past it the search stops
@@ -59,6 +61,8 @@ class BaBPlanner(Planner):
             stop it; a fixed count makes runs repeatable, whatever the machine's speed).
         compile_model, compile_options: the model to lower and :func:`nn2mip.lower`'s options
             (e.g. ``n_objects``, ``features`` for a GNN), as for :class:`MIPPlanner`.
+        backward: also back-substitute the cost's linear pieces through the unroll (CROWN on the
+            forward pass's intervals; default True: tighter, for little extra time).
         device: torch device for bounds and rollouts (default CPU); dtype: the bounds' dtype.
         seed: the sampling seed (same seed, same plans at a fixed number of rounds).
     """
@@ -66,9 +70,9 @@ class BaBPlanner(Planner):
     name = "bab"
 
     def __init__(self, model, *, time_budget: float | None = 2.0, batch: int = 64, samples: int = 4,
-                 warm_fraction: float = 0.2, gap: float = 1e-4, tolerance: float = 1e-6,
+                 warm_fraction: float = 0.3, warm_options: dict | None = None, gap: float = 1e-4, tolerance: float = 1e-6,
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
-                 device=None, dtype=torch.float64, seed: int = 0, **kw):
+                 backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, **kw):
         super().__init__(model, **kw)
         if self.action_values is not None:
             raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "
@@ -82,6 +86,7 @@ class BaBPlanner(Planner):
         self.batch, self.samples, self.warm_fraction = int(batch), int(samples), float(warm_fraction)
         self.gap, self.tolerance, self.max_subdomains = float(gap), float(tolerance), int(max_subdomains)
         self.max_rounds = None if max_rounds is None else int(max_rounds)
+        self.backward = bool(backward)
         self.device = torch.device(device or "cpu")
         self.dtype = dtype
         self.seed = int(seed)
@@ -106,8 +111,9 @@ class BaBPlanner(Planner):
             from nn2mip.control.sampling import MPPI
             self._warm = MPPI(self.model, horizon=self.horizon, state_dim=self.state_dim,
                               action_dim=self.action_dim, history=self.history, action_low=self.action_low,
-                              action_high=self.action_high, cost=self.cost, samples=256, seed=self.seed,
-                              time_budget=self.warm_fraction * self.time_budget)
+                              action_high=self.action_high, cost=self.cost, seed=self.seed,
+                              time_budget=self.warm_fraction * self.time_budget,
+                              **{"samples": 256, **(warm_options or {})})
 
     def reset(self) -> None:
         """Forget the warm start and reseed."""
@@ -120,8 +126,9 @@ class BaBPlanner(Planner):
     def lower_bounds(self, states, actions, goal, f_lo: torch.Tensor, f_hi: torch.Tensor):
         """Cost bounds over boxes ``(B, H*A)`` of flattened plans: a
         :class:`~nn2mip.control.bab_bounds.CostBound` (``lb``, ``sensitivity``, ``corner``)."""
-        forms = self.bounds.states(states, actions, f_lo, f_hi)
-        return cost_lower_bound(self.cost, forms, goal, f_lo, f_hi, self.action_dim)
+        forms, traces = self.bounds.unroll(states, actions, f_lo, f_hi)
+        back = (lambda lam: self.bounds.backward(lam, traces, states, actions)) if self.backward else None
+        return cost_lower_bound(self.cost, forms, goal, f_lo, f_hi, self.action_dim, backward=back)
 
     def score(self, states, actions, goal, plans: torch.Tensor) -> torch.Tensor:
         """Costs of ``plans (B, H*A)`` under the torch model (float64 on the planner's device)."""

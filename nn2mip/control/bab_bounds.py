@@ -136,7 +136,8 @@ class StepNet:
                 k = np.asarray(d["kinds"])
                 self.ops.append(("act", n, p, t(k == RELU).bool(), t(k == ID).bool()))
         self.outputs = list(graph.outputs)
-        self.output_size = sum(graph.node(n)["size"] for n in self.outputs)
+        self.output_sizes = [graph.node(n)["size"] for n in self.outputs]
+        self.output_size = sum(self.output_sizes)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """The graph's output on a batch ``x (B, input_size)`` (float, the IR's semantics)."""
@@ -151,8 +152,9 @@ class StepNet:
                 vals[n] = torch.where(relu, z.clamp(min=0), torch.where(ident, z, torch.zeros_like(z)))
         return torch.cat([vals[n] for n in self.outputs], dim=1)
 
-    def bound(self, x: Forms, f_lo: torch.Tensor, f_hi: torch.Tensor) -> Forms:
-        """Linear bounds of the output given linear bounds ``x`` of the input (module doc)."""
+    def bound(self, x: Forms, f_lo: torch.Tensor, f_hi: torch.Tensor, trace: dict | None = None) -> Forms:
+        """Linear bounds of the output given linear bounds ``x`` of the input (module doc);
+        ``trace`` (a dict) receives every activation's pre-activation interval, for :meth:`backward`."""
         vals = {n: x.slice(a, a + s) for n, a, s in self.inputs}
         for op in self.ops:
             if op[0] == "affine":
@@ -177,18 +179,59 @@ class StepNet:
             else:
                 _, n, p, relu, ident = op
                 vals[n] = _relax(vals[p], relu, ident)
+                if trace is not None:
+                    trace[n] = (vals[p].l, vals[p].u)
         return Forms.cat([vals[n] for n in self.outputs])
 
+    def backward(self, L: torch.Tensor, trace: dict):
+        """Back-substitution of ``L @ output`` (``L (B, output_size)``) to the inputs through the
+        relaxations at the intervals of ``trace`` (CROWN): ``(Lin (B, input_size), c (B,))`` with
+        ``L @ output >= Lin @ input + c`` for every input whose activations stay in ``trace``'s intervals.
+        One vector per box (no free-variable axis): far cheaper than :meth:`bound`."""
+        coef, a = {}, 0
+        for n, size in zip(self.outputs, self.output_sizes):
+            coef[n] = coef[n] + L[:, a:a + size] if n in coef else L[:, a:a + size]
+            a += size
+        const = L.new_zeros(L.shape[0])
 
-def _relax(z: Forms, relu: torch.Tensor, ident: torch.Tensor) -> Forms:
-    """Linear bounds of an activation layer's output (ReLU / ID / ZERO per unit)."""
-    l, u = z.l, z.u  # noqa: E741
+        def add(p, M):
+            coef[p] = coef[p] + M if p in coef else M
+
+        for op in reversed(self.ops):  # topological order reversed: a node's children are done
+            n = op[1]
+            C = coef.pop(n, None)
+            if C is None:
+                continue
+            if op[0] == "affine":
+                _, _, ws, b = op
+                const = const + C @ b
+                for p, W, *_ in ws:
+                    add(p, C @ W)
+            else:
+                _, _, p, relu, ident = op
+                s, t, alpha = _slopes(*trace[n], relu, ident)
+                Cp, Cn = C.clamp(min=0), C.clamp(max=0)  # positive: the lower relaxation; negative: the upper
+                const = const + (Cn * t).sum(1)
+                add(p, Cp * alpha + Cn * s)
+        zeros = L.new_zeros((L.shape[0], 0))
+        return torch.cat([coef.get(n, zeros.new_zeros((L.shape[0], size))) for n, _, size in self.inputs], 1), const
+
+
+def _slopes(l, u, relu, ident):  # noqa: E741
+    """Per unit, the relaxation ``alpha z <= act(z) <= s z + t`` on ``[l, u]`` (module doc)."""
     active = ident | (relu & (l >= 0))
     unstable = relu & (l < 0) & (u > 0)
     width = torch.where(unstable, u - l, torch.ones_like(u))
     s = torch.where(unstable, u / width, active.to(u.dtype))  # upper slope
     t = torch.where(unstable, -s * l, torch.zeros_like(u))  # upper intercept
     alpha = torch.where(unstable, (u > -l).to(u.dtype), active.to(u.dtype))  # lower slope
+    return s, t, alpha
+
+
+def _relax(z: Forms, relu: torch.Tensor, ident: torch.Tensor) -> Forms:
+    """Linear bounds of an activation layer's output (ReLU / ID / ZERO per unit)."""
+    l, u = z.l, z.u  # noqa: E741
+    s, t, alpha = _slopes(l, u, relu, ident)
     out_l = torch.where(relu, l.clamp(min=0), torch.where(ident, l, torch.zeros_like(l)))
     out_u = torch.where(relu, u.clamp(min=0), torch.where(ident, u, torch.zeros_like(u)))
     return Forms(z.Al * alpha[:, None], z.cl * alpha, z.Au * s[:, None], z.cu * s + t, out_l, out_u)
@@ -215,22 +258,61 @@ class HorizonBounds:
 
     def states(self, states_hist, actions_hist, f_lo: torch.Tensor, f_hi: torch.Tensor) -> list[Forms]:
         """Forms of ``y_1 .. y_H`` over the boxes ``(B, H*A)``, each over all ``H*A`` variables."""
+        return self.unroll(states_hist, actions_hist, f_lo, f_hi)[0]
+
+    def unroll(self, states_hist, actions_hist, f_lo: torch.Tensor, f_hi: torch.Tensor):
+        """``(states, traces)``: the forms of :meth:`states` and, per step, the activations'
+        pre-activation intervals (for :meth:`backward`)."""
         b, dev, dt = f_lo.shape[0], f_lo.device, f_lo.dtype
         t = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dt, device=dev)  # noqa: E731
         sh = t(states_hist).reshape(self.h, self.S)
         ah = t(actions_hist).reshape(-1, self.A)
         s_win = [Forms.constant(sh[i].expand(b, -1), self.A) for i in range(self.h)]
         a_win = [Forms.constant(ah[i].expand(b, -1), self.A) for i in range(ah.shape[0])]
-        out = []
+        out, traces = [], []
         for k in range(self.H):
             nf = (k + 1) * self.A  # only the actions planned so far appear in step k's forms
             a_win = a_win + [Forms.free(f_lo, f_hi, k * self.A, self.A, nf)]
             x = Forms.cat([p.pad(nf) for p in s_win + a_win[-self.h:]])
-            y = self.step.bound(x, f_lo[:, :nf], f_hi[:, :nf])
+            trace = {}
+            y = self.step.bound(x, f_lo[:, :nf], f_hi[:, :nf], trace)
             out.append(y)
+            traces.append(trace)
             s_win = (s_win + [y])[-self.h:]
             a_win = a_win[-(self.h - 1):] if self.h > 1 else []
-        return [y.pad(self.nf) for y in out]
+        return [y.pad(self.nf) for y in out], traces
+
+    def backward(self, lam, traces, states_hist, actions_hist):
+        """Back-substitution of ``sum_t lam[t] @ y_{t+1}`` (``lam``: H tensors ``(B, S)`` or None)
+        through the unrolled steps at the intervals of ``traces`` (:meth:`unroll`) down to the plan:
+        ``(G (B, H*A), c (B,))`` with ``sum_t lam[t] @ y_{t+1} >= G @ f + c`` on the boxes."""
+        ref = next(x for x in lam if x is not None)
+        b, dev, dt = ref.shape[0], ref.device, ref.dtype
+        t_ = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dt, device=dev)  # noqa: E731
+        sh = t_(states_hist).reshape(self.h, self.S)
+        ah = t_(actions_hist).reshape(-1, self.A)
+        S, A, h = self.S, self.A, self.h
+        G = ref.new_zeros((b, self.nf))
+        const = ref.new_zeros(b)
+        carry = [ref.new_zeros((b, S)) for _ in range(self.H)]  # coefficients on y_{k+1} from later windows
+        for k in reversed(range(self.H)):
+            L = carry[k] if lam[k] is None else carry[k] + lam[k]
+            if not bool(L.any()):
+                continue
+            Lin, c = self.step.backward(L, traces[k])
+            const = const + c
+            for i in range(h):
+                j = k - (h - 1) + i  # the window's i-th state is y_j, its i-th action u_j
+                Ls, La = Lin[:, i * S:(i + 1) * S], Lin[:, h * S + i * A:h * S + (i + 1) * A]
+                if j >= 1:
+                    carry[j - 1] = carry[j - 1] + Ls
+                else:
+                    const = const + Ls @ sh[h - 1 + j]
+                if j >= 0:
+                    G[:, j * A:(j + 1) * A] += La
+                else:
+                    const = const + La @ ah[h - 1 + j]
+        return G, const
 
     def rollout(self, states_hist, actions_hist, plans: torch.Tensor) -> torch.Tensor:
         """The IR's predicted states ``(B, H+1, S)`` under ``plans (B, H, A)`` (the bound's own model)."""
@@ -290,14 +372,18 @@ def abs_terms(terms: Terms, e: Forms, weight: torch.Tensor, centre: torch.Tensor
     terms.const = terms.const + (torch.where(use, zero, w * interval)).sum(1)
     terms.interval = terms.interval + (w * interval).sum(1)
     terms.scale = terms.scale + (w * (e.l.abs() + e.u.abs() + c.abs())).sum(1)
+    # the same pieces as a function of e itself, for back-substitution: sum lam e + lam_c
+    if square:
+        return wl * 2 * d, -(wl * d * d).sum(1)
+    return wl * torch.where(pos, 1.0, -1.0).to(w.dtype), zero.sum(1)
 
 
 def _l1(terms, e, w, centre):
-    abs_terms(terms, e, w, centre)
+    return abs_terms(terms, e, w, centre)
 
 
 def _l2sq(terms, e, w, centre):
-    abs_terms(terms, e, w, centre, square=True)
+    return abs_terms(terms, e, w, centre, square=True)
 
 
 def _linf(terms, e, w, centre):
@@ -306,11 +392,14 @@ def _linf(terms, e, w, centre):
     terms.const = terms.const + w[0] * dist.amax(1)
     terms.interval = terms.interval + w[0] * dist.amax(1)
     terms.scale = terms.scale + w[0] * (e.l.abs() + e.u.abs()).amax(1)
+    return None
 
 
 #: ``norm -> bounder(terms, e, weights, centre)`` for the goal term of one step: ``e`` the forms
 #: of ``y_t - goal`` ``(B, S)``, ``weights`` ``(S,)`` (the step's weight per entry). A new cost
-#: term registers its bounder here (sound: it must only add lower bounds of its value).
+#: term registers its bounder here (sound: it must only add lower bounds of its value). It returns
+#: None, or ``(lam (B, S), lam_c (B,))`` when the linear pieces it added to ``terms.G, terms.c``
+#: are ``lam @ e + lam_c`` with ``e``'s forms substituted (then they are also back-substituted).
 TERM_BOUNDS = {"l1": _l1, "l2sq": _l2sq, "linf": _linf}
 
 
@@ -332,10 +421,13 @@ def check_cost(cost) -> None:
 
 
 def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: torch.Tensor,
-                     action_dim: int):
+                     action_dim: int, backward=None):
     """A :class:`CostBound`: lower bounds ``(B,)`` of ``cost`` over the boxes ``(B, nf)`` from the
-    forms of ``y_1 .. y_H`` (:meth:`HorizonBounds.states`), a sensitivity per free variable (the
-    summed linear pieces' coefficients plus the states' mean coefficients) and a candidate plan."""
+    forms of ``y_1 .. y_H`` (:meth:`HorizonBounds.states`), a sensitivity per free variable and a
+    candidate plan. ``backward``: ``lam -> (G, c)`` (:meth:`HorizonBounds.backward` at the unroll's
+    traces): the summed linear pieces are then also back-substituted through the unroll as one
+    function of the states (CROWN), usually much tighter than composing the states' own forms;
+    the best of the three bounds (intervals, forms, back-substitution) is kept."""
     b, nf = f_lo.shape
     dt, dev = f_lo.dtype, f_lo.device
     horizon = len(states)
@@ -346,11 +438,19 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     terms = Terms(f_lo.new_zeros((b, nf)), zero, zero.clone(), zero.clone(), zero.clone())
     bounder = TERM_BOUNDS[cost.norm]
     influence = f_lo.new_zeros((b, nf))
+    lam = [None] * horizon
+    back_ok = backward is not None
+    back_G, back_c = f_lo.new_zeros((b, nf)), zero.clone()
     for t, y in enumerate(states):
         if w[t] == 0:
             continue
         e = Forms(y.Al, y.cl - g, y.Au, y.cu - g, y.l - g, y.u - g)
-        bounder(terms, e, torch.full((y.l.shape[1],), float(w[t]), dtype=dt, device=dev), centre)
+        got = bounder(terms, e, torch.full((y.l.shape[1],), float(w[t]), dtype=dt, device=dev), centre)
+        if got is None:
+            back_ok = False  # this term's pieces are not linear in the state: no back-substitution
+        else:
+            lam[t] = got[0]
+            back_c = back_c + got[1] - got[0] @ g  # lam @ (y - g) + lam_c
         influence = influence + w[t] * (0.5 * (y.Al + y.Au)).abs().sum(2)
     if cost.action_weight:
         # the action terms |u_t[i] - u_t[j]| (or |u_t[i]|): exact linear forms of the free variables
@@ -369,14 +469,24 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
         A = E.T.expand(b, -1, -1)
         c = f_lo.new_zeros((b, len(rows)))
         e = Forms(A, c, A, c, concretize(A, c, f_lo, f_hi, False), concretize(A, c, f_lo, f_hi, True))
-        abs_terms(terms, e, torch.full((len(rows),), float(cost.action_weight), dtype=dt, device=dev), centre)
+        la, lc = abs_terms(terms, e, torch.full((len(rows),), float(cost.action_weight), dtype=dt, device=dev),
+                           centre)
+        back_G, back_c = back_G + la @ E, back_c + lc
     lin = concretize(terms.G[:, :, None], terms.c[:, None], f_lo, f_hi, upper=False)[:, 0]
     # the chosen pieces may lose to the intervals over the whole box: keep the better bound
     lb = torch.maximum(lin + terms.const, terms.interval)
+    G = terms.G
+    if back_ok and any(x is not None for x in lam):
+        Gb, cb = backward(lam)
+        Gb, cb = Gb + back_G, cb + back_c
+        blin = concretize(Gb[:, :, None], cb[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const
+        G = torch.where((blin > lin + terms.const)[:, None], Gb, G)
+        lb = torch.maximum(lb, blin)
+        terms.scale = terms.scale + cb.abs()
     lb = lb - _OUTWARD * (1.0 + lb.abs() + terms.scale)
     # the corner minimising the summed linear pieces: a candidate plan (exact where the model is linear)
-    corner = torch.where(terms.G > 0, f_lo, torch.where(terms.G < 0, f_hi, centre))
-    return CostBound(lb, terms.G.abs() + influence, corner)
+    corner = torch.where(G > 0, f_lo, torch.where(G < 0, f_hi, centre))
+    return CostBound(lb, G.abs() + influence, corner)
 
 
 @dataclass

@@ -46,6 +46,12 @@ COSTS = [Cost("l1"), Cost("l2sq"), Cost("linf"), Cost("l1", step_weights=[0.0, 0
          Cost("l1", action_weight=0.3, action_diff=((0, 1),)), Cost("l2sq", action_weight=0.1)]
 
 
+def bound(cost, hb, hist, goal, lo, hi, A, backward=True):
+    forms, traces = hb.unroll(hist[0], hist[1], lo, hi)
+    back = (lambda lam: hb.backward(lam, traces, hist[0], hist[1])) if backward else None
+    return cost_lower_bound(cost, forms, goal, lo, hi, A, backward=back)
+
+
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("cost", COSTS, ids=lambda c: f"{c.norm}-a{c.action_weight}-t{c.terminal_weight}")
 def test_bound_below_sampled_plans_and_exact_at_points(seed, cost):
@@ -53,7 +59,7 @@ def test_bound_below_sampled_plans_and_exact_at_points(seed, cost):
     model, hb, hist, goal = setup(seed, h=h)
     H, A, n = 3, 2, 12
     lo, hi = boxes(seed, n, H * A, max_width=0.2 + 0.6 * (seed % 3))
-    cb = cost_lower_bound(cost, hb.states(hist[0], hist[1], lo, hi), goal, lo, hi, A)
+    cb = bound(cost, hb, hist, goal, lo, hi, A, backward=seed % 2 == 0 or cost.norm == "l1")
     u = torch.rand((n, 400, H * A), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     plans = lo[:, None] + u * (hi - lo)[:, None]
     plans[:, 0], plans[:, 1] = lo, hi  # the corners, where a box's extremes often are
@@ -62,9 +68,19 @@ def test_bound_below_sampled_plans_and_exact_at_points(seed, cost):
     corner_cost = costs_of(model, hist, cost, goal, cb.corner, H, A)
     assert torch.all(cb.lb <= corner_cost + 1e-9)
     # a point box: every ReLU is stable, the bound is the cost (up to the outward widening)
-    pt = cost_lower_bound(cost, hb.states(hist[0], hist[1], lo, lo.clone()), goal, lo, lo.clone(), A)
+    pt = bound(cost, hb, hist, goal, lo, lo.clone(), A)
     exact = costs_of(model, hist, cost, goal, lo, H, A)
     assert torch.allclose(pt.lb, exact, rtol=1e-6, atol=1e-6) and torch.all(pt.lb <= exact + 1e-12)
+
+
+def test_back_substitution_tightens_the_forward_bound():
+    """Back-substituting the cost's pieces through the unroll (CROWN) never loosens the bound (the
+    best is kept) and, on small boxes of a random net, tightens it on average."""
+    model, hb, hist, goal = setup(11, hidden=(32, 32))
+    lo, hi = boxes(11, 24, 6, max_width=0.2)
+    fwd = bound(Cost(), hb, hist, goal, lo, hi, 2, backward=False).lb
+    both = bound(Cost(), hb, hist, goal, lo, hi, 2, backward=True).lb
+    assert torch.all(both >= fwd - 1e-9) and float((both - fwd).mean()) > 0
 
 
 def test_smaller_boxes_give_higher_bounds_on_average():
