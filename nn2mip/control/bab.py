@@ -7,9 +7,10 @@ cost under the model, and proves how far its answer can be from the optimum:
 * **lower bounds**: for a batch of subdomains (sub-boxes), the cost's lower bound from linear
   bound propagation through the horizon-unrolled IR of the model with the history window
   fixed (:mod:`nn2mip.control.bab_bounds`: any model the compiler lowers, GNNs included);
-* **upper bounds**: a few plans sampled in each new subdomain (its centre and uniform points)
-  scored by a batched rollout of the torch model, after an MPPI warm start over the whole box
-  (``warm_fraction`` of the budget, from the shifted previous plan); the cheapest is the incumbent;
+* **upper bounds**: a few plans in each new subdomain (its centre, the corner its linear bound
+  points to, uniform points) and an MPPI-style local search from the incumbent, scored by a batched
+  rollout of the torch model, after an MPPI warm start over the whole box (``warm_fraction`` of
+  the budget, from the shifted previous plan); the cheapest is the incumbent;
 * **branching**: the ``batch`` open subdomains of least lower bound are split in two, each
   along its most influential dimension (width x the bound's sensitivity to it); a child's
   bound is at least its parent's; subdomains whose bound is within ``tolerance`` of the
@@ -51,6 +52,10 @@ class BaBPlanner(Planner):
         samples: plans per new subdomain for the incumbent (default 4: its centre, the corner its
             linear bound is least at, and ``samples - 1`` uniform points).
         warm_fraction: share of the budget for the MPPI warm start (default 0.3; 0 for none).
+        local_samples, local_noise: plans drawn per round by an MPPI-style local search (Gaussian
+            around a mean, std ``local_noise`` x the action box's width, clipped to the box; the mean
+            moves to the cost-weighted average, temperature 0.1 of the spread; default 128 and 0.05),
+            so the incumbent keeps improving as MPPI's would while the subdomains are still wide.
         warm_options: the warm start's :class:`~nn2mip.control.sampling.MPPI` options (default
             ``{"samples": 256}``; e.g. a task's tuned noise and temperature).
         gap: relative gap at which the search stops (default 1e-4); tolerance: absolute one
@@ -70,7 +75,8 @@ class BaBPlanner(Planner):
     name = "bab"
 
     def __init__(self, model, *, time_budget: float | None = 2.0, batch: int = 64, samples: int = 4,
-                 warm_fraction: float = 0.3, warm_options: dict | None = None, gap: float = 1e-4, tolerance: float = 1e-6,
+                 warm_fraction: float = 0.3, warm_options: dict | None = None, local_samples: int = 128,
+                 local_noise: float = 0.05, gap: float = 1e-4, tolerance: float = 1e-6,
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, **kw):
         super().__init__(model, **kw)
@@ -84,6 +90,7 @@ class BaBPlanner(Planner):
             raise ValueError(f"warm_fraction must be in [0, 1); got {warm_fraction}")
         self.time_budget = 2.0 if time_budget is None else float(time_budget)
         self.batch, self.samples, self.warm_fraction = int(batch), int(samples), float(warm_fraction)
+        self.local_samples, self.local_noise = int(local_samples), float(local_noise)
         self.gap, self.tolerance, self.max_subdomains = float(gap), float(tolerance), int(max_subdomains)
         self.max_rounds = None if max_rounds is None else int(max_rounds)
         self.backward = bool(backward)
@@ -158,6 +165,7 @@ class BaBPlanner(Planner):
         c = self.score(states, actions, goal, cands)
         i = int(torch.argmin(c))
         best, best_cost = cands[i].clone(), float(c[i])
+        mean = best.clone()  # the local search's mean
         # the root
         root = self.lower_bounds(states, actions, goal, lo, hi)
         pool_lo, pool_hi, pool_lb, pool_sc = lo, hi, root.lb, root.sensitivity * (hi - lo)
@@ -201,10 +209,19 @@ class BaBPlanner(Planner):
             plans = torch.cat([(0.5 * (c_lo + c_hi))[:, None], cb.corner[:, None],
                                c_lo[:, None] + u * (c_hi - c_lo)[:, None]], 1)
             plans = plans.reshape(-1, lo.shape[1])
+            if self.local_samples:  # an MPPI round around a mean that follows the incumbent
+                eps = torch.randn((self.local_samples, lo.shape[1]), generator=self.gen, dtype=dt, device=dev)
+                local = torch.maximum(torch.minimum(mean + eps * self.local_noise * (hi - lo), hi), lo)
+                plans = torch.cat([plans, local])
             pc = self.score(states, actions, goal, plans)
             j = int(torch.argmin(pc))
             if float(pc[j]) < best_cost:
                 best, best_cost = plans[j].clone(), float(pc[j])
+            if self.local_samples:
+                lc = pc[-self.local_samples:]
+                spread = float(lc.max() - lc.min())
+                wts = torch.softmax(-(lc - lc.min()) / max(0.1 * spread, 1e-12), dim=0)
+                mean = (wts[:, None] * local).sum(0)
             # prune: children and open subdomains that cannot beat the incumbent
             pool_lo = torch.cat([pool_lo, c_lo])
             pool_hi = torch.cat([pool_hi, c_hi])

@@ -27,7 +27,12 @@ export programs), unrolled over the horizon with the initial window fixed:
   intervals only.
 
 At a point box every ReLU is stable, the forms are exact and the bound equals the cost (up to
-float rounding); bounds are widened outward by ``1e-9`` relative to the summed magnitudes.
+float rounding); bounds are widened outward by ``1e-9`` relative to the summed magnitudes, and
+never below 0 (every cost term is a non-negative weight times a norm).
+
+A second linear bound back-substitutes the summed pieces through the whole unroll (CROWN, at the
+forward pass's intervals: :meth:`HorizonBounds.backward`, one vector per box, cheap); the best of
+intervals, forms and back-substitution is kept per box.
 """
 
 from __future__ import annotations
@@ -472,18 +477,21 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
         la, lc = abs_terms(terms, e, torch.full((len(rows),), float(cost.action_weight), dtype=dt, device=dev),
                            centre)
         back_G, back_c = back_G + la @ E, back_c + lc
-    lin = concretize(terms.G[:, :, None], terms.c[:, None], f_lo, f_hi, upper=False)[:, 0]
-    # the chosen pieces may lose to the intervals over the whole box: keep the better bound
-    lb = torch.maximum(lin + terms.const, terms.interval)
+    widen = lambda v, scale: v - _OUTWARD * (1.0 + v.abs() + scale)  # noqa: E731 - float rounding
+    lin = widen(concretize(terms.G[:, :, None], terms.c[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
+                terms.scale)
+    # the chosen pieces may lose to the intervals over the whole box: keep the better bound. The
+    # interval sum adds non-negative terms of already widened intervals: its own rounding is relative
+    lb = torch.maximum(lin, widen(terms.interval, terms.interval))
     G = terms.G
     if back_ok and any(x is not None for x in lam):
         Gb, cb = backward(lam)
         Gb, cb = Gb + back_G, cb + back_c
-        blin = concretize(Gb[:, :, None], cb[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const
-        G = torch.where((blin > lin + terms.const)[:, None], Gb, G)
+        blin = widen(concretize(Gb[:, :, None], cb[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
+                     terms.scale + cb.abs())
+        G = torch.where((blin > lin)[:, None], Gb, G)
         lb = torch.maximum(lb, blin)
-        terms.scale = terms.scale + cb.abs()
-    lb = lb - _OUTWARD * (1.0 + lb.abs() + terms.scale)
+    lb = lb.clamp(min=0.0)  # every term is a non-negative weight times a norm (check_cost)
     # the corner minimising the summed linear pieces: a candidate plan (exact where the model is linear)
     corner = torch.where(G > 0, f_lo, torch.where(G < 0, f_hi, centre))
     return CostBound(lb, G.abs() + influence, corner)
