@@ -8,6 +8,8 @@ push-T resets toward seeded goals (:func:`nn2mip.experiments.spectra.problems`),
   the model, the certified lower bound, the gap (absolute and relative), subdomains bounded;
 * ``mppi``: MPPI with the same budget and the pushing experiment's tuned settings (1000 samples,
   noise 0.05, temperature 0.01): its cost under the model; ``ratio`` is BaB's cost / MPPI's;
+* ``relaxation_width_h1``: the mean width of the next state's bounds over the whole action box at
+  H=1 (BaB's forward bounds, nn2mip's CROWN pass, sampled pushes): how loose the root is;
 * ``mip``: the MIP of the same problem: its size against a size-limited Gurobi licence's limits
   (2000 variables, 2000 rows) and, with ``--mip``, CBC with the same budget (build time excluded):
   status, the cost of its plan, bound and gap.
@@ -124,6 +126,40 @@ def mip_row(model, setup, H, budget, problem, cost, solve: bool):
     return row
 
 
+def relaxation_width(model, setup, problem, planner, samples: int = 4000, seed: int = 0) -> dict:
+    """How loose the bounds are at the root: the mean width of the next state's interval over the
+    whole action box at H=1, from BaB's forward linear bounds, from nn2mip's CROWN pass
+    (``propagate_symbolic``) and from sampled pushes (a lower estimate of the reachable width)."""
+    from nn2mip.control.rollout import rollout
+    from nn2mip.lowering import lower
+    from nn2mip.passes.interval_bounds import propagate
+    from nn2mip.passes.symbolic_bounds import propagate_symbolic
+
+    (hist, _goal) = problem
+    lo = torch.as_tensor(np.asarray(setup["action_low"], float))[None]
+    hi = torch.as_tensor(np.asarray(setup["action_high"], float))[None]
+    fwd = planner.bounds.__class__(planner.bounds.step, horizon=1, state_dim=planner.state_dim,
+                                   action_dim=planner.action_dim, history=planner.history)
+    y = fwd.states(hist[0], hist[1], lo, hi)[0]
+    g = lower(planner.graph, passes=None)
+    g.set_input_bounds(np.concatenate([np.asarray(hist[0], float).reshape(-1), np.asarray(hist[1], float).reshape(-1),
+                                       lo[0].numpy()]),
+                       np.concatenate([np.asarray(hist[0], float).reshape(-1), np.asarray(hist[1], float).reshape(-1),
+                                       hi[0].numpy()]))
+    with np.errstate(invalid="ignore"):
+        propagate(g)
+        propagate_symbolic(g)
+    clo, chi = g.output_bounds()
+    gen = torch.Generator().manual_seed(seed)
+    acts = lo + (hi - lo) * torch.rand((samples, lo.shape[1]), generator=gen, dtype=torch.float64)
+    with torch.no_grad():
+        nxt = rollout(model, hist[0], hist[1], acts[:, None].float()).double()[:, 1]
+    samp = (nxt.max(0).values - nxt.min(0).values).mean()
+    return {"forward_width": float((y.u - y.l).mean()), "crown_width": float(np.mean(chi - clo)),
+            "sampled_width": float(samp), "forward_over_sampled": float((y.u - y.l).mean() / samp),
+            "crown_over_sampled": float(np.mean(chi - clo) / samp)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", help="a pushing checkpoint (nn2mip train ... on push_t data)")
@@ -138,6 +174,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="horizon 2, 1 problem, 1 s")
     ap.add_argument("--output", help="write the summary JSON here")
+    ap.add_argument("--width-only", action="store_true", help="print relaxation_width_h1 and stop")
     args = ap.parse_args(argv)
     if not args.model and not args.random:
         ap.error("give --model PATH or --random")
@@ -158,11 +195,18 @@ def main(argv=None) -> int:
     cost = Cost()
     probs = problems(env, args.problems, setup["history"], seed=args.seed)
     rows = []
+    width = None
     for H in (int(h) for h in args.horizons.split(",")):
         bab = make_planner("bab", model, setup, horizon=H, time_limit=args.budget, cost=cost, seed=args.seed,
                            batch=args.batch, warm_fraction=args.warm_fraction, warm_options=TUNED_MPPI)
         mppi = make_planner("mppi", model, setup, horizon=H, time_limit=args.budget, cost=cost, seed=args.seed,
                             **TUNED_MPPI)
+        if width is None:
+            width = relaxation_width(model, setup, probs[0], bab, seed=args.seed)
+            print(json.dumps({"model": args.model or "random", "relus": relus, "relaxation_width_h1": width}),
+                  flush=True)
+            if args.width_only:
+                return 0
         for k, (hist, goal) in enumerate(probs):
             bab.reset()
             mppi.reset()
@@ -187,7 +231,7 @@ def main(argv=None) -> int:
             rows.append(row)
     summary = {"model": args.model or "random 12-256-256-256-8 (fresh init)", "relus": relus,
                "budget_s": args.budget, "problems": args.problems, "batch": args.batch, "seed": args.seed,
-               "warm_fraction": args.warm_fraction,
+               "warm_fraction": args.warm_fraction, "relaxation_width_h1": width,
                "machine_threads": torch.get_num_threads(), "horizons": {}}
     for H in sorted({r["horizon"] for r in rows}):
         rs = [r for r in rows if r["horizon"] == H]

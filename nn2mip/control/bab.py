@@ -25,8 +25,8 @@ subdomains (bounded in all), open, pruned, rounds, seconds, warm_objective.
 
 The bound is sound for the IR of the model, which equals the torch model up to float
 rounding; plans are scored with the torch model (its dtype), bounds are computed in float64
-by default. Vectorised in torch over subdomains; ``device="cuda"`` runs bounds and rollouts
-on a GPU (the model is moved there too).
+by default. Vectorised in torch over subdomains; ``device="cuda"`` runs the bounds and the search
+on a GPU (the rollouts run on the model's device).
 """
 
 from __future__ import annotations
@@ -68,7 +68,8 @@ class BaBPlanner(Planner):
             (e.g. ``n_objects``, ``features`` for a GNN), as for :class:`MIPPlanner`.
         backward: also back-substitute the cost's linear pieces through the unroll (CROWN on the
             forward pass's intervals; default True: tighter, for little extra time).
-        device: torch device for bounds and rollouts (default CPU); dtype: the bounds' dtype.
+        device: torch device of the bounds and the search (default CPU; e.g. ``"cuda"``); rollouts run
+            where the model's parameters are (plans move there and back). dtype: the bounds' dtype.
         seed: the sampling seed (same seed, same plans at a fixed number of rounds).
     """
 
@@ -98,8 +99,6 @@ class BaBPlanner(Planner):
         self.dtype = dtype
         self.seed = int(seed)
         self.gen = torch.Generator(device=self.device).manual_seed(self.seed)
-        if self.device.type != "cpu" and isinstance(model, torch.nn.Module):
-            self.model = model.to(self.device)
         self.model_dtype = model_dtype(self.model)
         try:
             self._model_device = next(self.model.parameters()).device

@@ -78,7 +78,8 @@ class Forms:
         """``v = f[start:start + size]`` over the boxes ``(B, nf)``."""
         b = f_lo.shape[0]
         A = f_lo.new_zeros((b, nf, size))
-        A[:, start + torch.arange(size), torch.arange(size)] = 1.0
+        idx = torch.arange(size, device=f_lo.device)
+        A[:, start + idx, idx] = 1.0
         c = f_lo.new_zeros((b, size))
         return cls(A, c, A, c, f_lo[:, start:start + size], f_hi[:, start:start + size])
 
