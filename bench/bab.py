@@ -198,7 +198,8 @@ def main(argv=None) -> int:
     width = None
     for H in (int(h) for h in args.horizons.split(",")):
         bab = make_planner("bab", model, setup, horizon=H, time_limit=args.budget, cost=cost, seed=args.seed,
-                           batch=args.batch, warm_fraction=args.warm_fraction, warm_options=TUNED_MPPI)
+                           batch=args.batch, warm_fraction=args.warm_fraction, warm_options=TUNED_MPPI,
+                           local_noise=TUNED_MPPI["noise"], local_temperature=TUNED_MPPI["temperature"])
         mppi = make_planner("mppi", model, setup, horizon=H, time_limit=args.budget, cost=cost, seed=args.seed,
                             **TUNED_MPPI)
         if width is None:

@@ -52,10 +52,14 @@ class BaBPlanner(Planner):
         samples: plans per new subdomain for the incumbent (default 4: its centre, the corner its
             linear bound is least at, and ``samples - 1`` uniform points).
         warm_fraction: share of the budget for the MPPI warm start (default 0.3; 0 for none).
-        local_samples, local_noise: plans drawn per round by an MPPI-style local search (Gaussian
-            around a mean, std ``local_noise`` x the action box's width, clipped to the box; the mean
-            moves to the cost-weighted average, temperature 0.1 of the spread; default 128 and 0.05),
-            so the incumbent keeps improving as MPPI's would while the subdomains are still wide.
+        local_samples, local_noise, local_temperature: the MPPI-style local search that improves the
+            incumbent between bounding rounds (samples per round, Gaussian around a mean with std
+            ``local_noise`` x the action box's width, clipped to the box; the mean moves to the
+            cost-weighted average at ``local_temperature`` of the round's cost spread; defaults 128,
+            0.05, 0.1). ``local_samples=0`` turns it off.
+        search_share: the share of the time after the warm start that goes to the local search
+            (default 0.5: after each bounding round, local rounds for as long as it took). Where
+            the bounds stay loose (large models, long horizons) the search is what improves the plan.
         warm_options: the warm start's :class:`~nn2mip.control.sampling.MPPI` options (default
             ``{"samples": 256}``; e.g. a task's tuned noise and temperature).
         gap: relative gap at which the search stops (default 1e-4); tolerance: absolute one
@@ -77,7 +81,7 @@ class BaBPlanner(Planner):
 
     def __init__(self, model, *, time_budget: float | None = 2.0, batch: int = 64, samples: int = 4,
                  warm_fraction: float = 0.3, warm_options: dict | None = None, local_samples: int = 128,
-                 local_noise: float = 0.05, gap: float = 1e-4, tolerance: float = 1e-6,
+                 local_noise: float = 0.05, local_temperature: float = 0.1, search_share: float = 0.5, gap: float = 1e-4, tolerance: float = 1e-6,
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, **kw):
         super().__init__(model, **kw)
@@ -92,6 +96,10 @@ class BaBPlanner(Planner):
         self.time_budget = 2.0 if time_budget is None else float(time_budget)
         self.batch, self.samples, self.warm_fraction = int(batch), int(samples), float(warm_fraction)
         self.local_samples, self.local_noise = int(local_samples), float(local_noise)
+        self.local_temperature = float(local_temperature)
+        if not 0.0 <= search_share < 1.0:
+            raise ValueError(f"search_share must be in [0, 1); got {search_share}")
+        self.search_share = float(search_share)
         self.gap, self.tolerance, self.max_subdomains = float(gap), float(tolerance), int(max_subdomains)
         self.max_rounds = None if max_rounds is None else int(max_rounds)
         self.backward = bool(backward)
@@ -143,6 +151,19 @@ class BaBPlanner(Planner):
             c = self.cost.torch(rollout(self.model, states, actions, p), goal, p)
         return c.to(device=self.device, dtype=self.dtype)
 
+    def _local_round(self, states, actions, goal, mean, best, best_cost, lo, hi):
+        """One MPPI round around ``mean`` in the whole box: the new mean, incumbent and its cost."""
+        eps = torch.randn((self.local_samples, lo.shape[1]), generator=self.gen, dtype=self.dtype, device=self.device)
+        local = torch.maximum(torch.minimum(mean + eps * self.local_noise * (hi - lo), hi), lo)
+        local[0] = mean
+        c = self.score(states, actions, goal, local)
+        j = int(torch.argmin(c))
+        if float(c[j]) < best_cost:
+            best, best_cost = local[j].clone(), float(c[j])
+        spread = float(c.max() - c.min())
+        wts = torch.softmax(-(c - c.min()) / max(self.local_temperature * spread, 1e-12), dim=0)
+        return (wts[:, None] * local).sum(0), best, best_cost
+
     def _plan(self, states, actions, goal):
         t0 = time.perf_counter()
         deadline = t0 + self.time_budget
@@ -184,6 +205,7 @@ class BaBPlanner(Planner):
                 capped = True
                 break
             rounds += 1
+            t_round = time.perf_counter()
             k = min(self.batch, len(pool_lb))
             order = torch.argsort(pool_lb)
             take, keep = order[:k], order[k:]
@@ -208,19 +230,18 @@ class BaBPlanner(Planner):
             plans = torch.cat([(0.5 * (c_lo + c_hi))[:, None], cb.corner[:, None],
                                c_lo[:, None] + u * (c_hi - c_lo)[:, None]], 1)
             plans = plans.reshape(-1, lo.shape[1])
-            if self.local_samples:  # an MPPI round around a mean that follows the incumbent
-                eps = torch.randn((self.local_samples, lo.shape[1]), generator=self.gen, dtype=dt, device=dev)
-                local = torch.maximum(torch.minimum(mean + eps * self.local_noise * (hi - lo), hi), lo)
-                plans = torch.cat([plans, local])
             pc = self.score(states, actions, goal, plans)
             j = int(torch.argmin(pc))
             if float(pc[j]) < best_cost:
                 best, best_cost = plans[j].clone(), float(pc[j])
-            if self.local_samples:
-                lc = pc[-self.local_samples:]
-                spread = float(lc.max() - lc.min())
-                wts = torch.softmax(-(lc - lc.min()) / max(0.1 * spread, 1e-12), dim=0)
-                mean = (wts[:, None] * local).sum(0)
+            # the local search gets search_share of the time: as long as this round's bounding took
+            spent, t_local = time.perf_counter() - t_round, time.perf_counter()
+            want = spent * self.search_share / max(1.0 - self.search_share, 1e-9)
+            while self.local_samples:
+                mean, best, best_cost = self._local_round(states, actions, goal, mean, best, best_cost, lo, hi)
+                now = time.perf_counter()
+                if now - t_local >= want or now >= deadline:
+                    break
             # prune: children and open subdomains that cannot beat the incumbent
             pool_lo = torch.cat([pool_lo, c_lo])
             pool_hi = torch.cat([pool_hi, c_hi])

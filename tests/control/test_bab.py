@@ -72,7 +72,8 @@ def test_bounds_bracket_the_mip_optimum(norm):
 
 def test_gap_shrinks_with_rounds():
     model = mlp(3, 2, (16, 16), seed=1)
-    kw = dict(horizon=2, state_dim=3, action_dim=2, time_budget=60.0, warm_fraction=0.0, batch=16, seed=0)
+    kw = dict(horizon=2, state_dim=3, action_dim=2, time_budget=60.0, warm_fraction=0.0, batch=16, seed=0,
+              search_share=0.0)  # one local round per bounding round: repeatable
     hist, goal = (np.array([0.1, 0.2, -0.3]), np.zeros((0, 2))), np.array([1.0, -0.5, 0.5])
     gaps = []
     for rounds in (1, 5, 30):
