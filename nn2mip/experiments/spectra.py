@@ -110,9 +110,10 @@ def _progress(it, desc, on):
 def open_loop(entries, env, planners=("mip", "mppi", "cem", "gd"), *, horizon: int = 5, goals: int = 10,
               time_limit: float = 1.0, cost: Cost | None = None, solver: str = "cbc", seed: int = 0,
               progress: bool = True, action_region=None) -> dict:
-    """Rows ``{relus, planner, problem, objective, seconds, status, gap}``: each planner's plan
+    """Rows ``{relus, planner, problem, objective, seconds, status, gap, best_bound}``: each planner's plan
     scored by the same cost under the same model (the MIP's ``objective`` is its plan's
-    torch-rollout cost, ``mip_objective`` the solver's). ``action_region`` (e.g. a
+    torch-rollout cost, ``mip_objective`` the solver's; ``best_bound`` the certified lower bound of the
+    MIP and of ``bab``, None for the samplers). ``action_region`` (e.g. a
     :class:`~nn2mip.control.region.PushRegion`) restricts every planner's actions alike."""
     cost = cost or Cost()
     rows = []
@@ -135,7 +136,7 @@ def open_loop(entries, env, planners=("mip", "mppi", "cem", "gd"), *, horizon: i
                 rows.append({"relus": relus, "planner": name, "problem": k, "objective": obj,
                              "seconds": time.perf_counter() - t0, "status": st.get("status"),
                              "gap": st.get("gap"), "mip_objective": st.get("objective") if name == "mip" else None,
-                             "error": err})
+                             "error": err, "best_bound": st.get("best_bound")})
     return {"horizon": horizon, "time_limit": time_limit, "norm": cost.norm, "goals": goals, "rows": rows}
 
 

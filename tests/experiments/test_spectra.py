@@ -43,6 +43,19 @@ def test_open_loop_mip_is_never_worse(tmp_path):
     assert "mip" in table(rows, "objective")
 
 
+def test_open_loop_records_the_bab_bound_below_the_mip_optimum(tmp_path):
+    entries = load_spectrum(_spectrum(tmp_path))[:2]
+    res = open_loop(entries, make_env("toy-point"), ("mip", "bab"), horizon=2, goals=2, time_limit=0.3,
+                    progress=False)
+    rows = res["rows"]
+    assert len(rows) == 2 * 2 * 2 and all(r["error"] is None for r in rows)
+    for r in rows:
+        got = {q["planner"]: q for q in rows if q["relus"] == r["relus"] and q["problem"] == r["problem"]}
+        assert got["bab"]["best_bound"] <= got["bab"]["objective"] + 1e-9
+        if got["mip"]["status"] == "optimal":
+            assert got["bab"]["best_bound"] <= got["mip"]["objective"] + 1e-6
+
+
 def test_action_region_reaches_every_planner(tmp_path, monkeypatch):
     """open_loop / closed_loop hand ``action_region`` to make_planner for every planner."""
     from nn2mip.experiments import spectra as experiments
