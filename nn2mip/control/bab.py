@@ -193,13 +193,23 @@ class BaBPlanner(Planner):
         if float(c[0]) < best_cost:
             best, best_cost = root.corner[0].clone(), float(c[0])
         pruned_min, bounded, rounds, pruned = np.inf, 1, 0, 0
+        last_round = 0.0
         capped = False
         while True:
             open_min = float(pool_lb.min()) if len(pool_lb) else np.inf
             bound = min(open_min, pruned_min, best_cost)
             if best_cost - bound <= max(self.tolerance, self.gap * max(abs(best_cost), 1e-10)) or not len(pool_lb):
                 break
-            if time.perf_counter() >= deadline or (self.max_rounds is not None and rounds >= self.max_rounds):
+            if self.max_rounds is not None and rounds >= self.max_rounds:
+                break
+            # a round is not started when the last one's duration would take it past the budget;
+            # the time left goes to the local search
+            if time.perf_counter() + last_round >= deadline:
+                while self.local_samples:
+                    t_local = time.perf_counter()
+                    mean, best, best_cost = self._local_round(states, actions, goal, mean, best, best_cost, lo, hi)
+                    if 2 * time.perf_counter() - t_local >= deadline:  # the next would overrun
+                        break
                 break
             if len(pool_lb) + 2 * self.batch > self.max_subdomains:
                 capped = True
@@ -242,6 +252,7 @@ class BaBPlanner(Planner):
                 now = time.perf_counter()
                 if now - t_local >= want or now >= deadline:
                     break
+            last_round = time.perf_counter() - t_round
             # prune: children and open subdomains that cannot beat the incumbent
             pool_lo = torch.cat([pool_lo, c_lo])
             pool_hi = torch.cat([pool_hi, c_hi])
