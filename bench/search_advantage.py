@@ -29,7 +29,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/formulations.py: the same model recipe
 
-SAMPLERS = ("mppi", "cem", "gd")
+SAMPLERS = ("mppi", "cem", "gd", "bab")  # compared against the MIP; bab: branch and bound on linear bounds
 
 
 def train_model(transitions: int, seconds: float, seed: int):
@@ -41,7 +41,8 @@ def train_model(transitions: int, seconds: float, seed: int):
     return model, checkpoint_meta(model, ds, None), epochs
 
 
-def plan_all(model, setup, probs, horizon: int, budget: float, formulation: str, seed: int) -> list[dict]:
+def plan_all(model, setup, probs, horizon: int, budget: float, formulation: str, seed: int,
+             planners=SAMPLERS) -> list[dict]:
     """Every planner once on every problem: rows with the plan's cost under the model."""
     from nn2mip.control.costs import Cost
     from nn2mip.control.factory import make_planner
@@ -49,7 +50,7 @@ def plan_all(model, setup, probs, horizon: int, budget: float, formulation: str,
 
     cost = Cost(norm="l1")
     rows = []
-    for name in ("mip", *SAMPLERS):
+    for name in ("mip", *planners):
         extra = {"formulation": formulation} if name == "mip" else {}
         p = make_planner(name, model, setup, horizon=horizon, time_limit=budget, cost=cost, seed=seed, **extra)
         for k, (hist, goal) in enumerate(probs):
@@ -71,7 +72,7 @@ def ratios(rows: list[dict], boot: int = 2000, seed: int = 0) -> dict:
     mip = {r["problem"]: r["objective"] for r in rows if r["planner"] == "mip"}
     out = {}
     rng = np.random.default_rng(seed)
-    for s in SAMPLERS:
+    for s in sorted((set(SAMPLERS) | {r["planner"] for r in rows}) - {"mip"}):
         rs = np.array([r["objective"] / mip[r["problem"]] for r in rows
                        if r["planner"] == s and r["objective"] is not None
                        and mip.get(r["problem"]) not in (None, 0.0)], float)
@@ -97,7 +98,7 @@ def plot(result: dict, path: Path) -> None:
     from nn2mip.experiments.common import save_figure
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    styles = {"mppi": "C0", "cem": "C1", "gd": "C2"}
+    styles = {"mppi": "C0", "cem": "C1", "gd": "C2", "bab": "C3"}
     for budget, dash in zip(result["budgets"], ("-", "--", ":")):
         for s in SAMPLERS:
             hs, med, lo, hi = [], [], [], []
@@ -125,6 +126,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--budgets", default="1", help="seconds per plan, comma-separated (e.g. 1,10)")
     ap.add_argument("--goals", type=int, default=20)
     ap.add_argument("--formulation", default="bigm")
+    ap.add_argument("--planners", default=",".join(SAMPLERS), help="compared against the MIP (default: %(default)s)")
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
@@ -135,6 +137,7 @@ def main(argv=None) -> dict:
     if args.quick:
         args.horizons, args.budgets, args.goals, args.train_seconds = "1,2", "1", 3, 5.0
     horizons = [int(h) for h in args.horizons.split(",")]
+    planners = tuple(p for p in args.planners.split(",") if p and p != "mip")
     budgets = [float(b) for b in args.budgets.split(",")]
     torch.set_num_threads(1)
 
@@ -154,13 +157,13 @@ def main(argv=None) -> dict:
               "cases": []}
     for budget in budgets:
         for h in horizons:
-            rows = plan_all(model, setup, probs, h, budget, args.formulation, args.seed)
+            rows = plan_all(model, setup, probs, h, budget, args.formulation, args.seed, planners)
             case = {"horizon": h, "budget": budget, "ratios": ratios(rows), "rows": rows}
             result["cases"].append(case)
             r = case["ratios"]
             print(f"H={h} {budget:g}s: " + ", ".join(
                 f"{s} {r[s]['mean']:.3f} [{r[s]['mean_interval_95'][0]:.3f}, {r[s]['mean_interval_95'][1]:.3f}]"
-                for s in SAMPLERS if r.get(s)) + f"; MIP proven {r['mip_proven_optimal_share']:.0%}",
+                for s in planners if r.get(s)) + f"; MIP proven {r['mip_proven_optimal_share']:.0%}",
                 file=sys.stderr, flush=True)
     result["seconds"] = round(time.perf_counter() - t0, 1)
     text = json.dumps(result, indent=1)
