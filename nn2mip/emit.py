@@ -50,6 +50,7 @@ class EmitRecord:
     binaries -> its parent node. With ``keep_rows`` (what formulations that cut over a ReLU's
     inputs ask for, :mod:`nn2mip.formulations`) ``affine`` maps an affine node name ->
     ``(units with a row, their input column indices, their weight rows, their biases)``.
+    ``extra`` maps a formulation's name -> what it wrote for this copy (its auxiliary variables).
     """
 
     values: dict = field(default_factory=dict)
@@ -60,6 +61,7 @@ class EmitRecord:
     n_vars: int = 0
     n_rows: int = 0
     n_binaries: int = 0
+    extra: dict = field(default_factory=dict)
 
 
 _NAME_BAD = re.compile(r"[^A-Za-z0-9_]")

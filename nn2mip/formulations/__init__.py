@@ -4,6 +4,8 @@
 * ``"ideal"`` (:class:`Ideal`): big-M plus the ideal-formulation inequalities of Anderson et
   al. (2020) over each unstable ReLU's input box, separated in rounds at the root LP before
   every solve.
+* ``"partition"`` (:class:`Partition`): big-M plus the partition-based rows of Tsay et al.
+  (2021), ``Partition(n=2)`` parts of each unstable ReLU's inputs, written at emission.
 
 :data:`FORMULATIONS` maps a name to its class; :func:`get_formulation` takes a name or an
 instance (``Ideal(rounds=5, time_budget=0.5)``).
@@ -15,9 +17,11 @@ from nn2mip.errors import Nn2mipError
 from nn2mip.formulations.base import CutReport, Formulation
 from nn2mip.formulations.bigm import BigM
 from nn2mip.formulations.ideal import Ideal
+from nn2mip.formulations.partition import Partition, PartitionError
 
 #: formulation name -> class
 FORMULATIONS = {BigM.name: BigM, Ideal.name: Ideal}
+FORMULATIONS[Partition.name] = Partition
 
 
 class FormulationError(Nn2mipError, ValueError):
@@ -35,3 +39,4 @@ def get_formulation(formulation) -> Formulation:
 
 
 __all__ = ["FORMULATIONS", "BigM", "CutReport", "Formulation", "FormulationError", "Ideal", "get_formulation"]
+__all__ += ["Partition", "PartitionError"]

@@ -43,5 +43,14 @@ class Formulation:
         return the added ``mip.Constr`` s and a report (None when the formulation adds nothing)."""
         return [], None
 
+    def extend(self, model, graph, record, prefix: str = "") -> int:
+        """Write the formulation's own variables and rows for one emitted graph copy (``graph``,
+        its ``EmitRecord``), right after emission; returns the variables added (0: none)."""
+        return 0
+
+    def complete_start(self, records, pairs: dict) -> None:
+        """Add start values of the variables :meth:`extend` wrote to ``pairs`` (model column
+        index -> ``(var, value)``, the values of a warm start's emitted variables)."""
+
     def __repr__(self):
         return f"{type(self).__name__}()"

@@ -249,6 +249,10 @@ class ProgramBase:
                 self.solver = solver.lower()
                 self._rebuild()
         start = self._start(warm_start) if warm_start is not None else None
+        if start:  # the formulation's own variables (partition's parts) get values too
+            pairs = {v.idx: (v, val) for v, val in start}
+            self.formulation.complete_start(self._emit_records(), pairs)
+            start = list(pairs.values())
         report = self.strengthen(time_limit) if self.formulation.keeps_rows else None
         if report is not None and time_limit is not None:  # the cut loop spends the solve's time
             time_limit = max(time_limit - report.seconds, 0.01)

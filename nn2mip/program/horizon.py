@@ -271,6 +271,7 @@ class Program(ProgramBase):
             self._constrain_outputs(g, nlo, nhi)
             rec = self._new_record()
             out = emit(g, model, parts, prefix=f"t{t}_", record=rec)
+            self.formulation.extend(model, g, rec, prefix=f"t{t}_")
             svars = self._state_vars(t + 1, out, nlo, nhi)
             empty = nlo > nhi
             if empty.any():

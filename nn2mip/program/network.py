@@ -37,6 +37,7 @@ class NetworkProgram(ProgramBase):
             start += s
         self.record = self._new_record()
         self.outputs = emit(g, self.model, parts, prefix="", record=self.record)
+        self.formulation.extend(self.model, g, self.record, prefix="")
         self._apply_fixed_inputs()  # fix_inputs survives a rebuild (a solve on another backend)
 
     def fix_inputs(self, x) -> None:

@@ -10,7 +10,7 @@ from nn2mip.formulations import FORMULATIONS, BigM, Ideal, get_formulation
 
 
 def test_names_and_instances():
-    assert list(FORMULATIONS) == ["bigm", "ideal"]
+    assert list(FORMULATIONS)[:2] == ["bigm", "ideal"] and "partition" in FORMULATIONS
     assert isinstance(get_formulation("bigm"), BigM) and isinstance(get_formulation("IDEAL"), Ideal)
     custom = Ideal(rounds=2)
     assert get_formulation(custom) is custom
