@@ -60,7 +60,10 @@ def add_parser(subparsers):
                    "shifted plan and the worker restarts; a hung solve is killed after max(60 s, 10 x "
                    "--time-limit). Default: on for the MIP planner, off for the samplers")
     p.add_argument("--formulation", default="bigm", metavar="NAME",
-                   help="MIP: ReLU formulation, 'bigm' (default) or 'ideal' (big-M plus root cuts, nn2mip.formulations)")
+                   help="MIP: ReLU formulation, 'bigm' (default), 'ideal' (big-M plus root cuts) or 'partition' "
+                   "(big-M plus partition-based rows), nn2mip.formulations")
+    p.add_argument("--bound-budget", type=float, default=None, metavar="S",
+                   help="MIP: seconds of LP bound tightening per step's re-tightening (default: none)")
     p.add_argument("--trust-region", action="store_true", help="keep MIP-predicted states in the data's box")
     p.add_argument("--warm-start", choices=("mppi", "shift", "none"), default="mppi",
                    help="MIP warm start: the cheaper of a quick MPPI plan and the shifted previous plan "
@@ -180,6 +183,8 @@ def run(args) -> int:
         from nn2mip.formulations import get_formulation
         get_formulation(args.formulation)  # an unknown name fails before any episode
     mip_kw = {**kw, "solver_options": solver_options, "formulation": args.formulation}
+    if args.bound_budget is not None:
+        mip_kw["bound_budget"] = args.bound_budget
     planners = {n: _planner(n, model, setup, args, mip_kw if n == "mip" else kw)
                 for n in names}
     steps = args.steps

@@ -45,7 +45,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar while building")
     p.add_argument("--formulation", default="bigm", metavar="NAME",
                    help="ReLU formulation: 'bigm' (default) or 'ideal' (big-M plus the ideal-formulation cuts "
-                        "separated at the root LP of the written problem)")
+                        "separated at the root LP of the written problem); 'partition': big-M plus the "
+                        "partition-based rows of Tsay et al. (2021)")
+    p.add_argument("--bound-budget", type=float, default=None, metavar="S",
+                   help="seconds of LP bound tightening (on the network, or on the horizon steps' graphs) before "
+                        "writing (default: none)")
     p.add_argument("-o", "--output", required=True, help="output path ending in .mps, .lp or .mps.gz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=run)
@@ -107,7 +111,7 @@ def run(args) -> int:
         if args.input_bounds is None:
             raise Nn2mipError("give --horizon H (a dynamics model) or --input-bounds LO,HI (a plain network)")
         prog = nn2mip.compile(model, input_bounds=parse_bounds(args.input_bounds, "--input-bounds"), passes=passes,
-                              solver=args.solver, formulation=args.formulation)
+                              solver=args.solver, formulation=args.formulation, bound_budget=args.bound_budget)
         path = _write(prog, args)
         print(f"wrote {path}: network, {_stats(prog)}")
         return 0
@@ -141,7 +145,7 @@ def run(args) -> int:
                           action_bounds=ab, action_values=None if values is None else list(values),
                           initial=initial, passes=passes, solver=args.solver, max_size=max_size,
                           progress=not args.no_progress and args.horizon >= 50,
-                          formulation=args.formulation)
+                          formulation=args.formulation, bound_budget=args.bound_budget)
     if goal is not None:
         if goal.ndim == 1 and goal.size == args.horizon * n and goal.size != n:
             goal = goal.reshape(args.horizon, n)

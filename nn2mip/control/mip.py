@@ -63,7 +63,9 @@ class MIPPlanner(Planner):
             re-tightening rebuilds (``Program.solver_options``).
         formulation: how unstable ReLUs are written: ``"bigm"`` (default) or ``"ideal"`` (big-M
             plus root cuts, :mod:`nn2mip.formulations`); the cut loop's time counts against
-            ``time_limit``.
+            ``time_limit``. ``"partition"``: big-M plus the partition-based rows (Tsay et al. 2021).
+        bound_budget: seconds of LP bound tightening per build, on every step's graph (each MPC
+            step's re-tightening included; ``nn2mip.compile(..., bound_budget=)``); None: none.
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
         action_region: a :class:`~nn2mip.control.region.PushRegion` (or any object with its
             ``add_to_mip`` / ``violation`` / ``project_plan`` methods) constraining the actions.
@@ -78,7 +80,7 @@ class MIPPlanner(Planner):
                  warm_planner=None, trust_region=None, terminal_tolerance: float | None = None,
                  action_region=None, solver_options: dict | None = None,
                  isolate: bool = False, compile_options: dict | None = None, compile_model=None,
-                 formulation="bigm", **kw):
+                 formulation="bigm", bound_budget=None, **kw):
         super().__init__(model, **kw)
         if warm_start not in (None, "shift", "mppi"):
             raise ValueError(f"warm_start must be None, 'shift' or 'mppi'; got {warm_start!r}")
@@ -116,7 +118,8 @@ class MIPPlanner(Planner):
             history=self.history, state_bounds=(self.state_low, self.state_high),
             action_bounds=(self.action_low, self.action_high),
             action_values=None if self.action_values is None else list(self.action_values),
-            solver=solver, **{"formulation": formulation, **(compile_options or {})})  # built on the solving backend
+            solver=solver, **{"formulation": formulation, "bound_budget": bound_budget,
+                              **(compile_options or {})})  # built on the solving backend
         self.compile_seconds = time.perf_counter() - t0
         self.solver_options = check_solver_options(solver, solver_options, self.program.model)
         self.program.solver_options = dict(self.solver_options)  # applied at every solve, after rebuilds

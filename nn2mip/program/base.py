@@ -99,6 +99,8 @@ class ProgramBase:
         self._cuts: list = []
         #: the :class:`~nn2mip.formulations.CutReport` of the last cut loop (None: none ran)
         self.cut_report = None
+        #: what LP bound tightening did (``compile(..., bound_budget=)``; None: none ran)
+        self.bound_report = None
         self._builders: list = []
         self._counts = (0, 0)
         self._objective_spec = None

@@ -14,6 +14,7 @@ from nn2mip.lowering import lower
 from nn2mip.program.base import bounds_pair
 from nn2mip.program.horizon import Program
 from nn2mip.program.network import NetworkProgram
+from nn2mip.program.step_bounds import BoundReport, check_budget, lp_tighten
 
 
 def compile_program(model, horizon: int | None = None, *, input_bounds=None, state_dim: int | None = None,
@@ -21,7 +22,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
                     step_passes=None, max_size: int | None = sizing.DEFAULT_MAX_SIZE, progress: bool = False,
-                    formulation="bigm",
+                    formulation="bigm", bound_budget=None,
                     **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
@@ -57,9 +58,15 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         formulation: how unstable ReLUs are written: ``"bigm"`` (the default) or ``"ideal"``
             (big-M plus the ideal-formulation cuts of Anderson et al. 2020, separated at the
             root before every solve), or a :class:`nn2mip.formulations.Formulation` instance
-            (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`.
+            (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`. ``"partition"``: big-M plus the
+            partition-based rows of Tsay et al. (2021), ``Partition(n=2)`` parts per unit.
+        bound_budget: seconds of LP bound tightening (:class:`nn2mip.passes.LpBounds`) per build,
+            after the default passes: on the network, or on every horizon step's graph once its
+            window is set (again at every ``set_initial`` re-tightening); None or 0: none. What
+            it did is ``prog.bound_report`` (:mod:`nn2mip.program.step_bounds`).
     """
     formulation = get_formulation(formulation)  # an unknown name fails before any lowering
+    budget = None if bound_budget is None else check_budget(bound_budget)
     if horizon is None:
         for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
                          ("action_bounds", action_bounds), ("action_values", action_values), ("initial", initial)):
@@ -67,8 +74,15 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                 raise ShapeError(f"{key}= needs horizon=; for a plain network pass input_bounds=(lo, hi)")
         graph = lower(model, input_bounds=input_bounds, frontend=frontend, passes=passes, debug=debug,
                       **lower_options)
+        report = None
+        if budget is not None:
+            report = BoundReport(budget=budget)
+            graph, step = lp_tighten(graph, budget)
+            report.add(step)
         check_emittable(graph)  # fail here, naming the node, not midway through emit
-        return NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
+        prog = NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
+        prog.bound_report = report
+        return prog
     if input_bounds is not None:
         raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")
     if state_dim is None or action_dim is None:
@@ -91,4 +105,4 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
                    bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan",
-                   progress=progress, formulation=formulation)
+                   progress=progress, formulation=formulation, bound_budget=budget)

@@ -57,6 +57,7 @@ from nn2mip.pipeline import PassManager
 from nn2mip.program import costs
 from nn2mip.program.base import ProgramBase, bounds_pair, finite, mip_bound, record_start
 from nn2mip.program.solution import Solution, values_of
+from nn2mip.program.step_bounds import BoundReport, check_budget, lp_tighten
 from nn2mip.solvers import SolveResult, make_model, no_cyclic_gc
 
 
@@ -72,8 +73,12 @@ class Program(ProgramBase):
     def __init__(self, base: Graph, horizon: int, state_dim: int, action_dim: int, history: int = 1,
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
                  bounds_through_time: bool = True, step_passes=None, solver: str = "cbc",
-                 name: str = "plan", progress: bool = False, formulation="bigm"):
+                 name: str = "plan", progress: bool = False, formulation="bigm", bound_budget=None):
         self._init_base(solver, formulation)
+        #: seconds of LP bound tightening per build (None: none), see :mod:`nn2mip.program.step_bounds`
+        self.bound_budget = None if bound_budget is None else check_budget(bound_budget)
+        #: the :class:`~nn2mip.program.step_bounds.BoundReport` of the last build (None without a budget)
+        self.bound_report = None
         self.progress = bool(progress)  # a progress bar over the steps of each build
         if int(horizon) < 1:
             raise ShapeError(f"horizon must be >= 1, got {horizon}")
@@ -244,6 +249,7 @@ class Program(ProgramBase):
         free_box = (np.concatenate(f_lo + A_lo[h - 1:]), np.concatenate(f_hi + A_hi[h - 1:]))
         self.graphs, self.records, self.binaries_per_step = [], [], []
         self.bounds_empty = []
+        report = None if self.bound_budget is None else BoundReport(budget=self.bound_budget)
         steps = range(H)
         if getattr(self, "progress", False):
             from tqdm.auto import tqdm
@@ -258,6 +264,9 @@ class Program(ProgramBase):
             forms = None if any(f is None for f in window_forms) else LinearForms.concat(window_forms)
             with np.errstate(invalid="ignore"):
                 g, next_forms = self._tighten_step(g, forms, free_box)
+            if report is not None:  # LP bounds: this step's fair share of the budget left
+                g, step = lp_tighten(g, max(self.bound_budget - report.seconds, 0.0) / (H - t))
+                report.add(step)
             window = np.concatenate(S_vars[t:t + h] + A_vars[t:t + h])
             parts, start = [], 0
             for node in g.inputs:
@@ -286,6 +295,7 @@ class Program(ProgramBase):
             self.graphs.append(g)
             self.records.append(rec)
             self.binaries_per_step.append(rec.n_binaries)
+        self.bound_report = report
         self._S, self._A = S_vars, A_vars
         self._S_lo, self._S_hi = S_lo, S_hi
         self._A_lo, self._A_hi = A_lo, A_hi

@@ -168,3 +168,21 @@ def test_export_unknown_formulation_is_one_line_error(ckpt, tmp_path, capsys):
                           "--formulation", "hull", "-o", tmp_path / "x.mps"], capsys)
     assert rc == 2 and len(err.strip().splitlines()) == 1
     assert "bigm, ideal" in err and not (tmp_path / "x.mps").exists()
+
+
+def test_export_partition_formulation_and_bound_budget_keep_the_optimum(ckpt, tmp_path, capsys):
+    args = [ckpt[0], "--horizon", 3, "--state-bounds=-5,5", "--action-bounds=-1,1", "--initial", "0.1,-0.2",
+            "--goal", "1,0.5"]
+    rows = {}
+    for name, extra in (("bigm", []), ("partition", ["--formulation", "partition"]),
+                        ("partition_lp", ["--formulation", "partition", "--bound-budget", "5"])):
+        out = tmp_path / f"{name}.mps"
+        rc, _, err = run_cli(["export", *args, *extra, "-o", out], capsys)
+        assert rc == 0, err
+        status, obj, h = highs_optimum(out)
+        rows[name] = (h.getNumRow(), obj)
+    assert rows["partition"][0] > rows["bigm"][0]
+    assert abs(rows["partition"][1] - rows["bigm"][1]) < 1e-6
+    assert abs(rows["partition_lp"][1] - rows["bigm"][1]) < 1e-6
+    rc, _, err = run_cli(["export", *args, "--bound-budget", "-1", "-o", tmp_path / "bad.mps"], capsys)
+    assert rc == 2 and "bound_budget" in err and len(err.strip().splitlines()) == 1

@@ -238,3 +238,19 @@ def test_ideal_formulation_plan_equals_brute_force_through_the_factory():
         assert p.last_stats["status"] == "optimal"
         assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
         np.testing.assert_allclose(p.last_solution.states, predict(model, *hist, plan), atol=1e-6)
+
+
+def test_partition_with_bounds_per_step_plan_equals_brute_force():
+    model = pwa_model()
+    cost = Cost("l1")
+    p = mip(model, action_values=VALUES, cost=cost, formulation="partition", bound_budget=2.0)
+    assert p.program.formulation.name == "partition" and p.program.bound_budget == 2.0
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        y0, goal = rng.uniform(-2.5, 2.5), rng.uniform(-2.5, 2.5, 1)
+        hist = (np.array([[y0]]), np.zeros((0, 1)))
+        p.plan(hist, goal)
+        best, _ = brute_force(model, hist, goal, cost)
+        assert p.last_stats["status"] == "optimal"
+        assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
+        assert len(p.program.bound_report.steps) == H  # re-tightened with the budget at every plan

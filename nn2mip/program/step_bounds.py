@@ -1,0 +1,111 @@
+"""Bounds per step under a time budget: ``compile(..., bound_budget=seconds)``.
+
+After the default passes (interval and symbolic bounds through time, stable ReLUs) each
+graph copy about to be emitted — the network once, or every horizon step once its window's
+bounds are set (so in MPC after every ``set_initial`` re-tightening) — gets LP-based bound
+tightening (:class:`nn2mip.passes.LpBounds`: two LPs per still-unstable ReLU over the
+triangle relaxation of the layers before it) and stable-ReLU removal again. Tightened output
+bounds flow into the next step's window box.
+
+The budget is seconds per build: step ``t`` may spend what is left divided by the steps left
+(early steps from a fixed initial state have few unstable units, so what they leave rolls
+on). A step that runs out keeps the bounds it had (LpBounds stops between units); a budget of
+0 (or None) runs no LP. :class:`BoundReport` says what the LPs did.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nn2mip.errors import ShapeError
+from nn2mip.ir import Graph
+
+
+@dataclass
+class BoundReport:
+    """What per-step LP bound tightening did in one build: per step (``steps``) and summed.
+    ``bigm_range`` is the sum of ``u - l`` over the ReLUs that need a binary (the big-M
+    constants' spread) before and after the LPs; ``binaries`` the count of such ReLUs."""
+
+    budget: float = 0.0
+    seconds: float = 0.0
+    lps: int = 0
+    tightened: int = 0
+    stabilised: int = 0
+    stopped: int = 0
+    binaries_before: int = 0
+    binaries_after: int = 0
+    bigm_range_before: float = 0.0
+    bigm_range_after: float = 0.0
+    steps: list = field(default_factory=list)
+
+    def add(self, step: dict) -> None:
+        self.steps.append(step)
+        for key in ("seconds", "lps", "tightened", "stabilised", "binaries_before", "binaries_after",
+                    "bigm_range_before", "bigm_range_after"):
+            setattr(self, key, getattr(self, key) + step[key])
+        self.stopped += int(step["stopped"] is not None)
+
+    def as_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in ("budget", "seconds", "lps", "tightened", "stabilised", "stopped",
+                                           "binaries_before", "binaries_after", "bigm_range_before",
+                                           "bigm_range_after")}
+        d["steps"] = list(self.steps)
+        return d
+
+
+def check_budget(budget) -> float:
+    """``bound_budget`` as seconds (None -> 0); a ShapeError for a negative, NaN or infinite one."""
+    if budget is None:
+        return 0.0
+    try:
+        b = float(budget)
+    except (TypeError, ValueError):
+        raise ShapeError(f"bound_budget must be seconds (a number >= 0) or None, got {budget!r}") from None
+    if not math.isfinite(b) or b < 0:
+        raise ShapeError(f"bound_budget must be finite seconds >= 0 (0 or None: no LP bounds), got {budget!r}")
+    return b
+
+
+def bigm_spread(graph: Graph) -> tuple[int, float]:
+    """ReLUs that need a binary, and the sum of their pre-activation widths ``u - l``."""
+    count, spread = 0, 0.0
+    for n in graph.topo():
+        if graph.op(n) != "act":
+            continue
+        needs, _ = graph.binary_relus(n)
+        d = graph.node(graph.parents(n)[0])
+        count += int(needs.sum())
+        spread += float(np.sum((d["ub"] - d["lb"])[needs]))
+    return count, spread
+
+
+def lp_tighten(graph: Graph, seconds: float) -> tuple[Graph, dict]:
+    """Run LpBounds for at most ``seconds`` (then StableRelu) on ``graph``; returns the graph
+    and the step's record (``lps``, ``tightened``, ``stabilised``, ``stopped``, widths)."""
+    from nn2mip.passes import LpBounds, StableRelu
+
+    b0, r0 = bigm_spread(graph)
+    rec = dict(seconds=0.0, lps=0, tightened=0, stabilised=0, stopped=None, binaries_before=b0,
+               binaries_after=b0, bigm_range_before=r0, bigm_range_after=r0)
+    if seconds <= 0 or b0 == 0:
+        rec["stopped"] = "budget" if seconds <= 0 and b0 else None
+        return graph, rec
+    t0 = time.perf_counter()
+    lp = LpBounds(time_limit=seconds, progress=False)
+    with np.errstate(invalid="ignore"):
+        graph, changed = lp.run(graph)
+        if changed:
+            graph, _ = StableRelu().run(graph)
+    b1, r1 = bigm_spread(graph)
+    rec.update(seconds=time.perf_counter() - t0, lps=lp.stats["lps"], tightened=lp.stats["tightened"],
+               stabilised=lp.stats["stabilised"], stopped=lp.stats["stopped"], binaries_after=b1,
+               bigm_range_after=r1)
+    return graph, rec
+
+
+__all__ = ["BoundReport", "bigm_spread", "check_budget", "lp_tighten"]
