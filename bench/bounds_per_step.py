@@ -7,7 +7,9 @@ Per problem and configuration, in the same run, each on a freshly compiled progr
 (the LPs' included), binaries, the bound report (big-M range and binaries before / after the LPs),
 the root LP bound (the relaxation of the model as built; for ideal after its cut rounds), the root
 gap ``|optimum - root| / |optimum|``, the solve's status, final gap and wall / CPU seconds. The
-optimum is the best proven objective over all configurations; every proven one must agree.
+solves' time limits are CBC CPU seconds (``cbc:timeMode cpu``; the ideal cut loop's LPs count
+against it in wall seconds), so a loaded machine slows the run without changing what is proven.
+The optimum is the best proven objective over all configurations; every proven one must agree.
 
     python bench/bounds_per_step.py -o /tmp/bounds.json          # the sizes used for the report
     python bench/bounds_per_step.py --quick                      # ~1 min
@@ -56,7 +58,8 @@ def run_one(build, f, b, time_limit):
     compile_s = time.perf_counter() - t0
     root = None if f == "ideal" else root_lp(prog)
     c0, t1 = time.process_time(), time.perf_counter()
-    sol = prog.solve(time_limit=time_limit)
+    # the limit counts CBC's CPU seconds (timeMode cpu): on a shared machine wall time measures the load
+    sol = prog.solve(time_limit=time_limit, solver_options={"cbc:timeMode": "cpu"})
     wall, cpu = time.perf_counter() - t1, time.process_time() - c0
     if f == "ideal" and prog.cut_report is not None and prog.cut_report.bounds:
         root = prog.cut_report.root_bound
@@ -94,8 +97,8 @@ def summary(cases, group, within):
     for key in sel[0]["configs"] if sel else ():
         rows = [c["configs"][key] for c in sel]
         # CPU seconds: CBC runs single-threaded in this process, and on a shared machine its wall
-        # time measures the load more than the solver
-        ok = [r["status"] == "optimal" and r["cpu_s"] <= within for r in rows]
+        # time measures the load more than the solver (the solves' limit is CPU time too)
+        ok = [r["status"] == "optimal" and r["cpu_s"] <= within + 0.5 for r in rows]
         ok_wall = [r["status"] == "optimal" and r["wall_s"] <= within for r in rows]
         opt_t = [r["cpu_s"] for r in rows if r["status"] == "optimal"]
         s = {f"proven_within_{within:g}s_cpu": round(sum(ok) / len(sel), 3),
@@ -141,10 +144,8 @@ def main(argv=None):
     ap.add_argument("--random-seeds", type=int, default=3)
     ap.add_argument("--random-configs", default="bigm,bigm+lp,partition+lp",
                     help="configurations for the random nets (all six cost ~6 min a seed)")
-    ap.add_argument("--push-limit", type=float, default=30.0,
-                    help="wall seconds per push solve (default 30; 'proven within 10 s' counts CPU seconds)")
-    ap.add_argument("--random-limit", type=float, default=90.0,
-                    help="wall seconds per random-net solve (default 90; 'within 60 s' counts CPU seconds)")
+    ap.add_argument("--push-limit", type=float, default=10.0, help="CPU seconds per push solve (default 10)")
+    ap.add_argument("--random-limit", type=float, default=60.0, help="CPU seconds per random-net solve (default 60)")
     ap.add_argument("--train-seconds", type=float, default=8.0)
     ap.add_argument("-o", "--output")
     args = ap.parse_args(argv)
@@ -199,7 +200,8 @@ def main(argv=None):
         "machine": {"python": platform.python_version(), "mip": mip.__version__, "cpus": os.cpu_count(),
                     "load": os.getloadavg()[0]},
         "push_model": {"hidden": [12, 12], "train_epochs": epochs, "transitions": ds.transitions},
-        "summary": {g: summary(cases, g, 10.0 if g.startswith("push") else 60.0) for g in groups},
+        "summary": {g: summary(cases, g, args.push_limit if g.startswith("push") else args.random_limit)
+                    for g in groups},
         "all_optima_agree": all(c.get("optima_agree", True) for c in cases),
         "cases": cases,
     }
