@@ -65,7 +65,10 @@ class MIPPlanner(Planner):
             plus root cuts, :mod:`nn2mip.formulations`); the cut loop's time counts against
             ``time_limit``. ``"partition"``: big-M plus the partition-based rows (Tsay et al. 2021).
         bound_budget: seconds of LP bound tightening per build, on every step's graph (each MPC
-            step's re-tightening included; ``nn2mip.compile(..., bound_budget=)``); None: none.
+            step's re-tightening included; ``nn2mip.compile(..., bound_budget=)``); None or 0:
+            none. The default ``"auto"`` is 10 % of ``time_limit`` (taken off the solve's limit):
+            on the 24-ReLU pushing MIPs it proved 4 of 4 H = 2 problems within 10 s CPU where
+            big-M alone proved 3, and shrank every H = 5 root gap (``bench/bounds_per_step.py``).
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
         action_region: a :class:`~nn2mip.control.region.PushRegion` (or any object with its
             ``add_to_mip`` / ``violation`` / ``project_plan`` methods) constraining the actions.
@@ -80,7 +83,7 @@ class MIPPlanner(Planner):
                  warm_planner=None, trust_region=None, terminal_tolerance: float | None = None,
                  action_region=None, solver_options: dict | None = None,
                  isolate: bool = False, compile_options: dict | None = None, compile_model=None,
-                 formulation="bigm", bound_budget=None, **kw):
+                 formulation="bigm", bound_budget="auto", **kw):
         super().__init__(model, **kw)
         if warm_start not in (None, "shift", "mppi"):
             raise ValueError(f"warm_start must be None, 'shift' or 'mppi'; got {warm_start!r}")
@@ -110,6 +113,8 @@ class MIPPlanner(Planner):
         self.trust_region = None if trust_region is None else tuple(
             np.broadcast_to(np.asarray(b, float), (self.state_dim,)).copy() for b in trust_region)
         self.terminal_tolerance = terminal_tolerance
+        if isinstance(bound_budget, str) and bound_budget == "auto":
+            bound_budget = 0.1 * self.time_limit
         t0 = time.perf_counter()
         import nn2mip
 

@@ -254,3 +254,10 @@ def test_partition_with_bounds_per_step_plan_equals_brute_force():
         assert p.last_stats["status"] == "optimal"
         assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
         assert len(p.program.bound_report.steps) == H  # re-tightened with the budget at every plan
+
+
+def test_bound_budget_defaults_to_a_tenth_of_the_time_limit():
+    assert mip(time_limit=2.0).program.bound_budget == pytest.approx(0.2)
+    assert mip(bound_budget=None).program.bound_budget is None
+    off = mip(bound_budget=0)
+    assert off.program.bound_report.lps == 0
