@@ -3,7 +3,7 @@
 After the default passes (interval and symbolic bounds through time, stable ReLUs) each
 graph copy about to be emitted — the network once, or every horizon step once its window's
 bounds are set (so in MPC after every ``set_initial`` re-tightening) — gets LP-based bound
-tightening (:class:`nn2mip.passes.LpBounds`: two LPs per still-unstable ReLU over the
+tightening (:class:`nn2mip.passes.LpBounds` on CBC: two LPs per still-unstable ReLU over the
 triangle relaxation of the layers before it) and stable-ReLU removal again. Tightened output
 bounds flow into the next step's window box.
 
@@ -96,7 +96,10 @@ def lp_tighten(graph: Graph, seconds: float) -> tuple[Graph, dict]:
         rec["stopped"] = "budget" if seconds <= 0 and b0 else None
         return graph, rec
     t0 = time.perf_counter()
-    lp = LpBounds(time_limit=seconds, progress=False)
+    # CBC's LPs (through python-mip), not highspy's: in the MPC planner's worker process, which
+    # also runs python-mip's CBC, highspy's LPs hung past the worker's 60 s watchdog (the
+    # qualitative push_t quick run); CBC's are slower (2.5-3x here) but cannot meet that
+    lp = LpBounds(time_limit=seconds, progress=False, solver="cbc")
     with np.errstate(invalid="ignore"):
         graph, changed = lp.run(graph)
         if changed:
