@@ -63,7 +63,7 @@ def add_parser(subparsers):
                    help="MIP: ReLU formulation, 'bigm' (default), 'ideal' (big-M plus root cuts) or 'partition' "
                    "(big-M plus partition-based rows), nn2mip.formulations")
     p.add_argument("--bound-budget", type=float, default=None, metavar="S",
-                   help="MIP: seconds of LP bound tightening per re-tightening (default: 10 %% of --time-limit; 0: none)")
+                   help="MIP: seconds of LP bound tightening per re-tightening (default: none)")
     p.add_argument("--trust-region", action="store_true", help="keep MIP-predicted states in the data's box")
     p.add_argument("--warm-start", choices=("mppi", "shift", "none"), default="mppi",
                    help="MIP warm start: the cheaper of a quick MPPI plan and the shifted previous plan "

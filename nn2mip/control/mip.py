@@ -65,10 +65,10 @@ class MIPPlanner(Planner):
             plus root cuts, :mod:`nn2mip.formulations`); the cut loop's time counts against
             ``time_limit``. ``"partition"``: big-M plus the partition-based rows (Tsay et al. 2021).
         bound_budget: seconds of LP bound tightening per build, on every step's graph (each MPC
-            step's re-tightening included; ``nn2mip.compile(..., bound_budget=)``); None or 0:
-            none. The default ``"auto"`` is 10 % of ``time_limit`` (taken off the solve's limit):
-            on the 24-ReLU pushing MIPs it proved 4 of 4 H = 2 problems within 10 s CPU where
-            big-M alone proved 3, and shrank every H = 5 root gap (``bench/bounds_per_step.py``).
+            step's re-tightening included; ``nn2mip.compile(..., bound_budget=)``, its LPs on CBC,
+            see :mod:`nn2mip.program.step_bounds`), taken off the solve's limit; None (default):
+            none. Off by default: with 1 s steps a share of the step buys CBC 2-5 LPs, too few to
+            tighten anything (the gains of ``bench/bounds_per_step.py`` took 48-120 LPs).
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
         action_region: a :class:`~nn2mip.control.region.PushRegion` (or any object with its
             ``add_to_mip`` / ``violation`` / ``project_plan`` methods) constraining the actions.
@@ -83,7 +83,7 @@ class MIPPlanner(Planner):
                  warm_planner=None, trust_region=None, terminal_tolerance: float | None = None,
                  action_region=None, solver_options: dict | None = None,
                  isolate: bool = False, compile_options: dict | None = None, compile_model=None,
-                 formulation="bigm", bound_budget="auto", **kw):
+                 formulation="bigm", bound_budget=None, **kw):
         super().__init__(model, **kw)
         if warm_start not in (None, "shift", "mppi"):
             raise ValueError(f"warm_start must be None, 'shift' or 'mppi'; got {warm_start!r}")
@@ -113,8 +113,6 @@ class MIPPlanner(Planner):
         self.trust_region = None if trust_region is None else tuple(
             np.broadcast_to(np.asarray(b, float), (self.state_dim,)).copy() for b in trust_region)
         self.terminal_tolerance = terminal_tolerance
-        if isinstance(bound_budget, str) and bound_budget == "auto":
-            bound_budget = 0.1 * self.time_limit
         t0 = time.perf_counter()
         import nn2mip
 
@@ -123,7 +121,7 @@ class MIPPlanner(Planner):
             history=self.history, state_bounds=(self.state_low, self.state_high),
             action_bounds=(self.action_low, self.action_high),
             action_values=None if self.action_values is None else list(self.action_values),
-            solver=solver, **{"formulation": formulation, "bound_budget": bound_budget,
+            solver=solver, **{"formulation": formulation, "bound_budget": bound_budget, "bound_solver": "cbc",
                               **(compile_options or {})})  # built on the solving backend
         self.compile_seconds = time.perf_counter() - t0
         self.solver_options = check_solver_options(solver, solver_options, self.program.model)

@@ -22,7 +22,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
                     step_passes=None, max_size: int | None = sizing.DEFAULT_MAX_SIZE, progress: bool = False,
-                    formulation="bigm", bound_budget=None,
+                    formulation="bigm", bound_budget=None, bound_solver: str = "highspy",
                     **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
@@ -64,6 +64,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             after the default passes: on the network, or on every horizon step's graph once its
             window is set (again at every ``set_initial`` re-tightening); None or 0: none. What
             it did is ``prog.bound_report`` (:mod:`nn2mip.program.step_bounds`).
+        bound_solver: the backend of those LPs, ``"highspy"`` (default) or ``"cbc"``.
     """
     formulation = get_formulation(formulation)  # an unknown name fails before any lowering
     budget = None if bound_budget is None else check_budget(bound_budget)
@@ -77,7 +78,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         report = None
         if budget is not None:
             report = BoundReport(budget=budget)
-            graph, step = lp_tighten(graph, budget)
+            graph, step = lp_tighten(graph, budget, solver=bound_solver)
             report.add(step)
         check_emittable(graph)  # fail here, naming the node, not midway through emit
         prog = NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
@@ -105,4 +106,5 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
                    bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan",
-                   progress=progress, formulation=formulation, bound_budget=budget)
+                   progress=progress, formulation=formulation, bound_budget=budget,
+                   bound_solver=bound_solver)

@@ -73,12 +73,14 @@ class Program(ProgramBase):
     def __init__(self, base: Graph, horizon: int, state_dim: int, action_dim: int, history: int = 1,
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
                  bounds_through_time: bool = True, step_passes=None, solver: str = "cbc",
-                 name: str = "plan", progress: bool = False, formulation="bigm", bound_budget=None):
+                 name: str = "plan", progress: bool = False, formulation="bigm", bound_budget=None,
+                 bound_solver: str = "highspy"):
         self._init_base(solver, formulation)
         #: seconds of LP bound tightening per build (None: none), see :mod:`nn2mip.program.step_bounds`
         self.bound_budget = None if bound_budget is None else check_budget(bound_budget)
         #: the :class:`~nn2mip.program.step_bounds.BoundReport` of the last build (None without a budget)
         self.bound_report = None
+        self.bound_solver = bound_solver  # the LPs' backend: "highspy" or "cbc"
         self.progress = bool(progress)  # a progress bar over the steps of each build
         if int(horizon) < 1:
             raise ShapeError(f"horizon must be >= 1, got {horizon}")
@@ -265,7 +267,8 @@ class Program(ProgramBase):
             with np.errstate(invalid="ignore"):
                 g, next_forms = self._tighten_step(g, forms, free_box)
             if report is not None:  # LP bounds: this step's fair share of the budget left
-                g, step = lp_tighten(g, max(self.bound_budget - report.seconds, 0.0) / (H - t))
+                g, step = lp_tighten(g, max(self.bound_budget - report.seconds, 0.0) / (H - t),
+                                     solver=self.bound_solver)
                 report.add(step)
             window = np.concatenate(S_vars[t:t + h] + A_vars[t:t + h])
             parts, start = [], 0

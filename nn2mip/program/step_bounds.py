@@ -3,7 +3,7 @@
 After the default passes (interval and symbolic bounds through time, stable ReLUs) each
 graph copy about to be emitted — the network once, or every horizon step once its window's
 bounds are set (so in MPC after every ``set_initial`` re-tightening) — gets LP-based bound
-tightening (:class:`nn2mip.passes.LpBounds` on CBC: two LPs per still-unstable ReLU over the
+tightening (:class:`nn2mip.passes.LpBounds`: two LPs per still-unstable ReLU over the
 triangle relaxation of the layers before it) and stable-ReLU removal again. Tightened output
 bounds flow into the next step's window box.
 
@@ -11,6 +11,12 @@ The budget is seconds per build: step ``t`` may spend what is left divided by th
 (early steps from a fixed initial state have few unstable units, so what they leave rolls
 on). A step that runs out keeps the bounds it had (LpBounds stops between units); a budget of
 0 (or None) runs no LP. :class:`BoundReport` says what the LPs did.
+
+The LPs run on highspy by default (``bound_solver="highspy"``, warm-started: ~6 ms an LP on the
+24-ReLU pushing steps) or on CBC through python-mip (``"cbc"``, ~20 ms an LP there, python-mip
+re-solving from scratch). :class:`~nn2mip.control.mip.MIPPlanner` uses CBC: in its worker
+process, which also runs python-mip's CBC, highspy's LPs hung past the worker's 60 s watchdog
+(the qualitative push_t quick run, three times of three).
 """
 
 from __future__ import annotations
@@ -84,9 +90,10 @@ def bigm_spread(graph: Graph) -> tuple[int, float]:
     return count, spread
 
 
-def lp_tighten(graph: Graph, seconds: float) -> tuple[Graph, dict]:
-    """Run LpBounds for at most ``seconds`` (then StableRelu) on ``graph``; returns the graph
-    and the step's record (``lps``, ``tightened``, ``stabilised``, ``stopped``, widths)."""
+def lp_tighten(graph: Graph, seconds: float, solver: str = "highspy") -> tuple[Graph, dict]:
+    """Run LpBounds (its LPs on ``solver``) for at most ``seconds`` (then StableRelu) on ``graph``;
+    returns the graph and the step's record (``lps``, ``tightened``, ``stabilised``, ``stopped``,
+    widths)."""
     from nn2mip.passes import LpBounds, StableRelu
 
     b0, r0 = bigm_spread(graph)
@@ -96,10 +103,7 @@ def lp_tighten(graph: Graph, seconds: float) -> tuple[Graph, dict]:
         rec["stopped"] = "budget" if seconds <= 0 and b0 else None
         return graph, rec
     t0 = time.perf_counter()
-    # CBC's LPs (through python-mip), not highspy's: in the MPC planner's worker process, which
-    # also runs python-mip's CBC, highspy's LPs hung past the worker's 60 s watchdog (the
-    # qualitative push_t quick run); CBC's are slower (2.5-3x here) but cannot meet that
-    lp = LpBounds(time_limit=seconds, progress=False, solver="cbc")
+    lp = LpBounds(time_limit=seconds, progress=False, solver=solver)
     with np.errstate(invalid="ignore"):
         graph, changed = lp.run(graph)
         if changed:

@@ -256,8 +256,9 @@ def test_partition_with_bounds_per_step_plan_equals_brute_force():
         assert len(p.program.bound_report.steps) == H  # re-tightened with the budget at every plan
 
 
-def test_bound_budget_defaults_to_a_tenth_of_the_time_limit():
-    assert mip(time_limit=2.0).program.bound_budget == pytest.approx(0.2)
-    assert mip(bound_budget=None).program.bound_budget is None
+def test_bound_budget_is_off_by_default_and_runs_on_cbc():
+    assert mip().program.bound_budget is None and mip().program.bound_report is None
     off = mip(bound_budget=0)
     assert off.program.bound_report.lps == 0
+    on = mip(bound_budget=5.0)
+    assert on.program.bound_solver == "cbc"

@@ -92,12 +92,13 @@ def test_set_initial_re_tightens_with_the_budget(dynamics):
     assert prog.bound_report.lps > 0
 
 
-def test_network_compile_with_a_budget():
+@pytest.mark.parametrize("lp_solver", ["highspy", "cbc"])
+def test_network_compile_with_a_budget(lp_solver):
     torch.manual_seed(3)
     net = nn.Sequential(nn.Linear(3, 16), nn.ReLU(), nn.Linear(16, 16), nn.ReLU(), nn.Linear(16, 1)).double()
     objs = []
     for budget in (None, 10.0):
-        prog = nn2mip.compile(net, input_bounds=(-1, 1), bound_budget=budget)
+        prog = nn2mip.compile(net, input_bounds=(-1, 1), bound_budget=budget, bound_solver=lp_solver)
         prog.model.objective = mip.maximize(prog.outputs[0] + 0)
         sol = prog.solve(gap=0, tolerances=TOL)
         assert sol.status == "optimal"
