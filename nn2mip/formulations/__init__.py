@@ -8,6 +8,8 @@
   finite bounds, Gurobi).
 * ``"gurobi-max"`` (:class:`GurobiMax`): Gurobi's general constraint ``y = max_(x, 0)``
   (``solver="gurobi"`` through gurobipy).
+* ``"partition"`` (:class:`Partition`): big-M plus the partition-based rows of Tsay et al.
+  (2021), ``Partition(n=2)`` parts of each unstable ReLU's inputs, written at emission.
 
 :data:`FORMULATIONS` maps a name to its class; :func:`get_formulation` takes a name or an
 instance (``Ideal(rounds=5, time_budget=0.5)``).
@@ -19,10 +21,12 @@ from nn2mip.errors import Nn2mipError
 from nn2mip.formulations.base import CutReport, Formulation
 from nn2mip.formulations.bigm import BigM
 from nn2mip.formulations.ideal import Ideal
+from nn2mip.formulations.partition import Partition, PartitionError
 from nn2mip.formulations.sos1 import GurobiMax, Sos1
 
 #: formulation name -> class
 FORMULATIONS = {BigM.name: BigM, Ideal.name: Ideal}
+FORMULATIONS[Partition.name] = Partition
 FORMULATIONS.update({Sos1.name: Sos1, GurobiMax.name: GurobiMax})
 
 
@@ -41,4 +45,4 @@ def get_formulation(formulation) -> Formulation:
 
 
 __all__ = ["FORMULATIONS", "BigM", "CutReport", "Formulation", "FormulationError", "Ideal", "get_formulation"]
-__all__ += ["GurobiMax", "Sos1"]
+__all__ += ["GurobiMax", "Partition", "PartitionError", "Sos1"]

@@ -14,6 +14,7 @@ from nn2mip.lowering import lower
 from nn2mip.program.base import bounds_pair
 from nn2mip.program.horizon import Program
 from nn2mip.program.network import NetworkProgram
+from nn2mip.program.step_bounds import BoundReport, check_budget, lp_tighten
 
 
 def compile_program(model, horizon: int | None = None, *, input_bounds=None, state_dim: int | None = None,
@@ -21,7 +22,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     action_values=None, initial=None, passes="default", bounds_through_time: bool | None = None,
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
                     step_passes=None, max_size: int | None = sizing.DEFAULT_MAX_SIZE, progress: bool = False,
-                    formulation="bigm",
+                    formulation="bigm", bound_budget=None, bound_solver: str = "highspy",
                     **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
@@ -58,12 +59,19 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             (big-M plus the ideal-formulation cuts of Anderson et al. 2020, separated at the
             root before every solve), ``"sos1"`` (SOS1 complementarity, no big-M: CBC, Gurobi),
             ``"gurobi-max"`` (Gurobi's max_ general constraint, solver="gurobi"), or a :class:`nn2mip.formulations.Formulation` instance
-            (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`.
+            (``Ideal(rounds=5)``); see :mod:`nn2mip.formulations`. ``"partition"``: big-M plus the
+            partition-based rows of Tsay et al. (2021), ``Partition(n=2)`` parts per unit.
         approximate (a lower option): ``{"tanh": 0.01, ...}`` compiles tanh / sigmoid / softplus /
             SiLU as piecewise-linear interpolants within that maximum error over each unit's
             pre-activation bounds (:mod:`nn2mip.smooth`); plain networks (``input_bounds=``) only.
+        bound_budget: seconds of LP bound tightening (:class:`nn2mip.passes.LpBounds`) per build,
+            after the default passes: on the network, or on every horizon step's graph once its
+            window is set (again at every ``set_initial`` re-tightening); None or 0: none. What
+            it did is ``prog.bound_report`` (:mod:`nn2mip.program.step_bounds`).
+        bound_solver: the backend of those LPs, ``"highspy"`` (default) or ``"cbc"``.
     """
     formulation = get_formulation(formulation)  # an unknown name fails before any lowering
+    budget = None if bound_budget is None else check_budget(bound_budget)
     if horizon is None:
         for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
                          ("action_bounds", action_bounds), ("action_values", action_values), ("initial", initial)):
@@ -72,9 +80,16 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         graph = lower(model, input_bounds=input_bounds, frontend=frontend, passes=passes, debug=debug,
                       **lower_options)
         formulation.check_solver(solver)
+        report = None
+        if budget is not None:
+            report = BoundReport(budget=budget)
+            graph, step = lp_tighten(graph, budget, solver=bound_solver)
+            report.add(step)
         # fail here, naming the node, not midway through emit
         check_emittable(graph, "bigm" if formulation.needs_bounds(solver) else formulation.encoding)
-        return NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
+        prog = NetworkProgram(graph, solver=solver, name=name or "net", formulation=formulation)
+        prog.bound_report = report
+        return prog
     if input_bounds is not None:
         raise ShapeError("with horizon= give state_bounds= and action_bounds= instead of input_bounds=")
     if lower_options.get("approximate") is not None:
@@ -103,4 +118,5 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
     return Program(base, horizon, state_dim, action_dim, history, state_bounds=state_bounds,
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
                    bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan",
-                   progress=progress, formulation=formulation)
+                   progress=progress, formulation=formulation, bound_budget=budget,
+                   bound_solver=bound_solver)

@@ -238,3 +238,27 @@ def test_ideal_formulation_plan_equals_brute_force_through_the_factory():
         assert p.last_stats["status"] == "optimal"
         assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
         np.testing.assert_allclose(p.last_solution.states, predict(model, *hist, plan), atol=1e-6)
+
+
+def test_partition_with_bounds_per_step_plan_equals_brute_force():
+    model = pwa_model()
+    cost = Cost("l1")
+    p = mip(model, action_values=VALUES, cost=cost, formulation="partition", bound_budget=2.0)
+    assert p.program.formulation.name == "partition" and p.program.bound_budget == 2.0
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        y0, goal = rng.uniform(-2.5, 2.5), rng.uniform(-2.5, 2.5, 1)
+        hist = (np.array([[y0]]), np.zeros((0, 1)))
+        p.plan(hist, goal)
+        best, _ = brute_force(model, hist, goal, cost)
+        assert p.last_stats["status"] == "optimal"
+        assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
+        assert len(p.program.bound_report.steps) == H  # re-tightened with the budget at every plan
+
+
+def test_bound_budget_is_off_by_default_and_runs_on_cbc():
+    assert mip().program.bound_budget is None and mip().program.bound_report is None
+    off = mip(bound_budget=0)
+    assert off.program.bound_report.lps == 0
+    on = mip(bound_budget=5.0)
+    assert on.program.bound_solver == "cbc"
