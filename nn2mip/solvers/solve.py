@@ -100,6 +100,10 @@ def _collect(model: mip.Model, status: str, time_limit=None) -> SolveResult:
         res.best_bound = math.nan
     if status == "optimal" and has_x and not math.isfinite(res.best_bound):
         res.best_bound = res.objective
+    if status == "optimal" and has_x and model.num_int == 0 and math.isfinite(res.objective):
+        # an LP solved to optimality is its own bound; HiGHS reports its MIP dual bound, 0.0 on a
+        # model without integers (a network whose ReLUs are all stable: the optimum 24.7, "bound" 0)
+        res.best_bound = res.objective
     if math.isfinite(res.best_bound):
         res.bound_source = "solver"
     if status in ("feasible", "no_solution") and not _stopped_bound_proven(model, res):

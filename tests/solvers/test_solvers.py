@@ -372,3 +372,17 @@ def test_a_gap_0_cbc_optimum_is_the_optimum_not_within_cbcs_cutoff_increment():
             assert c * net(torch.tensor(sol.inputs)).item() == pytest.approx(sol.objective, abs=1e-9)
         found[solver] = sol.objective
     assert found["cbc"] == pytest.approx(found["highs"], abs=1e-8)
+
+
+@pytest.mark.parametrize("solver", ["cbc", "highs"])
+def test_an_lp_solved_to_optimality_is_its_own_bound(solver):
+    """A model without integers (every ReLU stable): HiGHS' MIP dual bound is 0.0 there, not a
+    bound of the optimum; the reported bound is the LP optimum."""
+    m = solvers.make_model(solver, "lp")
+    x = m.add_var(lb=1.0, ub=3.0)
+    y = m.add_var(lb=2.0, ub=5.0)
+    m.add_constr(x + y >= 4.5)
+    m.objective = mip.minimize(2 * x + 3 * y + 10)
+    res = solvers.solve_model(m, solver=solver)
+    assert res.status == "optimal" and res.objective == pytest.approx(2 * 2.5 + 3 * 2 + 10)
+    assert res.best_bound == pytest.approx(res.objective) and res.bound_source == "solver"
