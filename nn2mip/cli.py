@@ -25,7 +25,9 @@ and gradient planners on the same model.
 
 The commands, in pipeline order:
   collect -> train -> sparsify -> export / inspect -> control
-  (demo runs them all, end to end, on a small pushing task)"""
+  (demo runs them all, end to end, on a small pushing task)
+
+verify certifies a classifier (ONNX or torch) over epsilon-balls around inputs."""
 
 EPILOG = """\
 a typical run (the spectrum's files are listed in runs/push/spectrum.json):
@@ -47,6 +49,7 @@ COMMANDS = {
     "inspect": "show a model's dimensions and its IR before and after each pass",
     "control": "run closed-loop MPC episodes with the MIP and other planners",
     "demo": "run the whole pipeline end to end on the embedded CBC solver",
+    "verify": "certify a classifier's predictions over epsilon-balls (a MIP each)",
 }
 
 

@@ -90,6 +90,14 @@ def source(tmp_path_factory):
         (d / name).write_text("the user's own file\n")
     (d / "spec").mkdir()
     (d / "spec" / "spectrum.json").write_text("{}\n")
+    # a 2-input, 3-class classifier for verify, and its inputs good and bad
+    clf = torch.nn.Sequential(torch.nn.Linear(2, 4), torch.nn.ReLU(), torch.nn.Linear(4, 3)).eval()
+    torch.export.save(torch.export.export(clf, (torch.zeros(1, 2),)), d / "clf.pt2")
+    np.save(d / "x2.npy", np.array([[0.3, -0.5], [0.1, 0.2]]))
+    np.save(d / "x2_nan.npy", np.array([[0.3, np.nan]]))
+    np.save(d / "x3.npy", np.zeros(3))
+    (d / "verified").mkdir()
+    (d / "verified" / "verify.json").write_text("{}\n")
     return d, marker
 
 
@@ -179,6 +187,7 @@ def _model_commands(path):
         "inspect": ["inspect", path],
         "control": ["control", "push_t", "--model", path, "-o", "out.json", "--no-progress"],
         "sparsify_start": ["sparsify", "data.npz", "--model", path, "-o", "spec_new", "--quick", "--no-progress"],
+        "verify": ["verify", path, "--input", "x2.npy", "--epsilon", 0.1],
     }
 
 
@@ -266,6 +275,33 @@ VALUE_CASES = [
     ("export-output-under-a-file", ["export", "model.pt", "--horizon", 2, "-o", "exists.mps/o.mps"],
      r"is a file"),
     ("export-output-format", ["export", "model.pt", "--horizon", 2, "-o", "o.txt"], r"format"),
+    # verify: the query, the inputs, the output folder
+    ("verify-epsilon-0", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0], r"--epsilon.*above 0"),
+    ("verify-epsilon-neg", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon=-0.1"], r"--epsilon.*above 0"),
+    ("verify-epsilon-nan", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", "nan"], r"--epsilon.*finite"),
+    ("verify-norm-l2", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--norm", "l2"],
+     r"norm 'l2' is not supported"),
+    ("verify-input-nan", ["verify", "clf.pt2", "--input", "x2_nan.npy", "--epsilon", 0.1], r"non-finite.*nan"),
+    ("verify-input-shape", ["verify", "clf.pt2", "--input", "x3.npy", "--epsilon", 0.1], r"shape \(3,\).*2 numbers"),
+    ("verify-input-missing", ["verify", "clf.pt2", "--input", "nothing.npy", "--epsilon", 0.1], r"no such"),
+    ("verify-input-not-npy", ["verify", "clf.pt2", "--input", "model.pt", "--epsilon", 0.1], r"--input"),
+    ("verify-input-pickle", ["verify", "clf.pt2", "--input", "evil_pickle.npz", "--epsilon", 0.1], r"--input"),
+    ("verify-label-range", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--label", 7],
+     r"label 7 is not a class"),
+    ("verify-label-not-int", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--label", "0.5"],
+     r"--label.*class indices"),
+    ("verify-target-is-label", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--label", 1,
+                                "--target", 1], r"target 1 is the label itself"),
+    ("verify-clip-reversed", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--clip", "1,0"],
+     r"above upper|not a range"),
+    ("verify-input-outside-clip", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--clip", "0,1"],
+     r"outside the clip range"),
+    ("verify-time-limit-0", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--time-limit", 0],
+     r"--time-limit.*above 0"),
+    ("verify-out-exists", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--out", "verified"],
+     r"exists.*--force"),
+    ("verify-out-is-a-file", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--out", "exists.json"],
+     r"is a file"),
 ]
 
 

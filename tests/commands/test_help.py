@@ -60,7 +60,8 @@ def test_top_level_help_describes_the_pipeline(helps):
     assert "mixed-integer program" in text and "collect -> train -> sparsify -> export / inspect -> control\n" in text
     listed = [line.split()[0] for line in text.splitlines() if line.startswith("    ") and line.split()]
     assert [c for c in listed if c in cli.COMMANDS] == ["collect", "train", "sparsify", "export", "inspect",
-                                                         "control", "demo"]
+                                                         "control", "demo",
+                                                         "verify"]
     assert "Each subcommand lives" not in text  # the developer docstring is not the description
 
 
