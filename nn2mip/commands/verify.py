@@ -39,6 +39,9 @@ def add_parser(subparsers) -> None:
                    help="a proven lower bound must exceed this for 'verified'")
     p.add_argument("--complete", action="store_true",
                    help="solve every class even after a counterexample (the exact minimum margin)")
+    p.add_argument("--decide", action="store_true",
+                   help="settle each status sooner: each MIP only over points with margin <= --tol, so an "
+                        "infeasible one proves its class (lower bound reported as --tol, not the exact minimum)")
     p.add_argument("--out", metavar="DIR", help="write DIR/verify.json and the counterexamples as .npy")
     p.add_argument("--force", action="store_true", help="overwrite files in --out")
     p.set_defaults(func=run)
@@ -94,7 +97,7 @@ def run(args) -> int:
 
     res = verify(args.model, x, args.epsilon, args.norm, label=labels, target=args.target, clip=clip,
                  time_limit=args.time_limit, solver=args.solver, tol=args.tol, complete=args.complete,
-                 progress=progress)
+                 decide=args.decide, progress=progress)
     print(res.table())
     if out is not None:
         summary = res.summary()

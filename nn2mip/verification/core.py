@@ -160,15 +160,25 @@ class Nn2mipMargins:
         self.build_seconds = time.perf_counter() - t0
         self.solver = solver
 
-    def solve(self, label: int, other: int, time_limit: float | None, start=None) -> MarginSolve:
+    def solve(self, label: int, other: int, time_limit: float | None, start=None, cutoff=None) -> MarginSolve:
+        """Minimise ``logit_label - logit_other``; with ``cutoff`` only over the points whose
+        difference is at most ``cutoff`` (a row), so an infeasible MIP proves it above."""
         import mip
 
         out = self.prog.outputs
         expr = out[label] - out[other]
         if not isinstance(expr, (mip.LinExpr, mip.Var)):  # both logits constant over the ball
             return MarginSolve(other, "optimal", float(expr), float(expr), "constant")
-        self.prog.model.objective = mip.minimize(expr)
-        sol = self.prog.solve(time_limit=time_limit, warm_start=start)
+        model = self.prog.model
+        model.objective = mip.minimize(expr)
+        row = None if cutoff is None else model.add_constr(expr <= float(cutoff), name="margin_cutoff")
+        try:
+            sol = self.prog.solve(time_limit=time_limit, warm_start=start)
+        finally:
+            if row is not None:
+                model.remove(row)
+        if sol.status == "infeasible" and row is not None:
+            return MarginSolve(other, "infeasible", math.nan, float(cutoff), "infeasible", sol.seconds)
         bound = sol.best_bound if sol.bound_source else math.nan
         x = sol.inputs if sol.ok else None
         return MarginSolve(other, sol.status, sol.objective if sol.ok else math.nan, bound, sol.bound_source,
@@ -185,14 +195,19 @@ def ball(x, epsilon: float, clip=None):
 
 def certify(margins, forward: ReferenceForward, x, lo, hi, *, index: int = 0, epsilon: float = math.nan,
             label: int | None = None, target: int | None = None, time_limit: float | None = 60.0,
-            tol: float = 1e-6, complete: bool = False, sample_shape=None, warm_start: bool = True) -> Certificate:
+            tol: float = 1e-6, complete: bool = False, sample_shape=None, warm_start: bool = True,
+            decide: bool = False) -> Certificate:
     """Decide one input: the per-class MIPs of ``margins`` (an object with ``solve(label, other,
     time_limit, start) -> MarginSolve`` and ``build_seconds``), runner-up class first, within
     ``time_limit`` seconds of solving in all; a negative incumbent is re-checked with ``forward``.
 
     Without ``complete`` the search stops at the first reproduced counterexample (the status is
     decided; ``margin_lower`` is then NaN). ``warm_start`` hands the clean input ``x`` (which
-    lies in the ball) to each solve as its first incumbent.
+    lies in the ball) to each solve as its first incumbent. ``decide`` asks each MIP only about
+    the points whose margin is at most ``tol`` (a row; ``margins.solve(..., cutoff=tol)``): an
+    infeasible MIP proves that class above ``tol`` without closing the gap to the exact minimum,
+    and a feasible one still finds the minimum, so statuses are decided sooner; ``margin_lower``
+    is then ``tol`` for the classes proven that way.
     """
     x = np.asarray(x, dtype=np.float64).reshape(-1)
     logits = forward.logits(x)
@@ -216,7 +231,8 @@ def certify(margins, forward: ReferenceForward, x, lo, hi, *, index: int = 0, ep
             cert.classes.append(MarginSolve(int(k), "not_solved"))
             cert.note = "the time limit ran out before every class was solved"
             continue
-        s = margins.solve(label, int(k), remaining, start=x if warm_start else None)
+        kw = {"cutoff": tol} if decide else {}
+        s = margins.solve(label, int(k), remaining, start=x if warm_start else None, **kw)
         cert.solve_seconds += s.seconds
         cert.classes.append(s)
         if math.isfinite(s.value) and s.value < 0 and s.x is not None:
@@ -238,8 +254,11 @@ def certify(margins, forward: ReferenceForward, x, lo, hi, *, index: int = 0, ep
         len(cert.classes) == len(others) else math.nan
     cert.exact = bool(cert.classes) and len(cert.classes) == len(others) and \
         all(c.status in ("optimal",) or c.bound_source == "constant" for c in cert.classes)
-    if cert.status != COUNTEREXAMPLE and math.isfinite(cert.margin_lower) and cert.margin_lower > tol:
+    proven = all(c.bound > tol or c.bound_source == "infeasible" for c in cert.classes)
+    if cert.status != COUNTEREXAMPLE and math.isfinite(cert.margin_lower) and proven:
         cert.status = VERIFIED
+    if decide:
+        cert.exact = False  # classes proven infeasible above tol have no exact minimum
     return cert
 
 
@@ -291,7 +310,8 @@ def _check_query(epsilon, norm, clip):
 
 def verify(model, x, epsilon, norm: str = "linf", *, label=None, target: int | None = None, clip=None,
            time_limit: float | None = 60.0, solver: str = "cbc", passes="default", formulation="bigm",
-           tol: float = 1e-6, complete: bool = False, warm_start: bool = False, progress=None) -> VerificationResult:
+           tol: float = 1e-6, complete: bool = False, warm_start: bool = False, decide: bool = False,
+           progress=None) -> VerificationResult:
     """Certify ``model``'s prediction on each input of ``x`` over the l-inf ``epsilon``-ball.
 
     Args:
@@ -313,6 +333,9 @@ def verify(model, x, epsilon, norm: str = "linf", *, label=None, target: int | N
         warm_start: give each solve the clean input as its first incumbent (off by default:
             CBC re-solves the start's LP and prints CLP's log on stdout, and it never
             decides a status: the clean input is no counterexample).
+        decide: settle each status sooner instead of computing the exact minimum margin: every
+            MIP gets the row ``margin <= tol``, so its infeasibility proves the class (the
+            reported lower bound is then ``tol``), see :func:`certify`.
         progress: ``progress(certificate)`` called after each input.
 
     Returns a :class:`VerificationResult`; see the module docstring for the statuses.
@@ -352,7 +375,7 @@ def verify(model, x, epsilon, norm: str = "linf", *, label=None, target: int | N
         margins = Nn2mipMargins(graph, lo, hi, solver=solver, passes=passes, formulation=formulation)
         cert = certify(margins, forward, xi, lo, hi, index=i, epsilon=epsilon,
                        label=None if labels[i] is None else int(labels[i]), target=target, time_limit=time_limit,
-                       tol=tol, complete=complete, sample_shape=sample_shape, warm_start=warm_start)
+                       tol=tol, complete=complete, sample_shape=sample_shape, warm_start=warm_start, decide=decide)
         certs.append(cert)
         if progress is not None:
             progress(cert)

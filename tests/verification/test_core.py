@@ -186,3 +186,25 @@ def test_a_model_with_two_outputs_is_refused():
     ep = torch.export.export(Two(), (torch.zeros(1, 2),))
     with pytest.raises(ShapeError, match="one input and one output"):
         verify(ep, X0, 0.1)
+
+
+@pytest.mark.parametrize("eps,status", [(0.2, VERIFIED), (0.45, VERIFIED), (0.55, COUNTEREXAMPLE)])
+def test_decide_mode_settles_the_same_statuses(absnet, eps, status):
+    (c,) = verify(absnet, X0, eps, decide=True, complete=True).certificates
+    assert c.status == status and not c.exact
+    if status == VERIFIED:  # every class proven above tol by an infeasible MIP, or by its bound
+        assert all(k.bound_source == "infeasible" or k.bound > 1e-6 for k in c.classes)
+        assert c.margin_lower >= 1e-6
+    else:  # a feasible cut-off MIP still finds the exact minimum
+        assert c.margin_upper == pytest.approx(0.5 - eps, abs=1e-6) and c.counterexample_margin < 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_decide_agrees_with_the_exact_margins_sign(seed):
+    net = _random_net(seed)
+    x = np.random.default_rng(seed).uniform(-1, 1, 3)
+    for eps in (0.05, 0.3):
+        exact, = verify(net, x, eps, complete=True).certificates
+        fast, = verify(net, x, eps, decide=True).certificates
+        assert fast.status == exact.status
+        assert exact.status == (VERIFIED if exact.margin_lower > 1e-6 else COUNTEREXAMPLE)
