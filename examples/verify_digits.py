@@ -29,14 +29,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="5 images, 5 s per image")
     ap.add_argument("--work", default="runs/verify_digits", help="model and images (default runs/verify_digits)")
     ap.add_argument("-o", "--output", default=None, help="summary JSON (default results/verify_digits/digits_ARCH.json)")
-    ap.add_argument("--force", action="store_true", help="overwrite the summary")
+    ap.add_argument("--force", action="store_true", help="overwrite the summary and the files in --work")
     args = ap.parse_args(argv)
     if args.quick:
         args.images, args.time_limit = 5, 5.0
     out = check_writable(args.output or f"results/verify_digits/digits_{args.arch}.json", args.force)
     summary = run(args.work, arch=args.arch, n_images=args.images,
                   epsilons=[float(e) for e in args.epsilons.split(",")], time_limit=args.time_limit,
-                  solver=args.solver)
+                  solver=args.solver, force=args.force)
     for r in summary["runs"]:  # the per-class solves stay out of the summary file (size)
         for entry in r["inputs"]:
             entry.pop("classes", None)
