@@ -2,8 +2,8 @@
 
 One ONNX model (nn2mip.experiments.verify_digits: 64-32-32-10 ReLU on scikit-learn's 8x8
 digits, torch's exporter), the first test images, l-inf balls clipped to [0, 1]. Routes, each
-building its MIP from the ONNX file for every image and asked the same per-class questions by
-the same loop (:func:`nn2mip.verification.certify`: runner-up class first, stop at the first
+building its MIP from the ONNX file for every image (image by image, the routes interleaved) and
+asked the same per-class questions by the same loop (:func:`nn2mip.verification.certify`: runner-up class first, stop at the first
 counterexample, the time limit per image over all its classes):
 
 * ``nn2mip-highs``: ``nn2mip.compile(path, input_bounds=ball)`` with its default passes (interval
@@ -124,24 +124,32 @@ def margins_factory(route: str, path):
     return lambda lo, hi: Nn2mipMargins(str(path), lo, hi, solver=solver)
 
 
-def run_route(route, path, X, y, eps, time_limit, forward, decide=False) -> dict:
+def run_epsilon(routes, path, X, y, eps, time_limit, forward, decide=False) -> list:
+    """Every route on every image at one epsilon, image by image with the routes interleaved (their
+    order rotating), so the load of a shared machine falls on all routes alike."""
     from nn2mip.verification import ball, certify
 
-    make = margins_factory(route, path)
-    certs = []
+    makers = {route: margins_factory(route, path) for route in routes}
+    certs = {route: [] for route in routes}
     for i, (x, label) in enumerate(zip(X, y)):
         lo, hi = ball(x, eps, (0.0, 1.0))
-        margins = make(lo, hi)
-        certs.append(certify(margins, forward, x, lo, hi, index=i, epsilon=eps, label=int(label),
-                             time_limit=time_limit, warm_start=False, decide=decide))
-    counts = {s: sum(c.status == s for c in certs) for s in ("verified", "counterexample", "unknown")}
-    return {"route": route, "epsilon": eps, "counts": counts,
-            "build_seconds": [c.build_seconds for c in certs], "solve_seconds": [c.solve_seconds for c in certs],
-            "statuses": [c.status for c in certs], "margin_lower": [c.margin_lower for c in certs],
-            "margin_upper": [c.margin_upper for c in certs],
-            "counterexample_margins_onnxruntime": [c.counterexample_margin for c in certs
-                                                   if c.status == "counterexample"],
-            "notes": [c.note for c in certs if c.note]}
+        for j in range(len(routes)):
+            route = routes[(i + j) % len(routes)]
+            margins = makers[route](lo, hi)
+            certs[route].append(certify(margins, forward, x, lo, hi, index=i, epsilon=eps, label=int(label),
+                                        time_limit=time_limit, warm_start=False, decide=decide))
+    out = []
+    for route in routes:
+        cs = certs[route]
+        counts = {s: sum(c.status == s for c in cs) for s in ("verified", "counterexample", "unknown")}
+        out.append({"route": route, "epsilon": eps, "counts": counts,
+                    "build_seconds": [c.build_seconds for c in cs], "solve_seconds": [c.solve_seconds for c in cs],
+                    "statuses": [c.status for c in cs], "margin_lower": [c.margin_lower for c in cs],
+                    "margin_upper": [c.margin_upper for c in cs],
+                    "counterexample_margins_onnxruntime": [c.counterexample_margin for c in cs
+                                                           if c.status == "counterexample"],
+                    "notes": [c.note for c in cs if c.note]})
+    return out
 
 
 def plot(summary, path) -> None:
@@ -214,12 +222,9 @@ def main(argv=None) -> int:
     print(f"model {made['model']}: test accuracy {made['test_accuracy']:.3f}, {args.images} images", file=sys.stderr)
     runs = []
     for eps in epsilons:
-        for route in routes:
-            t0 = time.perf_counter()
-            r = run_route(route, made["model"], X, y, eps, args.time_limit, forward, decide=args.decide)
-            r["wall_seconds"] = time.perf_counter() - t0
+        for r in run_epsilon(routes, made["model"], X, y, eps, args.time_limit, forward, decide=args.decide):
             runs.append(r)
-            print(f"eps {eps:g} {route:13s} {r['counts']}  build median {np.median(r['build_seconds']):.3f} s  "
+            print(f"eps {eps:g} {r['route']:13s} {r['counts']}  build median {np.median(r['build_seconds']):.3f} s  "
                   f"solve total {sum(r['solve_seconds']):.1f} s", file=sys.stderr)
     ratios = {}
     for eps in epsilons:
