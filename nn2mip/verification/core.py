@@ -360,9 +360,12 @@ def verify(model, x, epsilon, norm: str = "linf", *, label=None, target: int | N
     batch, sample_shape = split_inputs(x, graph.input_size)
     ref_shape = tuple(model_shape[1:]) if model_shape and len(model_shape) > 1 else sample_shape
     forward = ReferenceForward(model, sample_shape=ref_shape)
-    labels = [None] * len(batch) if label is None else np.broadcast_to(np.asarray(label), (len(batch),))
     if label is not None and not np.issubdtype(np.asarray(label).dtype, np.integer):
         raise VerificationError(f"label must be a class index (an integer), got {label!r}")
+    if label is not None and np.asarray(label).size not in (1, len(batch)):
+        raise VerificationError(f"{np.asarray(label).size} labels for {len(batch)} inputs: give one label for all "
+                                "or one per input")
+    labels = [None] * len(batch) if label is None else np.resize(np.asarray(label).reshape(-1), len(batch))
     if clip is not None:
         out = (batch < clip[0]) | (batch > clip[1])
         if out.any():

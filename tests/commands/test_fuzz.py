@@ -290,6 +290,8 @@ VALUE_CASES = [
      r"label 7 is not a class"),
     ("verify-label-not-int", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--label", "0.5"],
      r"--label.*class indices"),
+    ("verify-label-count", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--label", "0,1,2"],
+     r"3 labels for 2 inputs"),
     ("verify-target-is-label", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--label", 1,
                                 "--target", 1], r"target 1 is the label itself"),
     ("verify-clip-reversed", ["verify", "clf.pt2", "--input", "x2.npy", "--epsilon", 0.1, "--clip", "1,0"],

@@ -161,6 +161,7 @@ def test_margin_and_input_shapes():
     ({"x": np.zeros((0, 2))}, ShapeError, r"empty batch"),
     ({"label": 5}, VerificationError, r"label 5 is not a class.*3 outputs"),
     ({"label": 0.5}, VerificationError, r"class index"),
+    ({"label": [0, 1, 2]}, VerificationError, r"3 labels for 1 inputs"),
     ({"target": 0}, VerificationError, r"target 0 is the label itself"),
     ({"clip": (1, 0)}, VerificationError, r"not a range"),
     ({"clip": (0, 1)}, VerificationError, r"entry 1 = -0.5 outside the clip range"),
