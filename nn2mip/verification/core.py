@@ -23,7 +23,10 @@ limit ran out first, or the MIP's point does not reproduce).
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -160,6 +163,13 @@ class Nn2mipMargins:
         self.build_seconds = time.perf_counter() - t0
         self.solver = solver
 
+    def _quiet(self):
+        """CBC prints CLP's log of an infeasible or a warm-started LP on stdout even when quiet: it
+        would interleave with the command's table."""
+        import contextlib
+
+        return _quiet_c_stdout() if self.prog.solver == "cbc" else contextlib.nullcontext()
+
     def solve(self, label: int, other: int, time_limit: float | None, start=None, cutoff=None) -> MarginSolve:
         """Minimise ``logit_label - logit_other``; with ``cutoff`` only over the points whose
         difference is at most ``cutoff`` (a row), so an infeasible MIP proves it above."""
@@ -173,7 +183,8 @@ class Nn2mipMargins:
         model.objective = mip.minimize(expr)
         row = None if cutoff is None else model.add_constr(expr <= float(cutoff), name="margin_cutoff")
         try:
-            sol = self.prog.solve(time_limit=time_limit, warm_start=start)
+            with self._quiet():
+                sol = self.prog.solve(time_limit=time_limit, warm_start=start)
         finally:
             if row is not None:
                 model.remove(row)
@@ -183,6 +194,21 @@ class Nn2mipMargins:
         x = sol.inputs if sol.ok else None
         return MarginSolve(other, sol.status, sol.objective if sol.ok else math.nan, bound, sol.bound_source,
                            sol.seconds, x)
+
+
+@contextlib.contextmanager
+def _quiet_c_stdout():
+    """File descriptor 1 points at /dev/null meanwhile (what C libraries print to), whatever
+    ``sys.stdout`` is (a terminal, a pipe, a test's capture)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def ball(x, epsilon: float, clip=None):

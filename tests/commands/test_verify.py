@@ -82,3 +82,14 @@ def test_verify_an_onnx_model(tmp_path, capsys, monkeypatch):
     assert "0 verified, 1 counterexample" in out
     assert json.loads((tmp_path / "o" / "verify.json").read_text())["inputs"][0]["runtime"] == "onnxruntime"
     assert np.load(tmp_path / "o" / "counterexample_0.npy").shape == (2,)
+
+
+def test_decide_prints_only_the_table_on_stdout(files, capfd):
+    """CBC logs its infeasible LPs on the C stdout even when quiet; none of it reaches the table."""
+    try:
+        rc = cli.main(["verify", "abs.pt2", "--input", "x.npy", "--epsilon", "0.2", "--decide"])
+    except SystemExit as exc:
+        rc = exc.code
+    out = capfd.readouterr().out
+    assert rc == 0
+    assert out.splitlines()[0].split()[:2] == ["input", "status"] and len(out.splitlines()) == 4, out
