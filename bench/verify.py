@@ -21,8 +21,7 @@ With ``--decide`` every route's MIPs carry the same extra row ``margin <= tol`` 
 constraint), so an infeasible MIP proves its class without closing the gap to the exact minimum.
 The ratios: OMLT's build time over nn2mip's (same images), and verified counts side by side.
 
-    python bench/verify.py --images 50 --time-limit 60          # the full workload (hours on CBC)
-    python bench/verify.py --images 20 --time-limit 10          # results/verify_digits/ (~20 min)
+    python bench/verify.py --images 50 --time-limit 60          # results/verify_digits/verify.json (~12 min)
     python bench/verify.py --quick                              # 3 images, 2 s: a smoke run
     python bench/verify.py --decide -o results/verify_digits/verify_decide.json   # statuses only
 
@@ -190,9 +189,9 @@ def plot(summary, path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--images", type=int, default=20)
+    ap.add_argument("--images", type=int, default=50)
     ap.add_argument("--epsilons", default="0.01,0.02,0.05")
-    ap.add_argument("--time-limit", type=float, default=10.0)
+    ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--routes", default=",".join(ROUTES))
     ap.add_argument("--arch", default="mlp", choices=["mlp", "cnn"])
     ap.add_argument("--decide", action="store_true",
