@@ -26,8 +26,8 @@ The ratios: OMLT's build time over nn2mip's (same images), and verified counts s
     python bench/verify.py --decide -o results/verify_digits/verify_decide.json   # statuses only
 
 Needs the ``bench`` extra (``pip install 'nn2mip[bench]'``: omlt, pyomo) and ``verify``
-(scikit-learn). ``--arch cnn`` runs the conv-relu-pool-dense model instead, once nn2mip's ONNX
-frontend lowers convolutions and pooling (until then it stops with the frontend's message).
+(scikit-learn). ``--arch cnn`` runs the conv-relu-maxpool-dense model instead (OMLT reads it
+after :func:`omlt_pooling` rewrites two spellings its reader lacks).
 """
 
 from __future__ import annotations
@@ -46,6 +46,32 @@ import numpy as np
 ROUTES = ("nn2mip-highs", "omlt-highs", "nn2mip-cbc")
 
 
+
+def omlt_pooling(proto):
+    """The model as OMLT 1.2's ONNX reader takes it, the function unchanged: it reads a pooling
+    ``kernel_shape`` as ``[depth, *spatial]`` (standard ONNX, and torch's exporter, write only
+    the spatial sizes), so a depth of 1 goes in front; and it has no ``Flatten`` (torch's
+    exporter writes one before the dense layers), so that becomes a ``Reshape`` to ``[-1]``
+    (OMLT's layers carry no batch axis)."""
+    import onnx
+
+    flats = [n for n in proto.graph.node if n.op_type == "Flatten"]
+    if flats:
+        const = onnx.helper.make_node("Constant", [], ["omlt_flat"], name="omlt_flat",  # OMLT reads shapes from Constant nodes
+                                      value=onnx.numpy_helper.from_array(np.array([-1], dtype=np.int64)))
+        proto.graph.node.insert(0, const)
+        for node in flats:
+            node.op_type = "Reshape"
+            del node.attribute[:]
+            node.input.append("omlt_flat")
+    for node in proto.graph.node:
+        if node.op_type in ("MaxPool", "AveragePool"):
+            for a in node.attribute:
+                if a.name == "kernel_shape" and len(a.ints) == 2:
+                    new = onnx.helper.make_attribute("kernel_shape", [1, *a.ints])
+                    a.CopyFrom(new)
+    return proto
+
 class OmltMargins:
     """OMLT's ONNX route for one ball: the network block built with big-M, one objective per class."""
 
@@ -58,7 +84,7 @@ class OmltMargins:
         from pyomo.contrib.appsi.solvers import Highs
 
         t0 = time.perf_counter()
-        proto = onnx.load(str(path))
+        proto = omlt_pooling(onnx.load(str(path)))
         # OMLT indexes the input by its static dimensions (a dynamic batch axis is dropped)
         dims = [d.dim_value for d in proto.graph.input[0].type.tensor_type.shape.dim if d.dim_value > 0]
         keys = [k[0] if len(k) == 1 else k for k in np.ndindex(*dims)]  # pyomo: 1-d indices are ints

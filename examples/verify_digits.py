@@ -5,7 +5,7 @@ re-checked by onnxruntime.
 
     python examples/verify_digits.py                       # 50 images, 60 s per image, CBC
     python examples/verify_digits.py --quick               # 5 images, 5 s per image
-    python examples/verify_digits.py --arch cnn            # conv-relu-pool-dense (needs Conv / MaxPool in the IR)
+    python examples/verify_digits.py --arch cnn            # conv-relu-maxpool-dense
 
 Writes the model to --work (default runs/verify_digits/) and the summary (counts, per-image
 bounds and statuses) to -o. The same query on any model: nn2mip verify MODEL --input X.npy.

@@ -4,8 +4,8 @@ certified on test images at several epsilons by :func:`nn2mip.verification.verif
 
 Pixels are scaled to [0, 1] (the digits are 0..16), so an epsilon is a fraction of the pixel
 range and the ball is clipped to [0, 1]. Architectures (:data:`ARCHS`): ``mlp`` (64-32-32-10
-ReLU, what nn2mip's ONNX frontend lowers today) and ``cnn`` (conv-relu-pool-dense: refused by
-the frontend with its 'unsupported op' message until convolutions and pooling are in the IR).
+ReLU) and ``cnn`` (conv 3x3 x8 - relu - max pool 2 - dense 32 - relu - dense 10; convolution
+and max pooling lower to sparse affine rows and exact ``max`` nodes).
 """
 
 from __future__ import annotations
@@ -49,8 +49,9 @@ def make_model(arch: str = "mlp", seed: int = 0):
     if arch == "mlp":
         return nn.Sequential(nn.Linear(64, 32), nn.ReLU(), nn.Linear(32, 32), nn.ReLU(), nn.Linear(32, 10))
     if arch == "cnn":
-        return nn.Sequential(nn.Conv2d(1, 4, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2), nn.Flatten(),
-                             nn.Linear(4 * 4 * 4, 32), nn.ReLU(), nn.Linear(32, 10))
+        # no padding: OMLT's ONNX reader refuses padded convolutions, and the benchmark reads one file
+        return nn.Sequential(nn.Conv2d(1, 8, 3), nn.ReLU(), nn.MaxPool2d(2), nn.Flatten(),
+                             nn.Linear(8 * 3 * 3, 32), nn.ReLU(), nn.Linear(32, 10))
     raise Nn2mipError(f"unknown architecture {arch!r}; use one of {', '.join(ARCHS)}")
 
 
