@@ -57,6 +57,11 @@ for _spec in (
     # "pushing" is what the paper and docs/design.md call the Push-T task
     register_task(_spec, aliases=("pushing", "push", "pusht") if _spec.name == "push_t" else ())
 
+# push-T among static obstacles: the physics of free pushes is push-T's, so push-T data and models
+# are reused (collect push_t for its models; random pushes here would also hit the obstacles)
+register_task(TaskSpec("push_t_obstacles", "nn2mip.envs.push_t_obstacles:PushTObstaclesEnv", 50_000, 10, 2_000,
+                       doc="push the T to its goal without touching static convex obstacles"))
+
 
 def spec(name: str) -> TaskSpec:
     """The :class:`TaskSpec` of a task name (aliases: pushing/push -> push_t)."""

@@ -8,7 +8,8 @@ from nn2mip.errors import RegistryError
 
 
 def test_all_tasks_build_with_their_dims():
-    dims = {"push_t": (8, 4), "sorting": (4, 4), "rope": (8, 4), "cartpole": (4, 1), "reacher": (10, 2)}
+    dims = {"push_t": (8, 4), "sorting": (4, 4), "rope": (8, 4), "cartpole": (4, 1), "reacher": (10, 2),
+            "push_t_obstacles": (8, 4)}
     assert set(task_names()) == set(dims)
     for name, (o, a) in dims.items():
         env = make(name)

@@ -1,0 +1,238 @@
+"""Push-T with obstacles: push the T to its goal pose without touching static convex obstacles.
+
+The T, the pusher, the observation (four keypoints, 8 numbers) and the physics of free pushes
+are those of :class:`~nn2mip.envs.push_t.PushTEnv`, so push-T data and models serve here
+unchanged. Each episode adds static convex polygons (boxes by default) between the start and
+the goal. They are solid: the T or the pusher that meets one is stopped by it. A pymunk
+collision handler counts every contact: ``collisions`` holds ``contacts`` (contact begin
+events, T and pusher), ``t_contacts``, ``pusher_contacts`` and ``steps`` (pushes during which
+the T or the pusher touched an obstacle), reset with the episode.
+
+Scenes (``obstacles=None``): the start pose is drawn as in push-T (within ``start_margin`` of
+the edge); the goal lies ``distance`` (a range) away in a random direction, turned by at most
+``max_turn`` from the start's angle. Halfway stands a gate: two boxes (half sides
+``half_size``, along and across the line) aligned with the line from start to goal, their inner
+faces ``gap`` apart (a range), the gate's middle shifted by ``shift`` (a range) to the side of
+the line. The T (about 120 across whichever way it turns) passes only when the plan steers it
+through the gap in a suitable orientation; ``n_obstacles=1`` keeps one of the two boxes.
+Start and goal are kept at least ``clearance`` from every box, and the boxes inside the
+workspace. ``obstacles=[vertices, ...]``
+fixes the obstacles for every episode instead.
+
+:meth:`body_point_maps` gives points along the T's bar and stem axes as linear maps of the
+observation; kept ``margin`` (about 25 with the default spacing) outside the obstacles they keep
+the whole body clear (:class:`~nn2mip.control.obstacles.ObstacleConstraint`).
+
+``metrics`` are push-T's (``distance``, ``success`` under ``success_threshold``); the
+experiment (:mod:`nn2mip.experiments.obstacles`) counts an episode a success when it reached
+the goal and ``collisions["contacts"] == 0``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pymunk
+
+from nn2mip.envs.push_t import PushTEnv
+
+OBSTACLE_TYPE = 7  # pymunk collision types: obstacles, the T's shapes, the pusher
+T_TYPE = 8
+PUSHER_TYPE = 9
+
+
+def convex_faces(vertices) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals ``(K, 2)`` and offsets ``(K,)`` of a convex polygon: the polygon
+    is ``{p : normals @ p <= offsets}``. Vertices in either orientation; a non-convex or
+    degenerate polygon is a ValueError."""
+    v = np.asarray(vertices, float)
+    if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3:
+        raise ValueError(f"an obstacle needs at least 3 vertices (x, y); got shape {v.shape}")
+    edges = np.roll(v, -1, axis=0) - v
+    cross = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+    if np.all(cross < -1e-9):
+        v = v[::-1]  # clockwise: reverse
+        edges = np.roll(v, -1, axis=0) - v
+    elif not np.all(cross > 1e-9):
+        raise ValueError(f"obstacle {v.tolist()} is not strictly convex (or has repeated vertices); "
+                         "split it into convex polygons")
+    n = np.stack([edges[:, 1], -edges[:, 0]], axis=1)  # counter-clockwise: (dy, -dx) points out
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return n, np.einsum("kd,kd->k", n, v)
+
+
+def penetration(points, vertices, margin: float = 0.0) -> np.ndarray:
+    """How deep points ``(..., 2)`` lie inside the polygon grown by ``margin`` (0 outside):
+    ``max(0, min_k (offset_k + margin - normal_k . p))``."""
+    n, b = convex_faces(vertices)
+    return np.maximum(np.min(b + margin - np.asarray(points, float) @ n.T, axis=-1), 0.0)
+
+
+def box(center, half_size, angle: float = 0.0) -> np.ndarray:
+    """The 4 vertices (counter-clockwise) of a box of half sides ``half_size`` turned by ``angle``."""
+    hx, hy = np.broadcast_to(np.asarray(half_size, float), (2,))
+    c, s = np.cos(angle), np.sin(angle)
+    local = np.array([(-hx, -hy), (hx, -hy), (hx, hy), (-hx, hy)])
+    return local @ np.array([[c, s], [-s, c]]) + np.asarray(center, float)
+
+
+class PushTObstaclesEnv(PushTEnv):
+    """Push-T among static convex obstacles; see the module docstring. Other keyword arguments
+    go to :class:`PushTEnv`."""
+
+    name = "push_t_obstacles"
+
+    def __init__(self, obstacles=None, n_obstacles: int = 2, distance=(200.0, 240.0), max_turn: float = np.pi / 4,
+                 half_size=(20.0, 40.0), gap=(175.0, 200.0), shift=(-30.0, 30.0), clearance: float = 15.0,
+                 start_margin: float = 120.0, **kw):
+        super().__init__(**kw)
+        self.fixed_obstacles = None if obstacles is None else [np.asarray(o, float) for o in obstacles]
+        for o in self.fixed_obstacles or []:
+            convex_faces(o)  # a bad polygon fails here, not in the first episode
+        if n_obstacles not in (1, 2):
+            raise ValueError(f"n_obstacles must be 1 or 2 (one box of the gate, or both); got {n_obstacles}")
+        self.n_obstacles = int(n_obstacles)
+        self.distance = tuple(float(x) for x in distance)
+        self.max_turn = float(max_turn)
+        self.half_size = np.broadcast_to(np.asarray(half_size, float), (2,)).copy()
+        self.gap, self.shift = tuple(map(float, gap)), tuple(map(float, shift))
+        self.clearance = float(clearance)
+        self.start_margin = float(start_margin)
+        self.obstacles: list[np.ndarray] = []
+        self.collisions = {"contacts": 0, "t_contacts": 0, "pusher_contacts": 0, "steps": 0}
+        self._scene_goal = None
+
+    def env_kwargs(self) -> dict:
+        return {**super().env_kwargs(), "n_obstacles": self.n_obstacles}
+
+    # -- scene --------------------------------------------------------------------------------
+    def _body_points_of_pose(self, pose, spacing: float = 10.0) -> np.ndarray:
+        """Dense points covering the T at ``pose`` (for the clearance test of scenes)."""
+        pts = []
+        s = self.scale
+        xs = np.arange(-60 * s, 60 * s + 1e-9, spacing)
+        ys = np.arange(-15 * s, 15 * s + 1e-9, spacing)
+        pts += [(x, y) for x in xs for y in ys]
+        xs = np.arange(-15 * s, 15 * s + 1e-9, spacing)
+        ys = np.arange(15 * s, 105 * s + 1e-9, spacing)
+        pts += [(x, y) for x in xs for y in ys]
+        pts = np.array(pts)
+        x, y, th = pose
+        c, sn = np.cos(th), np.sin(th)
+        return pts @ np.array([[c, sn], [-sn, c]]) + (x, y)
+
+    def _clear(self, poses, obstacles) -> bool:
+        for pose in poses:
+            pts = self._body_points_of_pose(pose)
+            if any(penetration(pts, o, self.clearance).max() > 0 for o in obstacles):
+                return False
+        return True
+
+    def _sample_scene(self, rng, tries: int = 200):
+        """``(start pose, goal pose, obstacles)`` of a random scene (see the module doc)."""
+        m = self.start_margin
+        lo, hi = m, self.workspace - m
+        for _ in range(tries):
+            start = np.array([rng.uniform(lo, hi), rng.uniform(lo, hi), rng.uniform(-np.pi, np.pi)])
+            phi = rng.uniform(-np.pi, np.pi)
+            d = np.array([np.cos(phi), np.sin(phi)])
+            goal_xy = start[:2] + rng.uniform(*self.distance) * d
+            if np.any(goal_xy < 0.5 * lo) or np.any(goal_xy > self.workspace - 0.5 * lo):
+                continue
+            goal = np.array([*goal_xy, start[2] + rng.uniform(-self.max_turn, self.max_turn)])
+            if self.fixed_obstacles is not None:
+                obstacles = self.fixed_obstacles
+            else:
+                normal = np.array([-d[1], d[0]])
+                mid = (start[:2] + goal_xy) / 2 + rng.uniform(*self.shift) * normal
+                across = rng.uniform(*self.gap) / 2 + self.half_size[1]
+                sides = [1.0, -1.0][:self.n_obstacles] if rng.uniform() < 0.5 else [-1.0, 1.0][:self.n_obstacles]
+                obstacles = [box(mid + sd * across * normal, self.half_size, phi) for sd in sides]
+            inside = all(np.all((o >= 0) & (o <= self.workspace)) for o in obstacles)
+            if inside and self._clear((start, goal), obstacles):
+                return start, goal, [np.asarray(o, float) for o in obstacles]
+        raise RuntimeError(f"{self.name}: no scene with start and goal {self.clearance:g} clear of the obstacles "
+                           f"in {tries} tries; lower clearance or move the obstacles")
+
+    def _sample_pose(self, rng) -> np.ndarray:
+        if getattr(self, "_pending_start", None) is not None:
+            pose, self._pending_start = self._pending_start, None
+            return pose
+        return super()._sample_pose(rng)
+
+    def _build(self, rng) -> None:
+        start, goal, self.obstacles = self._sample_scene(rng)
+        self._scene_goal = self.keypoints_of_pose(goal)
+        self._pending_start = start
+        super()._build(rng)
+        for shape in self.body.shapes:
+            shape.collision_type = T_TYPE
+        self.pusher_shape.collision_type = PUSHER_TYPE
+        static = self.space.static_body
+        for verts in self.obstacles:
+            shape = pymunk.Poly(static, [tuple(p) for p in verts])
+            shape.friction, shape.elasticity = 0.5, 0.0
+            shape.collision_type = OBSTACLE_TYPE
+            self.space.add(shape)
+        self.collisions = {"contacts": 0, "t_contacts": 0, "pusher_contacts": 0, "steps": 0}
+
+        def begin(arbiter, space, data):
+            a, b = (s.collision_type for s in arbiter.shapes)
+            self.collisions["contacts"] += 1
+            self.collisions["pusher_contacts" if PUSHER_TYPE in (a, b) else "t_contacts"] += 1
+
+        def touching(arbiter, space, data):  # every physics step in contact, not only the first
+            self._touched = True
+
+        for other in (T_TYPE, PUSHER_TYPE):
+            self.space.on_collision(OBSTACLE_TYPE, other, begin=begin, pre_solve=touching)
+
+    def sample_goal(self, rng) -> np.ndarray:
+        """The scene's goal (drawn with the scene at ``reset``); before any reset, a push-T goal."""
+        if self._scene_goal is not None:
+            return self._scene_goal.copy()
+        return super().sample_goal(rng)
+
+    def reset(self, *, seed=None, options=None):
+        """A fresh scene (start, goal, obstacles) from ``seed``; ``options={"goal": g}`` replaces
+        the scene's goal."""
+        self._scene_goal = None
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        self._touched = False
+        out = super().step(action)
+        if self._touched:
+            self.collisions["steps"] += 1
+            out[4]["collisions"] = dict(self.collisions)  # the parent's info was taken before this count
+        return out
+
+    def _info(self) -> dict:
+        return {"collisions": dict(self.collisions)}
+
+    # -- planning helpers ---------------------------------------------------------------------
+    def body_point_maps(self, bar: int = 5, stem: int = 3) -> np.ndarray:
+        """Maps ``(k, 2, 8)``: ``maps[j] @ obs`` is a point of the T — ``bar`` points evenly
+        along the bar's axis (its tips included) and ``stem`` along the stem's axis (its tip
+        included). Exact for rigid keypoints: a point ``(x, y)`` of the T's frame is
+        ``centre + x / 60 (right tip - centre) + y / 105 (stem tip - centre)`` (times scale)."""
+        half_bar = self.local_keypoints[1, 0]
+        stem_len = self.local_keypoints[3, 1]
+        local = [(x, 0.0) for x in np.linspace(-half_bar, half_bar, bar)]
+        local += [(0.0, y) for y in np.linspace(stem_len, 0.0, stem, endpoint=False)[::-1]]
+        maps = []
+        for x, y in local:
+            w = np.zeros(4)  # weights of the keypoints: left, right, centre, stem tip
+            w[1] += x / half_bar
+            w[3] += y / stem_len
+            w[2] += 1.0 - x / half_bar - y / stem_len
+            M = np.zeros((2, 8))
+            for k in range(4):
+                M[0, 2 * k], M[1, 2 * k + 1] = w[k], w[k]
+            maps.append(M)
+        return np.array(maps)
+
+    # -- drawing ------------------------------------------------------------------------------
+    def _draw(self, canvas) -> None:
+        for verts in self.obstacles:
+            canvas.polygon(verts, (90, 90, 110))
+        super()._draw(canvas)

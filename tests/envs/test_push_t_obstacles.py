@@ -1,0 +1,75 @@
+"""Push-T with obstacles: scenes, determinism, contacts counted by the simulator, body points."""
+
+import numpy as np
+import pytest
+
+from nn2mip.envs import make
+from nn2mip.envs.push_t_obstacles import PushTObstaclesEnv, box, penetration
+
+
+def test_scenes_are_seeded_clear_and_inside_the_workspace():
+    env = make("push_t_obstacles")
+    a, _ = env.reset(seed=3)
+    obst = [o.copy() for o in env.obstacles]
+    goal = env.goal.copy()
+    b, _ = env.reset(seed=3)
+    assert np.array_equal(a, b) and np.array_equal(goal, env.goal)
+    assert all(np.array_equal(o, p) for o, p in zip(obst, env.obstacles))
+    env.reset(seed=4)
+    assert not np.allclose(goal, env.goal)
+    for seed in range(10):
+        obs, info = env.reset(seed=seed)
+        assert len(env.obstacles) == 2 and info["collisions"]["contacts"] == 0
+        assert all(np.all((o >= 0) & (o <= env.workspace)) for o in env.obstacles)
+        for pose in (env.pose, env.pose_of_keypoints(env.goal)):
+            pts = env._body_points_of_pose(pose)
+            assert all(penetration(pts, o, env.clearance - 1e-6).max() == 0 for o in env.obstacles)
+        # the gate stands between start and goal: the midpoint of the line lies between the boxes
+        mid = (obs.reshape(4, 2).mean(0) + env.goal.reshape(4, 2).mean(0)) / 2
+        c0, c1 = (o.mean(0) for o in env.obstacles)
+        assert np.dot(mid - c0, c1 - c0) > 0 and np.dot(mid - c1, c0 - c1) > 0
+        d = env.metrics(obs, env.goal)
+        assert d["distance"] > 100 and not d["success"]
+
+
+def test_pushing_into_an_obstacle_is_counted_and_blocked():
+    wall = box((250.0, 300.0), (100.0, 20.0))
+    env = PushTObstaclesEnv(obstacles=[wall])
+    env.reset(seed=0)
+    env.set_pose((250.0, 150.0, 0.0))  # the bar below the wall, the stem tip at y=255, 25 short of it
+    _, _, _, _, info = env.step([250.0, 120.0, 250.0, 140.0])  # a short push: no contact
+    assert info["collisions"] == {"contacts": 0, "t_contacts": 0, "pusher_contacts": 0, "steps": 0}
+    y_before = env.pose[1]
+    _, _, _, _, info = env.step([250.0, 110.0, 250.0, 220.0])  # would carry the stem tip 60 into the wall
+    c = info["collisions"]
+    assert c["t_contacts"] >= 1 and c["steps"] == 1 and c["pusher_contacts"] == 0
+    tip = env._observe()[7]
+    assert tip <= 280.0 + 2.0 and env.pose[1] > y_before  # stopped at the wall's face (y=280)
+    # the pusher's own contacts count too
+    env.set_pose((100.0, 100.0, 0.0))
+    _, _, _, _, info = env.step([250.0, 250.0, 250.0, 330.0])
+    assert info["collisions"]["pusher_contacts"] >= 1 and info["collisions"]["steps"] == 2
+    env.reset(seed=0)
+    assert env.collisions["contacts"] == 0  # reset with the episode
+
+
+def test_body_points_are_points_of_the_t_and_keypoints_are_among_them():
+    env = make("push_t_obstacles")
+    obs, _ = env.reset(seed=1)
+    maps = env.body_point_maps()
+    pts = maps @ obs.astype(float)
+    kp = obs.reshape(4, 2)
+    for k in kp:  # every keypoint is one of the points
+        assert np.min(np.linalg.norm(pts - k, axis=1)) < 1e-3
+    # every point lies inside the T's body (on its bar or stem axis)
+    for p in pts:
+        inside = [penetration(p, poly) > 0 or np.min(np.abs(p - poly).sum(1)) < 1e-3
+                  for poly in env._t_polygons(env.pose)]
+        assert any(inside) or np.min(np.linalg.norm(kp - p, axis=1)) < 1e-3
+
+
+def test_bad_obstacles_are_refused():
+    with pytest.raises(ValueError, match="convex"):
+        PushTObstaclesEnv(obstacles=[[(0, 0), (2, 0), (1, 0.2), (2, 2), (0, 2)]])
+    with pytest.raises(ValueError, match="n_obstacles"):
+        PushTObstaclesEnv(n_obstacles=3)
