@@ -20,6 +20,11 @@ planner prefers short pushes, where the data are dense), or ``sum_t sum_i |u_t[i
 ``action_diff`` is None. It needs the actions: ``torch(states, goal, actions)`` and
 ``add_to_mip(..., actions=...)``; a caller that passes none gets an error, never a cost
 silently without its action term.
+
+Optionally state ``constraints`` (e.g. :class:`~nn2mip.control.obstacles.ObstacleConstraint`:
+points of the object outside obstacles): hard in the MIP (``add_to_mip`` writes their rows,
+given the program's per-step ``state_bounds`` for big-M), a penalty ``constraint.penalty(states)``
+(its weight times the violation, zero where the constraint holds) in the torch cost.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ class Cost:
     breakpoints: int = DEFAULT_BREAKPOINTS  # tangent planes per entry for l2sq in the MIP
     action_weight: float = 0.0
     action_diff: tuple | None = None  # pairs (i, j): charge |u[i] - u[j]|; None: |u[i]| for every i
+    constraints: tuple = ()  # state constraints: rows in the MIP, penalties in the torch cost
 
     def __post_init__(self):
         if self.norm not in NORMS:
@@ -78,6 +84,8 @@ class Cost:
                 raise ValueError(f"this Cost has action_weight={self.action_weight:g} but its caller passed no "
                                  "actions (Cost.torch(states, goal, actions)); pass them, or set action_weight=0")
             out = out + self.action_weight * self._action_terms(torch.as_tensor(actions, dtype=states.dtype))
+        for con in self.constraints:
+            out = out + con.penalty(states)
         return out
 
     def _action_terms(self, actions: torch.Tensor) -> torch.Tensor:
@@ -94,14 +102,16 @@ class Cost:
         return float(self.torch(t, goal, a)[0])
 
     # ---- MIP --------------------------------------------------------------------------
-    def add_to_mip(self, model, states, goal_vars, diff_bounds=None, actions=None):
+    def add_to_mip(self, model, states, goal_vars, diff_bounds=None, actions=None, state_bounds=None):
         """Write this cost on ``model`` (a ``mip.Model``) as a linear objective, with the
         compiler's cost model (:mod:`nn2mip.program.costs`, the rows ``Program.minimize_distance`` writes).
 
         ``states``: ``(H+1, S)`` array of mip variables/expressions; ``goal_vars``: ``S``
         variables whose bounds hold the goal (so a new goal only moves those bounds);
         ``diff_bounds``: ``(lo, hi)`` of ``y - g`` per entry, needed for ``l2sq``'s
-        breakpoints; ``actions``: ``(H, A)`` variables, needed when ``action_weight`` is set.
+        breakpoints; ``actions``: ``(H, A)`` variables, needed when ``action_weight`` is set;
+        ``state_bounds``: ``(lo, hi)`` of the states per step ``(H+1, S)``, needed by
+        ``constraints`` (their rows' big-M; ``self.last_constraint_counts`` records what they wrote).
         Returns the objective expression (already set as minimised).
         """
         states = np.asarray(states, dtype=object)
@@ -124,5 +134,7 @@ class Cost:
             act, _ = costs.l1_cost(model, terms, np.zeros(terms.shape[1]), step_weights=self.action_weight,
                                    prefix="cost_action_")
             obj = obj + act
+        if self.constraints:
+            self.last_constraint_counts = [con.add_to_mip(model, states, state_bounds) for con in self.constraints]
         model.objective = mip.minimize(obj)
         return obj

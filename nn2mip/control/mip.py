@@ -18,6 +18,8 @@ and its gap recorded. Optional constraints:
   warm-start planner samples inside the same region.
 * ``terminal_tolerance=tol``: a hard goal constraint ``|y_H - goal| <= tol`` entrywise;
   a goal the model cannot reach then raises :class:`InfeasiblePlanError`.
+* the cost's ``constraints`` (e.g. obstacles, :mod:`nn2mip.control.obstacles`): hard rows,
+  big-M from the re-tightened per-step state bounds; ``last_stats["constraint_binaries"]``.
 
 The plan returned is the solver's incumbent; when the solver has none when time runs
 out (or a worse one — CBC may not have processed the start yet), it is the warm start,
@@ -136,7 +138,8 @@ class MIPPlanner(Planner):
         model, states, s = prog.model, prog.states, self.state_dim
         self._goal_vars = [model.add_var(name=f"goal_{i}", lb=0.0, ub=0.0) for i in range(s)]
         width = self.state_high - self.state_low
-        self.cost.add_to_mip(model, states, self._goal_vars, diff_bounds=(-width, width), actions=prog.actions)
+        self.cost.add_to_mip(model, states, self._goal_vars, diff_bounds=(-width, width), actions=prog.actions,
+                             state_bounds=prog.state_bounds_per_step)
         if self.trust_region is not None:
             lo, hi = self.trust_region
             for t in range(1, self.horizon + 1):
@@ -204,6 +207,8 @@ class MIPPlanner(Planner):
                  "best_bound": _f(sol.best_bound), "gap": _f(sol.gap), "solve_seconds": _f(sol.seconds),
                  "binaries": self.binaries(),
                  "relu_binaries": int(sum(getattr(prog, "binaries_per_step", []) or [])), "warm_start": source,
+                 **({"constraint_binaries": int(sum(c["binaries"] for c in self.cost.last_constraint_counts))}
+                    if self.cost.constraints else {}),
                  "warm_objective": warm_cost}
         if sol.status == "infeasible":
             self.last_stats = {**stats, "seconds": time.perf_counter() - t0}
@@ -211,6 +216,8 @@ class MIPPlanner(Planner):
                      f"{self.horizon} steps)" if self.terminal_tolerance is not None else "")
             extra += " (trust_region: the goal may lie outside the data's support)" if self.trust_region else ""
             extra += " (action_region: no push in the region keeps the states in bounds)" if self.action_region else ""
+            extra += (" (obstacle constraints: the state may already lie within an obstacle's margin)"
+                      if self.cost.constraints else "")
             raise InfeasiblePlanError(f"the MIP has no solution from this state to goal {goal.tolist()}{extra}; "
                                       "relax the goal constraint or the trust region, or lengthen the horizon")
         # the plan: the solver's incumbent, or the warm start when the solver has none (or a
@@ -255,6 +262,8 @@ class MIPPlanner(Planner):
                 1 + float(np.max(self.action_high - self.action_low)))
         if self.terminal_tolerance is not None:
             ok = ok and np.all(np.abs(pred[-1] - goal) <= self.terminal_tolerance + scale)
+        for con in self.cost.constraints:  # e.g. obstacles: hard in the MIP, so a warm start must meet them
+            ok = ok and float(np.max(con.violation(pred))) <= 1e-6 * (1 + float(np.max(self.state_high - self.state_low)))
         return bool(ok)
 
 

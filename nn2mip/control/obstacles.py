@@ -1,0 +1,156 @@
+"""Obstacles as state constraints: points of the object kept outside convex polygons.
+
+:class:`ObstacleConstraint` says "each of these points of the predicted state lies outside
+every obstacle, grown by ``margin``", the points being linear maps of the state (``M_j @ y``:
+keypoints, or points between them such as
+:meth:`~nn2mip.envs.push_t_obstacles.PushTObstaclesEnv.body_point_maps`). A convex obstacle
+is ``{p : n_k . p <= c_k}`` (outward unit normals ``n_k``), so a point is outside the grown
+obstacle iff it lies beyond at least one face: ``n_k . p >= c_k + margin`` for some ``k``.
+
+* **MIP (exact)**: per predicted step ``t = 1..H``, point and obstacle, one binary ``z_k`` per
+  face with ``sum_k z_k >= 1`` and ``n_k . M_j y_t >= c_k + margin - M_k (1 - z_k)``, big-M
+  ``M_k`` from the step's state bounds (``Program.state_bounds_per_step``, re-tightened from each
+  initial state). A face the bounds put out of reach gets no binary; an obstacle the bounds
+  already keep clear (some face holds over the whole box) gets no row; a pair with one face in
+  reach gets a plain row. Written by :class:`~nn2mip.control.mip.MIPPlanner` when the cost holds
+  the constraint (``Cost(constraints=(obstacle,))``).
+* **Samplers and GD (a penalty)**: ``weight * sum_t sum_j sum_o depth``, the depth of a point
+  in the grown obstacle being ``max(0, min_k (c_k + margin - n_k . p))`` — zero outside,
+  positive inside, the distance to the nearest face (:meth:`ObstacleConstraint.penalty`, added
+  to :meth:`Cost.torch <nn2mip.control.costs.Cost.torch>`).
+
+``y_0`` (the observed state) is not constrained: no action changes it.
+"""
+
+from __future__ import annotations
+
+import mip
+import numpy as np
+import torch
+
+from nn2mip.envs.push_t_obstacles import convex_faces
+from nn2mip.errors import MissingBoundsError, ShapeError
+
+
+class ObstacleConstraint:
+    """Points ``maps @ y`` outside convex ``polygons`` grown by ``margin``; see the module doc.
+
+    Args:
+        polygons: convex polygons, each ``(K, 2)`` vertices (either orientation).
+        points: maps ``(k, 2, S)`` (point ``j`` of state ``y`` is ``points[j] @ y``), or a list of
+            index pairs ``(ix, iy)`` of the state (keypoint coordinates), then ``state_dim`` is needed.
+        margin: how far the points must stay from the obstacles' faces (the obstacles grown by it,
+            corners squared).
+        weight: the penalty per unit of depth for planners that cannot take a hard constraint.
+    """
+
+    def __init__(self, polygons, points, margin: float = 0.0, weight: float = 1.0, state_dim: int | None = None):
+        self.polygons = [np.asarray(p, float) for p in polygons]
+        if not self.polygons:
+            raise ShapeError("ObstacleConstraint needs at least one polygon")
+        self.faces = [convex_faces(p) for p in self.polygons]
+        pts = np.asarray(points)
+        if pts.ndim == 2 and pts.shape[1] == 2 and np.issubdtype(pts.dtype, np.integer):
+            if state_dim is None:
+                raise ShapeError("points given as index pairs need state_dim= (the length of the state)")
+            maps = np.zeros((len(pts), 2, int(state_dim)))
+            for j, (ix, iy) in enumerate(pts):
+                maps[j, 0, ix], maps[j, 1, iy] = 1.0, 1.0
+            pts = maps
+        pts = np.asarray(pts, float)
+        if pts.ndim != 3 or pts.shape[1] != 2:
+            raise ShapeError(f"points must be maps of shape (k, 2, state_dim) or index pairs (k, 2); got {pts.shape}")
+        self.maps = pts
+        self.margin = float(margin)
+        self.weight = float(weight)
+        if self.weight < 0 or self.margin < 0:
+            raise ShapeError(f"margin and weight must be non-negative; got margin={margin}, weight={weight}")
+
+    @property
+    def state_dim(self) -> int:
+        return self.maps.shape[2]
+
+    def describe(self) -> dict:
+        """JSON-able parameters."""
+        return {"polygons": [p.tolist() for p in self.polygons], "points": len(self.maps),
+                "margin": self.margin, "weight": self.weight}
+
+    # ---- depth (torch or numpy) ---------------------------------------------------------
+    def depths(self, states):
+        """Depth ``(..., obstacles, points)`` of every point of states ``(..., S)`` in every
+        grown obstacle (0 outside); torch in, torch out (differentiable), else numpy."""
+        is_t = isinstance(states, torch.Tensor)
+        if is_t:
+            T = lambda x: torch.as_tensor(x, dtype=states.dtype)  # noqa: E731
+            pts = torch.einsum("...s,jds->...jd", states, T(self.maps))
+        else:
+            pts = np.einsum("...s,jds->...jd", np.asarray(states, float), self.maps)
+        out = []
+        for n, c in self.faces:
+            if is_t:
+                slack = T(c + self.margin) - pts @ T(n).T  # (..., k, K): > 0 on the inner side of face K
+                out.append(torch.clamp(slack.amin(-1), min=0.0))
+            else:
+                out.append(np.maximum((c + self.margin - pts @ n.T).min(-1), 0.0))
+        return torch.stack(out, dim=-2) if is_t else np.stack(out, axis=-2)
+
+    def penalty(self, states: torch.Tensor) -> torch.Tensor:
+        """``weight *`` the summed depth of predicted states ``(B, H+1, S)`` (``[:, 0]`` not
+        charged) -> ``(B,)``."""
+        return self.weight * self.depths(states[:, 1:]).sum((-1, -2, -3))
+
+    def violation(self, states) -> np.ndarray:
+        """The largest depth per state of ``(..., S)`` (numpy; 0: every point clear)."""
+        return np.asarray(self.depths(np.asarray(states, float))).max((-1, -2))
+
+    # ---- the MIP ----------------------------------------------------------------------
+    def add_to_mip(self, model, states, state_bounds) -> dict:
+        """Write the disjunctions on ``model`` for states ``1..H`` of ``states (H+1, S)``
+        (variables or expressions), big-M from ``state_bounds = (lo, hi)``, each ``(H+1, S)``
+        (or ``(S,)`` for every step). Returns counts: ``binaries``, ``rows``, ``clear`` (pairs
+        the bounds keep outside: no row), ``single`` (one face in reach: a plain row),
+        ``infeasible`` (no face in reach: the bounds put the point inside)."""
+        states = np.asarray(states, dtype=object)
+        if state_bounds is None:
+            raise MissingBoundsError("obstacle constraints need state bounds for their big-M (the program's "
+                                     "state_bounds_per_step)")
+        H1, S = states.shape
+        if S != self.state_dim:
+            raise ShapeError(f"obstacle points map {self.state_dim} state entries, the program has {S}")
+        lo = np.broadcast_to(np.asarray(state_bounds[0], float), (H1, S))
+        hi = np.broadcast_to(np.asarray(state_bounds[1], float), (H1, S))
+        if not (np.all(np.isfinite(lo[1:])) and np.all(np.isfinite(hi[1:]))):
+            raise MissingBoundsError("obstacle constraints need finite state bounds for their big-M")
+        counts = {"binaries": 0, "rows": 0, "clear": 0, "single": 0, "infeasible": 0}
+        for t in range(1, H1):
+            for j, M in enumerate(self.maps):
+                for o, (n, c) in enumerate(self.faces):
+                    A = n @ M  # (K, S): face k's row is A[k] . y >= c_k + margin
+                    target = c + self.margin
+                    low = np.where(A > 0, A * lo[t], A * hi[t]).sum(1)
+                    high = np.where(A > 0, A * hi[t], A * lo[t]).sum(1)
+                    if np.any(low >= target):
+                        counts["clear"] += 1
+                        continue
+                    reach = np.flatnonzero(high >= target)
+                    exprs = [mip.xsum(float(A[k, i]) * states[t, i] for i in range(S) if A[k, i] != 0.0)
+                             for k in reach]
+                    tag = f"obst{o}_t{t}_p{j}"
+                    if len(reach) == 0:
+                        counts["infeasible"] += 1
+                        z = model.add_var(name=f"{tag}_none", lb=0.0, ub=0.0)
+                        model.add_constr(z >= 1.0, name=f"{tag}_inside")  # the bounds leave no way out
+                        counts["rows"] += 1
+                    elif len(reach) == 1:
+                        counts["single"] += 1
+                        model.add_constr(exprs[0] >= float(target[reach[0]]), name=f"{tag}_f{reach[0]}")
+                        counts["rows"] += 1
+                    else:
+                        zs = [model.add_var(name=f"{tag}_z{k}", var_type=mip.BINARY) for k in reach]
+                        model.add_constr(mip.xsum(zs) >= 1.0, name=f"{tag}_any")
+                        for e, z, k in zip(exprs, zs, reach):
+                            big = float(target[k] - low[k])  # > 0: the face fails somewhere in the box
+                            model.add_constr(e - big * z >= float(low[k]), name=f"{tag}_f{k}")
+                        counts["binaries"] += len(zs)
+                        counts["rows"] += len(zs) + 1
+        return counts
