@@ -263,7 +263,7 @@ class MIPPlanner(Planner):
         if self.terminal_tolerance is not None:
             ok = ok and np.all(np.abs(pred[-1] - goal) <= self.terminal_tolerance + scale)
         for con in self.cost.constraints:  # e.g. obstacles: hard in the MIP, so a warm start must meet them
-            ok = ok and float(np.max(con.violation(pred))) <= 1e-6 * (1 + float(np.max(self.state_high - self.state_low)))
+            ok = ok and float(np.max(con.violation(full))) <= 1e-6 * (1 + float(np.max(self.state_high - self.state_low)))
         return bool(ok)
 
 

@@ -19,7 +19,13 @@ obstacle iff it lies beyond at least one face: ``n_k . p >= c_k + margin`` for s
   positive inside, the distance to the nearest face (:meth:`ObstacleConstraint.penalty`, added
   to :meth:`Cost.torch <nn2mip.control.costs.Cost.torch>`).
 
-``y_0`` (the observed state) is not constrained: no action changes it.
+``y_0`` (the observed state) is not constrained: no action changes it. A point that ``y_0``
+already puts inside a grown obstacle (after a contact, or a model error near a face) would make
+the MIP infeasible at once; with ``from_start=True`` (default) the rule is "no point deeper
+than at ``y_0``" — depth 0, the plain rule, for every point that starts clear: per point and
+obstacle the margin is lowered by its depth at ``y_0`` (read from the program's step-0 bounds,
+which hold the fixed initial state). The penalty and :meth:`ObstacleConstraint.violation`
+measure the same excess depth.
 """
 
 from __future__ import annotations
@@ -42,13 +48,13 @@ class ObstacleConstraint:
         margin: how far the points must stay from the obstacles' faces (the obstacles grown by it,
             corners squared).
         weight: the penalty per unit of depth for planners that cannot take a hard constraint.
+        from_start: a point inside at ``y_0`` may stay as deep, not deeper (see the module doc).
     """
 
-    def __init__(self, polygons, points, margin: float = 0.0, weight: float = 1.0, state_dim: int | None = None):
-        self.polygons = [np.asarray(p, float) for p in polygons]
-        if not self.polygons:
-            raise ShapeError("ObstacleConstraint needs at least one polygon")
-        self.faces = [convex_faces(p) for p in self.polygons]
+    def __init__(self, polygons, points, margin: float = 0.0, weight: float = 1.0, state_dim: int | None = None,
+                 from_start: bool = True):
+        self.from_start = bool(from_start)
+        self.set_polygons(polygons)
         pts = np.asarray(points)
         if pts.ndim == 2 and pts.shape[1] == 2 and np.issubdtype(pts.dtype, np.integer):
             if state_dim is None:
@@ -65,6 +71,15 @@ class ObstacleConstraint:
         self.weight = float(weight)
         if self.weight < 0 or self.margin < 0:
             raise ShapeError(f"margin and weight must be non-negative; got margin={margin}, weight={weight}")
+
+    def set_polygons(self, polygons) -> None:
+        """Replace the obstacles (a new scene): planners holding this constraint see the new ones
+        at their next plan (the MIP rewrites its rows at every re-tightening rebuild)."""
+        polys = [np.asarray(p, float) for p in polygons]
+        if not polys:
+            raise ShapeError("ObstacleConstraint needs at least one polygon")
+        self.faces = [convex_faces(p) for p in polys]
+        self.polygons = polys
 
     @property
     def state_dim(self) -> int:
@@ -94,20 +109,31 @@ class ObstacleConstraint:
                 out.append(np.maximum((c + self.margin - pts @ n.T).min(-1), 0.0))
         return torch.stack(out, dim=-2) if is_t else np.stack(out, axis=-2)
 
-    def penalty(self, states: torch.Tensor) -> torch.Tensor:
-        """``weight *`` the summed depth of predicted states ``(B, H+1, S)`` (``[:, 0]`` not
-        charged) -> ``(B,)``."""
-        return self.weight * self.depths(states[:, 1:]).sum((-1, -2, -3))
+    def excess(self, trajectory):
+        """Depth ``(..., H, obstacles, points)`` of states ``1..H`` of ``trajectory (..., H+1, S)``
+        beyond each point's depth at ``y_0`` (``from_start``; else the plain depth); 0 where
+        the constraint holds. Torch (differentiable) or numpy."""
+        d = self.depths(trajectory[..., 1:, :])
+        if not self.from_start:
+            return d
+        d0 = self.depths(trajectory[..., :1, :])
+        return torch.clamp(d - d0, min=0.0) if isinstance(d, torch.Tensor) else np.maximum(d - d0, 0.0)
 
-    def violation(self, states) -> np.ndarray:
-        """The largest depth per state of ``(..., S)`` (numpy; 0: every point clear)."""
-        return np.asarray(self.depths(np.asarray(states, float))).max((-1, -2))
+    def penalty(self, states: torch.Tensor) -> torch.Tensor:
+        """``weight *`` the summed :meth:`excess` depth of predicted states ``(B, H+1, S)`` -> ``(B,)``."""
+        return self.weight * self.excess(states).sum((-1, -2, -3))
+
+    def violation(self, trajectory) -> np.ndarray:
+        """The largest :meth:`excess` depth of ``trajectory (..., H+1, S)`` (numpy; 0: the plan
+        keeps every point clear, or no deeper than at ``y_0``)."""
+        return np.asarray(self.excess(np.asarray(trajectory, float))).max((-1, -2, -3))
 
     # ---- the MIP ----------------------------------------------------------------------
     def add_to_mip(self, model, states, state_bounds) -> dict:
         """Write the disjunctions on ``model`` for states ``1..H`` of ``states (H+1, S)``
         (variables or expressions), big-M from ``state_bounds = (lo, hi)``, each ``(H+1, S)``
-        (or ``(S,)`` for every step). Returns counts: ``binaries``, ``rows``, ``clear`` (pairs
+        (or ``(S,)`` for every step; with ``from_start`` a step-0 box of one point is the fixed
+        initial state whose depths lower the margins). Returns counts: ``binaries``, ``rows``, ``clear`` (pairs
         the bounds keep outside: no row), ``single`` (one face in reach: a plain row),
         ``infeasible`` (no face in reach: the bounds put the point inside)."""
         states = np.asarray(states, dtype=object)
@@ -122,11 +148,14 @@ class ObstacleConstraint:
         if not (np.all(np.isfinite(lo[1:])) and np.all(np.isfinite(hi[1:]))):
             raise MissingBoundsError("obstacle constraints need finite state bounds for their big-M")
         counts = {"binaries": 0, "rows": 0, "clear": 0, "single": 0, "infeasible": 0}
+        d0 = np.zeros((len(self.faces), len(self.maps)))
+        if self.from_start and np.allclose(lo[0], hi[0]):  # a fixed initial state: its points' depths
+            d0 = self.depths(lo[0])
         for t in range(1, H1):
             for j, M in enumerate(self.maps):
                 for o, (n, c) in enumerate(self.faces):
                     A = n @ M  # (K, S): face k's row is A[k] . y >= c_k + margin
-                    target = c + self.margin
+                    target = c + self.margin - d0[o, j]
                     low = np.where(A > 0, A * lo[t], A * hi[t]).sum(1)
                     high = np.where(A > 0, A * hi[t], A * lo[t]).sum(1)
                     if np.any(low >= target):

@@ -1,5 +1,6 @@
 """Paired statistics of final task errors (the same goals or starts for both sides): bootstrap
-intervals of the ratio of means, and the exact sign test with the paired mean difference."""
+intervals of the ratio of means, and the exact sign test with the paired mean difference;
+:func:`paired_difference`, the bootstrap interval of a paired mean difference (e.g. of success rates)."""
 
 from __future__ import annotations
 
@@ -41,3 +42,17 @@ def paired_comparison(mip, mppi) -> dict:
     return {"mip_closer_episodes": wins, "of": len(diff), "difference_mean": float(diff.mean()),
             "difference_sem": float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else None,
             "sign_test_p": float(p)}
+
+
+def paired_difference(a, b, boot: int = 2000, seed: int = 0) -> dict:
+    """Mean of ``a - b`` over paired samples (e.g. per-goal success, 1 or 0, of two planners on the
+    same goals) with a 95% bootstrap interval over the pairs; ``excludes_zero`` when the interval
+    lies wholly on one side of 0."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or a.ndim != 1 or len(a) == 0:
+        raise ValueError(f"paired_difference needs two equal-length 1-D lists, got {a.shape} and {b.shape}")
+    d = a - b
+    idx = np.random.default_rng(seed).integers(0, len(d), (boot, len(d)))
+    means = d[idx].mean(1)
+    lo, hi = float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
+    return {"pairs": len(d), "difference": float(d.mean()), "ci95": [lo, hi], "excludes_zero": bool(lo > 0 or hi < 0)}

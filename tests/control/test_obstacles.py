@@ -92,7 +92,7 @@ def test_fixed_actions_feasible_iff_points_outside(margin):
     for _ in range(60):
         acts = rng.uniform(-1, 1, (H, 2))
         traj = predict(model, y0[None], np.zeros((0, 2)), acts)
-        depth = con.violation(traj[1:]).max()
+        depth = con.violation(traj).max()
         # keep the cases clear of the boundary by more than the solver's tolerances
         slack = min(np.abs(np.concatenate([c + margin - traj[1:] @ n.T for n, c in con.faces], 1)).min(), 1.0)
         if slack < 1e-4 or np.abs(traj).max() > 3.0 - 1e-4:  # the program also bounds the states: not asked here
@@ -119,19 +119,39 @@ def test_free_actions_the_plan_never_enters_and_binaries_follow_the_bounds():
     assert sol.status == "optimal"
     traj = predict(model, y0[None], np.zeros((0, 2)), sol.actions)
     assert np.allclose(traj, sol.states, atol=1e-5)
-    assert con.violation(traj[1:]).max() <= 1e-6
+    assert con.violation(traj).max() <= 1e-6
     assert counts[-1]["binaries"] > 0
     # without the obstacle the optimum passes through it: the constraint is active
     free = nn2mip.compile(model, horizon=H, state_dim=2, action_dim=2, state_bounds=(-3.0, 3.0),
                           action_bounds=(-1.0, 1.0), initial=y0)
     free.minimize_distance(goal, norm="l1", step_weights=1.0, terminal_weight=1.0)
     fsol = free.solve(time_limit=30)
-    assert con.violation(predict(model, y0[None], np.zeros((0, 2)), fsol.actions)[1:]).max() > 0
+    assert con.violation(predict(model, y0[None], np.zeros((0, 2)), fsol.actions)).max() > 0
     assert fsol.objective < sol.objective - 1e-6
     # an obstacle out of reach of the bounds writes no row
     far = ObstacleConstraint([box((2.8, 2.8), (0.1, 0.1))], [(0, 1)], state_dim=2)
     prog2, counts2 = _program(model, y0, far)
     assert counts2[-1]["rows"] == 0 and counts2[-1]["clear"] == H
+
+
+def test_a_start_inside_may_stay_as_deep_but_not_go_deeper():
+    model, con = point_model(), constraint(0.05)
+    n, c = con.faces[0]
+    y0 = BOX.mean(0) + 0.2 * n[np.argmin(c - BOX.mean(0) @ n.T)]  # inside, 0.1 from the nearest face
+    d0 = con.depths(y0).max()
+    assert d0 > 0.1
+    goal = BOX.mean(0)  # the goal lies deeper inside
+    prog, counts = _program(model, y0, con)
+    prog.minimize_distance(goal, norm="l1", step_weights=1.0, terminal_weight=1.0)
+    sol = prog.solve(time_limit=30)
+    assert sol.status == "optimal"
+    traj = predict(model, y0[None], np.zeros((0, 2)), sol.actions)
+    assert con.violation(traj) <= 1e-6 and con.depths(traj[1:]).max() <= d0 + 1e-6
+    assert con.depths(traj[1:]).max() > d0 - 0.05  # it does go as deep as it may: the constraint binds
+    # the plain rule (from_start=False) asks the impossible of a point that cannot leave at once
+    plain = ObstacleConstraint([BOX], [(0, 1)], margin=5.0, state_dim=2, from_start=False)
+    prog2, counts2 = _program(model, y0, plain)
+    assert prog2.solve(time_limit=30).status == "infeasible" and counts2[-1]["infeasible"] > 0
 
 
 def test_mip_planner_plans_clear_of_the_obstacle_where_mppi_with_no_penalty_does_not():
@@ -142,13 +162,13 @@ def test_mip_planner_plans_clear_of_the_obstacle_where_mppi_with_no_penalty_does
     p = MIPPlanner(model, state_bounds=(-3.0, 3.0), cost=Cost("l1", constraints=(con,)), gap=0.0,
                    time_limit=30.0, **kw)
     plan = p.plan(hist, goal)
-    assert con.violation(predict(model, *hist, plan)[1:]).max() <= 1e-6
+    assert con.violation(predict(model, *hist, plan)).max() <= 1e-6
     assert p.last_stats["constraint_binaries"] > 0
     # the same sampler with and without the penalty
     blind = MPPI(model, cost=Cost("l1"), samples=400, iterations=4, seed=0, **kw).plan(hist, goal)
-    assert con.violation(predict(model, *hist, blind)[1:]).max() > 0
+    assert con.violation(predict(model, *hist, blind)).max() > 0
     pen = MPPI(model, cost=Cost("l1", constraints=(con,)), samples=400, iterations=4, seed=0, **kw).plan(hist, goal)
-    assert con.violation(predict(model, *hist, pen)[1:]).max() <= 1e-6
+    assert con.violation(predict(model, *hist, pen)).max() <= 1e-6
 
 
 def test_bad_inputs_are_clear_errors():

@@ -1,0 +1,461 @@
+"""Closed loop on pushing with obstacles (``push_t_obstacles``): exact constraints vs penalties.
+
+Every planner plans on the same sparse push-T model (trained on free random pushes of push-T:
+obstacles change the scene, not the physics of free pushes, and a plan must avoid contact, so
+contact with obstacles is never modelled) with the same cost, push region, per-step time and
+goals. The obstacles enter as one :class:`~nn2mip.control.obstacles.ObstacleConstraint` (the
+T's body points, :meth:`~nn2mip.envs.push_t_obstacles.PushTObstaclesEnv.body_point_maps`, kept
+``margin`` outside every box): exact rows in the MIP, a depth penalty (``penalty_weight``,
+tuned on ``tune_goals`` separate scenes) for MPPI, CEM and GD. The simulator judges all alike:
+
+* ``success``: final mean keypoint distance under the task's threshold **and** no contact
+  with an obstacle during the episode (``reached`` drops the second condition);
+* ``contacts`` / ``contact_steps``: the pymunk collision handler's counts;
+* ``plans_entering``: plans whose own predicted states (under the model) put a body point
+  inside a grown obstacle (the MIP's must be none);
+* paired bootstrap intervals over goals of each planner's success minus MPPI's
+  (:func:`nn2mip.experiments.stats.paired_difference`) and of the final-distance ratio.
+
+A planner is named in ``ObstaclesConfig.planners``; a name the planner registry knows
+(``nn2mip.registry.planners``, e.g. a plugin) runs with ``make_planner``'s defaults and
+``planner_options[name]``, so adding a planner is one entry there.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def say(msg: str) -> None:
+    print(f"[obstacles] {msg}", flush=True)
+
+
+@dataclass
+class ObstaclesConfig:
+    """Settings of the obstacle experiment (see the module doc)."""
+
+    # the model: push-T random pushes, a gated MLP sparsified in rounds (the demo's recipe)
+    transitions: int = 20_000
+    hidden: tuple = (128, 128)
+    rollout: int = 3
+    epochs_initial: int = 30
+    schedule: tuple = (24, 12)
+    epochs_per_round: int = 15
+    relus: int = 12  # the spectrum model every planner plans on
+    # the task and the loop
+    n_obstacles: int = 2
+    goals: int = 40
+    steps: int = 12
+    horizon: int = 2
+    time_limit: float = 0.5
+    margin: float = 25.0  # body points this far outside the boxes (covers the T's 15 half-thickness)
+    penalty_weight: float | None = None  # None: tuned among penalty_weights on tune_goals scenes
+    penalty_weights: tuple = (1.0, 10.0, 100.0)
+    tune_goals: int = 3
+    tune_planner: str = "mppi"
+    region_quantile: float = 0.95
+    region_end_radius: float = 25.0  # pushes end near the T's centre (nn2mip.experiments.push.config)
+    planners: tuple = ("mip", "mppi", "cem", "gd")
+    reference: str = "mppi"  # the sampler the others are compared to
+    planner_options: dict = field(default_factory=lambda: {
+        "mppi": {"noise": 0.05, "temperature": 0.01, "samples": 1000},
+        "cem": {},
+        "gd": {"restarts": 32},
+        "mip": {"warm_planner": {"name": "mppi", "time_limit": 0.1, "noise": 0.05, "temperature": 0.01,
+                                 "samples": 1000}}})
+    solver: str = "cbc"
+    seed: int = 0
+    workers: int = 2
+    boot: int = 2000
+
+    @classmethod
+    def quick(cls) -> "ObstaclesConfig":
+        """A tiny model and a few short episodes (tests, a first look)."""
+        return cls(transitions=600, hidden=(16, 16), rollout=2, epochs_initial=3, schedule=(6,), epochs_per_round=2,
+                   relus=6, goals=2, steps=2, time_limit=0.3, penalty_weight=10.0, tune_goals=0,
+                   planners=("mip", "mppi"), workers=1, boot=200)
+
+
+# ---- the model --------------------------------------------------------------------------
+def train_model(cfg: ObstaclesConfig, folder, progress: bool = False) -> Path:
+    """Collect push-T random pushes and train + sparsify a model into ``folder/spectrum``
+    (reused when it is there); returns that folder."""
+    from nn2mip.data import save_dataset
+    from nn2mip.envs.collect import collect
+    from nn2mip.models.mlp import DynamicsMLP
+    from nn2mip.sparsify import sparsify
+    from nn2mip.train import checkpoint_meta, fit_normalization, rollout_loss, split_windows
+
+    folder = Path(folder)
+    d = folder / "spectrum"
+    if (d / "spectrum.json").exists():
+        say(f"model: reusing {d}")
+        return d
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    say(f"collecting {cfg.transitions} random push-T pushes ...")
+    ds = collect("push_t", transitions=cfg.transitions, seed=cfg.seed, workers=cfg.workers, progress=progress)
+    save_dataset(folder / "push_t.npz", ds.obs, ds.actions, ds.meta, force=True)
+    say(f"training a gated MLP {list(cfg.hidden)} and sparsifying to {list(cfg.schedule)} ReLUs ...")
+    torch.manual_seed(cfg.seed)
+    gated = DynamicsMLP(ds.obs_dim, ds.action_dim, hidden=cfg.hidden, history=1, gated=True)
+    fit_normalization(gated, ds.split(0.1, seed=cfg.seed)[0])
+    train_w, val_w = split_windows(ds, 1, cfg.rollout, seed=cfg.seed)
+    spectrum = sparsify(gated, train_w, val_w, schedule=list(cfg.schedule), epochs_initial=cfg.epochs_initial,
+                        epochs_per_round=cfg.epochs_per_round, lam_relu=1e-5, lam_id=1e-5, lam_reg=3e-4, lr=1e-3,
+                        loss_fn=rollout_loss, batch_size=128, progress=progress, seed=cfg.seed)
+    spectrum.save(d, meta={"train_seconds": time.perf_counter() - t0, "transitions": cfg.transitions},
+                  meta_fn=lambda m: checkpoint_meta(m, ds, None))
+    say(f"spectrum {spectrum.relu_counts}, validation {['%.4g' % e for e in spectrum.val_errors]} "
+        f"in {time.perf_counter() - t0:.0f} s")
+    return d
+
+
+def load_model(spectrum_dir, relus: int):
+    """``(model, meta, relus)`` of the spectrum's model with ``relus`` ReLUs (else the nearest count)."""
+    from nn2mip.experiments.spectra import load_spectrum
+
+    entries = load_spectrum(spectrum_dir)
+    n, model, meta = min(entries, key=lambda e: (abs(e[0] - relus), e[0]))
+    return model.eval(), meta, n
+
+
+# ---- planners -----------------------------------------------------------------------------
+class ScenePlanner:
+    """``inner`` whose :class:`ObstacleConstraint` follows ``env``'s obstacles and whose plans are
+    audited under ``model``. :func:`~nn2mip.control.mpc.run_episode` resets the planner right after
+    the env, so :meth:`reset` reads the new scene's obstacles; :meth:`plan` records, per plan, the
+    deepest body point its own predicted states put inside a grown obstacle, beyond its depth at
+    the plan's start (``audit``: 0 when the plan keeps clear under the model, the constraint's
+    :meth:`~nn2mip.control.obstacles.ObstacleConstraint.violation`) and the MIP's status and
+    obstacle binaries."""
+
+    def __init__(self, inner, env, constraint, model):
+        self.__dict__.update(inner=inner, env=env, constraint=constraint, raw_model=model, audit=[])
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["inner"], name)
+
+    def __setattr__(self, name, value):
+        setattr(self.inner, name, value)
+
+    def reset(self) -> None:
+        self.constraint.set_polygons(self.env.obstacles)
+        self.__dict__["audit"] = []
+        self.inner.reset()
+
+    def plan(self, history, goal):
+        from nn2mip.control.base import check_history
+        from nn2mip.control.rollout import predict
+
+        inner = self.inner
+        plan = inner.plan(history, goal)
+        states, actions = check_history(history, inner.state_dim, inner.action_dim, inner.history)
+        pred = predict(self.raw_model, states, actions, plan)
+        st = inner.last_stats or {}
+        self.audit.append({"depth": float(np.max(self.constraint.violation(pred))), "status": st.get("status"),
+                           "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds")})
+        return plan
+
+
+def push_region(cfg: ObstaclesConfig, env, data_path=None):
+    """The planners' push region: fitted to the training pushes (``data_path``), the end within
+    ``region_end_radius`` of the T's centre."""
+    from nn2mip.control.region import PushRegion
+    from nn2mip.data import load_dataset
+
+    ds = load_dataset(data_path)
+    C, c0 = env.center_map()
+    region = PushRegion.fit(ds.obs[:, :-1].reshape(-1, ds.obs_dim), ds.actions.reshape(-1, ds.action_dim), C, c0,
+                            quantile=cfg.region_quantile, workspace=env.workspace, end=True)
+    region.end_radius = np.full(2, float(cfg.region_end_radius))
+    return region
+
+
+def build_planner(cfg: ObstaclesConfig, name: str, model, setup, region, constraint, env, weight: float):
+    """Planner ``name`` on ``model`` with the obstacles in its cost (rows in the MIP, a penalty of
+    ``weight`` per unit of depth elsewhere), wrapped in a :class:`ScenePlanner`."""
+    from nn2mip.control.costs import Cost
+    from nn2mip.control.factory import make_planner
+
+    con = copy.deepcopy(constraint)
+    con.weight = float(weight)
+    cost = Cost("l1", constraints=(con,))
+    opts = dict(cfg.planner_options.get(name, {}))
+    if isinstance(opts.get("warm_planner"), dict):  # the MIP's warm-start sampler: same cost, penalty included
+        opts["warm_planner"] = {**opts["warm_planner"], "cost": cost}
+    inner = make_planner(name, model, setup, horizon=cfg.horizon, time_limit=cfg.time_limit, cost=cost,
+                         solver=cfg.solver, seed=cfg.seed, action_region=copy.deepcopy(region), **opts)
+    return ScenePlanner(inner, env, con, model)
+
+
+# ---- episodes -----------------------------------------------------------------------------
+def episode_record(env, planner, ep: dict, observations) -> dict:
+    """What the experiment keeps of one episode (the simulator's verdict and the plans' audit)."""
+    m = ep["metrics"]
+    audit = planner.audit
+    secs = [r["seconds"] for r in ep["steps"] if r.get("replanned") and r.get("seconds") is not None]
+    C, c0 = env.center_map()
+    out = {"seed": ep["seed"], "planner": ep["planner"], "distance": float(m["distance"]),
+           "initial_distance": float(ep["initial_metrics"]["distance"]), "reached": bool(m["success"]),
+           "contacts": int(env.collisions["contacts"]), "contact_steps": int(env.collisions["steps"]),
+           "t_contacts": int(env.collisions["t_contacts"]), "pusher_contacts": int(env.collisions["pusher_contacts"]),
+           "steps": len(ep["steps"]), "plans": len(audit),
+           "plans_entering": int(sum(a["depth"] > 1e-4 for a in audit)),
+           "max_plan_depth": float(max([a["depth"] for a in audit], default=0.0)),
+           "step_seconds_median": float(np.median(secs)) if secs else None,
+           "fallbacks": int(ep["fallbacks"]), "errors": int(ep["errors"]),
+           "error_kinds": sorted({r["error"].split(":")[0] for r in ep["steps"] if r.get("error")}),
+           "start_obs": np.asarray(observations[0], float).round(2).tolist(),
+           "centres": (np.asarray(observations, float) @ C.T + c0).round(2).tolist()}
+    out["success"] = bool(out["reached"] and out["contacts"] == 0)
+    status = [a["status"] for a in audit if a["status"] is not None]
+    if any(a.get("constraint_binaries") is not None for a in audit):
+        out["optimal_fraction"] = float(np.mean([s == "optimal" for s in status])) if status else None
+        out["constraint_binaries_median"] = float(np.median([a["constraint_binaries"] for a in audit
+                                                             if a["constraint_binaries"] is not None]))
+    return out
+
+
+def run_goal(env, planner, cfg: ObstaclesConfig, seed: int) -> dict:
+    from nn2mip.control.mpc import run_episode
+
+    obs = []
+    ep = run_episode(env, planner, steps=cfg.steps, seed=seed, observations=obs)
+    return episode_record(env, planner, ep, obs)
+
+
+def tune_penalty(cfg: ObstaclesConfig, model, setup, region, constraint, env) -> dict:
+    """The penalty weight of ``cfg.penalty_weights`` with which ``cfg.tune_planner`` does best on
+    ``cfg.tune_goals`` scenes of their own (seeds 10000+): most successes, then the lowest mean
+    final distance."""
+    rows = []
+    for w in cfg.penalty_weights:
+        p = build_planner(cfg, cfg.tune_planner, model, setup, region, constraint, env, w)
+        recs = [run_goal(env, p, cfg, 10_000 + k) for k in range(cfg.tune_goals)]
+        rows.append({"weight": w, "successes": int(sum(r["success"] for r in recs)),
+                     "contacts": int(sum(r["contacts"] for r in recs)),
+                     "distance_mean": float(np.mean([r["distance"] for r in recs]))})
+        say(f"  penalty weight {w:g}: {rows[-1]}")
+    best = max(rows, key=lambda r: (r["successes"], -r["distance_mean"]))
+    return {"planner": cfg.tune_planner, "goals": cfg.tune_goals, "rows": rows, "chosen": best["weight"]}
+
+
+def summarize(records: list[dict], names, reference: str, boot: int, seed: int = 0) -> dict:
+    """Per planner: success / reached rates with bootstrap intervals, contacts, final distance; paired
+    against ``reference``: success difference and final-distance ratio intervals."""
+    from nn2mip.experiments.stats import paired, paired_difference
+
+    by = {n: [r for r in records if r["planner"] == n] for n in names}
+    k = min(len(v) for v in by.values())
+    rng = np.random.default_rng(seed)
+    out = {"goals": k, "planners": {}, "paired": {}}
+    for n in names:
+        rs = by[n][:k]
+        if not rs:
+            continue
+        succ = np.array([r["success"] for r in rs], float)
+        means = succ[rng.integers(0, len(succ), (boot, len(succ)))].mean(1)
+        secs = [r["step_seconds_median"] for r in rs if r["step_seconds_median"] is not None]
+        out["planners"][n] = {
+            "success_rate": float(succ.mean()),
+            "success_ci95": [float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))],
+            "reached_rate": float(np.mean([r["reached"] for r in rs])),
+            "episodes_with_contact": int(sum(r["contacts"] > 0 for r in rs)),
+            "contacts": int(sum(r["contacts"] for r in rs)),
+            "contact_steps": int(sum(r["contact_steps"] for r in rs)),
+            "plans": int(sum(r["plans"] for r in rs)), "plans_entering": int(sum(r["plans_entering"] for r in rs)),
+            "max_plan_depth": float(max(r["max_plan_depth"] for r in rs)),
+            "distance_mean": float(np.mean([r["distance"] for r in rs])),
+            "distance_median": float(np.median([r["distance"] for r in rs])),
+            "step_seconds_median": float(np.median(secs)) if secs else None,
+            "fallbacks": int(sum(r["fallbacks"] for r in rs)), "errors": int(sum(r["errors"] for r in rs))}
+        if any("optimal_fraction" in r for r in rs):
+            out["planners"][n]["optimal_fraction"] = float(np.mean([r.get("optimal_fraction") or 0.0 for r in rs]))
+    if reference in out["planners"]:
+        ref = [r["success"] for r in by[reference][:k]]
+        for n in names:
+            if n == reference or n not in out["planners"]:
+                continue
+            own = [r["success"] for r in by[n][:k]]
+            out["paired"][n] = {
+                "success_minus_" + reference: paired_difference(own, ref, boot=boot, seed=seed),
+                "distance": paired({n: [r["distance"] for r in by[n][:k]],
+                                    reference: [r["distance"] for r in by[reference][:k]]}, ref=n, other=reference,
+                                   boot=boot, seed=seed)}
+    return out
+
+
+def targets(summary: dict, exact=("mip", "bab"), reference: str = "mppi") -> dict:
+    """The closed-loop target: the best exact planner succeeds at least twice as often as
+    ``reference``, none of its plans enters an obstacle under the model, and the paired interval
+    of the success difference excludes 0."""
+    pl = summary["planners"]
+    cands = [n for n in exact if n in pl]
+    if not cands or reference not in pl:
+        return {"evaluated": False}
+    best = max(cands, key=lambda n: pl[n]["success_rate"])
+    ref = pl[reference]["success_rate"]
+    diff = summary["paired"].get(best, {}).get("success_minus_" + reference, {})
+    ratio = pl[best]["success_rate"] / ref if ref > 0 else (float("inf") if pl[best]["success_rate"] > 0 else None)
+    two_x = bool(pl[best]["success_rate"] >= 2 * ref and pl[best]["success_rate"] > 0)
+    clear = pl[best]["plans_entering"] == 0
+    excl = bool(diff.get("excludes_zero")) and diff.get("difference", 0) > 0
+    return {"evaluated": True, "best_exact": best, "success_ratio_to_" + reference: ratio, "two_x": two_x,
+            "no_plan_enters": clear, "difference_ci_excludes_zero": excl, "met": bool(two_x and clear and excl)}
+
+
+# ---- the run --------------------------------------------------------------------------------
+def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> dict:
+    """Train (or reuse ``model_dir``'s) model, tune the penalty, run ``cfg.goals`` goals with every
+    planner of ``cfg.planners`` interleaved goal by goal, and write ``out/closed_loop.json`` (after
+    every goal) and ``out/closed_loop.png``. Returns the JSON payload."""
+    from nn2mip.control.factory import planner_setup
+    from nn2mip.control.obstacles import ObstacleConstraint
+    from nn2mip.envs import make
+    from nn2mip.experiments.demo.common import write_json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    model_dir = Path(model_dir) if model_dir is not None else out / "model"
+    spectrum_dir = train_model(cfg, model_dir, progress=progress)
+    model, meta, relus = load_model(spectrum_dir, cfg.relus)
+    env = make("push_t_obstacles", n_obstacles=cfg.n_obstacles)
+    env.reset(seed=cfg.seed)
+    setup = planner_setup(meta, env)
+    region = push_region(cfg, env, model_dir / "push_t.npz")
+    constraint = ObstacleConstraint(env.obstacles, env.body_point_maps(), margin=cfg.margin)
+    tuning = None
+    weight = cfg.penalty_weight
+    if weight is None:
+        say(f"tuning the penalty weight of {cfg.tune_planner} on {cfg.tune_goals} scenes ...")
+        tuning = tune_penalty(cfg, model, setup, region, constraint, env)
+        weight = tuning["chosen"]
+    planners = {n: build_planner(cfg, n, model, setup, region, constraint, env, weight) for n in cfg.planners}
+    payload = {"config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+               "model": {"relus": relus, "spectrum": str(spectrum_dir),
+                         "data": "push-T random pushes (no obstacles): free pushes have the same physics"},
+               "penalty_weight": weight, "tuning": tuning, "region": region.describe(),
+               "constraint": {"points": len(constraint.maps), "margin": constraint.margin},
+               "machine": {"cpus": _cpus(), "note": "2 CPU cores shared with other jobs; planners interleaved goal "
+                                                    "by goal so load hits them alike"},
+               "scenes": [], "records": [], "summary": {}, "targets": {}}
+    names = list(cfg.planners)
+    say(f"{cfg.goals} goals x {names}, {cfg.steps} pushes, H={cfg.horizon}, {cfg.time_limit:g} s per step, "
+        f"{relus}-ReLU model, penalty weight {weight:g}")
+    for k in range(cfg.goals):
+        seed = cfg.seed + k
+        for n in names:
+            payload["records"].append(run_goal(env, planners[n], cfg, seed))
+            if n == names[0]:
+                payload["scenes"].append({"seed": seed, "obstacles": [o.tolist() for o in env.obstacles],
+                                          "goal": env.goal.tolist(), "start": payload["records"][-1]["centres"][0]})
+        payload["summary"] = summarize(payload["records"], names, cfg.reference, cfg.boot, cfg.seed)
+        payload["targets"] = targets(payload["summary"], reference=cfg.reference)
+        payload["seconds"] = time.perf_counter() - t_start
+        write_json(out / "closed_loop.json", payload)
+        say(f"  goal {k + 1}/{cfg.goals}: " + ", ".join(
+            f"{n} {'ok' if r['success'] else ('hit' if r['contacts'] else 'miss')} {r['distance']:.0f}"
+            for n, r in zip(names, payload["records"][-len(names):])))
+    plot(payload, out / "closed_loop.png")
+    return payload
+
+
+def _cpus() -> int:
+    import os
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def plot(payload: dict, path) -> None:
+    """Success rates with their 95% intervals (hatched: reached, contact or not), and one scene's
+    trajectories of the T's centre with the obstacles, start and goal."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nn2mip.envs.push_t_obstacles import PushTObstaclesEnv
+    from nn2mip.fileio import atomic_path
+
+    summ = payload["summary"]["planners"]
+    names = list(summ)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4.2))
+    x = np.arange(len(names))
+    rates = [summ[n]["success_rate"] for n in names]
+    lo = [summ[n]["success_rate"] - summ[n]["success_ci95"][0] for n in names]
+    hi = [summ[n]["success_ci95"][1] - summ[n]["success_rate"] for n in names]
+    ax.bar(x - 0.2, rates, 0.4, yerr=[lo, hi], capsize=4, label="success (reached, no contact)")
+    ax.bar(x + 0.2, [summ[n]["reached_rate"] for n in names], 0.4, hatch="//", alpha=0.5, label="reached")
+    for i, n in enumerate(names):
+        ax.text(i, 1.02, f"{summ[n]['episodes_with_contact']} hit", ha="center", fontsize=8)
+    ax.set_xticks(x)
+    ax.set_xticklabels(names)
+    ax.set_ylim(0, 1.1)
+    ax.set_ylabel(f"fraction of {payload['summary']['goals']} goals")
+    ax.set_title(f"push-T with obstacles, {payload['config']['time_limit']:g} s/step, H={payload['config']['horizon']}")
+    ax.legend(fontsize=8, loc="upper right")
+    # the trajectory picture: the first scene where the exact planner succeeded and the reference did not
+    recs = payload["records"]
+    ref = payload["config"]["reference"]
+    by_seed = {}
+    for r in recs:
+        by_seed.setdefault(r["seed"], {})[r["planner"]] = r
+    pick = next((s for s, rs in by_seed.items() if rs.get("mip", {}).get("success") and not rs.get(ref, {}).get("success")),
+                next(iter(by_seed)))
+    scene = next(s for s in payload["scenes"] if s["seed"] == pick)
+    env = PushTObstaclesEnv()
+    for o in scene["obstacles"]:
+        bx.fill(*np.asarray(o).T, color="0.35")
+    goal_pose = env.pose_of_keypoints(np.asarray(scene["goal"]))
+    for poly in env._t_polygons(goal_pose):
+        bx.fill(*poly.T, color="tab:green", alpha=0.3)
+    for n, r in by_seed[pick].items():
+        c = np.asarray(r["centres"])
+        bx.plot(c[:, 0], c[:, 1], "o-", ms=3, label=f"{n}: {'success' if r['success'] else 'fail'}, "
+                                                    f"{r['contacts']} contacts, final {r['distance']:.0f}")
+    bx.plot(*np.asarray(by_seed[pick][names[0]]["centres"][0]), "k*", ms=10, label="start")
+    bx.set_xlim(0, env.workspace)
+    bx.set_ylim(0, env.workspace)
+    bx.set_aspect("equal")
+    bx.set_title(f"scene seed {pick}: the T's centre per push (goal in green)")
+    bx.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    with atomic_path(path, force=True, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    """``examples/push_obstacles.py``: the closed loop on push_t_obstacles (``--help``)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("-o", "--out", default="results/push_obstacles", help="folder for closed_loop.json/.png")
+    ap.add_argument("--model-dir", default="runs/push_obstacles/model",
+                    help="folder with (or for) the trained model and its data (reused when there)")
+    ap.add_argument("--goals", type=int, help="goals per planner (default 40)")
+    ap.add_argument("--steps", type=int)
+    ap.add_argument("--time-limit", type=float, help="seconds per step, every planner")
+    ap.add_argument("--horizon", type=int)
+    ap.add_argument("--planners", help="comma-separated, e.g. mip,mppi,cem,gd")
+    ap.add_argument("--penalty-weight", type=float, help="skip tuning, use this weight")
+    ap.add_argument("--relus", type=int)
+    ap.add_argument("--quick", action="store_true", help="a tiny model and 2 short goals")
+    a = ap.parse_args(argv)
+    cfg = ObstaclesConfig.quick() if a.quick else ObstaclesConfig()
+    for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus"):
+        if getattr(a, k) is not None:
+            setattr(cfg, k, getattr(a, k))
+    if a.planners:
+        cfg.planners = tuple(p.strip() for p in a.planners.split(",") if p.strip())
+    torch.set_num_threads(1)  # small models: one thread (nn2mip.experiments.demo.common.small_model_threads)
+    res = run(cfg, a.out, model_dir=a.model_dir)
+    print(json.dumps({"summary": res["summary"], "targets": res["targets"]}, indent=1))
+    return 0
