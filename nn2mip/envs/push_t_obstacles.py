@@ -81,7 +81,7 @@ class PushTObstaclesEnv(PushTEnv):
 
     name = "push_t_obstacles"
 
-    def __init__(self, obstacles=None, n_obstacles: int = 2, distance=(200.0, 240.0), max_turn: float = np.pi / 4,
+    def __init__(self, obstacles=None, n_obstacles: int = 2, distance=(160.0, 200.0), max_turn: float = np.pi / 4,
                  half_size=(20.0, 40.0), gap=(175.0, 200.0), shift=(-30.0, 30.0), clearance: float = 15.0,
                  start_margin: float = 120.0, **kw):
         super().__init__(**kw)

@@ -32,6 +32,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+#: a plan "enters" an obstacle when a point goes deeper than this (workspace units, where the T is
+#: 120 wide): above the solver's tolerances (integrality 1e-6 times a big-M of a few hundred)
+ENTER_TOL = 1e-3
+
 
 def say(msg: str) -> None:
     print(f"[obstacles] {msg}", flush=True)
@@ -52,7 +56,8 @@ class ObstaclesConfig:
     # the task and the loop
     n_obstacles: int = 2
     goals: int = 40
-    steps: int = 12
+    steps: int = 15
+    max_minutes: float | None = None  # stop after the goal that passes this much wall clock (None: all goals)
     horizon: int = 2
     time_limit: float = 0.5
     margin: float = 25.0  # body points this far outside the boxes (covers the T's 15 half-thickness)
@@ -208,7 +213,7 @@ def episode_record(env, planner, ep: dict, observations) -> dict:
            "contacts": int(env.collisions["contacts"]), "contact_steps": int(env.collisions["steps"]),
            "t_contacts": int(env.collisions["t_contacts"]), "pusher_contacts": int(env.collisions["pusher_contacts"]),
            "steps": len(ep["steps"]), "plans": len(audit),
-           "plans_entering": int(sum(a["depth"] > 1e-4 for a in audit)),
+           "plans_entering": int(sum(a["depth"] > ENTER_TOL for a in audit)),
            "max_plan_depth": float(max([a["depth"] for a in audit], default=0.0)),
            "step_seconds_median": float(np.median(secs)) if secs else None,
            "fallbacks": int(ep["fallbacks"]), "errors": int(ep["errors"]),
@@ -351,6 +356,7 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> di
     names = list(cfg.planners)
     say(f"{cfg.goals} goals x {names}, {cfg.steps} pushes, H={cfg.horizon}, {cfg.time_limit:g} s per step, "
         f"{relus}-ReLU model, penalty weight {weight:g}")
+    t_loop = time.perf_counter()
     for k in range(cfg.goals):
         seed = cfg.seed + k
         for n in names:
@@ -365,7 +371,12 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> di
         say(f"  goal {k + 1}/{cfg.goals}: " + ", ".join(
             f"{n} {'ok' if r['success'] else ('hit' if r['contacts'] else 'miss')} {r['distance']:.0f}"
             for n, r in zip(names, payload["records"][-len(names):])))
-    plot(payload, out / "closed_loop.png")
+        plot(payload, out / "closed_loop.png")  # every goal: an interrupted run keeps its figure
+        if cfg.max_minutes is not None and time.perf_counter() - t_loop > 60 * cfg.max_minutes and k + 1 < cfg.goals:
+            payload["stopped_early"] = f"after {k + 1} of {cfg.goals} goals: max_minutes={cfg.max_minutes:g} passed"
+            write_json(out / "closed_loop.json", payload)
+            say(payload["stopped_early"])
+            break
     return payload
 
 
@@ -447,10 +458,11 @@ def main(argv=None) -> int:
     ap.add_argument("--planners", help="comma-separated, e.g. mip,mppi,cem,gd")
     ap.add_argument("--penalty-weight", type=float, help="skip tuning, use this weight")
     ap.add_argument("--relus", type=int)
+    ap.add_argument("--max-minutes", type=float, help="stop after the goal that passes this much wall clock")
     ap.add_argument("--quick", action="store_true", help="a tiny model and 2 short goals")
     a = ap.parse_args(argv)
     cfg = ObstaclesConfig.quick() if a.quick else ObstaclesConfig()
-    for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus"):
+    for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus", "max_minutes"):
         if getattr(a, k) is not None:
             setattr(cfg, k, getattr(a, k))
     if a.planners:

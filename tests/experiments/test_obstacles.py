@@ -1,0 +1,64 @@
+"""The obstacle experiment: statistics and the target on known records, the scene-following
+planner wrapper, and a quick closed loop on a tiny model that writes its JSON and plot."""
+
+import json
+
+import numpy as np
+import pytest
+
+from nn2mip.experiments.obstacles import ObstaclesConfig, main, summarize, targets
+from nn2mip.experiments.stats import paired_difference
+
+
+def _rec(planner, seed, success, distance, contacts=0, entering=0):
+    return {"planner": planner, "seed": seed, "success": success, "reached": success or contacts > 0,
+            "distance": distance, "contacts": contacts, "contact_steps": contacts, "plans": 5,
+            "plans_entering": entering, "max_plan_depth": float(entering), "step_seconds_median": 0.5,
+            "fallbacks": 0, "errors": 0}
+
+
+def test_paired_difference_interval():
+    a, b = np.ones(20), np.zeros(20)
+    r = paired_difference(a, b, boot=500)
+    assert r["difference"] == 1.0 and r["ci95"] == [1.0, 1.0] and r["excludes_zero"]
+    r = paired_difference([1, 0] * 10, [0, 1] * 10, boot=500)
+    assert r["difference"] == 0.0 and not r["excludes_zero"] and r["ci95"][0] < 0 < r["ci95"][1]
+    with pytest.raises(ValueError, match="equal-length"):
+        paired_difference([1, 0], [1])
+
+
+def test_summary_and_target_read_the_records():
+    recs = []
+    for s in range(20):
+        recs.append(_rec("mip", s, s < 12, 10.0 + s))
+        recs.append(_rec("mppi", s, s < 4, 20.0 + s, contacts=int(s % 3 == 0), entering=int(s % 2)))
+    summ = summarize(recs, ["mip", "mppi"], "mppi", boot=500)
+    assert summ["goals"] == 20
+    assert summ["planners"]["mip"]["success_rate"] == 0.6 and summ["planners"]["mppi"]["success_rate"] == 0.2
+    assert summ["planners"]["mppi"]["episodes_with_contact"] == 7 and summ["planners"]["mppi"]["plans_entering"] == 10
+    d = summ["paired"]["mip"]["success_minus_mppi"]
+    assert d["difference"] == pytest.approx(0.4) and d["excludes_zero"]
+    t = targets(summ)
+    assert t["best_exact"] == "mip" and t["two_x"] and t["no_plan_enters"] and t["met"]
+    recs[0]["plans_entering"] = 1  # one MIP plan entering an obstacle fails the target
+    assert not targets(summarize(recs, ["mip", "mppi"], "mppi", boot=500))["met"]
+
+
+def test_quick_closed_loop_writes_its_json_and_plot(tmp_path, monkeypatch):
+    monkeypatch.setattr(ObstaclesConfig, "quick", classmethod(lambda cls: cls(
+        transitions=300, hidden=(8, 8), rollout=2, epochs_initial=1, schedule=(4,), epochs_per_round=1, relus=4,
+        goals=1, steps=2, time_limit=0.2, penalty_weight=10.0, tune_goals=0, planners=("mip", "mppi"), workers=1,
+        boot=100)))
+    out = tmp_path / "out"
+    assert main(["--quick", "-o", str(out), "--model-dir", str(tmp_path / "model")]) == 0
+    res = json.loads((out / "closed_loop.json").read_text())
+    assert (out / "closed_loop.png").stat().st_size > 1000
+    assert [r["planner"] for r in res["records"]] == ["mip", "mppi"]
+    assert res["records"][0]["seed"] == res["records"][1]["seed"]  # the same scene for both
+    assert len(res["scenes"]) == 1 and len(res["scenes"][0]["obstacles"]) == 2
+    for r in res["records"]:
+        assert r["steps"] >= 1 and len(r["centres"]) == r["steps"] + 1
+        assert r["success"] == (r["reached"] and r["contacts"] == 0)
+    # the MIP's plans are clear under the model (its rows are exact); the target is evaluated
+    assert res["records"][0]["plans_entering"] == 0
+    assert res["targets"]["evaluated"] and res["penalty_weight"] == 10.0
