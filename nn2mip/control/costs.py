@@ -85,7 +85,7 @@ class Cost:
                                  "actions (Cost.torch(states, goal, actions)); pass them, or set action_weight=0")
             out = out + self.action_weight * self._action_terms(torch.as_tensor(actions, dtype=states.dtype))
         for con in self.constraints:
-            out = out + con.penalty(states)
+            out = out + con.penalty(states, None if actions is None else torch.as_tensor(actions, dtype=states.dtype))
         return out
 
     def _action_terms(self, actions: torch.Tensor) -> torch.Tensor:
@@ -102,7 +102,8 @@ class Cost:
         return float(self.torch(t, goal, a)[0])
 
     # ---- MIP --------------------------------------------------------------------------
-    def add_to_mip(self, model, states, goal_vars, diff_bounds=None, actions=None, state_bounds=None):
+    def add_to_mip(self, model, states, goal_vars, diff_bounds=None, actions=None, state_bounds=None,
+                   action_bounds=None):
         """Write this cost on ``model`` (a ``mip.Model``) as a linear objective, with the
         compiler's cost model (:mod:`nn2mip.program.costs`, the rows ``Program.minimize_distance`` writes).
 
@@ -111,7 +112,8 @@ class Cost:
         ``diff_bounds``: ``(lo, hi)`` of ``y - g`` per entry, needed for ``l2sq``'s
         breakpoints; ``actions``: ``(H, A)`` variables, needed when ``action_weight`` is set;
         ``state_bounds``: ``(lo, hi)`` of the states per step ``(H+1, S)``, needed by
-        ``constraints`` (their rows' big-M; ``self.last_constraint_counts`` records what they wrote).
+        ``constraints`` (their rows' big-M; ``self.last_constraint_counts`` records what they wrote),
+        as ``action_bounds`` for constraints on the actions.
         Returns the objective expression (already set as minimised).
         """
         states = np.asarray(states, dtype=object)
@@ -135,6 +137,7 @@ class Cost:
                                    prefix="cost_action_")
             obj = obj + act
         if self.constraints:
-            self.last_constraint_counts = [con.add_to_mip(model, states, state_bounds) for con in self.constraints]
+            self.last_constraint_counts = [con.add_to_mip(model, states, state_bounds, actions, action_bounds)
+                                           for con in self.constraints]
         model.objective = mip.minimize(obj)
         return obj

@@ -139,7 +139,7 @@ class MIPPlanner(Planner):
         self._goal_vars = [model.add_var(name=f"goal_{i}", lb=0.0, ub=0.0) for i in range(s)]
         width = self.state_high - self.state_low
         self.cost.add_to_mip(model, states, self._goal_vars, diff_bounds=(-width, width), actions=prog.actions,
-                             state_bounds=prog.state_bounds_per_step)
+                             state_bounds=prog.state_bounds_per_step, action_bounds=_plan_action_bounds(prog))
         if self.trust_region is not None:
             lo, hi = self.trust_region
             for t in range(1, self.horizon + 1):
@@ -263,8 +263,18 @@ class MIPPlanner(Planner):
         if self.terminal_tolerance is not None:
             ok = ok and np.all(np.abs(pred[-1] - goal) <= self.terminal_tolerance + scale)
         for con in self.cost.constraints:  # e.g. obstacles: hard in the MIP, so a warm start must meet them
-            ok = ok and float(np.max(con.violation(full))) <= 1e-6 * (1 + float(np.max(self.state_high - self.state_low)))
+            ok = ok and float(np.max(con.violation(full, plan))) <= 1e-6 * (1 + float(np.max(self.state_high - self.state_low)))
         return bool(ok)
+
+
+def _plan_action_bounds(prog):
+    """``(lo, hi)`` ``(H, A)`` of the planned actions as the program was built (step 0 tightened to
+    the push region's box when the planner has one)."""
+    h = prog.h
+    lo, hi = getattr(prog, "_A_lo", None), getattr(prog, "_A_hi", None)
+    if lo is None:
+        return prog.alo, prog.ahi
+    return np.stack(lo[h - 1:]), np.stack(hi[h - 1:])
 
 
 def _f(x):

@@ -20,7 +20,7 @@ workspace. ``obstacles=[vertices, ...]``
 fixes the obstacles for every episode instead.
 
 :meth:`body_point_maps` gives points along the T's bar and stem axes as linear maps of the
-observation; kept ``margin`` (about 25 with the default spacing) outside the obstacles they keep
+observation (:meth:`pusher_point_maps`, points along a push, of the action); kept ``margin`` (about 25 with the default spacing) outside the obstacles they keep
 the whole body clear (:class:`~nn2mip.control.obstacles.ObstacleConstraint`).
 
 ``metrics`` are push-T's (``distance``, ``success`` under ``success_threshold``); the
@@ -82,7 +82,7 @@ class PushTObstaclesEnv(PushTEnv):
     name = "push_t_obstacles"
 
     def __init__(self, obstacles=None, n_obstacles: int = 2, distance=(160.0, 200.0), max_turn: float = np.pi / 4,
-                 half_size=(20.0, 40.0), gap=(175.0, 200.0), shift=(-30.0, 30.0), clearance: float = 15.0,
+                 half_size=(20.0, 40.0), gap=(190.0, 230.0), shift=(-30.0, 30.0), clearance: float = 15.0,
                  start_margin: float = 120.0, **kw):
         super().__init__(**kw)
         self.fixed_obstacles = None if obstacles is None else [np.asarray(o, float) for o in obstacles]
@@ -228,6 +228,17 @@ class PushTObstaclesEnv(PushTEnv):
             M = np.zeros((2, 8))
             for k in range(4):
                 M[0, 2 * k], M[1, 2 * k + 1] = w[k], w[k]
+            maps.append(M)
+        return np.array(maps)
+
+    def pusher_point_maps(self, n: int = 3) -> np.ndarray:
+        """Maps ``(n, 2, 4)``: ``maps[j] @ action`` are ``n`` points evenly along the push, from its
+        start to its end (the pusher's centre sweeps that segment; keep them ``pusher_radius``
+        plus a margin outside an obstacle)."""
+        maps = []
+        for lam in np.linspace(0.0, 1.0, n):
+            M = np.zeros((2, 4))
+            M[0, 0], M[1, 1], M[0, 2], M[1, 3] = 1 - lam, 1 - lam, lam, lam
             maps.append(M)
         return np.array(maps)
 

@@ -60,9 +60,21 @@ class ObstaclesConfig:
     max_minutes: float | None = None  # stop after the goal that passes this much wall clock (None: all goals)
     horizon: int = 2
     time_limit: float = 0.5
-    margin: float = 25.0  # body points this far outside the boxes (covers the T's 15 half-thickness)
+    # body points this far outside the boxes: the T's 15 half-thickness plus room for the model's
+    # error (sparse push-T models err by about 30 a push, README); the gap (190-230) still lets the
+    # T through with its bar across (120 + 2 margins) but not turned diagonally
+    margin: float = 30.0
+    body_points: tuple = (5, 3)  # points along the bar, along the stem (PushTObstaclesEnv.body_point_maps)
+    pusher_points: int = 3  # points along each push (start, middle, end) kept pusher_margin outside
+    pusher_margin: float = 20.0  # the pusher's radius 10 plus 10
+    # per planner, the penalty weight replacing the tuned one: the MIP's rows are hard, its weight only
+    # steers its warm-start sampler and the choice between the solver's plan and the warm start
+    planner_weights: dict = field(default_factory=lambda: {"mip": 1000.0})
+    # the predicted T moves at most the data's quantile of a push's keypoint motion per step (every
+    # planner: rows in the MIP, tightening its big-M; a penalty for the others); None: no bound
+    max_step_quantile: float | None = 0.99
     penalty_weight: float | None = None  # None: tuned among penalty_weights on tune_goals scenes
-    penalty_weights: tuple = (1.0, 10.0, 100.0)
+    penalty_weights: tuple = (1.0, 10.0, 100.0, 1000.0)
     tune_goals: int = 3
     tune_planner: str = "mppi"
     region_quantile: float = 0.95
@@ -165,7 +177,7 @@ class ScenePlanner:
         states, actions = check_history(history, inner.state_dim, inner.action_dim, inner.history)
         pred = predict(self.raw_model, states, actions, plan)
         st = inner.last_stats or {}
-        self.audit.append({"depth": float(np.max(self.constraint.violation(pred))), "status": st.get("status"),
+        self.audit.append({"depth": float(np.max(self.constraint.violation(pred, plan))), "status": st.get("status"),
                            "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds")})
         return plan
 
@@ -337,19 +349,29 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> di
     env.reset(seed=cfg.seed)
     setup = planner_setup(meta, env)
     region = push_region(cfg, env, model_dir / "push_t.npz")
-    constraint = ObstacleConstraint(env.obstacles, env.body_point_maps(), margin=cfg.margin)
+    max_step = None
+    if cfg.max_step_quantile is not None:
+        from nn2mip.data import load_dataset
+        ds = load_dataset(model_dir / "push_t.npz")
+        max_step = np.quantile(np.abs(np.diff(ds.obs, axis=1)).reshape(-1, ds.obs_dim), cfg.max_step_quantile, axis=0)
+    constraint = ObstacleConstraint(env.obstacles, env.body_point_maps(*cfg.body_points), margin=cfg.margin,
+                                    max_step=max_step,
+                                    action_points=env.pusher_point_maps(cfg.pusher_points) if cfg.pusher_points else None,
+                                    action_margin=cfg.pusher_margin)
     tuning = None
     weight = cfg.penalty_weight
     if weight is None:
         say(f"tuning the penalty weight of {cfg.tune_planner} on {cfg.tune_goals} scenes ...")
         tuning = tune_penalty(cfg, model, setup, region, constraint, env)
         weight = tuning["chosen"]
-    planners = {n: build_planner(cfg, n, model, setup, region, constraint, env, weight) for n in cfg.planners}
+    planners = {n: build_planner(cfg, n, model, setup, region, constraint, env, cfg.planner_weights.get(n, weight))
+                for n in cfg.planners}
     payload = {"config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
                "model": {"relus": relus, "spectrum": str(spectrum_dir),
                          "data": "push-T random pushes (no obstacles): free pushes have the same physics"},
                "penalty_weight": weight, "tuning": tuning, "region": region.describe(),
-               "constraint": {"points": len(constraint.maps), "margin": constraint.margin},
+               "planner_weights": {n: cfg.planner_weights.get(n, weight) for n in cfg.planners},
+               "constraint": {k: v for k, v in constraint.describe().items() if k != "polygons"},
                "machine": {"cpus": _cpus(), "note": "2 CPU cores shared with other jobs; planners interleaved goal "
                                                     "by goal so load hits them alike"},
                "scenes": [], "records": [], "summary": {}, "targets": {}}

@@ -171,6 +171,44 @@ def test_mip_planner_plans_clear_of_the_obstacle_where_mppi_with_no_penalty_does
     assert con.violation(predict(model, *hist, pen)).max() <= 1e-6
 
 
+def test_action_points_keep_the_pusher_path_clear():
+    model = point_model()
+    # the action's own point (u0, u1) must stay 0.1 outside a box around the origin of the action space
+    con = ObstacleConstraint([box((0.0, 0.0), (0.3, 0.3))], [(0, 1)], state_dim=2, margin=0.0,
+                             action_points=np.eye(2)[None], action_margin=0.1)
+    far = box((2.9, -2.9), (0.05, 0.05))  # the states' obstacle, out of reach
+    con.set_polygons([box((0.0, 0.0), (0.3, 0.3)), far])
+    y0 = np.array([-2.0, 2.0])
+    s = torch.as_tensor(np.stack([y0, y0, y0])[None])
+    inside, outside = torch.tensor([[[0.1, 0.0], [0.9, 0.9]]]), torch.tensor([[[0.5, 0.0], [0.9, 0.9]]])
+    assert float(con.penalty(s, inside.double())[0]) == pytest.approx(0.3)  # 0.4 - 0.1 deep on one face
+    assert float(con.penalty(s, outside.double())[0]) == 0.0
+    with pytest.raises(ShapeError, match="actions"):
+        con.penalty(s)
+    for acts, ok in ((inside[0].numpy(), False), (outside[0].numpy(), True)):
+        prog = nn2mip.compile(model, horizon=H, state_dim=2, action_dim=2, state_bounds=(-3.0, 3.0),
+                              action_bounds=(-1.0, 1.0), initial=y0)
+        prog.add_constraint_builder(lambda p: con.add_to_mip(p.model, p.states, p.state_bounds_per_step,
+                                                             p.actions, (-np.ones(2), np.ones(2))))
+        prog.fix_actions(acts)
+        assert (prog.solve(time_limit=20).status == "optimal") == ok
+
+
+def test_max_step_bounds_each_move_in_the_mip_and_the_penalty():
+    model = point_model()
+    y0, goal = np.array([0.0, -2.0]), np.array([0.0, 2.5])
+    con = ObstacleConstraint([box((2.5, -2.5), (0.1, 0.1))], [(0, 1)], state_dim=2, max_step=0.5, weight=2.0)
+    prog, counts = _program(model, y0, con)
+    prog.minimize_distance(goal, norm="l1", step_weights=1.0, terminal_weight=1.0)
+    sol = prog.solve(time_limit=30)
+    traj = predict(model, y0[None], np.zeros((0, 2)), sol.actions)
+    assert sol.status == "optimal" and np.abs(np.diff(traj, axis=0)).max() <= 0.5 + 1e-6
+    assert con.violation(traj) <= 1e-6
+    assert np.abs(np.diff(traj, axis=0)).max() >= 0.5 - 1e-4  # the goal is far: the bound binds
+    far = torch.tensor([[[0.0, 0.0], [0.0, 0.8], [0.0, 0.9]]], dtype=torch.float64)
+    assert float(con.penalty(far)[0]) == pytest.approx(2.0 * 0.3) and con.violation(far.numpy())[0] == pytest.approx(0.3)
+
+
 def test_bad_inputs_are_clear_errors():
     with pytest.raises(ShapeError, match="state_dim"):
         ObstacleConstraint([BOX], [(0, 1)])
