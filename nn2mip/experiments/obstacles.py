@@ -74,8 +74,8 @@ class ObstaclesConfig:
     # planner: rows in the MIP, tightening its big-M; a penalty for the others); None: no bound
     max_step_quantile: float | None = 0.99
     penalty_weight: float | None = None  # None: tuned among penalty_weights on tune_goals scenes
-    penalty_weights: tuple = (1.0, 10.0, 100.0, 1000.0)
-    tune_goals: int = 3
+    penalty_weights: tuple = (10.0, 100.0, 1000.0)
+    tune_goals: int = 2
     tune_planner: str = "mppi"
     region_quantile: float = 0.95
     region_end_radius: float = 25.0  # pushes end near the T's centre (nn2mip.experiments.push.config)
@@ -304,6 +304,9 @@ def summarize(records: list[dict], names, reference: str, boot: int, seed: int =
             own = [r["success"] for r in by[n][:k]]
             out["paired"][n] = {
                 "success_minus_" + reference: paired_difference(own, ref, boot=boot, seed=seed),
+                "contact_free_minus_" + reference: paired_difference(
+                    [r["contacts"] == 0 for r in by[n][:k]], [r["contacts"] == 0 for r in by[reference][:k]],
+                    boot=boot, seed=seed),
                 "distance": paired({n: [r["distance"] for r in by[n][:k]],
                                     reference: [r["distance"] for r in by[reference][:k]]}, ref=n, other=reference,
                                    boot=boot, seed=seed)}
@@ -371,7 +374,7 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> di
                          "data": "push-T random pushes (no obstacles): free pushes have the same physics"},
                "penalty_weight": weight, "tuning": tuning, "region": region.describe(),
                "planner_weights": {n: cfg.planner_weights.get(n, weight) for n in cfg.planners},
-               "constraint": {k: v for k, v in constraint.describe().items() if k != "polygons"},
+               "constraint": {k: v for k, v in constraint.describe().items() if k not in ("polygons", "weight")},
                "machine": {"cpus": _cpus(), "note": "2 CPU cores shared with other jobs; planners interleaved goal "
                                                     "by goal so load hits them alike"},
                "scenes": [], "records": [], "summary": {}, "targets": {}}
@@ -427,13 +430,15 @@ def plot(payload: dict, path) -> None:
     ax.bar(x - 0.2, rates, 0.4, yerr=[lo, hi], capsize=4, label="success (reached, no contact)")
     ax.bar(x + 0.2, [summ[n]["reached_rate"] for n in names], 0.4, hatch="//", alpha=0.5, label="reached")
     for i, n in enumerate(names):
-        ax.text(i, 1.02, f"{summ[n]['episodes_with_contact']} hit", ha="center", fontsize=8)
+        ax.text(i, max(summ[n]["success_ci95"][1], summ[n]["reached_rate"]) + 0.03,
+                f"{summ[n]['episodes_with_contact']} with contact\n{summ[n]['plans_entering']} plans enter",
+                ha="center", fontsize=8)
     ax.set_xticks(x)
     ax.set_xticklabels(names)
-    ax.set_ylim(0, 1.1)
+    ax.set_ylim(0, 1.15)
     ax.set_ylabel(f"fraction of {payload['summary']['goals']} goals")
     ax.set_title(f"push-T with obstacles, {payload['config']['time_limit']:g} s/step, H={payload['config']['horizon']}")
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper left")
     # the trajectory picture: the first scene where the exact planner succeeded and the reference did not
     recs = payload["records"]
     ref = payload["config"]["reference"]
@@ -481,10 +486,11 @@ def main(argv=None) -> int:
     ap.add_argument("--penalty-weight", type=float, help="skip tuning, use this weight")
     ap.add_argument("--relus", type=int)
     ap.add_argument("--max-minutes", type=float, help="stop after the goal that passes this much wall clock")
+    ap.add_argument("--tune-goals", type=int, help="scenes the penalty weight is tuned on")
     ap.add_argument("--quick", action="store_true", help="a tiny model and 2 short goals")
     a = ap.parse_args(argv)
     cfg = ObstaclesConfig.quick() if a.quick else ObstaclesConfig()
-    for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus", "max_minutes"):
+    for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus", "max_minutes", "tune_goals"):
         if getattr(a, k) is not None:
             setattr(cfg, k, getattr(a, k))
     if a.planners:

@@ -68,6 +68,13 @@ def test_body_points_are_points_of_the_t_and_keypoints_are_among_them():
         assert any(inside) or np.min(np.linalg.norm(kp - p, axis=1)) < 1e-3
 
 
+def test_pusher_points_run_along_the_push():
+    env = make("push_t_obstacles")
+    maps = env.pusher_point_maps(3)
+    a = np.array([10.0, 20.0, 110.0, 60.0])
+    assert np.allclose(maps @ a, [[10.0, 20.0], [60.0, 40.0], [110.0, 60.0]])
+
+
 def test_bad_obstacles_are_refused():
     with pytest.raises(ValueError, match="convex"):
         PushTObstaclesEnv(obstacles=[[(0, 0), (2, 0), (1, 0.2), (2, 2), (0, 2)]])
