@@ -11,8 +11,9 @@ tuned on ``tune_goals`` separate scenes) for MPPI, CEM and GD. The simulator jud
 * ``success``: final mean keypoint distance under the task's threshold **and** no contact
   with an obstacle during the episode (``reached`` drops the second condition);
 * ``contacts`` / ``contact_steps``: the pymunk collision handler's counts;
-* ``plans_entering``: plans whose own predicted states (under the model) put a body point
-  inside a grown obstacle (the MIP's must be none);
+* ``plans_entering``: plans whose own predicted states (under the model) break the constraint:
+  a body or push point inside a grown obstacle, or a move beyond ``max_step`` (the MIP's must be
+  none);
 * paired bootstrap intervals over goals of each planner's success minus MPPI's
   (:func:`nn2mip.experiments.stats.paired_difference`) and of the final-distance ratio.
 
