@@ -62,3 +62,30 @@ def test_quick_closed_loop_writes_its_json_and_plot(tmp_path, monkeypatch):
     # the MIP's plans are clear under the model (its rows are exact); the target is evaluated
     assert res["records"][0]["plans_entering"] == 0
     assert res["targets"]["evaluated"] and res["penalty_weight"] == 10.0
+    assert res["planner_weights"] == {"mip": 1000.0, "mppi": 10.0}
+
+
+def test_scene_planner_follows_the_env_obstacles():
+    from nn2mip.control.obstacles import ObstacleConstraint
+    from nn2mip.envs import make
+    from nn2mip.experiments.obstacles import ScenePlanner
+
+    class Still:  # a planner that pushes nowhere
+        name, state_dim, action_dim, history, last_stats = "still", 8, 4, 1, {}
+
+        def reset(self):
+            self.was_reset = True
+
+        def plan(self, history, goal):
+            return np.zeros((1, 4))
+
+    env = make("push_t_obstacles")
+    env.reset(seed=0)
+    con = ObstacleConstraint(env.obstacles, env.body_point_maps(), margin=5.0)
+    model = lambda x: x[..., :8]  # noqa: E731 - nothing moves
+    p = ScenePlanner(Still(), env, con, model)
+    obs, _ = env.reset(seed=1)
+    p.reset()
+    assert all(np.array_equal(a, b) for a, b in zip(con.polygons, env.obstacles)) and p.inner.was_reset
+    p.plan((obs[None].astype(float), np.zeros((0, 4))), env.goal)
+    assert p.audit[-1]["depth"] == 0.0  # the T starts clear and stays
