@@ -326,7 +326,8 @@ def _emit_act(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str
 
 def model_extras(model: mip.Model) -> dict:
     """What a model holds beyond rows, for a backend copy to add (:func:`nn2mip.solvers.gurobi.to_gurobipy`):
-    ``{"sos1": [(y, s), ...], "max0": [(y, x), ...]}`` by column index (``y = max(x, 0)``)."""
+    ``{"sos1": [(a, b), ...], "max0": [(y, x), ...], "maxn": [(y, [x, ...], constant), ...]}`` by
+    column index: SOS1 pairs, ``y = max(x, 0)`` (ReLU) and ``y = max(x_1, ..., constant)`` (pooling)."""
     extras = getattr(model, "_nn2mip_extras", None)
     if extras is None:
         extras = {"sos1": [], "max0": []}
@@ -404,6 +405,9 @@ def _emit_max(model: mip.Model, graph: Graph, name: str, vals: dict, prefix: str
             c[w] = float(np.max(cp[js]))
             continue
         lj, uj = lo[js].astype(float), u[js].astype(float)
+        if rec.encoding != "bigm":  # no big-M: SOS1 sets or Gurobi's max_ constraint
+            V[w] = _max_without_bigm(model, f"{prefix}{name}_{w}", js, is_var, Vp, cp, lj, uj, rec, row)
+            continue
         if not (np.all(np.isfinite(lj)) and np.all(np.isfinite(uj))):
             raise MissingBoundsError(
                 f"node {name!r}{' (' + prefix.rstrip('_') + ')' if prefix else ''}: max window {w} reads units "
@@ -443,6 +447,49 @@ def _missing_bounds(name: str, parent: str, idx: np.ndarray, prefix: str = "") -
         f"an infinite pre-activation bound (from {parent!r}); big-M needs finite bounds. Pass "
         "input_bounds=(lo, hi) (or state_bounds= / action_bounds=) so the bound passes can propagate them, "
         "or compile with solver='gurobi' and formulation='sos1' or 'gurobi-max', which need none")
+
+
+def _max_without_bigm(model, base, js, is_var, Vp, cp, lj, uj, rec, row):
+    """One max window ``y = max_j (x_j + c_j)`` without big-M constants.
+
+    ``"sos1"``: ``y - x_j - s_j = c_j`` with ``s_j >= 0``, weights ``lam_j in [0, 1]`` with
+    ``sum lam = 1`` and an SOS1 set ``{s_j, lam_j}`` per candidate: some ``lam_j > 0``, so its
+    ``s_j = 0`` and ``y = x_j + c_j``, while every ``s_j >= 0`` makes ``y`` the largest (exact).
+    ``"max"``: Gurobi's ``y = max_(x_j + c_j)``, a column ``t = x + c`` where ``c != 0``."""
+    base = safe_name(base)
+    fin = lambda v: float(v) if np.isfinite(v) else mip.INF  # noqa: E731
+    y = model.add_var(name=base, lb=-fin(-lj.max()), ub=fin(uj.max()))
+    extras = model_extras(model)
+    rec.n_vars += 1
+    if rec.encoding == "sos1":
+        lams = []
+        for k, j in enumerate(js.tolist()):
+            s = model.add_var(name=f"{base}_s{k}", lb=0.0, ub=fin(uj.max() - lj[k]))
+            lam = model.add_var(name=f"{base}_l{k}", lb=0.0, ub=1.0)
+            xv, xc = ([Vp[j].idx], [-1.0]) if is_var[k] else ([], [])
+            row([y.idx] + xv + [s.idx], [1.0] + xc + [-1.0], mip.EQUAL, float(cp[j]), f"{base}_d{k}")
+            model.add_sos([(s, 1.0), (lam, 2.0)], 1)
+            extras["sos1"].append((s.idx, lam.idx))
+            lams.append(lam)
+        row([v.idx for v in lams], [1.0] * len(lams), mip.EQUAL, 1.0, f"{base}_one")
+        rec.n_vars += 2 * js.size
+        rec.n_rows += js.size + 1
+        return y
+    cols, const = [], -mip.INF
+    for k, j in enumerate(js.tolist()):
+        if not is_var[k]:
+            const = max(const, float(cp[j]))
+            continue
+        xv = Vp[j]
+        if float(cp[j]) != 0.0:  # max_ takes variables: x + c needs its own column
+            t = model.add_var(name=f"{base}_x{k}", lb=-fin(-lj[k]), ub=fin(uj[k]))
+            row([t.idx, xv.idx], [1.0, -1.0], mip.EQUAL, float(cp[j]), f"{base}_xd{k}")
+            rec.n_vars += 1
+            rec.n_rows += 1
+            xv = t
+        cols.append(xv.idx)
+    extras.setdefault("maxn", []).append((y.idx, cols, None if const == -mip.INF else const))
+    return y
 
 
 def check_emittable(graph: Graph, encoding: str = "bigm") -> None:

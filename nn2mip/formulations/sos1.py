@@ -20,6 +20,10 @@ model) takes unbounded units.
 through gurobipy. The CBC-side model holds the variables only, so it cannot be solved or
 written elsewhere: :meth:`check_solver` refuses other solvers, ``write`` refuses a file.
 
+Max pooling windows follow the formulation too (:func:`nn2mip.emit._max_without_bigm`): under
+``"sos1"`` ``y - x_j = s_j >= 0`` with weights ``lam_j`` summing to 1 and an SOS1 set
+``{s_j, lam_j}`` per candidate; under ``"gurobi-max"`` Gurobi's ``y = max_(x_j)``.
+
 Either leaves ``EmitRecord.binaries`` empty: the program has no big-M binaries to warm-start
 or cut (the ideal cuts do not apply).
 """

@@ -193,7 +193,7 @@ def to_gurobipy(model: mip.Model):
 def add_extras(g, extras) -> None:
     """Add what the python-mip model holds beyond rows (:func:`nn2mip.emit.model_extras`): the
     SOS1 pairs ``{y, s}`` (the copy reads rows only) and the ``y = max_(x, 0)`` general constraints."""
-    if not extras or not (extras.get("sos1") or extras.get("max0")):
+    if not extras or not (extras.get("sos1") or extras.get("max0") or extras.get("maxn")):
         return
     gp = gurobipy_module()
     x = g.getVars()
@@ -201,6 +201,11 @@ def add_extras(g, extras) -> None:
         g.addSOS(gp.GRB.SOS_TYPE1, [x[y], x[s]], [1.0, 2.0])
     for y, v in extras.get("max0", ()):
         g.addGenConstrMax(x[y], [x[v]], constant=0.0)
+    for y, vs, const in extras.get("maxn", ()):  # max pooling windows
+        if const is None:
+            g.addGenConstrMax(x[y], [x[v] for v in vs])
+        else:
+            g.addGenConstrMax(x[y], [x[v] for v in vs], constant=const)
     g.update()
 
 

@@ -143,3 +143,61 @@ def test_on_gurobi_unbounded_units_are_emitted(formulation):
     sol = prog.solve(tolerances=TOL)
     assert sol.status == "optimal", sol.message
     np.testing.assert_allclose(sol.outputs, forward(model, x), atol=1e-6)
+
+
+def small_cnn(seed):
+    """conv 2x2 x2 - relu - max pool 2 (overlapping, stride 1) - dense 1 on a 1x4x4 input."""
+    torch.manual_seed(seed)
+    model = nn.Sequential(nn.Conv2d(1, 2, 2), nn.ReLU(), nn.MaxPool2d(2, stride=1), nn.Flatten(),
+                          nn.Linear(2 * 2 * 2, 1)).to(F64).eval()
+    return model, torch.export.export(model, (torch.zeros(1, 1, 4, 4, dtype=F64),))
+
+
+def cnn_optimum(net, formulation, sense, solver="cbc"):
+    model, ep = net
+    prog = nn2mip.compile(ep, input_bounds=(-1, 1), formulation=formulation, solver=solver)
+    prog.model.objective = sense * prog.outputs[0]
+    sol = prog.solve(tolerances=TOL if formulation == "bigm" else SOS_TOL, gap=0.0)
+    assert sol.status == "optimal", sol.message
+    x = np.asarray(sol.inputs, float).reshape(1, 1, 4, 4)
+    with torch.no_grad():
+        ref = model(torch.as_tensor(x)).numpy()[0]
+    assert abs(sol.outputs[0] - ref[0]) <= 1e-6  # the optimiser is a real input
+    return sol.objective, prog
+
+
+def _max_windows_without_binaries(prog) -> bool:
+    names = [v.name for v in prog.model.vars if v.var_type == "B"]
+    return not any("_z" in n for n in names)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sos1_max_pooling_is_exact_and_equals_big_m(seed):
+    """Max pooling in the SOS1 encoding (y - x_j = s_j, SOS1 {s_j, lam_j}, sum lam = 1): no
+    big-M binary for any window, and the optimum over the box equals big-M's."""
+    net = small_cnn(seed)
+    for sense in (1, -1):
+        a, _ = cnn_optimum(net, "bigm", sense)
+        b, prog = cnn_optimum(net, "sos1", sense)
+        assert abs(a - b) <= 1e-6 * (1 + abs(a)), (seed, sense, a, b)
+        assert _max_windows_without_binaries(prog)
+    model, ep = net
+    prog = nn2mip.compile(ep, input_bounds=(-1, 1), formulation="sos1")
+    x = np.random.default_rng(seed).uniform(-1, 1, 16)
+    prog.fix_inputs(x)
+    sol = prog.solve(tolerances=SOS_TOL)
+    with torch.no_grad():
+        ref = model(torch.as_tensor(x.reshape(1, 1, 4, 4))).numpy()[0]
+    np.testing.assert_allclose(sol.outputs, ref, atol=1e-6)
+
+
+@pytest.mark.parametrize("formulation", ["sos1", "gurobi-max"])
+def test_on_gurobi_max_pooling_equals_big_m(formulation):
+    _gurobi()
+    for seed in (0, 1):
+        net = small_cnn(seed)
+        for sense in (1, -1):
+            a, _ = cnn_optimum(net, "bigm", sense)
+            b, prog = cnn_optimum(net, formulation, sense, solver="gurobi")
+            assert abs(a - b) <= 1e-6 * (1 + abs(a)), (formulation, seed, sense, a, b)
+            assert _max_windows_without_binaries(prog)
