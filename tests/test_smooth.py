@@ -213,8 +213,8 @@ def test_input_bounds_of_the_wrong_size_are_a_clear_error():
 
 
 # ---------------------------------------------------------------------------- ONNX
-onnx = pytest.importorskip("onnx")
-ort = pytest.importorskip("onnxruntime")
+import onnx  # noqa: E402  (part of dev: a missing install must fail, not skip)
+import onnxruntime as ort  # noqa: E402
 
 
 def to_onnx(model, n_in):

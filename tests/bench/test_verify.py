@@ -11,7 +11,6 @@ import torch
 from torch import nn
 
 pytest.importorskip("omlt", reason="the OMLT comparison needs the bench extra (omlt, pyomo)")
-pytest.importorskip("onnxruntime", reason="counterexamples are re-checked by onnxruntime")
 
 from nn2mip.verification import ReferenceForward, ball, certify  # noqa: E402
 from nn2mip.verification.core import Nn2mipMargins  # noqa: E402

@@ -71,7 +71,6 @@ def test_verify_target_label_and_clip(files, capsys):
 
 
 def test_verify_an_onnx_model(tmp_path, capsys, monkeypatch):
-    pytest.importorskip("onnxruntime", reason="ONNX counterexamples are re-checked by onnxruntime")
     monkeypatch.chdir(tmp_path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)

@@ -3,10 +3,7 @@ torch, a tiny verification run whose counterexamples reproduce, and the CNN (con
 pooling through the ONNX frontend) with exact, sound margins."""
 
 import numpy as np
-import pytest
-
-pytest.importorskip("sklearn", reason="the digits ship with scikit-learn (the verify extra)")
-ort = pytest.importorskip("onnxruntime", reason="the export is checked with onnxruntime (the onnx extra)")
+import onnxruntime as ort  # the verify and onnx extras are part of dev: a missing install must fail, not skip
 
 from nn2mip.experiments import verify_digits as vd  # noqa: E402
 

@@ -228,8 +228,8 @@ def test_transposed_convolution_is_refused():
 
 
 # ---------------------------------------------------------------------------- ONNX
-onnx = pytest.importorskip("onnx")
-ort = pytest.importorskip("onnxruntime")
+import onnx  # noqa: E402  (the onnx extra is part of dev: a missing install must fail, not skip)
+import onnxruntime as ort  # noqa: E402
 from onnx import TensorProto, helper  # noqa: E402
 
 # onnxruntime has no double Conv kernel: the ONNX models are float32 with dyadic weights and

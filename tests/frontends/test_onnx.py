@@ -9,11 +9,9 @@ import io
 import warnings
 
 import numpy as np
+import onnx  # noqa: E402  (the onnx extra is part of dev: a missing install must fail, not skip)
+import onnxruntime as ort  # noqa: E402
 import pytest
-
-onnx = pytest.importorskip("onnx")
-ort = pytest.importorskip("onnxruntime")
-
 import torch  # noqa: E402
 from onnx import TensorProto, helper  # noqa: E402
 from torch import nn  # noqa: E402

@@ -174,17 +174,16 @@ def test_network_maximisation_matches_cbc_in_process_and_isolated():
 @pytest.mark.parametrize("route", ["rows", "matrix", "mps"])
 def test_every_hand_over_route_gives_the_same_model(monkeypatch, route):
     """CBC's matrix copied row by row, as one scipy matrix, or through MPS: the same solve."""
-    if route == "matrix":
-        pytest.importorskip("scipy.sparse", reason="the matrix route needs scipy")
-    elif route == "rows":
-        monkeypatch.setitem(sys.modules, "scipy.sparse", None)  # "import scipy.sparse" raises ImportError
-    else:
-        monkeypatch.setattr(solvers_gurobi, "_cbc_internals", lambda model: False)
-    prog = small_plan("gurobi", "linf")
-    g = solvers_gurobi.to_gurobipy(prog.model)
-    m = prog.model
-    assert (g.NumVars, g.NumIntVars, g.NumConstrs, g.NumNZs) == (m.num_cols, m.num_int, m.num_rows, m.num_nz)
-    sol, ref = prog.solve(tolerances=TOL), small_plan("cbc", "linf").solve(tolerances=TOL)
+    prog, ref = small_plan("gurobi", "linf"), small_plan("cbc", "linf").solve(tolerances=TOL)
+    with monkeypatch.context() as patch:  # only around the hand-over: nn2mip itself needs scipy to compile
+        if route == "rows":
+            patch.setitem(sys.modules, "scipy.sparse", None)  # "import scipy.sparse" raises ImportError
+        elif route == "mps":
+            patch.setattr(solvers_gurobi, "_cbc_internals", lambda model: False)
+        g = solvers_gurobi.to_gurobipy(prog.model)
+        m = prog.model
+        assert (g.NumVars, g.NumIntVars, g.NumConstrs, g.NumNZs) == (m.num_cols, m.num_int, m.num_rows, m.num_nz)
+        sol = prog.solve(tolerances=TOL)
     assert sol.status == "optimal"
     assert abs(sol.objective - ref.objective) <= 1e-7 * max(1, abs(ref.objective))
 

@@ -27,8 +27,6 @@ def absnet():
 
 @pytest.fixture(scope="module")
 def absnet_onnx(tmp_path_factory):
-    pytest.importorskip("onnx", reason="the ONNX route needs onnx (the onnx extra)")
-    pytest.importorskip("onnxruntime", reason="counterexamples of ONNX models are re-checked by onnxruntime")
     path = tmp_path_factory.mktemp("onnx") / "absnet.onnx"
     net = abs_net().float()
     with warnings.catch_warnings():
