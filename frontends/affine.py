@@ -372,13 +372,7 @@ def joint_linear(target, args, kwargs, summands):
         nodes += [n for n in s[2].terms if n not in nodes]
 
     def build(values):  # values: replacement per slot, in order
-        out = [list(a) if isinstance(a, (list, tuple)) else a for a in args]
-        for (p, j, _), val in zip(slots, values):
-            if j is None:
-                out[p] = val
-            else:
-                out[p][j] = val
-        return out
+        return _build(args, slots, values)
 
     def zero_like(x):  # a constant summand contributes nothing to the coefficients
         if isinstance(x, torch.Tensor):

@@ -99,18 +99,24 @@ def conv_matrix(in_shape, weight, stride=1, pad_lo=0, pad_hi=None, dilation=1, g
     return A, (cout, *out_sp)
 
 
-def avg_pool_matrix(in_shape, kernel, stride=None, pad_lo=0, pad_hi=None, ceil_mode: bool = False,
-                    count_include_pad: bool = True, divisor_override=None, dilation=1):
-    """Average pooling of one sample ``(C, *spatial)``: ``(A, out_shape)``, ``A`` CSR. The
-    divisor is the window's size within input plus padding (``count_include_pad``), within the
-    input alone (otherwise), or ``divisor_override``."""
+def _window_params(in_shape, kernel, stride, pad_lo, pad_hi, dilation):
+    """A pooling window's parameters per spatial dimension: ``(C, spatial, d, kernel, stride,
+    pad_lo, pad_hi, dilation)``; the stride defaults to the kernel (torch's and ONNX's rule)."""
     C, spatial = int(in_shape[0]), [int(s) for s in in_shape[1:]]
     d = len(spatial)
     k = _per_dim(kernel, d, "kernel_size")
     s = k if stride is None or (np.ndim(stride) and len(stride) == 0) else _per_dim(stride, d, "stride")
     lo = _per_dim(pad_lo, d, "padding")
     hi = lo if pad_hi is None else _per_dim(pad_hi, d, "padding")
-    dil = _per_dim(dilation, d, "dilation")
+    return C, spatial, d, k, s, lo, hi, _per_dim(dilation, d, "dilation")
+
+
+def avg_pool_matrix(in_shape, kernel, stride=None, pad_lo=0, pad_hi=None, ceil_mode: bool = False,
+                    count_include_pad: bool = True, divisor_override=None, dilation=1):
+    """Average pooling of one sample ``(C, *spatial)``: ``(A, out_shape)``, ``A`` CSR. The
+    divisor is the window's size within input plus padding (``count_include_pad``), within the
+    input alone (otherwise), or ``divisor_override``."""
+    C, spatial, d, k, s, lo, hi, dil = _window_params(in_shape, kernel, stride, pad_lo, pad_hi, dilation)
     mats, div_in, div_pad, out_sp = [], [], [], []
     for i in range(d):
         taps, in_pad, m = _taps_1d(spatial[i], k[i], s[i], lo[i], hi[i], dil[i], ceil_mode)
@@ -152,13 +158,7 @@ def pool_windows(in_shape, kernel, stride=None, pad_lo=0, pad_hi=None, dilation=
     """Max-pooling windows of one sample ``(C, *spatial)``: ``(ptr, idx, out_shape)``, window ``i``
     (in C order over ``out_shape``) being the flat input indices ``idx[ptr[i]:ptr[i+1]]``
     (padding is never the max, so it is left out)."""
-    C, spatial = int(in_shape[0]), [int(s) for s in in_shape[1:]]
-    d = len(spatial)
-    k = _per_dim(kernel, d, "kernel_size")
-    s = k if stride is None or (np.ndim(stride) and len(stride) == 0) else _per_dim(stride, d, "stride")
-    lo = _per_dim(pad_lo, d, "padding")
-    hi = lo if pad_hi is None else _per_dim(pad_hi, d, "padding")
-    dil = _per_dim(dilation, d, "dilation")
+    C, spatial, d, k, s, lo, hi, dil = _window_params(in_shape, kernel, stride, pad_lo, pad_hi, dilation)
     mats, out_sp = [], []
     for i in range(d):
         taps, _, m = _taps_1d(spatial[i], k[i], s[i], lo[i], hi[i], dil[i], ceil_mode)
