@@ -12,7 +12,10 @@ must agree on the optimum where two prove one: ``disagreements`` counts the exce
 Models (trained here in seconds, as bench/formulations.py does): ``push24`` (push_t,
 DynamicsMLP hidden 12,12), ``push15`` (hidden 8,7), ``cartpole16`` (CartPole-v1, hidden 8,8,
 discrete actions). Bounds: ``symbolic`` (the default per-step pipeline) and ``lp`` (the
-default plus LP-based tightening, ``LpBounds``, on every step's graph).
+default plus LP-based tightening, ``LpBounds``, on every step's graph), ``step-lp`` and
+``horizon-lp`` (``compile(..., bound_budget=--bound-budget, bound_scope=step | horizon)``: LPs over
+each step's window box, or over one LP of the whole unroll). The LP seconds count towards the
+time to a proof.
 
     python bench/solve.py -o runs/solve.json --plot results/solve/solve.png     # the full grid: hours
     python bench/solve.py --models push24 --horizons 1,2,5 --problems 5 --cap 10 -o runs/solve_small.json
@@ -66,7 +69,13 @@ def step_passes_for(bounds: str):
         return None
     if bounds == "lp":
         return [*step_passes(), LpBounds()]
-    raise SystemExit(f"unknown bounds setting {bounds!r}; choose symbolic or lp")
+    if bounds in ("horizon-lp", "step-lp"):  # the default passes, then bound_budget's LPs
+        return None
+    raise SystemExit(f"unknown bounds setting {bounds!r}; choose symbolic, lp, step-lp or horizon-lp")
+
+
+#: seconds of LP bound tightening per build for the step-lp / horizon-lp settings (--bound-budget)
+BOUND_BUDGET = [5.0]
 
 
 def build(model, problem, H, boxes, formulation, bounds, action_values):
@@ -77,7 +86,9 @@ def build(model, problem, H, boxes, formulation, bounds, action_values):
     c0 = time.perf_counter()
     prog = nn2mip.compile(model, horizon=H, state_dim=y0.size, action_dim=ab[0].size, state_bounds=sb,
                           action_bounds=ab, action_values=action_values, initial=y0, formulation=formulation,
-                          step_passes=step_passes_for(bounds))
+                          step_passes=step_passes_for(bounds),
+                          **({"bound_budget": BOUND_BUDGET[0], "bound_scope": bounds.split("-")[0]}
+                             if bounds in ("horizon-lp", "step-lp") else {}))
     prog.minimize_distance(goal, norm="l1")
     return prog, time.perf_counter() - c0
 
@@ -115,16 +126,19 @@ def solve_one(prog, solver: str, cap: float) -> dict:
     fin = lambda v: float(v) if v is not None and np.isfinite(v) else None  # noqa: E731
     return {"status": sol.status, "objective": fin(sol.objective), "bound": fin(sol.best_bound),
             "gap": fin(sol.gap), "bound_source": getattr(sol, "bound_source", None),
-            "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"]}
+            "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"],
+            # LP bound tightening is part of the time to a proof (it runs before the solve)
+            "bounds_s": round(prog.bound_report.seconds, 3) if prog.bound_report is not None else 0.0}
 
 
 def cell_summary(rows: list[dict]) -> dict:
     ok = [r for r in rows if r["status"] == "optimal"]
     gaps = [r["root_gap"] for r in rows if r.get("root_gap") is not None]
-    times = sorted(r["wall_s"] for r in ok)
+    total = lambda r: r["wall_s"] + r.get("bounds_s", 0.0)  # noqa: E731
+    times = sorted(total(r) for r in ok)
     n = max(len(rows), 1)
-    return {"problems": len(rows), "proven_within_1s": sum(r["wall_s"] <= 1 for r in ok) / n,
-            "proven_within_10s": sum(r["wall_s"] <= 10 for r in ok) / n, "proven": len(ok) / n,
+    return {"problems": len(rows), "proven_within_1s": sum(total(r) <= 1 for r in ok) / n,
+            "proven_within_10s": sum(total(r) <= 10 for r in ok) / n, "proven": len(ok) / n,
             "median_time_to_optimal_s": float(np.median(times)) if len(ok) == len(rows) and rows else None,
             "median_root_gap": float(np.median(gaps)) if gaps else None,
             "median_final_gap": float(np.median([r["gap"] for r in rows if r["gap"] is not None]))
@@ -219,7 +233,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--problems", type=int, default=20)
     ap.add_argument("--solvers", default="cbc,highs")
     ap.add_argument("--formulations", default="all", help="'all' (every registered formulation) or a list")
-    ap.add_argument("--bounds", default="symbolic,lp")
+    ap.add_argument("--bounds", default="symbolic,lp",
+                    help="symbolic (the default passes), lp (LpBounds in every step's passes), step-lp / "
+                         "horizon-lp (compile's bound_budget with that bound_scope)")
+    ap.add_argument("--bound-budget", type=float, default=5.0,
+                    help="seconds of LP tightening per build for step-lp / horizon-lp (default 5)")
     ap.add_argument("--cap", type=float, default=60.0, help="seconds per solve")
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=20.0)
@@ -231,6 +249,7 @@ def main(argv=None) -> dict:
         args.models, args.horizons, args.problems, args.solvers, args.cap = "push24", "1,2", 2, "cbc", 5.0
         args.train_seconds, args.transitions = 3.0, 1000
     torch.set_num_threads(1)
+    BOUND_BUDGET[0] = args.bound_budget
     t0 = time.perf_counter()
     result = run(args)
     result["seconds"] = round(time.perf_counter() - t0, 1)

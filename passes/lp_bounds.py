@@ -80,6 +80,11 @@ class _HighspyLP:
         self.h.addRows(len(lo), _inf(lo), _inf(hi), len(cols), np.asarray(starts, np.int32),
                        np.asarray(cols, np.int32), np.asarray(vals, float))
 
+    def set_bounds(self, cols, lb, ub) -> None:
+        """New bounds of existing columns (e.g. state constraints on a step's outputs)."""
+        cols = np.asarray(cols, np.int32)
+        self.h.changeColsBounds(len(cols), cols, _inf(lb), _inf(ub))
+
     def optimum(self, cols, coefs, sense: int, time_left: float) -> float | None:
         """min (sense=+1) or max (sense=-1) of ``coefs @ x[cols]``; None when not solved."""
         if self._last is not None:
@@ -136,6 +141,11 @@ class _MipLP:
                     self.m.add_constr(expr >= lo[r])
                 if np.isfinite(hi[r]):
                     self.m.add_constr(expr <= hi[r])
+
+    def set_bounds(self, cols, lb, ub) -> None:
+        for j, lo, hi in zip(cols, lb, ub):
+            self.vars[j].lb = float(lo) if np.isfinite(lo) else -self._mip.INF
+            self.vars[j].ub = float(hi) if np.isfinite(hi) else self._mip.INF
 
     def optimum(self, cols, coefs, sense: int, time_left: float) -> float | None:
         self.m.objective = self._mip.LinExpr(variables=[self.vars[j] for j in cols],
@@ -205,24 +215,49 @@ class LpBounds(Pass):
         if self.solver not in SOLVERS:
             raise SolverError(f"lp_bounds solver {self.solver!r} is unknown; choose one of {SOLVERS}")
 
+    def new_lp(self):
+        """An empty LP on this pass's backend (for :meth:`tighten_on`)."""
+        return _HighspyLP() if self.solver == "highspy" else _MipLP(self.solver)
+
     def run(self, graph: Graph):
+        graph, changed, _ = self.tighten_on(self.new_lp(), graph)
+        return graph, changed
+
+    def tighten_on(self, lp, graph: Graph, inputs: dict | None = None, outputs: bool = False):
+        """Grow ``lp`` by ``graph`` (tightening its units on the way); returns ``(graph, changed,
+        columns)`` with ``columns`` the LP column of every unit per node (-1: the constant 0).
+
+        ``inputs`` maps input nodes to columns already in ``lp`` (e.g. an earlier horizon step's
+        outputs and the plan's actions), so the LPs see the correlations of whatever built those
+        columns instead of the input box alone; other input nodes join as fresh box columns.
+        ``outputs=True`` also tightens every unit of the graph's affine outputs (e.g. the next
+        state's bounds, which feed the next step).
+        """
         from tqdm.auto import tqdm
 
         t0 = time.perf_counter()
-        lp = _HighspyLP() if self.solver == "highspy" else _MipLP(self.solver)
+        inputs = inputs or {}
         stats = dict(lps=0, units=0, tightened=0, stabilised=0, seconds=0.0, stopped=None)
         self.stats = stats
         changed = False
         col: dict[str, np.ndarray] = {}  # node -> LP column per unit, -1 = the constant 0
+        box = set()  # input nodes that joined as a plain box
         total = sum(int(_unstable(graph, n).sum()) for n in graph.nx.nodes if graph.op(n) != "input")
         bar = tqdm(total=total, desc="lp_bounds", unit="unit", disable=(None if self.progress is None
                                                                           else not self.progress))
         stop = False
         seen = self._sample_signs(graph) if self.skip_proven_unstable else {}
+        out_nodes = set(graph.outputs) if outputs else set()
         for n in graph.topo():
             d = graph.node(n)
             if d["op"] == "input":
-                col[n] = lp.add_cols(d["lb"], d["ub"])
+                if n in inputs:
+                    col[n] = np.asarray(inputs[n], dtype=np.int64)
+                    if col[n].shape != (d["size"],):
+                        raise ValueError(f"inputs[{n!r}] has {col[n].size} columns for {d['size']} units")
+                else:
+                    col[n] = lp.add_cols(d["lb"], d["ub"])
+                    box.add(n)
                 continue
             changed |= self._interval(graph, n)
             if d["op"] == "act":
@@ -235,7 +270,9 @@ class LpBounds(Pass):
             # so the LPs of this layer do not carry its (dense) rows
             terms = [(graph.weight(p, n)[:, col[p] >= 0], col[p][col[p] >= 0]) for p in graph.parents(n)]
             todo = _unstable(graph, n)
-            if all(graph.op(p) == "input" for p in graph.parents(n)):
+            if n in out_nodes:
+                todo[:] = True
+            if all(p in box for p in graph.parents(n)):
                 todo[:] = False  # an affine map of a box: interval bounds are already exact
             if n in seen:
                 todo &= ~seen[n]
@@ -247,7 +284,7 @@ class LpBounds(Pass):
                 if left is not None and left <= 0:
                     stats["stopped"], stop = "time_limit", True
                     break
-                changed |= self._tighten(lp, d, i, terms, left, stats)
+                changed |= self._tighten(lp, d, i, terms, left, stats, both=n in out_nodes)
                 bar.update(1)
             col[n] = lp.add_cols(d["lb"], d["ub"])
             starts, cols, vals = _csr([(-W, c) for W, c in terms], d["size"], col[n])
@@ -255,7 +292,7 @@ class LpBounds(Pass):
         bar.close()
         changed |= propagate(graph)  # nodes after a stop, and act bounds, from the tightened ones
         stats["seconds"] = time.perf_counter() - t0
-        return graph, changed
+        return graph, changed, col
 
     def _interval(self, graph: Graph, n: str) -> bool:
         """Intersect ``n``'s bounds with the interval bounds of its (tightened) parents."""
@@ -322,8 +359,9 @@ class LpBounds(Pass):
             lp.add_rows(np.zeros(k), np.full(k, np.inf), starts, np.asarray(cols), np.asarray(vals))
         return out
 
-    def _tighten(self, lp, d: dict, i: int, terms, left, stats) -> bool:
-        """Max then min of unit ``i`` (``terms``: its weights on LP columns); intersect."""
+    def _tighten(self, lp, d: dict, i: int, terms, left, stats, both: bool = False) -> bool:
+        """Max then min of unit ``i`` (``terms``: its weights on LP columns); intersect. The min
+        is skipped when the max is <= 0 (the ReLU is then off) unless ``both``."""
         stats["units"] += 1
         left = np.inf if left is None else left
         cols = np.concatenate([c for _, c in terms])
@@ -336,7 +374,7 @@ class LpBounds(Pass):
         if hi is not None:
             hi += b
             d["ub"][i] = min(ub0, hi + self.tolerance * (1 + abs(hi)))
-        if d["ub"][i] > 0:
+        if d["ub"][i] > 0 or both:
             lo = lp.optimum(cols, coefs, +1, left)
             stats["lps"] += 1
             if lo is not None:
@@ -350,7 +388,7 @@ class LpBounds(Pass):
         step = self.min_change * width if np.isfinite(width) else 0.0
         better = bool(d["lb"][i] > lb0 + step or d["ub"][i] < ub0 - step)
         stats["tightened"] += int(better)
-        stats["stabilised"] += int(d["lb"][i] >= 0 or d["ub"][i] <= 0)
+        stats["stabilised"] += int(not both and (d["lb"][i] >= 0 or d["ub"][i] <= 0))
         return bool(better)
 
     def _sample_signs(self, graph: Graph) -> dict:

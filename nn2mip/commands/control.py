@@ -65,6 +65,9 @@ def add_parser(subparsers):
                         "'gurobi-max' (--solver gurobi); nn2mip.formulations")
     p.add_argument("--bound-budget", type=float, default=None, metavar="S",
                    help="MIP: seconds of LP bound tightening per re-tightening (default: none)")
+    p.add_argument("--bound-scope", choices=("horizon", "step"), default="horizon",
+                   help="MIP with --bound-budget: tighten over one LP of the whole unroll ('horizon', default) "
+                        "or each step's window box ('step')")
     p.add_argument("--trust-region", action="store_true", help="keep MIP-predicted states in the data's box")
     p.add_argument("--warm-start", choices=("mppi", "shift", "none"), default="mppi",
                    help="MIP warm start: the cheaper of a quick MPPI plan and the shifted previous plan "
@@ -186,6 +189,7 @@ def run(args) -> int:
     mip_kw = {**kw, "solver_options": solver_options, "formulation": args.formulation}
     if args.bound_budget is not None:
         mip_kw["bound_budget"] = args.bound_budget
+        mip_kw["compile_options"] = {**mip_kw.get("compile_options", {}), "bound_scope": args.bound_scope}
     planners = {n: _planner(n, model, setup, args, mip_kw if n == "mip" else kw)
                 for n in names}
     steps = args.steps

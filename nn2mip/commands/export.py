@@ -54,6 +54,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--bound-budget", type=float, default=None, metavar="S",
                    help="seconds of LP bound tightening (on the network, or on the horizon steps' graphs) before "
                         "writing (default: none)")
+    p.add_argument("--bound-scope", choices=("horizon", "step"), default="horizon",
+                   help="with --horizon and --bound-budget: tighten each step over one LP of the whole unroll "
+                        "('horizon', default) or over the step's window box ('step')")
     p.add_argument("-o", "--output", required=True, help="output path ending in .mps, .lp or .mps.gz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=run)
@@ -153,7 +156,8 @@ def run(args) -> int:
                           action_bounds=ab, action_values=None if values is None else list(values),
                           initial=initial, passes=passes, solver=args.solver, max_size=max_size,
                           progress=not args.no_progress and args.horizon >= 50,
-                          formulation=args.formulation, bound_budget=args.bound_budget)
+                          formulation=args.formulation, bound_budget=args.bound_budget,
+                          bound_scope=args.bound_scope)
     if goal is not None:
         if goal.ndim == 1 and goal.size == args.horizon * n and goal.size != n:
             goal = goal.reshape(args.horizon, n)

@@ -139,6 +139,8 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
     kw = {k: setup[k] for k in ("state_dim", "action_dim", "history", "action_low", "action_high",
                                 "action_values")}
     kw.update(horizon=horizon, cost=cost_from(cost))
+    if "compile_options" in compile_kw and "compile_options" in extra:  # e.g. a GNN's features and bound_scope
+        compile_kw["compile_options"] = {**compile_kw["compile_options"], **extra.pop("compile_options")}
     if name == "mip":
         if "state_bounds" not in setup:
             raise Nn2mipError("the MIP planner needs state bounds: the checkpoint's metadata has no data_ranges; "

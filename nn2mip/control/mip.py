@@ -72,6 +72,8 @@ class MIPPlanner(Planner):
             see :mod:`nn2mip.program.step_bounds`), taken off the solve's limit; None (default):
             none. Off by default: with 1 s steps a share of the step buys CBC 2-5 LPs, too few to
             tighten anything (the gains of ``bench/bounds_per_step.py`` took 48-120 LPs).
+            ``compile_options={"bound_scope": "step"}`` tightens each step over its window box
+            instead of one LP over the unroll (``nn2mip.compile``'s ``bound_scope``).
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
         action_region: a :class:`~nn2mip.control.region.PushRegion` (or any object with its
             ``add_to_mip`` / ``violation`` / ``project_plan`` methods) constraining the actions.

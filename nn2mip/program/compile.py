@@ -14,7 +14,7 @@ from nn2mip.lowering import lower
 from nn2mip.program.base import bounds_pair
 from nn2mip.program.horizon import Program
 from nn2mip.program.network import NetworkProgram
-from nn2mip.program.step_bounds import BoundReport, check_budget, lp_tighten
+from nn2mip.program.step_bounds import BoundReport, check_budget, check_scope, lp_tighten
 
 
 def compile_program(model, horizon: int | None = None, *, input_bounds=None, state_dim: int | None = None,
@@ -23,7 +23,7 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
                     step_passes=None, max_size: int | None = sizing.DEFAULT_MAX_SIZE, progress: bool = False,
                     formulation="bigm", bound_budget=None, bound_solver: str = "highspy",
-                    **lower_options):
+                    bound_scope: str = "horizon", **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
     Args:
@@ -69,9 +69,14 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             window is set (again at every ``set_initial`` re-tightening); None or 0: none. What
             it did is ``prog.bound_report`` (:mod:`nn2mip.program.step_bounds`).
         bound_solver: the backend of those LPs, ``"highspy"`` (default) or ``"cbc"``.
+        bound_scope: with a horizon, ``"horizon"`` (default): each step's units are tightened
+            over one LP of the whole unroll before them (the plan's actions shared, the
+            initial window fixed), so the states' correlations count; ``"step"``: over the step's
+            window box alone (cheaper LPs, looser). See :class:`nn2mip.program.step_bounds.HorizonLP`.
     """
     formulation = get_formulation(formulation)  # an unknown name fails before any lowering
     budget = None if bound_budget is None else check_budget(bound_budget)
+    check_scope(bound_scope)
     if horizon is None:
         for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
                          ("action_bounds", action_bounds), ("action_values", action_values), ("initial", initial)):
@@ -119,4 +124,4 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
                    bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan",
                    progress=progress, formulation=formulation, bound_budget=budget,
-                   bound_solver=bound_solver)
+                   bound_solver=bound_solver, bound_scope=bound_scope)

@@ -57,7 +57,7 @@ from nn2mip.pipeline import PassManager
 from nn2mip.program import costs
 from nn2mip.program.base import ProgramBase, bounds_pair, finite, mip_bound, record_start
 from nn2mip.program.solution import Solution, values_of
-from nn2mip.program.step_bounds import BoundReport, check_budget, lp_tighten
+from nn2mip.program.step_bounds import BoundReport, HorizonLP, check_budget, check_scope, lp_tighten
 from nn2mip.solvers import SolveResult, make_model, no_cyclic_gc
 
 
@@ -74,13 +74,15 @@ class Program(ProgramBase):
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
                  bounds_through_time: bool = True, step_passes=None, solver: str = "cbc",
                  name: str = "plan", progress: bool = False, formulation="bigm", bound_budget=None,
-                 bound_solver: str = "highspy"):
+                 bound_solver: str = "highspy", bound_scope: str = "horizon"):
         self._init_base(solver, formulation)
         #: seconds of LP bound tightening per build (None: none), see :mod:`nn2mip.program.step_bounds`
         self.bound_budget = None if bound_budget is None else check_budget(bound_budget)
         #: the :class:`~nn2mip.program.step_bounds.BoundReport` of the last build (None without a budget)
         self.bound_report = None
         self.bound_solver = bound_solver  # the LPs' backend: "highspy" or "cbc"
+        #: "horizon": one LP over the unroll so far; "step": each step's window as a box
+        self.bound_scope = check_scope(bound_scope)
         self.progress = bool(progress)  # a progress bar over the steps of each build
         if int(horizon) < 1:
             raise ShapeError(f"horizon must be >= 1, got {horizon}")
@@ -252,6 +254,12 @@ class Program(ProgramBase):
         self.graphs, self.records, self.binaries_per_step = [], [], []
         self.bounds_empty = []
         report = None if self.bound_budget is None else BoundReport(budget=self.bound_budget)
+        hlp = S_cols = A_cols = None
+        step_cols = []
+        if report is not None and self.bound_scope == "horizon" and self.bound_budget > 0:  # window, actions
+            hlp = HorizonLP(self.bound_solver)
+            S_cols = [hlp.columns(lo, hi) for lo, hi in zip(S_lo, S_hi)]
+            A_cols = [hlp.columns(lo, hi) for lo, hi in zip(A_lo, A_hi)]
         steps = range(H)
         if getattr(self, "progress", False):
             from tqdm.auto import tqdm
@@ -267,8 +275,12 @@ class Program(ProgramBase):
             with np.errstate(invalid="ignore"):
                 g, next_forms = self._tighten_step(g, forms, free_box)
             if report is not None:  # LP bounds: this step's fair share of the budget left
-                g, step = lp_tighten(g, max(self.bound_budget - report.seconds, 0.0) / (H - t),
-                                     solver=self.bound_solver)
+                share = max(self.bound_budget - report.seconds, 0.0) / (H - t)
+                if hlp is not None:
+                    g, step, out_cols = hlp.tighten(g, np.concatenate(S_cols[t:t + h] + A_cols[t:t + h]), share)
+                    step_cols.append(hlp.last_columns)
+                else:
+                    g, step = lp_tighten(g, share, solver=self.bound_solver)
                 report.add(step)
             window = np.concatenate(S_vars[t:t + h] + A_vars[t:t + h])
             parts, start = [], 0
@@ -281,6 +293,10 @@ class Program(ProgramBase):
             if not self.bounds_through_time:
                 nlo, nhi = self.slo.copy(), self.shi.copy()
             self._constrain_outputs(g, nlo, nhi)
+            if hlp is not None:  # the state constraints hold in the MIP, so in its relaxation too
+                ok = nlo <= nhi
+                hlp.bound_outputs(out_cols, np.where(ok, nlo, -np.inf), np.where(ok, nhi, np.inf))
+                S_cols.append(out_cols)
             rec = self._new_record()
             out = emit(g, model, parts, prefix=f"t{t}_", record=rec)
             self.formulation.extend(model, g, rec, prefix=f"t{t}_")
@@ -299,6 +315,7 @@ class Program(ProgramBase):
             self.records.append(rec)
             self.binaries_per_step.append(rec.n_binaries)
         self.bound_report = report
+        self._hlp, self._hlp_cols, self._hlp_states = hlp, step_cols, S_cols
         self._S, self._A = S_vars, A_vars
         self._S_lo, self._S_hi = S_lo, S_hi
         self._A_lo, self._A_hi = A_lo, A_hi

@@ -115,4 +115,73 @@ def lp_tighten(graph: Graph, seconds: float, solver: str = "highspy") -> tuple[G
     return graph, rec
 
 
-__all__ = ["BoundReport", "bigm_spread", "check_budget", "lp_tighten"]
+SCOPES = ("horizon", "step")
+
+
+def check_scope(scope: str) -> str:
+    """``bound_scope`` checked: ``"horizon"`` or ``"step"``."""
+    if scope not in SCOPES:
+        raise ShapeError(f"bound_scope must be one of {SCOPES}, got {scope!r}")
+    return scope
+
+
+class HorizonLP:
+    """One LP relaxation of the whole unroll, grown step by step (``bound_scope="horizon"``).
+
+    The per-step LPs of :func:`lp_tighten` see a step's window as a box, so they cannot know
+    that the states it holds are functions of the same actions: over a pushing horizon they
+    tightened nothing. Here step ``t``'s graph joins one LP whose columns are the plan's actions
+    (their boxes), the fixed initial window (columns fixed at its values) and every earlier
+    step's units with their triangle rows, its window wired to those columns; its unstable
+    units and its outputs (the next state, intersected with ``state_bounds``) are tightened
+    over that LP. This is the LP relaxation of the big-M MIP of steps ``0..t`` (without the
+    cost and any extra constraints), so every bound it proves holds for the MIP.
+    """
+
+    def __init__(self, solver: str = "highspy"):
+        from nn2mip.passes import LpBounds
+
+        self.solver = solver
+        self.lp = LpBounds(solver=solver).new_lp()
+
+    def columns(self, lo, hi) -> np.ndarray:
+        """Fresh columns in ``[lo, hi]`` (``lo == hi``: fixed values)."""
+        return self.lp.add_cols(np.asarray(lo, float), np.asarray(hi, float))
+
+    def tighten(self, graph: Graph, window: np.ndarray, seconds: float) -> tuple[Graph, dict, np.ndarray]:
+        """Tighten ``graph`` (one step, its window's columns ``window``) for at most ``seconds``;
+        returns the graph, the step's record (as :func:`lp_tighten`'s) and its outputs' columns."""
+        from nn2mip.passes import LpBounds, StableRelu
+
+        b0, r0 = bigm_spread(graph)
+        rec = dict(seconds=0.0, lps=0, tightened=0, stabilised=0, stopped=None, binaries_before=b0,
+                   binaries_after=b0, bigm_range_before=r0, bigm_range_after=r0)
+        inputs, start = {}, 0
+        for node in graph.inputs:
+            size = graph.node(node)["size"]
+            inputs[node] = window[start:start + size]
+            start += size
+        t0 = time.perf_counter()
+        # with no time left the step still joins the LP (later steps need its columns)
+        lp = LpBounds(time_limit=max(seconds, 0.0) if seconds > 0 else None, max_units=None if seconds > 0 else 0,
+                      progress=False, solver=self.solver)
+        with np.errstate(invalid="ignore"):
+            graph, changed, col = lp.tighten_on(self.lp, graph, inputs=inputs, outputs=True)
+            if changed:
+                graph, _ = StableRelu().run(graph)
+        b1, r1 = bigm_spread(graph)
+        rec.update(seconds=time.perf_counter() - t0, lps=lp.stats["lps"], tightened=lp.stats["tightened"],
+                   stabilised=lp.stats["stabilised"], stopped=lp.stats["stopped"] if seconds > 0 else "budget",
+                   binaries_after=b1, bigm_range_after=r1)
+        out = np.concatenate([col[o] for o in graph.outputs])
+        self.last_columns = col  # every node's columns of this step
+        return graph, rec, out
+
+    def bound_outputs(self, cols: np.ndarray, lo, hi) -> None:
+        """State constraints on a step's output columns (the constant-0 ones need none)."""
+        keep = cols >= 0
+        if keep.any():
+            self.lp.set_bounds(cols[keep], np.asarray(lo, float)[keep], np.asarray(hi, float)[keep])
+
+
+__all__ = ["SCOPES", "BoundReport", "HorizonLP", "bigm_spread", "check_budget", "check_scope", "lp_tighten"]
