@@ -255,7 +255,6 @@ class Program(ProgramBase):
         self.bounds_empty = []
         report = None if self.bound_budget is None else BoundReport(budget=self.bound_budget)
         hlp = S_cols = A_cols = None
-        step_cols = []
         if report is not None and self.bound_scope == "horizon" and self.bound_budget > 0:  # window, actions
             hlp = HorizonLP(self.bound_solver)
             S_cols = [hlp.columns(lo, hi) for lo, hi in zip(S_lo, S_hi)]
@@ -278,7 +277,6 @@ class Program(ProgramBase):
                 share = max(self.bound_budget - report.seconds, 0.0) / (H - t)
                 if hlp is not None:
                     g, step, out_cols = hlp.tighten(g, np.concatenate(S_cols[t:t + h] + A_cols[t:t + h]), share)
-                    step_cols.append(hlp.last_columns)
                 else:
                     g, step = lp_tighten(g, share, solver=self.bound_solver)
                 report.add(step)
@@ -315,7 +313,6 @@ class Program(ProgramBase):
             self.records.append(rec)
             self.binaries_per_step.append(rec.n_binaries)
         self.bound_report = report
-        self._hlp, self._hlp_cols, self._hlp_states = hlp, step_cols, S_cols
         self._S, self._A = S_vars, A_vars
         self._S_lo, self._S_hi = S_lo, S_hi
         self._A_lo, self._A_hi = A_lo, A_hi

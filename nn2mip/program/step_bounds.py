@@ -174,7 +174,6 @@ class HorizonLP:
                    stabilised=lp.stats["stabilised"], stopped=lp.stats["stopped"] if seconds > 0 else "budget",
                    binaries_after=b1, bigm_range_after=r1)
         out = np.concatenate([col[o] for o in graph.outputs])
-        self.last_columns = col  # every node's columns of this step
         return graph, rec, out
 
     def bound_outputs(self, cols: np.ndarray, lo, hi) -> None:
