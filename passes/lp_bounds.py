@@ -62,6 +62,11 @@ class _HighspyLP:
         # it (measured 2.5x faster than HiGHS' default choice here)
         self.h.setOptionValue("simplex_strategy", 4)
         self.h.setOptionValue("presolve", "off")  # every solve restarts from the last basis
+        # at the default 1e-7 tolerances the warm-started primal simplex once stopped at a point
+        # 6 % past the true optimum (a looser bound than CBC's and HiGHS' own; tests/passes/
+        # test_lp_bounds.py's backend agreement): tighter tolerances make it finish the job
+        self.h.setOptionValue("primal_feasibility_tolerance", 1e-9)
+        self.h.setOptionValue("dual_feasibility_tolerance", 1e-9)
         # one thread: simplex is serial here, and HiGHS' worker pool once hung (futex) in a
         # process that also loaded python-mip's HiGHS/CBC
         self.h.setOptionValue("threads", 1)
