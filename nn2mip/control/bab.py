@@ -23,6 +23,33 @@ best_bound, gap (relative, ``(objective - best_bound) / max(|objective|, 1e-10)`
 MIP's), gap_abs, status (``"optimal"`` when the gap closed to ``gap``, else ``"feasible"``),
 subdomains (bounded in all), open, pruned, rounds, seconds, warm_objective.
 
+**Constraints** (the cost's ``constraints``, e.g. obstacles,
+:class:`~nn2mip.control.obstacles.ObstacleConstraint`) have two meanings, ``constraint_mode``:
+
+* ``"hard"`` (default, the MIP's problem): minimise the goal cost (the cost without its
+  constraints) over plans whose predicted states and actions break no constraint (largest excess
+  :meth:`~nn2mip.control.obstacles.ObstacleConstraint.violation` at most ``feasibility_tol``);
+  only such plans become the incumbent; a subdomain whose bounds prove an excess above the
+  tolerance for every plan in it (:mod:`nn2mip.control.bab_constraints`) holds no feasible plan
+  and is pruned (its bound is ``inf``). The penalised cost (goal cost + the constraints'
+  ``penalty``, what the samplers minimise) only steers the warm start and the local search. With
+  no feasible plan found, the plan of least penalised cost is returned, status ``"no_incumbent"``
+  (``"infeasible"`` when every subdomain was pruned: no plan in the box is feasible), gap ``inf``.
+* ``"penalty"`` (the samplers' problem): minimise the penalised cost; a subdomain's bound adds
+  the penalty's lower bound (``>= 0``: the goal-cost bound alone is sound; it grows where the
+  state bounds prove a penetration).
+
+With constraints ``last_stats`` adds feasible, goal_cost, penalty, penetration (the returned
+plan's largest constraint excess under the model), region_violation and constraint_mode.
+
+**The push region** (``action_region``, a :class:`~nn2mip.control.region.PushRegion`: pushes start
+near the object's predicted centre) is always hard, as for every other planner: every plan is
+scored and returned projected into the region along its own rollout
+(:class:`~nn2mip.control.region.ProjectedModel`, the samplers' rule), so each incumbent lies in
+the region; the root box is shrunk step by step to the actions the region allows at the states
+it can reach, and subdomains whose bounds prove a region row broken are pruned. The bounds stay
+sound: the region only removes plans.
+
 The bound is sound for the IR of the model, which equals the torch model up to float
 rounding; plans are scored with the torch model (its dtype), bounds are computed in float64
 by default. Vectorised in torch over subdomains; ``device="cuda"`` runs the bounds and the search
@@ -31,12 +58,14 @@ on a GPU (the rollouts run on the model's device).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 import torch
 
-from nn2mip.control.bab_bounds import HorizonBounds, StepNet, check_cost, cost_lower_bound
+from nn2mip.control.bab_bounds import CostBound, HorizonBounds, StepNet, check_cost, cost_lower_bound
+from nn2mip.control.bab_constraints import ConstraintBounds, violations
 from nn2mip.control.base import Planner, PlanningError
 from nn2mip.control.rollout import model_dtype, rollout
 
@@ -75,6 +104,9 @@ class BaBPlanner(Planner):
         device: torch device of the bounds and the search (default CPU; e.g. ``"cuda"``); rollouts run
             where the model's parameters are (plans move there and back). dtype: the bounds' dtype.
         seed: the sampling seed (same seed, same plans at a fixed number of rounds).
+        action_region: a :class:`~nn2mip.control.region.PushRegion` (module doc) or None.
+        constraint_mode: ``"hard"`` or ``"penalty"``: what the cost's constraints mean (module doc).
+        feasibility_tol: the largest constraint or region excess a feasible plan may have (default 1e-6).
     """
 
     name = "bab"
@@ -83,12 +115,24 @@ class BaBPlanner(Planner):
                  warm_fraction: float = 0.3, warm_options: dict | None = None, local_samples: int = 128,
                  local_noise: float = 0.05, local_temperature: float = 0.1, search_share: float = 0.5, gap: float = 1e-4, tolerance: float = 1e-6,
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
-                 backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, **kw):
+                 backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
+                 constraint_mode: str = "hard", feasibility_tol: float = 1e-6, **kw):
         super().__init__(model, **kw)
         if self.action_values is not None:
             raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "
                                 "discrete action_values: use the MIP planner (exact over the values) or a sampler")
         check_cost(self.cost)
+        if constraint_mode not in ("hard", "penalty"):
+            raise ValueError(f"constraint_mode must be 'hard' or 'penalty'; got {constraint_mode!r}")
+        self.constraint_mode, self.feasibility_tol = constraint_mode, float(feasibility_tol)
+        self.action_region = action_region
+        self._goal_cost = dataclasses.replace(self.cost, constraints=())
+        self.cons = ConstraintBounds(self.cost.constraints, action_region, horizon=self.horizon,
+                                     state_dim=self.state_dim, action_dim=self.action_dim)
+        self._roll_model = model
+        if action_region is not None:  # rollouts of projected plans: what the planner returns is scored
+            from nn2mip.control.region import ProjectedModel
+            self._roll_model = ProjectedModel(model, action_region, self.history)
         if batch < 1 or samples < 1:
             raise ValueError("batch and samples must be >= 1")
         if not 0.0 <= warm_fraction < 1.0:
@@ -123,7 +167,7 @@ class BaBPlanner(Planner):
         self._warm = None
         if self.warm_fraction > 0:
             from nn2mip.control.sampling import MPPI
-            self._warm = MPPI(self.model, horizon=self.horizon, state_dim=self.state_dim,
+            self._warm = MPPI(self._roll_model, horizon=self.horizon, state_dim=self.state_dim,
                               action_dim=self.action_dim, history=self.history, action_low=self.action_low,
                               action_high=self.action_high, cost=self.cost, seed=self.seed,
                               time_budget=self.warm_fraction * self.time_budget,
@@ -139,30 +183,63 @@ class BaBPlanner(Planner):
     # ---- pieces ---------------------------------------------------------------------------
     def lower_bounds(self, states, actions, goal, f_lo: torch.Tensor, f_hi: torch.Tensor):
         """Cost bounds over boxes ``(B, H*A)`` of flattened plans: a
-        :class:`~nn2mip.control.bab_bounds.CostBound` (``lb``, ``sensitivity``, ``corner``)."""
+        :class:`~nn2mip.control.bab_bounds.CostBound` (``lb``, ``sensitivity``, ``corner``). With
+        constraints, ``lb`` adds the penalty's lower bound (``constraint_mode="penalty"``) or is
+        ``inf`` where the box provably holds no feasible plan (``"hard"``; the push region always)."""
         forms, traces = self.bounds.unroll(states, actions, f_lo, f_hi)
         back = (lambda lam: self.bounds.backward(lam, traces, states, actions)) if self.backward else None
-        return cost_lower_bound(self.cost, forms, goal, f_lo, f_hi, self.action_dim, backward=back)
+        cb = cost_lower_bound(self._goal_cost, forms, goal, f_lo, f_hi, self.action_dim, backward=back)
+        if not self.cons.active:
+            return cb
+        got = self.cons.lower(forms, states[-1], f_lo, f_hi)
+        lb = cb.lb + got["penalty"] if self.constraint_mode == "penalty" else cb.lb
+        dead = got["region"] > self.feasibility_tol
+        if self.constraint_mode == "hard":
+            dead = dead | (got["violation"] > self.feasibility_tol)
+        return CostBound(torch.where(dead, torch.full_like(lb, np.inf), lb), cb.sensitivity, cb.corner)
 
-    def score(self, states, actions, goal, plans: torch.Tensor) -> torch.Tensor:
-        """Costs of ``plans (B, H*A)`` under the torch model (float64 on the planner's device)."""
+    def evaluate(self, states, actions, goal, plans: torch.Tensor) -> dict:
+        """Plans ``(B, H*A)`` under the torch model (float64 on the planner's device): ``plans`` (projected
+        into the push region along their own rollout, when there is one: what the planner would
+        return), ``goal`` (the cost without constraints), ``penalty``, ``violation`` (the largest
+        constraint excess), ``region`` (the region's violation), ``search`` (goal + penalty: what the
+        local search minimises) and ``value`` (the incumbent's criterion: ``inf`` for a plan that is
+        not feasible, see the module doc)."""
         p = plans.reshape(-1, self.horizon, self.action_dim).to(device=self._model_device, dtype=self.model_dtype)
         with torch.no_grad():
-            c = self.cost.torch(rollout(self.model, states, actions, p), goal, p)
-        return c.to(device=self.device, dtype=self.dtype)
+            traj = rollout(self._roll_model, states, actions, p)
+            if self.action_region is not None:
+                p = self.action_region.project(traj[:, :-1], p)
+            goal_c = self._goal_cost.torch(traj, goal, p)
+            pen, viol = violations(self.cost.constraints, traj, p)
+            reg = (torch.as_tensor(self.action_region.violation(traj[:, :-1].cpu().double().numpy(),
+                                                                p.cpu().double().numpy()).max(-1))
+                   if self.action_region is not None else torch.zeros(len(p), dtype=torch.float64))
+        out = {"plans": p.reshape(len(p), -1), "goal": goal_c, "penalty": pen, "violation": viol, "region": reg}
+        out = {k: v.to(device=self.device, dtype=self.dtype) for k, v in out.items()}
+        out["search"] = out["goal"] + out["penalty"]
+        ok = out["region"] <= self.feasibility_tol
+        if self.constraint_mode == "hard":
+            ok = ok & (out["violation"] <= self.feasibility_tol)
+            value = out["goal"]
+        else:
+            value = out["search"]
+        out["value"] = torch.where(ok, value, torch.full_like(value, np.inf))
+        return out
 
-    def _local_round(self, states, actions, goal, mean, best, best_cost, lo, hi):
-        """One MPPI round around ``mean`` in the whole box: the new mean, incumbent and its cost."""
+    def score(self, states, actions, goal, plans: torch.Tensor) -> torch.Tensor:
+        """The incumbent's criterion of ``plans (B, H*A)`` (:meth:`evaluate`'s ``value``)."""
+        return self.evaluate(states, actions, goal, plans)["value"]
+
+    def _local_round(self, states, actions, goal, mean, inc, lo, hi):
+        """One MPPI round around ``mean`` in the whole box: the new mean (the incumbent ``inc`` is updated)."""
         eps = torch.randn((self.local_samples, lo.shape[1]), generator=self.gen, dtype=self.dtype, device=self.device)
         local = torch.maximum(torch.minimum(mean + eps * self.local_noise * (hi - lo), hi), lo)
         local[0] = mean
-        c = self.score(states, actions, goal, local)
-        j = int(torch.argmin(c))
-        if float(c[j]) < best_cost:
-            best, best_cost = local[j].clone(), float(c[j])
+        c = inc.offer(self.evaluate(states, actions, goal, local))
         spread = float(c.max() - c.min())
         wts = torch.softmax(-(c - c.min()) / max(self.local_temperature * spread, 1e-12), dim=0)
-        return (wts[:, None] * local).sum(0), best, best_cost
+        return (wts[:, None] * local).sum(0)
 
     def _plan(self, states, actions, goal):
         t0 = time.perf_counter()
@@ -170,6 +247,9 @@ class BaBPlanner(Planner):
         dev, dt = self.device, self.dtype
         lo = torch.as_tensor(np.tile(self.action_low, self.horizon), dtype=dt, device=dev)[None]
         hi = torch.as_tensor(np.tile(self.action_high, self.horizon), dtype=dt, device=dev)[None]
+        # the push region: the root box shrunk to the actions it allows (every feasible plan stays in)
+        lo, hi = self.cons.tighten(lambda a, b: self.bounds.states(states, actions, a, b), states[-1], lo, hi)
+        inc = _Incumbent()
         # incumbent: the warm start (MPPI from the shifted plan) and the box centre
         cands = [0.5 * (lo + hi)]
         warm_cost = None
@@ -181,24 +261,26 @@ class BaBPlanner(Planner):
             warm_cost = float(self._warm.last_stats["objective"])
         if self.previous is not None:
             cands.append(torch.as_tensor(self.warm_start().reshape(1, -1), dtype=dt, device=dev).clamp(lo, hi))
-        cands = torch.cat(cands)
-        c = self.score(states, actions, goal, cands)
-        i = int(torch.argmin(c))
-        best, best_cost = cands[i].clone(), float(c[i])
-        mean = best.clone()  # the local search's mean
+        inc.offer(self.evaluate(states, actions, goal, torch.cat(cands)))
+        mean = inc.search_plan.clone()  # the local search's mean: the best by the penalised cost
         # the root
         root = self.lower_bounds(states, actions, goal, lo, hi)
         pool_lo, pool_hi, pool_lb, pool_sc = lo, hi, root.lb, root.sensitivity * (hi - lo)
-        c = self.score(states, actions, goal, root.corner)
-        if float(c[0]) < best_cost:
-            best, best_cost = root.corner[0].clone(), float(c[0])
+        inc.offer(self.evaluate(states, actions, goal, root.corner))
         pruned_min, bounded, rounds, pruned = np.inf, 1, 0, 0
         last_round = 0.0
         capped = False
         while True:
+            # prune: subdomains that cannot beat the incumbent (or, at inf, hold no feasible plan)
+            dead = pool_lb >= inc.value - self.tolerance
+            if bool(dead.any()):
+                pruned_min = min(pruned_min, float(pool_lb[dead].min()))
+                pruned += int(dead.sum())
+                alive = ~dead
+                pool_lo, pool_hi, pool_lb, pool_sc = pool_lo[alive], pool_hi[alive], pool_lb[alive], pool_sc[alive]
             open_min = float(pool_lb.min()) if len(pool_lb) else np.inf
-            bound = min(open_min, pruned_min, best_cost)
-            if best_cost - bound <= max(self.tolerance, self.gap * max(abs(best_cost), 1e-10)) or not len(pool_lb):
+            bound = min(open_min, pruned_min, inc.value)
+            if not len(pool_lb) or inc.value - bound <= max(self.tolerance, self.gap * max(abs(inc.value), 1e-10)):
                 break
             if self.max_rounds is not None and rounds >= self.max_rounds:
                 break
@@ -207,7 +289,7 @@ class BaBPlanner(Planner):
             if time.perf_counter() + last_round >= deadline:
                 while self.local_samples:
                     t_local = time.perf_counter()
-                    mean, best, best_cost = self._local_round(states, actions, goal, mean, best, best_cost, lo, hi)
+                    mean = self._local_round(states, actions, goal, mean, inc, lo, hi)
                     if 2 * time.perf_counter() - t_local >= deadline:  # the next would overrun
                         break
                 break
@@ -239,39 +321,56 @@ class BaBPlanner(Planner):
             u = torch.rand((2 * k, self.samples - 1, lo.shape[1]), generator=self.gen, dtype=dt, device=dev)
             plans = torch.cat([(0.5 * (c_lo + c_hi))[:, None], cb.corner[:, None],
                                c_lo[:, None] + u * (c_hi - c_lo)[:, None]], 1)
-            plans = plans.reshape(-1, lo.shape[1])
-            pc = self.score(states, actions, goal, plans)
-            j = int(torch.argmin(pc))
-            if float(pc[j]) < best_cost:
-                best, best_cost = plans[j].clone(), float(pc[j])
+            inc.offer(self.evaluate(states, actions, goal, plans.reshape(-1, lo.shape[1])))
             # the local search gets search_share of the time: as long as this round's bounding took
             spent, t_local = time.perf_counter() - t_round, time.perf_counter()
             want = spent * self.search_share / max(1.0 - self.search_share, 1e-9)
             while self.local_samples:
-                mean, best, best_cost = self._local_round(states, actions, goal, mean, best, best_cost, lo, hi)
+                mean = self._local_round(states, actions, goal, mean, inc, lo, hi)
                 now = time.perf_counter()
                 if now - t_local >= want or now >= deadline:
                     break
             last_round = time.perf_counter() - t_round
-            # prune: children and open subdomains that cannot beat the incumbent
             pool_lo = torch.cat([pool_lo, c_lo])
             pool_hi = torch.cat([pool_hi, c_hi])
             pool_lb = torch.cat([pool_lb, c_lb])
             pool_sc = torch.cat([pool_sc, c_sc])
-            dead = pool_lb >= best_cost - self.tolerance
-            if bool(dead.any()):
-                pruned_min = min(pruned_min, float(pool_lb[dead].min()))
-                pruned += int(dead.sum())
-                alive = ~dead
-                pool_lo, pool_hi, pool_lb, pool_sc = pool_lo[alive], pool_hi[alive], pool_lb[alive], pool_sc[alive]
         open_min = float(pool_lb.min()) if len(pool_lb) else np.inf
-        bound = min(open_min, pruned_min, best_cost)
-        gap_abs = best_cost - bound
-        rel = gap_abs / max(abs(best_cost), 1e-10)
-        closed = gap_abs <= max(self.tolerance, self.gap * max(abs(best_cost), 1e-10))
-        self.last_stats = {"planner": self.name, "seconds": time.perf_counter() - t0, "objective": best_cost,
+        bound = min(open_min, pruned_min, inc.value)
+        found = inc.plan is not None
+        best = inc.plan if found else inc.search_plan
+        ev = self.evaluate(states, actions, goal, best[None])
+        objective = inc.value if found else float(ev["search"][0])
+        gap_abs = inc.value - bound if found else np.inf
+        rel = gap_abs / max(abs(inc.value), 1e-10) if found else np.inf
+        closed = found and gap_abs <= max(self.tolerance, self.gap * max(abs(inc.value), 1e-10))
+        status = "optimal" if closed else "feasible" if found else "infeasible" if bound == np.inf else "no_incumbent"
+        self.last_stats = {"planner": self.name, "seconds": time.perf_counter() - t0, "objective": objective,
                            "best_bound": bound, "gap": rel, "gap_abs": gap_abs,
-                           "status": "optimal" if closed else "feasible", "subdomains": bounded,
+                           "status": status, "subdomains": bounded,
                            "open": int(len(pool_lb)), "pruned": pruned, "rounds": rounds,
                            "warm_objective": warm_cost, "capped": capped}
+        if self.cons.active:
+            self.last_stats.update(feasible=found, goal_cost=float(ev["goal"][0]), penalty=float(ev["penalty"][0]),
+                                   penetration=float(ev["violation"][0]), region_violation=float(ev["region"][0]),
+                                   constraint_mode=self.constraint_mode)
         return best.reshape(self.horizon, self.action_dim).cpu().double().numpy()
+
+
+class _Incumbent:
+    """The best plan so far by the planner's criterion (``value``; None until a feasible one is
+    offered) and, as the fallback and the local search's start, the best by the penalised cost."""
+
+    def __init__(self):
+        self.plan, self.value = None, np.inf
+        self.search_plan, self.search_value = None, np.inf
+
+    def offer(self, ev: dict) -> torch.Tensor:
+        """Take the best of :meth:`BaBPlanner.evaluate`'s plans ``ev``; returns their search costs."""
+        j = int(torch.argmin(ev["value"]))
+        if float(ev["value"][j]) < self.value:
+            self.plan, self.value = ev["plans"][j].clone(), float(ev["value"][j])
+        i = int(torch.argmin(ev["search"]))
+        if float(ev["search"][i]) < self.search_value or self.search_plan is None:
+            self.search_plan, self.search_value = ev["plans"][i].clone(), float(ev["search"][i])
+        return ev["search"]

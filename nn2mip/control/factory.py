@@ -149,10 +149,9 @@ def make_planner(name: str, model, setup: dict, *, horizon: int, time_limit: flo
                               retighten=retighten, action_region=action_region, **compile_kw, **kw, **extra)
     if name == "bab":
         # branch and bound lowers the model for its bounds: the GNN's options as for the MIP
-        if action_region is not None:
-            raise Nn2mipError("the bab planner searches the action box; an action_region (state-dependent "
-                              "rows) is not supported yet: plan without it, or use the MIP planner")
-        return planner_cls(model, time_budget=time_limit, seed=seed, **compile_kw, **kw, **extra)
+        # the push region: plans projected into it and its rows pruned (nn2mip.control.bab module doc)
+        return planner_cls(model, time_budget=time_limit, seed=seed, action_region=action_region, **compile_kw,
+                           **kw, **extra)
     if action_region is None:
         return planner_cls(model, time_budget=time_limit, seed=seed, **kw, **extra)
     from nn2mip.control.region import ProjectedModel, RegionPlanner

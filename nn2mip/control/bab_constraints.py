@@ -1,0 +1,249 @@
+"""Sound bounds of obstacle constraints and the push region over boxes of plans, for branch and bound.
+
+:class:`~nn2mip.control.bab.BaBPlanner` bounds the goal cost of a box of plans from the state
+forms of the unrolled model (:mod:`nn2mip.control.bab_bounds`). This module adds, for the same
+forms, what the cost's ``constraints`` (:class:`~nn2mip.control.obstacles.ObstacleConstraint`)
+and a push region (:class:`~nn2mip.control.region.PushRegion`) contribute:
+
+* **one linear row** ``r = a . y_t + b . u_t + c`` (a face's slack, a region row) is bounded
+  below over a box by the better of (i) its coefficients on the state's forms, positive ones on
+  the lower form and negative ones on the upper, concretised over the box, and (ii) the same
+  with the state's interval; the action part is exact (the actions are the free variables);
+* **the depth of a point in a grown obstacle** is ``max(0, min_k s_k)`` with ``s_k = c_k +
+  margin - n_k . p`` the slack of face ``k``; ``min_k s_k >= min_k lower(s_k)``, so the depth
+  is at least ``max(0, min_k lower(s_k))``: positive exactly when the box proves that every
+  plan in it puts the point inside (each face's slack stays positive). A min of faces has no
+  useful linear under-estimator, so this term is a constant per box (like the cost's interval
+  terms). With ``from_start`` the excess over the (known) depth at ``y_0`` is bounded the same
+  way. Action points are exact linear maps of the actions; ``max_step`` rows bound
+  ``|y_t - y_{t-1}|`` through the forms of the difference (the two steps share free variables).
+* **the penalty** ``weight * (sum of the excesses)`` (what the samplers minimise) is at least
+  ``weight *`` the sum of these lower bounds; **the violation** (the largest excess, as
+  :meth:`ObstacleConstraint.violation`) at least their maximum;
+* **the push region**: ``|start - centre(y_t)| <= radius`` etc., rows linear in ``(y_t, u_t)``;
+  the largest row excess is bounded below the same way. :meth:`ConstraintBounds.tighten`
+  shrinks the root box to the actions the region allows at the states the box can reach, step
+  by step (``u_0`` at the known ``y_0`` exactly; ``u_t`` at ``y_t``'s interval over the box of
+  ``u_0 .. u_{t-1}`` so far): every plan in the region stays inside.
+
+Each bound is at most the true value for every plan in the box (float rounding aside: the
+concretisations widen outward, sums of non-negative terms are widened by ``1e-9`` relative);
+at a point box the state forms are exact and so are these bounds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from nn2mip.control.bab_bounds import Forms, UnsupportedCostError, concretize
+
+_OUTWARD = 1e-9
+
+
+def check_constraints(constraints) -> None:
+    """Refuse state constraints with no bound here (the obstacle constraint's interface is needed)."""
+    from nn2mip.control.obstacles import ObstacleConstraint
+
+    for con in constraints:
+        if not isinstance(con, ObstacleConstraint):
+            raise UnsupportedCostError(f"the branch-and-bound planner bounds ObstacleConstraint constraints only, got "
+                                       f"{type(con).__name__}: add its bound in nn2mip.control.bab_constraints")
+
+
+def row_lower(y: Forms, a: torch.Tensor, c: torch.Tensor, f_lo, f_hi, act=None) -> torch.Tensor:
+    """Lower bounds ``(B, K)`` of rows ``a @ y + c`` (``a (K, S)``, ``c (K,)``) plus, with ``act =
+    (b (K, A), start)``, ``b @ f[start:start + A]`` over the boxes ``(B, nf)``; ``y``: forms over ``nf``."""
+    ap, an = a.clamp(min=0), a.clamp(max=0)
+    A = y.Al @ ap.T + y.Au @ an.T  # (B, nf, K)
+    cc = y.cl @ ap.T + y.cu @ an.T + c
+    inter = y.l @ ap.T + y.u @ an.T + c
+    if act is not None:
+        b, start = act
+        A = A.clone()
+        A[:, start:start + b.shape[1], :] += b.T
+        lo, hi = f_lo[:, start:start + b.shape[1]], f_hi[:, start:start + b.shape[1]]
+        inter = inter + lo @ b.clamp(min=0).T + hi @ b.clamp(max=0).T
+    return torch.maximum(concretize(A, cc, f_lo, f_hi, upper=False), inter)
+
+
+def _widen(v: torch.Tensor) -> torch.Tensor:
+    return v - _OUTWARD * (1.0 + v.abs())
+
+
+class ConstraintBounds:
+    """Lower bounds of the constraints' penalty and violation and of the push region's violation
+    over boxes of plans (module doc), for one planning contract.
+
+    Args:
+        constraints: the cost's :class:`~nn2mip.control.obstacles.ObstacleConstraint` tuple.
+        region: a :class:`~nn2mip.control.region.PushRegion` or None.
+        horizon, state_dim, action_dim: the contract.
+    """
+
+    def __init__(self, constraints=(), region=None, *, horizon: int, state_dim: int, action_dim: int):
+        check_constraints(constraints)
+        from nn2mip.control.region import PushRegion
+
+        if region is not None and type(region) is not PushRegion:
+            raise UnsupportedCostError(f"the branch-and-bound planner bounds a PushRegion only, got "
+                                       f"{type(region).__name__}: add its rows in nn2mip.control.bab_constraints")
+        self.constraints, self.region = tuple(constraints), region
+        self.H, self.S, self.A = int(horizon), int(state_dim), int(action_dim)
+        if region is not None and (region.C.shape[1] != self.S or max(region.start + region.end) >= self.A):
+            raise UnsupportedCostError(f"the push region maps a state of {region.C.shape[1]} entries and actions "
+                                       f"{region.start}, {region.end}; the planner has state_dim={self.S}, "
+                                       f"action_dim={self.A}")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.constraints) or self.region is not None
+
+    # ---- rows --------------------------------------------------------------------------------
+    @staticmethod
+    def _face_rows(con, maps, margin, d0, dt, dev):
+        """``(a (R, n), c (R,), groups (O*J, K))``: the slack rows ``c_k + margin - n_k M_j x`` of every
+        obstacle ``o``, point ``j`` and face ``k`` (each group one (o, j) pair, padded with a row that
+        never binds); ``d0 (O, J)`` lowers each pair's margin (``from_start``)."""
+        rows_a, rows_c, groups, base = [], [], [], 0
+        kmax = max(len(c) for _, c in con.faces)
+        for o, (n, c) in enumerate(con.faces):
+            for j, M in enumerate(maps):
+                a = -(n @ M)  # (K, n_x)
+                cc = c + margin - (0.0 if d0 is None else d0[o, j])
+                rows_a.append(a)
+                rows_c.append(cc)
+                idx = list(range(base, base + len(c)))
+                groups.append(idx + [idx[-1]] * (kmax - len(c)))  # repeat a row: the min is unchanged
+                base += len(c)
+        t = lambda x: torch.as_tensor(np.concatenate(x), dtype=dt, device=dev)  # noqa: E731
+        return t(rows_a), t(rows_c), torch.as_tensor(groups, device=dev)
+
+    def _region_rows(self, dt, dev):
+        """``(a (R, S), b (R, A), c (R,))``: the region as rows ``a . y + b . u + c <= 0``."""
+        r = self.region
+        A_, B_, C_ = [], [], []
+
+        def row(a, b, c):
+            A_.append(a)
+            B_.append(b)
+            C_.append(c)
+
+        zs = np.zeros(self.S)
+        for j, (si, ei) in enumerate(zip(r.start, r.end)):
+            es, ee = np.zeros(self.A), np.zeros(self.A)
+            es[si], ee[ei] = 1.0, 1.0
+            cj, c0 = r.C[j], r.c0[j]
+            row(-cj, es, -c0 - r.radius[j])  # start - centre <= radius
+            row(cj, -es, c0 - r.radius[j])
+            if r.max_push is not None:
+                row(zs, ee - es, -r.max_push[j])
+                row(zs, es - ee, -r.max_push[j])
+            if r.end_radius is not None:
+                row(-cj, ee, -c0 - r.end_radius[j])
+                row(cj, -ee, c0 - r.end_radius[j])
+        t = lambda x: torch.as_tensor(np.array(x, float), dtype=dt, device=dev)  # noqa: E731
+        return t(A_), t(B_), t(C_)
+
+    # ---- bounds ------------------------------------------------------------------------------
+    def lower(self, states: list[Forms], y0, f_lo: torch.Tensor, f_hi: torch.Tensor) -> dict:
+        """Lower bounds over the boxes ``(B, nf)`` from the forms of ``y_1 .. y_H`` and the known
+        ``y_0``: ``penalty`` ``(B,)`` (the cost's constraint penalty, summed over constraints),
+        ``violation`` ``(B,)`` (the largest excess of any constraint) and ``region`` ``(B,)``
+        (the largest region row excess; 0 without a region)."""
+        b, nf = f_lo.shape
+        dt, dev = f_lo.dtype, f_lo.device
+        y0 = torch.as_tensor(np.asarray(y0, float).reshape(-1), dtype=dt, device=dev)
+        zero = f_lo.new_zeros(b)
+        pen, viol, reg = zero.clone(), zero.clone(), zero.clone()
+        start = Forms.constant(y0.expand(b, -1), nf)
+        for con in self.constraints:
+            total = zero.clone()
+            d0 = np.asarray(con.depths(y0.cpu().numpy())) if con.from_start else None
+            a, c, groups = self._face_rows(con, con.maps, con.margin, d0, dt, dev)
+            for y in states:
+                s = row_lower(y, a, c, f_lo, f_hi)  # (B, R)
+                depth = s[:, groups].amin(-1).clamp(min=0.0)  # (B, O*J)
+                total = total + depth.sum(1)
+                viol = torch.maximum(viol, depth.amax(1))
+            if con.max_step is not None:
+                ms = torch.as_tensor(con.max_step, dtype=dt, device=dev)
+                prev = start
+                for y in states:
+                    lo = torch.maximum(concretize(y.Al - prev.Au, y.cl - prev.cu, f_lo, f_hi, upper=False), y.l - prev.u)
+                    hi = torch.minimum(concretize(y.Au - prev.Al, y.cu - prev.cl, f_lo, f_hi, upper=True), y.u - prev.l)
+                    ex = (torch.maximum(lo, -hi) - ms).clamp(min=0.0)
+                    total = total + ex.sum(1)
+                    viol = torch.maximum(viol, ex.amax(1))
+                    prev = y
+            if con.action_maps is not None:
+                a, c, groups = self._face_rows(con, con.action_maps, con.action_margin, None, dt, dev)
+                none = Forms.constant(f_lo.new_zeros((b, 1)), nf)  # the rows act on u_t only: no state part
+                for t in range(nf // self.A):
+                    s = row_lower(none, a.new_zeros((a.shape[0], 1)), c, f_lo, f_hi, act=(a, t * self.A))
+                    depth = s[:, groups].amin(-1).clamp(min=0.0)
+                    total = total + depth.sum(1)
+                    viol = torch.maximum(viol, depth.amax(1))
+            pen = pen + con.weight * total
+        if self.region is not None:
+            a, bb, c = self._region_rows(dt, dev)
+            for t in range(nf // self.A):
+                y = start if t == 0 else states[t - 1]
+                reg = torch.maximum(reg, row_lower(y, a, c, f_lo, f_hi, act=(bb, t * self.A)).amax(1))
+        return {"penalty": _widen(pen).clamp(min=0.0), "violation": _widen(viol).clamp(min=0.0),
+                "region": _widen(reg).clamp(min=0.0)}
+
+    def tighten(self, unroll, y0, lo: torch.Tensor, hi: torch.Tensor):
+        """The root box ``(1, nf)`` shrunk to the push region (module doc): ``unroll(lo, hi)`` gives
+        the state forms over a box. Returns ``(lo, hi)``; unchanged without a region."""
+        r = self.region
+        if r is None:
+            return lo, hi
+        lo, hi = lo.clone(), hi.clone()
+        dt, dev = lo.dtype, lo.device
+        C = torch.as_tensor(r.C, dtype=dt, device=dev)
+        c0 = torch.as_tensor(r.c0, dtype=dt, device=dev)
+        rad = torch.as_tensor(r.radius, dtype=dt, device=dev)
+        mp = None if r.max_push is None else torch.as_tensor(r.max_push, dtype=dt, device=dev)
+        er = None if r.end_radius is None else torch.as_tensor(r.end_radius, dtype=dt, device=dev)
+        y0 = torch.as_tensor(np.asarray(y0, float).reshape(-1), dtype=dt, device=dev)
+        si, ei = list(r.start), list(r.end)
+        for t in range(self.H):
+            if t == 0:
+                c_lo = c_hi = (C @ y0 + c0)[None]
+            else:
+                y = unroll(lo, hi)[t - 1]
+                neg = torch.cat([C, -C])
+                low = row_lower(y, neg, torch.cat([c0, -c0]), lo, hi)  # lower bounds of C y + c0 and of -(C y + c0)
+                c_lo, c_hi = low[:, :2], -low[:, 2:]
+            off = t * self.A
+            s_idx = [off + i for i in si]
+            e_idx = [off + i for i in ei]
+            s_lo = torch.maximum(lo[:, s_idx], c_lo - rad)
+            s_hi = torch.minimum(hi[:, s_idx], c_hi + rad)
+            e_lo, e_hi = lo[:, e_idx], hi[:, e_idx]
+            if mp is not None:
+                e_lo, e_hi = torch.maximum(e_lo, s_lo - mp), torch.minimum(e_hi, s_hi + mp)
+            if er is not None:
+                e_lo, e_hi = torch.maximum(e_lo, c_lo - er), torch.minimum(e_hi, c_hi + er)
+            if bool((s_lo > s_hi).any() or (e_lo > e_hi).any()):
+                return lo, hi  # no plan in the region: leave the box (the bounds then prune what they can)
+            lo[:, s_idx], hi[:, s_idx], lo[:, e_idx], hi[:, e_idx] = s_lo, s_hi, e_lo, e_hi
+        return lo, hi
+
+
+def violations(constraints, traj: torch.Tensor, acts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(penalty (B,), violation (B,))`` of plans ``acts (B, H, A)`` with predicted ``traj (B, H+1, S)``:
+    the summed weighted penalty and the largest excess over every constraint (torch,
+    :meth:`~nn2mip.control.obstacles.ObstacleConstraint.penalty` and ``violation``)."""
+    b = traj.shape[0]
+    pen, viol = traj.new_zeros(b), traj.new_zeros(b)
+    for con in constraints:
+        pen = pen + con.penalty(traj, acts)
+        v = con.excess(traj).flatten(1).amax(1)
+        if con.max_step is not None:
+            v = torch.maximum(v, con.step_excess(traj).flatten(1).amax(1))
+        if con.action_maps is not None:
+            v = torch.maximum(v, con.action_depths(acts).flatten(1).amax(1))
+        viol = torch.maximum(viol, v)
+    return pen, viol
