@@ -280,8 +280,9 @@ class BaBPlanner(Planner):
                 pool_lo, pool_hi, pool_lb, pool_sc = pool_lo[alive], pool_hi[alive], pool_lb[alive], pool_sc[alive]
             open_min = float(pool_lb.min()) if len(pool_lb) else np.inf
             bound = min(open_min, pruned_min, inc.value)
-            if not len(pool_lb) or inc.value - bound <= max(self.tolerance, self.gap * max(abs(inc.value), 1e-10)):
-                break
+            if not len(pool_lb) or (inc.plan is not None and inc.value - bound
+                                    <= max(self.tolerance, self.gap * max(abs(inc.value), 1e-10))):
+                break  # (without a feasible incumbent the gap is inf: the search goes on)
             if self.max_rounds is not None and rounds >= self.max_rounds:
                 break
             # a round is not started when the last one's duration would take it past the budget;

@@ -127,3 +127,17 @@ def test_factory_passes_the_region():
     assert isinstance(p, BaBPlanner) and p.action_region is region
     plan = p.plan((np.zeros(2), np.zeros((0, 4))), np.array([1.0, 0.0]))
     assert float(np.max(region.violation(predict(m, np.zeros((1, 2)), np.zeros((0, 4)), plan)[:-1], plan))) <= 1e-9
+
+
+def test_search_goes_on_until_it_finds_a_feasible_plan():
+    """Start and goal inside an obstacle (no ``from_start`` allowance): the box centre and the bound's
+    corner enter it, so there is no incumbent at the root; the branching finds plans that leave."""
+    model = step_model(2, 2, hidden=6, seed=5)
+    con = ObstacleConstraint([box((0.0, 0.0), (0.5, 0.5))], [(0, 1)], state_dim=2, from_start=False)
+    bab = BaBPlanner(model, cost=Cost("l1", constraints=(con,)), time_budget=20.0, max_rounds=20, warm_fraction=0.0,
+                     local_samples=0, **KW)
+    plan = bab.plan(HIST, np.zeros(2))
+    st = bab.last_stats
+    assert st["rounds"] == 20 and st["feasible"] and st["penetration"] <= 1e-6
+    assert float(con.violation(predict(model, HIST[0][None], HIST[1], plan))) <= 1e-6
+    assert 0 < st["best_bound"] <= st["objective"]  # every feasible plan leaves the box: it costs
