@@ -16,6 +16,9 @@ MPPI, CEM and GD. Every plan is then scored alike under the model:
   for a clear plan) — the cost the ratios compare;
 * ``gap`` / ``best_bound``: the certified gap of BaB and the MIP (None for the samplers).
 
+A plan that fails (the MIP with no plan in its limit and no feasible warm start) is an ``error``
+row, left out of the ratios and the clear share (counted in ``errors``).
+
 Per horizon the summary holds, per planner, the median cost ratio to MPPI (per problem), its
 bootstrap interval of the mean, the share of clear plans and the median gap; and the two targets
 at the largest horizon (BaB at least 10 % below MPPI; BaB no worse than the MIP where the MIP
@@ -83,6 +86,41 @@ def score(model, constraint, weight: float, hist, goal, plan) -> dict:
             "cost": goal_cost + weight * pen}
 
 
+def plan_forked(planner, hist, goal, timeout: float = 120.0):
+    """``(plan, last_stats)`` of ``planner.plan(hist, goal)`` run in a forked child: CBC has aborted
+    in-process here (``double free or corruption``, SIGABRT) on these MIPs, which would end the
+    sweep; a dead child is a :class:`RuntimeError` naming its exit code (fork: the built planner is
+    shared, a few milliseconds)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+
+    def child():
+        try:
+            send.send(("ok", planner.plan(hist, goal), dict(planner.last_stats or {})))
+        except Exception as exc:  # the parent records it as the row's error
+            send.send(("error", f"{type(exc).__name__}: {exc}", None))
+
+    proc = ctx.Process(target=child, daemon=True)
+    proc.start()
+    send.close()  # the child's end only: its death reads as end of file here
+    got = None
+    try:
+        if recv.poll(timeout):
+            got = recv.recv()
+    except EOFError:
+        pass
+    proc.join(5.0)
+    if got is None:
+        if proc.is_alive():
+            proc.kill()
+        raise RuntimeError(f"the planner's process died (exit code {proc.exitcode}): a solver crash")
+    if got[0] == "error":
+        raise RuntimeError(got[1])
+    return got[1], got[2]
+
+
 def plan_all(model, meta, ds, env, scenes, horizon: int, budget: float, weight: float, planners=PLANNERS,
              seed: int = 0) -> list[dict]:
     """Every planner once on every scene: a row per plan (module doc)."""
@@ -106,11 +144,12 @@ def plan_all(model, meta, ds, env, scenes, horizon: int, budget: float, weight: 
             t0 = time.perf_counter()
             row = {"planner": name, "scene": int(s), "horizon": horizon}
             try:
-                plan = p.plan(hist, goal)
+                plan, st = plan_forked(p, hist, goal) if name == "mip" else (p.plan(hist, goal), p.last_stats)
                 row.update(score(model, constraint, weight, hist, goal, plan))
             except Exception as exc:  # recorded: one failed plan does not end the sweep
                 row["error"] = f"{type(exc).__name__}: {exc}"[:300]
-            st = p.last_stats or {}
+                st = {}
+            st = st or {}
             row.update(seconds=round(time.perf_counter() - t0, 3), status=st.get("status"), gap=st.get("gap"),
                        best_bound=st.get("best_bound"))
             rows.append(row)
@@ -173,7 +212,7 @@ def plot(result: dict, path: Path) -> None:
 
     from nn2mip.experiments.common import save_figure
 
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (ax, bx, cx) = plt.subplots(1, 3, figsize=(14, 4))
     hs = [c["horizon"] for c in result["cases"]]
     for k, name in enumerate(result["planners"]):
         med, lo, hi, clear = [], [], [], []
@@ -186,16 +225,22 @@ def plot(result: dict, path: Path) -> None:
             clear.append(e.get("clear_share") if e.get("clear_share") is not None else np.nan)
         ax.errorbar(np.array(hs) + 0.08 * (k - 2), med, yerr=[lo, hi], marker="o", capsize=3, label=name, color=f"C{k}")
         bx.plot(hs, clear, marker="o", label=name, color=f"C{k}")
+        gaps = [c["summary"].get(name, {}).get("gap_median") for c in result["cases"]]
+        if any(g is not None for g in gaps):
+            cx.plot(hs, [np.nan if g is None else g for g in gaps], marker="o", label=name, color=f"C{k}")
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhline(0.9, color="0.5", lw=0.8, ls=":")
     ax.set_xlabel("horizon H")
     ax.set_ylabel("cost / MPPI's cost (mean over scenes, 95 % interval)")
-    ax.set_title(f"push_t_obstacles, {result['model']['relus']} ReLUs, {result['budget']:g} s per plan")
+    fig.suptitle(f"push_t_obstacles open loop, {result['model']['relus']} ReLUs, {result['budget']:g} s per plan")
     ax.legend(fontsize=8)
     bx.set_xlabel("horizon H")
     bx.set_ylabel("share of plans clear of the obstacles (under the model)")
     bx.set_ylim(-0.05, 1.05)
     bx.legend(fontsize=8)
+    cx.set_xlabel("horizon H")
+    cx.set_ylabel("certified relative gap (median over the plans that have one)")
+    cx.legend(fontsize=8)
     save_figure(fig, path)
 
 

@@ -71,3 +71,24 @@ def test_targets_compare_with_mppi_and_the_proven_mip(bench):
     t = bench.targets(worse, 10)
     assert t["bab_worse_than_proved_mip"] == [0] and not t["met"]
     assert bench.targets(rows(), 5) == {"evaluated": False}
+
+
+def test_a_crashing_planner_is_an_error_not_the_end(bench):
+    import os
+
+    class Planner:
+        last_stats = {"status": "optimal"}
+
+        def plan(self, hist, goal):
+            if goal == "abort":
+                os.abort()  # as CBC's SIGABRT
+            if goal == "raise":
+                raise ValueError("no plan")
+            return np.ones((2, 1))
+
+    plan, st = bench.plan_forked(Planner(), None, "fine")
+    assert plan.shape == (2, 1) and st == {"status": "optimal"}
+    with pytest.raises(RuntimeError, match="ValueError: no plan"):
+        bench.plan_forked(Planner(), None, "raise")
+    with pytest.raises(RuntimeError, match="exit code -6"):
+        bench.plan_forked(Planner(), None, "abort")
