@@ -22,9 +22,9 @@ and a push region (:class:`~nn2mip.control.region.PushRegion`) contribute:
   :meth:`ObstacleConstraint.violation`) at least their maximum;
 * **the push region**: ``|start - centre(y_t)| <= radius`` etc., rows linear in ``(y_t, u_t)``;
   the largest row excess is bounded below the same way. :meth:`ConstraintBounds.tighten`
-  shrinks the root box to the actions the region allows at the states the box can reach, step
-  by step (``u_0`` at the known ``y_0`` exactly; ``u_t`` at ``y_t``'s interval over the box of
-  ``u_0 .. u_{t-1}`` so far): every plan in the region stays inside.
+  shrinks the root box to the actions the region allows at the states the box can reach
+  (``u_0`` at the known ``y_0`` exactly; ``u_t`` at ``y_t``'s interval over the box so far, a
+  few passes): every plan in the region stays inside.
 
 Each bound is at most the true value for every plan in the box (float rounding aside: the
 concretisations widen outward, sums of non-negative terms are widened by ``1e-9`` relative);
@@ -193,9 +193,12 @@ class ConstraintBounds:
         return {"penalty": _widen(pen).clamp(min=0.0), "violation": _widen(viol).clamp(min=0.0),
                 "region": _widen(reg).clamp(min=0.0)}
 
-    def tighten(self, unroll, y0, lo: torch.Tensor, hi: torch.Tensor):
+    def tighten(self, unroll, y0, lo: torch.Tensor, hi: torch.Tensor, passes: int = 3):
         """The root box ``(1, nf)`` shrunk to the push region (module doc): ``unroll(lo, hi)`` gives
-        the state forms over a box. Returns ``(lo, hi)``; unchanged without a region."""
+        the state forms over a box. ``u_0`` at the known ``y_0``; then ``passes`` times, every later
+        ``u_t`` at ``y_t``'s interval over the box so far (each pass is sound: the box only shrinks;
+        ``passes`` unrolls rather than one per step, which at H=20 took most of a 2 s budget).
+        Returns ``(lo, hi)``; unchanged without a region."""
         r = self.region
         if r is None:
             return lo, hi
@@ -203,33 +206,38 @@ class ConstraintBounds:
         dt, dev = lo.dtype, lo.device
         C = torch.as_tensor(r.C, dtype=dt, device=dev)
         c0 = torch.as_tensor(r.c0, dtype=dt, device=dev)
-        rad = torch.as_tensor(r.radius, dtype=dt, device=dev)
-        mp = None if r.max_push is None else torch.as_tensor(r.max_push, dtype=dt, device=dev)
-        er = None if r.end_radius is None else torch.as_tensor(r.end_radius, dtype=dt, device=dev)
         y0 = torch.as_tensor(np.asarray(y0, float).reshape(-1), dtype=dt, device=dev)
-        si, ei = list(r.start), list(r.end)
-        for t in range(self.H):
-            if t == 0:
-                c_lo = c_hi = (C @ y0 + c0)[None]
-            else:
-                y = unroll(lo, hi)[t - 1]
-                neg = torch.cat([C, -C])
-                low = row_lower(y, neg, torch.cat([c0, -c0]), lo, hi)  # lower bounds of C y + c0 and of -(C y + c0)
-                c_lo, c_hi = low[:, :2], -low[:, 2:]
-            off = t * self.A
-            s_idx = [off + i for i in si]
-            e_idx = [off + i for i in ei]
-            s_lo = torch.maximum(lo[:, s_idx], c_lo - rad)
-            s_hi = torch.minimum(hi[:, s_idx], c_hi + rad)
-            e_lo, e_hi = lo[:, e_idx], hi[:, e_idx]
-            if mp is not None:
-                e_lo, e_hi = torch.maximum(e_lo, s_lo - mp), torch.minimum(e_hi, s_hi + mp)
-            if er is not None:
-                e_lo, e_hi = torch.maximum(e_lo, c_lo - er), torch.minimum(e_hi, c_hi + er)
-            if bool((s_lo > s_hi).any() or (e_lo > e_hi).any()):
-                return lo, hi  # no plan in the region: leave the box (the bounds then prune what they can)
-            lo[:, s_idx], hi[:, s_idx], lo[:, e_idx], hi[:, e_idx] = s_lo, s_hi, e_lo, e_hi
+        centre0 = (C @ y0 + c0)[None]
+        if not self._shrink(lo, hi, 0, centre0, centre0):
+            return lo, hi
+        for _ in range(passes if self.H > 1 else 0):
+            forms = unroll(lo, hi)
+            for t in range(1, self.H):
+                # lower bounds of C y_t + c0 and of -(C y_t + c0)
+                low = row_lower(forms[t - 1], torch.cat([C, -C]), torch.cat([c0, -c0]), lo, hi)
+                if not self._shrink(lo, hi, t, low[:, :2], -low[:, 2:]):
+                    return lo, hi
         return lo, hi
+
+    def _shrink(self, lo, hi, t: int, c_lo, c_hi) -> bool:
+        """Shrink step ``t``'s push in ``lo, hi`` (in place) to the region around a centre in
+        ``[c_lo, c_hi]``; False (nothing changed) when that leaves no push."""
+        r = self.region
+        dt, dev = lo.dtype, lo.device
+        T = lambda x: torch.as_tensor(x, dtype=dt, device=dev)  # noqa: E731
+        off = t * self.A
+        s_idx, e_idx = [off + i for i in r.start], [off + i for i in r.end]
+        s_lo = torch.maximum(lo[:, s_idx], c_lo - T(r.radius))
+        s_hi = torch.minimum(hi[:, s_idx], c_hi + T(r.radius))
+        e_lo, e_hi = lo[:, e_idx], hi[:, e_idx]
+        if r.max_push is not None:
+            e_lo, e_hi = torch.maximum(e_lo, s_lo - T(r.max_push)), torch.minimum(e_hi, s_hi + T(r.max_push))
+        if r.end_radius is not None:
+            e_lo, e_hi = torch.maximum(e_lo, c_lo - T(r.end_radius)), torch.minimum(e_hi, c_hi + T(r.end_radius))
+        if bool((s_lo > s_hi).any() or (e_lo > e_hi).any()):
+            return False  # no plan in the region: leave the box (the bounds then prune what they can)
+        lo[:, s_idx], hi[:, s_idx], lo[:, e_idx], hi[:, e_idx] = s_lo, s_hi, e_lo, e_hi
+        return True
 
 
 def violations(constraints, traj: torch.Tensor, acts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
