@@ -231,17 +231,33 @@ def plot(result: dict, path: Path) -> None:
     ax.axhline(1.0, color="k", lw=0.8)
     ax.axhline(0.9, color="0.5", lw=0.8, ls=":")
     ax.set_xlabel("horizon H")
-    ax.set_ylabel("cost / MPPI's cost (mean over scenes, 95 % interval)")
-    fig.suptitle(f"push_t_obstacles open loop, {result['model']['relus']} ReLUs, {result['budget']:g} s per plan")
+    ax.set_ylabel("cost / MPPI's (mean, 95 % interval)")
+    fig.suptitle(f"push_t_obstacles open loop, {result['model']['relus']} ReLUs, {result['budget']:g} s per plan", y=1.02)
     ax.legend(fontsize=8)
     bx.set_xlabel("horizon H")
-    bx.set_ylabel("share of plans clear of the obstacles (under the model)")
+    bx.set_ylabel("share of plans clear (under the model)")
     bx.set_ylim(-0.05, 1.05)
     bx.legend(fontsize=8)
     cx.set_xlabel("horizon H")
-    cx.set_ylabel("certified relative gap (median over the plans that have one)")
+    cx.set_ylabel("certified relative gap (median)")
     cx.legend(fontsize=8)
     save_figure(fig, path)
+
+
+def resummarize(output: Path, rows_path: Path, plot_path=None) -> dict:
+    """The summaries and targets of ``output`` recomputed from the rows at ``rows_path`` (after a change
+    to :func:`summarize` or :func:`targets`; the plans are not redone)."""
+    from nn2mip.experiments.demo.common import write_json
+
+    result, rows = json.loads(output.read_text()), json.loads(rows_path.read_text())
+    for c in result["cases"]:
+        c["summary"] = summarize([r for r in rows if r["horizon"] == c["horizon"]])
+    result["targets"] = targets(rows, result["cases"][-1]["horizon"])
+    result["targets_by_horizon"] = {str(c["horizon"]): targets(rows, c["horizon"]) for c in result["cases"]}
+    write_json(output, result)
+    if plot_path:
+        plot(result, plot_path)
+    return result
 
 
 def main(argv=None) -> dict:
@@ -258,7 +274,11 @@ def main(argv=None) -> dict:
     ap.add_argument("-o", "--output", help="write the JSON here (atomically; after every horizon)")
     ap.add_argument("--rows", help="also write every plan's row here (JSON)")
     ap.add_argument("--plot", help="write the ratio-against-horizon figure here (PNG)")
+    ap.add_argument("--resummarize", action="store_true",
+                    help="no planning: recompute the summaries, targets and figure of --output from --rows")
     args = ap.parse_args(argv)
+    if args.resummarize:
+        return resummarize(Path(args.output), Path(args.rows), args.plot and Path(args.plot))
     if args.quick:
         args.horizons, args.scenes, args.budget, args.train_seconds = "2", 2, 0.5, 3.0
     torch.set_num_threads(1)
@@ -285,7 +305,8 @@ def main(argv=None) -> dict:
         all_rows += rows
         case = {"horizon": h, "summary": summarize(rows)}
         result["cases"].append(case)
-        result["targets"] = targets(all_rows, h)
+        result["targets"] = targets(all_rows, h)  # at the largest horizon so far
+        result["targets_by_horizon"] = {str(c["horizon"]): targets(all_rows, c["horizon"]) for c in result["cases"]}
         result["seconds"] = round(time.perf_counter() - t0, 1)
         print(f"H={h}: " + ", ".join(f"{n} {e.get('ratio_to_mppi_median', float('nan')):.3f} clear "
                                      f"{e['clear_share'] if e['clear_share'] is not None else float('nan'):.2f}"
