@@ -46,7 +46,7 @@ plan's largest constraint excess under the model), region_violation and constrai
 near the object's predicted centre) is always hard, as for every other planner: every plan is
 scored and returned projected into the region along its own rollout
 (:class:`~nn2mip.control.region.ProjectedModel`, the samplers' rule), so each incumbent lies in
-the region; the root box is shrunk step by step to the actions the region allows at the states
+the region; the root box is shrunk (a few unroll passes) to the actions the region allows at the states
 it can reach, and subdomains whose bounds prove a region row broken are pruned. The bounds stay
 sound: the region only removes plans.
 
