@@ -17,6 +17,30 @@ default plus LP-based tightening, ``LpBounds``, on every step's graph).
     python bench/solve.py -o runs/solve.json --plot results/solve/solve.png     # the full grid: hours
     python bench/solve.py --models push24 --horizons 1,2,5 --problems 5 --cap 10 -o runs/solve_small.json
     python bench/solve.py --quick                                               # a one-minute smoke run
+
+References (``--configs`` lists ``solver:formulation[:bounds]`` cells instead of the product of
+``--solvers``, ``--formulations`` and ``--bounds``):
+
+* ``gurobi`` (gurobipy, its size-limited licence): nn2mip's model solved by Gurobi. A model larger
+  than the licence allows is a row with status ``too_large`` ("too large for the licence"), not a
+  failure; without gurobipy or a licence the rows say ``unavailable``.
+* ``omlt-highs``: the peer. The same trained network, start, goal, L1 cost, horizon and boxes,
+  built by OMLT 1.2 (its ``ReluBigMFormulation``, or ``ReluPartitionFormulation`` with two parts
+  under ``:partition``, on its own interval bounds from the input boxes; the normalisation as its
+  ``OffsetScaling``): H network blocks chained in one pyomo model, solved by HiGHS through pyomo's
+  appsi interface (highspy). Bounds label ``interval``.
+* ``highspy``: nn2mip's model written to MPS and solved by the same highspy HiGHS that OMLT's
+  route uses (``highs`` is python-mip's highsbox build, another HiGHS version).
+
+Every solve runs on one thread at the relative gap ``--gap`` (1e-4, the solvers' default). Every
+returned plan is rolled through the torch model: ``plan_cost`` is its true L1 cost, and a plan
+whose cost differs from the solver's objective counts in ``plan_mismatches``. ``references``
+summarises per horizon the time ratios the targets ask for: the best open-source configuration
+over Gurobi on the problems Gurobi solves, and nn2mip over OMLT on the same solver.
+
+    python bench/solve.py --models push24 --horizons 1,2,3,5 --problems 6 --cap 20 \
+        --configs cbc:bigm,cbc:sos1,highs:bigm,highspy:bigm,gurobi:bigm,omlt-highs:bigm \
+        -o results/solve/push24_refs_h1235.json --plot results/solve/push24_refs_h1235.png
 """
 
 from __future__ import annotations
@@ -35,17 +59,19 @@ import torch
 MODELS = {"push24": ("push_t", (12, 12)), "push15": ("push_t", (8, 7)), "cartpole16": ("cartpole", (8, 8))}
 
 
-def train(task: str, hidden, transitions: int, seconds: float, seed: int = 0):
-    """A DynamicsMLP fitted to random ``task`` data for about ``seconds``; with its dataset."""
+def train(task: str, hidden, transitions: int, seconds: float, seed: int = 0, epochs: int | None = None):
+    """A DynamicsMLP fitted to random ``task`` data for about ``seconds`` (or exactly ``epochs``
+    epochs: the same model in every run); with its dataset and the epochs trained."""
     from nn2mip.envs.collect import collect
     from nn2mip.train import train_dynamics
 
     ds = collect(task, transitions=transitions, seed=seed, progress=False)
-    t0 = time.perf_counter()
-    train_dynamics(ds, hidden=hidden, epochs=1, rollout=2, progress=False, seed=seed)
-    epochs = max(1, int(seconds / max(time.perf_counter() - t0, 1e-3)))
+    if epochs is None:
+        t0 = time.perf_counter()
+        train_dynamics(ds, hidden=hidden, epochs=1, rollout=2, progress=False, seed=seed)
+        epochs = max(1, int(seconds / max(time.perf_counter() - t0, 1e-3)))
     model, _ = train_dynamics(ds, hidden=hidden, epochs=epochs, rollout=2, progress=False, seed=seed)
-    return model.double().eval(), ds
+    return model.double().eval(), ds, epochs
 
 
 def problems(ds, count: int, seed: int):
@@ -69,7 +95,12 @@ def step_passes_for(bounds: str):
     raise SystemExit(f"unknown bounds setting {bounds!r}; choose symbolic or lp")
 
 
-def build(model, problem, H, boxes, formulation, bounds, action_values):
+OPEN_SOURCE = ("cbc", "highs", "highspy")  # nn2mip's model on an open-source solver
+PEERS = ("omlt-highs",)
+NN2MIP_SOLVERS = ("cbc", "highs", "gurobi", "highspy")
+
+
+def build(model, problem, H, boxes, formulation, bounds, action_values, solver="cbc"):
     import nn2mip
 
     y0, goal = problem
@@ -77,7 +108,7 @@ def build(model, problem, H, boxes, formulation, bounds, action_values):
     c0 = time.perf_counter()
     prog = nn2mip.compile(model, horizon=H, state_dim=y0.size, action_dim=ab[0].size, state_bounds=sb,
                           action_bounds=ab, action_values=action_values, initial=y0, formulation=formulation,
-                          step_passes=step_passes_for(bounds))
+                          step_passes=step_passes_for(bounds), solver="cbc" if solver == "highspy" else solver)
     prog.minimize_distance(goal, norm="l1")
     return prog, time.perf_counter() - c0
 
@@ -88,6 +119,11 @@ def root_bound(prog, time_limit: float) -> float | None:
         rep = prog.strengthen(time_limit)
         if rep is not None and rep.root_bound is not None:
             return float(rep.root_bound)
+    if prog.model.solver_name.upper() != "CBC":  # python-mip's HiGHS model has no copy: its LP via MPS
+        from nn2mip.solvers.solve import lp_relaxation_bound
+
+        value = lp_relaxation_bound(prog.model, time_limit)
+        return float(value) if np.isfinite(value) else None
     with _quiet_stdout():  # CBC's copy logs its LP to file descriptor 1
         m = prog.model.copy()
         m.verbose = 0
@@ -108,16 +144,223 @@ class _quiet_stdout:
         os.close(self._null)
 
 
-def solve_one(prog, solver: str, cap: float) -> dict:
+def _fin(v):
+    return float(v) if v is not None and np.isfinite(v) else None
+
+
+def solve_one(prog, solver: str, cap: float, gap: float = 1e-4) -> dict:
+    """nn2mip's solve on one thread; Gurobi's size-limited licence refusing the model is status
+    ``too_large``, a missing gurobipy or licence ``unavailable`` (neither is a solver failure)."""
+    from nn2mip.errors import SolverError
+
+    if solver == "highspy":
+        return solve_highspy(prog, cap, gap)
     c0, t0 = time.process_time(), time.perf_counter()
-    sol = prog.solve(solver=solver, time_limit=cap)
+    try:
+        if solver == "gurobi":
+            from nn2mip.solvers import gurobi
+
+            m = prog.model
+            gurobi.env()  # SolverError when gurobipy or its licence is missing
+            gurobi.check_fits(m.num_cols, m.num_rows, m.num_int)
+        sol = prog.solve(solver=solver, time_limit=cap, gap=gap, threads=1)
+    except SolverError as exc:
+        text = str(exc)
+        status = "too_large" if "size-limited" in text else "unavailable" if solver == "gurobi" else None
+        if status is None:
+            raise
+        return {"status": status, "objective": None, "bound": None, "gap": None, "wall_s": None, "cpu_s": None,
+                "binaries": prog.stats["binaries"], "note": "too large for the licence" if status == "too_large"
+                else text[:200]}
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    fin = lambda v: float(v) if v is not None and np.isfinite(v) else None  # noqa: E731
-    return {"status": sol.status, "objective": fin(sol.objective), "bound": fin(sol.best_bound),
-            "gap": fin(sol.gap), "bound_source": getattr(sol, "bound_source", None),
-            "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"]}
+    acts = None if sol.actions is None or not np.all(np.isfinite(sol.actions)) else sol.actions.tolist()
+    return {"status": sol.status, "objective": _fin(sol.objective), "bound": _fin(sol.best_bound),
+            "gap": _fin(sol.gap), "bound_source": getattr(sol, "bound_source", None),
+            "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"], "actions": acts}
 
 
+def solve_highspy(prog, cap: float, gap: float) -> dict:
+    """nn2mip's model (built on CBC) written to MPS and solved by highspy: the HiGHS build that
+    OMLT's route runs, so the two models meet the same solver binary."""
+    import tempfile
+
+    import highspy
+
+    from nn2mip.solvers.io import write_model
+
+    m = prog.model
+    with tempfile.TemporaryDirectory(prefix="solve-bench-") as tmp:
+        path = os.path.join(tmp, "model.mps")
+        write_model(m, path)
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        h.readModel(path)
+    for key, val in (("threads", 1), ("time_limit", float(cap)), ("mip_rel_gap", float(gap))):
+        h.setOptionValue(key, val)
+    const = float(m.objective_const)  # MPS keeps no objective constant: added back
+    c0, t0 = time.process_time(), time.perf_counter()
+    ran = h.run()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if ran == highspy.HighsStatus.kError:
+        raise RuntimeError(f"highspy's run failed (model status {h.getModelStatus()})")
+    st, info = h.getModelStatus(), h.getInfo()
+    has_x = info.primal_solution_status == 2  # kSolutionStatusFeasible
+    status = ("optimal" if st == highspy.HighsModelStatus.kOptimal else
+              "infeasible" if st == highspy.HighsModelStatus.kInfeasible else
+              ("feasible" if has_x else "no_solution") if st == highspy.HighsModelStatus.kTimeLimit else None)
+    if status is None:  # becomes an error row
+        raise RuntimeError(f"highspy stopped with model status {st}")
+    obj = info.objective_function_value + const if has_x else None
+    bound = info.mip_dual_bound + const if np.isfinite(info.mip_dual_bound) else None
+    acts = None
+    if has_x:
+        x = np.asarray(h.getSolution().col_value)
+        idx = np.vectorize(lambda v: v.idx if hasattr(v, "idx") else -1)(prog.actions)
+        acts = np.where(idx >= 0, x[np.maximum(idx, 0)], prog.actions.astype(object)).astype(float).tolist()
+    return {"status": status, "objective": _fin(obj), "bound": _fin(bound),
+            "gap": _fin(info.mip_gap) if has_x else None, "bound_source": "solver" if bound is not None else "",
+            "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"], "actions": acts}
+
+
+# ---------------------------------------------------------------- the peer: OMLT on the same problem
+def omlt_network(model, in_lo, in_hi):
+    """OMLT's NetworkDefinition of a ReLU ``DynamicsMLP`` (history 1, no input map): its dense
+    layers as they are and its normalisation as OMLT's ``OffsetScaling``, with the unscaled input
+    box ``[in_lo, in_hi]`` (from which OMLT derives its interval bounds)."""
+    from omlt.neuralnet import NetworkDefinition
+    from omlt.neuralnet.layer import DenseLayer, InputLayer
+    from omlt.scaling import OffsetScaling
+    from torch import nn
+
+    if getattr(model, "input_map", None) is not None or getattr(model, "history", 1) != 1 or model.gated:
+        raise SystemExit("the OMLT route takes a ReLU DynamicsMLP with history 1 and no input map")
+    vec = lambda t: [float(v) for v in t.detach().double().cpu().numpy()]  # noqa: E731
+    scaler = OffsetScaling(offset_inputs=vec(model.in_mean), factor_inputs=vec(model.in_std),
+                           offset_outputs=vec(model.out_mean), factor_outputs=vec(model.out_std))
+    net = NetworkDefinition(scaling_object=scaler,
+                            unscaled_input_bounds={i: (float(a), float(b)) for i, (a, b) in enumerate(zip(in_lo, in_hi))})
+    prev = InputLayer([len(in_lo)])
+    net.add_layer(prev)
+    mods = list(model.net)
+    for k, mod in enumerate(mods):
+        if isinstance(mod, nn.Linear):
+            relu = k + 1 < len(mods) and isinstance(mods[k + 1], nn.ReLU)
+            W = mod.weight.detach().double().cpu().numpy()
+            layer = DenseLayer(prev.output_size, [W.shape[0]], W.T.copy(), mod.bias.detach().double().cpu().numpy(),
+                               activation="relu" if relu else "linear")
+            net.add_layer(layer)
+            net.add_edge(prev, layer)
+            prev = layer
+    return net
+
+
+class OmltMpc:
+    """The MPC problem of :func:`build` written with OMLT: ``x[t+1] = x[t] + f(x[t], u[t])``
+    (the residual model) through one OMLT block per step, ``x[0]`` fixed, predicted states in
+    the state box, actions in the action box, minimise ``sum_t |x[t+1] - goal|_1`` over
+    ``t = 0..H-1``. Step 0's block gets the fixed start as its state bounds (what a careful
+    OMLT user would give); later steps the state box. The model goes into appsi's persistent
+    HiGHS at build time, so :meth:`solve` times the solve alone, as nn2mip's rows are already
+    in its solver when ``prog.solve`` starts."""
+
+    def __init__(self, model, problem, H, boxes, formulation="bigm", gap=1e-4):
+        import pyomo.environ as pyo
+        from omlt import OmltBlock
+        from omlt.neuralnet import ReluBigMFormulation, ReluPartitionFormulation
+        from pyomo.contrib.appsi.solvers import Highs
+
+        t0 = time.perf_counter()
+        y0, goal = (np.asarray(v, dtype=float) for v in problem)
+        (slo, shi), (alo, ahi) = boxes
+        n, a = y0.size, len(alo)
+        if formulation == "bigm":
+            make = ReluBigMFormulation
+        elif formulation == "partition":
+            make = ReluPartitionFormulation  # OMLT's default split: two parts per unit, sorted weights
+        else:
+            raise SystemExit(f"OMLT offers formulations bigm and partition here, not {formulation!r}")
+        first = omlt_network(model, np.concatenate([y0, alo]), np.concatenate([y0, ahi]))
+        later = omlt_network(model, np.concatenate([slo, alo]), np.concatenate([shi, ahi])) if H > 1 else None
+        m = pyo.ConcreteModel()
+        m.T, m.S, m.N, m.A = pyo.RangeSet(0, H - 1), pyo.RangeSet(1, H), pyo.RangeSet(0, n - 1), pyo.RangeSet(0, a - 1)
+        m.x = pyo.Var(pyo.RangeSet(0, H), m.N)
+        for i in range(n):
+            m.x[0, i].fix(float(y0[i]))
+            for t in range(1, H + 1):
+                m.x[t, i].setlb(float(slo[i]))
+                m.x[t, i].setub(float(shi[i]))
+        m.u = pyo.Var(m.T, m.A, bounds=lambda _, t, j: (float(alo[j]), float(ahi[j])))
+        m.step = OmltBlock(m.T)
+        for t in range(H):
+            m.step[t].build_formulation(make(first if t == 0 else later))
+        m.link_x = pyo.Constraint(m.T, m.N, rule=lambda m, t, i: m.step[t].inputs[i] == m.x[t, i])
+        m.link_u = pyo.Constraint(m.T, m.A, rule=lambda m, t, j: m.step[t].inputs[n + j] == m.u[t, j])
+        residual = bool(getattr(model, "residual", True))
+        m.dyn = pyo.Constraint(m.T, m.N, rule=lambda m, t, i: m.x[t + 1, i] == (m.x[t, i] if residual else 0)
+                               + m.step[t].outputs[i])
+        m.e = pyo.Var(m.S, m.N, within=pyo.NonNegativeReals)
+        m.e_hi = pyo.Constraint(m.S, m.N, rule=lambda m, t, i: m.e[t, i] >= m.x[t, i] - float(goal[i]))
+        m.e_lo = pyo.Constraint(m.S, m.N, rule=lambda m, t, i: m.e[t, i] >= float(goal[i]) - m.x[t, i])
+        m.cost = pyo.Objective(expr=sum(m.e[t, i] for t in m.S for i in m.N), sense=pyo.minimize)
+        self.opt = Highs()
+        self.opt.config.load_solution = False
+        self.opt.config.stream_solver = False
+        self.opt.config.mip_gap = float(gap)
+        self.opt.highs_options = {"threads": 1}
+        self.opt.set_instance(m)
+        self.model, self.H, self.a = m, H, a
+        self.binaries = sum(1 for v in m.component_data_objects(pyo.Var) if v.is_binary() and not v.fixed)
+        self.build_seconds = time.perf_counter() - t0
+
+    def solve(self, cap: float) -> dict:
+        import pyomo.environ as pyo
+        from pyomo.contrib.appsi.base import TerminationCondition as TC
+
+        self.opt.config.time_limit = float(cap)
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = self.opt.solve(self.model)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        tc = res.termination_condition
+        obj, bound = _fin(res.best_feasible_objective), _fin(res.best_objective_bound)
+        status = {TC.optimal: "optimal", TC.infeasible: "infeasible"}.get(tc)
+        if status is None:
+            if tc != TC.maxTimeLimit:  # becomes an error row
+                raise RuntimeError(f"HiGHS (appsi) on OMLT's model stopped with {tc}")
+            status = "feasible" if obj is not None else "no_solution"
+        acts = None
+        if obj is not None:
+            res.solution_loader.load_vars()
+            acts = [[float(pyo.value(self.model.u[t, j])) for j in range(self.a)] for t in range(self.H)]
+        gap = abs(obj - bound) / max(abs(obj), 1e-9) if obj is not None and bound is not None else None
+        return {"status": status, "objective": obj, "bound": bound if status in ("optimal", "feasible") else None,
+                "gap": gap, "bound_source": "solver" if bound is not None else "", "wall_s": round(wall, 3),
+                "cpu_s": round(cpu, 3), "binaries": self.binaries, "actions": acts}
+
+    def root_bound(self) -> float | None:
+        """OMLT's LP relaxation (its interval big-M), on a fresh HiGHS."""
+        import pyomo.environ as pyo
+        from pyomo.contrib.appsi.base import TerminationCondition as TC
+        from pyomo.contrib.appsi.solvers import Highs
+
+        lp = self.model.clone()
+        pyo.TransformationFactory("core.relax_integer_vars").apply_to(lp)
+        opt = Highs()
+        opt.config.load_solution = False
+        opt.highs_options = {"threads": 1}
+        res = opt.solve(lp)
+        return _fin(res.best_feasible_objective) if res.termination_condition == TC.optimal else None
+
+
+def plan_cost(model, problem, actions) -> float:
+    """The true L1 cost of ``actions`` (H, m) under the torch model from the problem's start."""
+    y0, goal = problem
+    with torch.no_grad():
+        states = model.rollout(torch.as_tensor(np.asarray(y0, float))[None], None,
+                               torch.as_tensor(np.asarray(actions, float)))
+    return float(np.abs(states.numpy() - np.asarray(goal, float)).sum())
+
+
+# ---------------------------------------------------------------- the grid
 def cell_summary(rows: list[dict]) -> dict:
     ok = [r for r in rows if r["status"] == "optimal"]
     gaps = [r["root_gap"] for r in rows if r.get("root_gap") is not None]
@@ -132,58 +375,219 @@ def cell_summary(rows: list[dict]) -> dict:
             "median_binaries": float(np.median([r["binaries"] for r in rows])) if rows else None}
 
 
-def run(args) -> dict:
-    from nn2mip.formulations import FORMULATIONS
+def parse_configs(args) -> list[tuple[str, str, str]]:
+    """``(formulation, bounds, solver)`` cells: ``--configs`` or the product of the lists (minus
+    the formulation/solver pairs a formulation refuses)."""
+    from nn2mip.formulations import FORMULATIONS, get_formulation
 
+    bounds = args.bounds.split(",")
+    if args.configs:
+        out = []
+        for item in args.configs.split(","):
+            parts = item.split(":")
+            if len(parts) not in (2, 3):
+                raise SystemExit(f"--configs entries are solver:formulation[:bounds], got {item!r}")
+            s, f = parts[0], parts[1]
+            b = parts[2] if len(parts) == 3 else ("interval" if s in PEERS else bounds[0])
+            if s not in NN2MIP_SOLVERS + PEERS:
+                raise SystemExit(f"unknown solver {s!r} in --configs; choose from {NN2MIP_SOLVERS + PEERS}")
+            if s in PEERS and f not in ("bigm", "partition"):
+                raise SystemExit(f"{s} builds OMLT's bigm or partition, not {f!r}")
+            if s not in PEERS:
+                get_formulation(f).check_solver("cbc" if s == "highspy" else s)
+            out.append((f, b, s))
+        return out
     forms = list(FORMULATIONS) if args.formulations == "all" else args.formulations.split(",")
+    out = []
+    for f in forms:
+        for b in bounds:
+            for s in args.solvers.split(","):
+                if s in PEERS:
+                    if f in ("bigm", "partition") and b == bounds[0]:
+                        out.append((f, "interval", s))
+                    continue
+                try:
+                    get_formulation(f).check_solver("cbc" if s == "highspy" else s)
+                except Exception:  # e.g. gurobi-max on CBC: not a cell
+                    continue
+                out.append((f, b, s))
+    return out
+
+
+def solve_config(model, problem, H, boxes, values, conf, args) -> dict:
+    f, b, s = conf
+    if s in PEERS:
+        peer = OmltMpc(model, problem, H, boxes, f, gap=args.gap)
+        rec = peer.solve(args.cap)
+        return {**rec, "root": peer.root_bound(), "compile_s": round(peer.build_seconds, 3)}
+    prog, compile_s = build(model, problem, H, boxes, f, b, values, s)
+    rec = solve_one(prog, s, args.cap, args.gap)
+    root = None
+    if rec["status"] not in ("too_large", "unavailable") and f != "gurobi-max":  # its max_ rows are not in an LP
+        root = root_bound(prog, min(args.cap, 5.0))
+    return {**rec, "root": root, "compile_s": round(compile_s, 3)}
+
+
+def check_problem(recs, gap: float) -> tuple[float | None, int, int]:
+    """``(optimum, disagreements, bound violations)`` of one problem's rows: two proven optima
+    must agree within the gap asked for, and no row's proven bound may lie above another row's
+    feasible plan (checked on the plans' true costs)."""
+    proven = [r["objective"] for _, r in recs if r["status"] == "optimal" and r["objective"] is not None]
+    opt = min(proven) if proven else None
+    tol = lambda v: (gap + 1e-6) * max(1.0, abs(v))  # noqa: E731
+    dis = sum(abs(p - opt) > tol(opt) for p in proven) if proven else 0
+    feas = [r.get("plan_cost") for _, r in recs if r.get("plan_cost") is not None]
+    best = min(feas) if feas else None
+    bad = sum(1 for _, r in recs if best is not None and r.get("bound") is not None
+              and r["status"] in ("optimal", "feasible") and r["bound"] > best + 1e-6 * max(1.0, abs(best)))
+    return opt, int(dis), int(bad)
+
+
+def one_thread_highspy() -> None:
+    """Start highspy's thread scheduler with one thread. The first run in a process fixes it, and
+    a later run asking for another count fails ("the scheduler has already been initialized"):
+    nn2mip's LP bounds run highspy with the default, so the bench sets it first."""
+    try:
+        import highspy
+    except ImportError:
+        return
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", 1)
+    h.addVar(0.0, 1.0)
+    h.run()
+
+
+def run(args) -> dict:
+    configs = parse_configs(args)
+    one_thread_highspy()
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
                           "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0]},
-              "settings": {k: v for k, v in vars(args).items() if k not in ("output", "plot")}, "models": {},
+              "settings": {k: v for k, v in vars(args).items() if k not in ("output", "plot")},
+              "versions": versions(), "configs": ["/".join(c) for c in configs], "models": {},
               "cells": [], "problems": []}
     for name in args.models.split(","):
         task, hidden = MODELS[name]
-        model, ds = train(task, hidden, args.transitions, args.train_seconds)
+        model, ds, epochs = train(task, hidden, args.transitions, args.train_seconds, epochs=args.train_epochs)
         probs, sb, ab = problems(ds, args.problems, 0)
         values = None
         if task == "cartpole":
             values, ab = [0.0, 1.0], (np.zeros(1), np.ones(1))
-        result["models"][name] = {"task": task, "hidden": list(hidden), "relus": int(sum(hidden))}
+        result["models"][name] = {"task": task, "hidden": list(hidden), "relus": int(sum(hidden)), "epochs": epochs}
         for H in [int(h) for h in args.horizons.split(",")]:
             cells: dict = {}
             for k, problem in enumerate(probs):
                 recs = []
-                for f in forms:
-                    for b in args.bounds.split(","):
-                        for s in args.solvers.split(","):
-                            try:
-                                prog, compile_s = build(model, problem, H, (sb, ab), f, b, values)
-                                root = root_bound(prog, min(args.cap, 5.0))
-                                rec = {**solve_one(prog, s, args.cap), "root": root, "compile_s": round(compile_s, 3)}
-                            except Exception as exc:  # a refusal (e.g. a formulation a solver lacks) is a row
-                                rec = {"status": "error", "objective": None, "bound": None, "gap": None,
-                                       "wall_s": None, "binaries": None, "root": None,
-                                       "error": f"{type(exc).__name__}: {exc}"}
-                            recs.append(({"formulation": f, "bounds": b, "solver": s}, rec))
-                proven = [r["objective"] for _, r in recs if r["status"] == "optimal" and r["objective"] is not None]
-                opt = min(proven) if proven else None
-                dis = sum(abs(p - opt) > 1e-5 * max(1.0, abs(opt)) for p in proven) if proven else 0
+                for j in range(len(configs)):  # the order rotates: a shared machine's load falls on all alike
+                    conf = configs[(k + j) % len(configs)]
+                    if conf[2] in PEERS and values is not None:
+                        continue  # OMLT's route takes continuous actions only
+                    try:
+                        rec = solve_config(model, problem, H, (sb, ab), values, conf, args)
+                    except Exception as exc:  # a refusal is a row
+                        rec = {"status": "error", "objective": None, "bound": None, "gap": None,
+                               "wall_s": None, "binaries": None, "root": None,
+                               "error": f"{type(exc).__name__}: {exc}"}
+                    acts = rec.pop("actions", None)
+                    if acts is not None and values is None:
+                        rec["plan_cost"] = plan_cost(model, problem, acts)
+                        rec["plan_mismatch"] = (rec["objective"] is not None and abs(rec["plan_cost"] - rec["objective"])
+                                                > 1e-5 * max(1.0, abs(rec["objective"])))
+                    recs.append(({"formulation": conf[0], "bounds": conf[1], "solver": conf[2]}, rec))
+                recs.sort(key=lambda kr: configs.index(tuple(kr[0].values())))
+                opt, dis, bad = check_problem(recs, args.gap)
                 result["problems"].append({"model": name, "horizon": H, "problem": k, "optimum": opt,
-                                           "disagreements": int(dis)})
+                                           "disagreements": dis, "bound_violations": bad,
+                                           "plan_mismatches": sum(bool(r.get("plan_mismatch")) for _, r in recs)})
                 for key, r in recs:
                     r["root_gap"] = (abs(opt - r["root"]) / max(abs(opt), 1e-9)
                                      if opt is not None and r.get("root") is not None else None)
                     cells.setdefault(tuple(key.values()), []).append(r)
             for (f, b, s), rows in cells.items():
-                rows_ok = [r for r in rows if r["status"] != "error"]
+                rows_ok = [r for r in rows if r["status"] not in ("error", "too_large", "unavailable")]
                 cell = {"model": name, "horizon": H, "formulation": f, "bounds": b, "solver": s,
                         "errors": [r["error"] for r in rows if r["status"] == "error"][:2],
+                        "too_large_for_licence": sum(r["status"] == "too_large" for r in rows),
+                        "unavailable": sum(r["status"] == "unavailable" for r in rows),
                         **cell_summary(rows_ok), "rows": rows}
                 result["cells"].append(cell)
-                print(f"{name} H={H} {f:>9} {b:>8} {s:>5}: proven {cell['proven']:.0%} "
+                print(f"{name} H={H} {f:>9} {b:>8} {s:>10}: proven {cell['proven']:.0%} "
                       f"(1 s {cell['proven_within_1s']:.0%}, 10 s {cell['proven_within_10s']:.0%}), "
                       f"root gap {cell['median_root_gap']}, median t* {cell['median_time_to_optimal_s']}",
                       file=sys.stderr, flush=True)
+    result["references"] = references(result, args.cap)
     return result
+
+
+def _times(result, name, H, conf, cap):
+    """Per problem: wall seconds to a proven optimum, or None (not proven within ``cap``)."""
+    cell = next((c for c in result["cells"] if c["model"] == name and c["horizon"] == H
+                 and (c["formulation"], c["bounds"], c["solver"]) == conf), None)
+    if cell is None:
+        return None
+    return [r["wall_s"] if r["status"] == "optimal" else None for r in cell["rows"]]
+
+
+def _ratio(num, den, cap, keep):
+    """Ratios num/den over the problems in ``keep``, an unproven time counted as ``cap`` (so a
+    ratio with an unproven numerator is a lower bound, with an unproven denominator an upper
+    one): geometric mean, median, min, max, and how many were censored."""
+    pairs = [((a if a is not None else cap), (b if b is not None else cap), a is None or b is None)
+             for i, (a, b) in enumerate(zip(num, den)) if i in keep]
+    if not pairs:
+        return None
+    r = np.array([a / max(b, 1e-3) for a, b, _ in pairs])
+    return {"problems": len(pairs), "geomean": float(np.exp(np.mean(np.log(r)))), "median": float(np.median(r)),
+            "min": float(r.min()), "max": float(r.max()), "censored": int(sum(c for *_, c in pairs)),
+            "numerator_unproven": int(sum(a is None for i, (a, _) in enumerate(zip(num, den)) if i in keep)),
+            "denominator_unproven": int(sum(b is None for i, (_, b) in enumerate(zip(num, den)) if i in keep))}
+
+
+def references(result, cap) -> list[dict]:
+    """Per model and horizon: the best open-source configuration (most proofs, then the least
+    total time with unproven problems at ``cap``) against Gurobi on big-M, on the problems Gurobi
+    proved; and nn2mip against OMLT on the same solver (big-M both; nn2mip on highspy, the
+    binary OMLT's route runs, and on python-mip's HiGHS), on every problem."""
+    out = []
+    for name in result["models"]:
+        for H in sorted({c["horizon"] for c in result["cells"] if c["model"] == name}):
+            confs = [(c["formulation"], c["bounds"], c["solver"]) for c in result["cells"]
+                     if c["model"] == name and c["horizon"] == H]
+            times = {conf: _times(result, name, H, conf, cap) for conf in confs}
+            score = lambda ts: (-sum(t is not None for t in ts), sum(cap if t is None else t for t in ts))  # noqa: E731
+            open_src = [c for c in confs if c[2] in OPEN_SOURCE]
+            best = min(open_src, key=lambda c: score(times[c])) if open_src else None
+            gur = next((c for c in confs if c[2] == "gurobi" and c[0] == "bigm"), None)
+            omlt = next((c for c in confs if c[2] == "omlt-highs" and c[0] == "bigm"), None)
+            entry = {"model": name, "horizon": H, "best_open_source": "/".join(best) if best else None,
+                     "proven": {"/".join(c): sum(t is not None for t in times[c]) for c in confs},
+                     "problems": len(next(iter(times.values()))) if times else 0}
+            if best and gur:
+                solved = {i for i, t in enumerate(times[gur]) if t is not None}
+                entry["gurobi_proven"] = len(solved)
+                entry["best_open_source_over_gurobi"] = _ratio(times[best], times[gur], cap, solved)
+            if omlt:
+                every = set(range(len(times[omlt])))
+                for s in ("highspy", "highs"):
+                    mine = next((c for c in confs if c[2] == s and c[0] == "bigm"), None)
+                    if mine:
+                        entry[f"nn2mip_{s}_over_omlt_highs"] = _ratio(times[mine], times[omlt], cap, every)
+                if best:
+                    entry["best_open_source_over_omlt_highs"] = _ratio(times[best], times[omlt], cap, every)
+            out.append(entry)
+    return out
+
+
+def versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for pkg in ("mip", "highsbox", "highspy", "gurobipy", "omlt", "pyomo", "torch"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    return out
 
 
 def plot(result: dict, path: Path) -> None:
@@ -212,6 +616,48 @@ def plot(result: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
+def plot_references(result: dict, path: Path) -> None:
+    """Left: median wall time to optimality per configuration against H (unproven at the cap);
+    right: the reference ratios against H (geometric means), with the 1x and 2x lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nn2mip.experiments.common import save_figure
+
+    cap = result["settings"]["cap"]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10.5, 3.8))
+    for conf in result["configs"]:
+        cs = sorted((c for c in result["cells"] if "/".join((c["formulation"], c["bounds"], c["solver"])) == conf),
+                    key=lambda c: c["horizon"])
+        if not cs:
+            continue
+        med = [float(np.median([r["wall_s"] if r["status"] == "optimal" else cap for r in c["rows"]])) for c in cs]
+        a.plot([c["horizon"] for c in cs], med, "o-", label=f"{conf.replace('/symbolic', '')}")
+    a.axhline(cap, color="k", lw=0.6, ls=":")
+    a.set_yscale("log")
+    a.set_xlabel("horizon H")
+    a.set_ylabel(f"median s to optimality (unproven = {cap:g} s cap)")
+    a.legend(fontsize=6)
+    refs = result.get("references", [])
+    for key, label in (("best_open_source_over_gurobi", "best open-source / Gurobi (Gurobi-solved)"),
+                       ("nn2mip_highspy_over_omlt_highs", "nn2mip / OMLT, both big-M on highspy"),
+                       ("best_open_source_over_omlt_highs", "best open-source / OMLT-HiGHS")):
+        pts = [(e["horizon"], e[key]["geomean"]) for e in refs if e.get(key)]
+        if pts:
+            b.plot(*zip(*pts), "o-", label=label)
+    for y in (1.0, 2.0):
+        b.axhline(y, color="k", lw=0.6, ls=":")
+    b.set_yscale("log")
+    b.set_xlabel("horizon H")
+    b.set_ylabel("time ratio (geometric mean)")
+    b.legend(fontsize=6)
+    names = ", ".join(f"{n} ({m['relus']} ReLUs)" for n, m in result["models"].items())
+    fig.suptitle(f"{names}: references, {result['settings']['problems']} problems per H, one thread", fontsize=9)
+    save_figure(fig, path)
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", default="push24,push15,cartpole16")
@@ -220,9 +666,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--solvers", default="cbc,highs")
     ap.add_argument("--formulations", default="all", help="'all' (every registered formulation) or a list")
     ap.add_argument("--bounds", default="symbolic,lp")
+    ap.add_argument("--configs", help="solver:formulation[:bounds] cells (e.g. cbc:bigm,gurobi:bigm,omlt-highs:bigm) "
+                    "instead of the product of --solvers, --formulations and --bounds")
+    ap.add_argument("--gap", type=float, default=1e-4, help="relative MIP gap of every solve")
     ap.add_argument("--cap", type=float, default=60.0, help="seconds per solve")
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=20.0)
+    ap.add_argument("--train-epochs", type=int, help="train exactly this many epochs (instead of --train-seconds)")
     ap.add_argument("--quick", action="store_true", help="push24, H in {1, 2}, 2 problems, CBC, 5 s cap")
     ap.add_argument("-o", "--output")
     ap.add_argument("--plot")
@@ -240,9 +690,13 @@ def main(argv=None) -> dict:
         with atomic_path(Path(args.output), force=True) as tmp:
             Path(tmp).write_text(json.dumps(result, indent=1))
     if args.plot:
-        plot(result, Path(args.plot))
+        refs = any(c["solver"] in PEERS or c["solver"] == "gurobi" for c in result["cells"])
+        (plot_references if refs else plot)(result, Path(args.plot))
     print(json.dumps({"settings": result["settings"], "seconds": result["seconds"],
                       "disagreements": sum(p["disagreements"] for p in result["problems"]),
+                      "bound_violations": sum(p["bound_violations"] for p in result["problems"]),
+                      "plan_mismatches": sum(p["plan_mismatches"] for p in result["problems"]),
+                      "references": result["references"],
                       "cells": [{k: v for k, v in c.items() if k != "rows"} for c in result["cells"]]}, indent=1))
     return result
 

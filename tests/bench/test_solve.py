@@ -1,11 +1,15 @@
-"""bench/solve.py: the per-cell summary and the root bound it reports."""
+"""bench/solve.py: the per-cell summary, the root bound, and the references (Gurobi, OMLT, highspy)."""
 
+import argparse
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from torch import nn
+
+from nn2mip.errors import Nn2mipError
 
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "solve.py"
 
@@ -43,3 +47,169 @@ def test_root_bound_is_a_valid_bound_below_the_optimum(bench):
     sol = prog.solve(time_limit=30)
     assert sol.status == "optimal"
     assert root <= sol.objective + 1e-7
+
+
+# ---------------------------------------------------------------- references: Gurobi, OMLT, highspy
+def _dyn(seed=0):
+    """A small residual DynamicsMLP with a fitted-looking (non-identity) normalisation."""
+    from nn2mip.models.mlp import DynamicsMLP
+
+    torch.manual_seed(seed)
+    model = DynamicsMLP(2, 1, hidden=(6, 5)).double().eval()
+    model.set_normalization([0.2, -0.1, 0.05], [1.5, 0.8, 0.6], [0.1, -0.2], [0.7, 1.3])
+    return model
+
+
+PROBLEM = (np.array([0.5, -0.5]), np.array([1.2, 0.9]))
+BOXES = ((np.array([-3.0, -3.0]), np.array([3.0, 3.0])), (np.array([-1.0]), np.array([1.0])))
+
+
+def _nn2mip_optimum(bench, model, H, gap=1e-6):
+    prog, _ = bench.build(model, PROBLEM, H, BOXES, "bigm", "symbolic", None)
+    sol = prog.solve(time_limit=60, gap=gap)
+    assert sol.status == "optimal"
+    return sol, prog
+
+
+def test_omlt_network_with_fixed_actions_reproduces_the_torch_rollout(bench):
+    """OMLT's chained blocks (the layers, OffsetScaling for the normalisation, the residual) are
+    the model: with the actions fixed, the only feasible states are the torch rollout's."""
+    pytest.importorskip("omlt", reason="the OMLT reference needs the bench extra (omlt)")
+    pytest.importorskip("pyomo", reason="the OMLT reference needs the bench extra (pyomo)")
+    model, H = _dyn(), 3
+    peer = bench.OmltMpc(model, PROBLEM, H, BOXES, "bigm", gap=1e-6)
+    acts = np.array([[0.7], [-0.4], [0.2]])
+    for t in range(H):
+        peer.model.u[t, 0].fix(float(acts[t, 0]))
+    peer.opt.update()  # the persistent solver takes the fixings
+    rec = peer.solve(30.0)
+    assert rec["status"] == "optimal"
+    expect = model.rollout(torch.as_tensor(PROBLEM[0])[None], None, torch.as_tensor(acts)).detach().numpy()
+    got = np.array([[peer.model.x[t, i].value for i in range(2)] for t in range(1, H + 1)])
+    np.testing.assert_allclose(got, expect, atol=1e-6)
+    assert rec["objective"] == pytest.approx(bench.plan_cost(model, PROBLEM, acts), abs=1e-6)
+
+
+@pytest.mark.parametrize("formulation", ["bigm", "partition"])
+def test_omlt_optimum_equals_nn2mip_optimum(bench, formulation):
+    """The peer solves the same problem: its optimum is nn2mip's, its plan costs what it claims."""
+    pytest.importorskip("omlt", reason="the OMLT reference needs the bench extra (omlt)")
+    pytest.importorskip("pyomo", reason="the OMLT reference needs the bench extra (pyomo)")
+    model, H = _dyn(1), 2
+    sol, _ = _nn2mip_optimum(bench, model, H)
+    peer = bench.OmltMpc(model, PROBLEM, H, BOXES, formulation, gap=1e-6)
+    rec = peer.solve(60.0)
+    assert rec["status"] == "optimal"
+    assert rec["objective"] == pytest.approx(sol.objective, rel=1e-5, abs=1e-6)
+    assert bench.plan_cost(model, PROBLEM, rec["actions"]) == pytest.approx(rec["objective"], abs=1e-5)
+    assert peer.root_bound() <= rec["objective"] + 1e-6
+
+
+def test_highspy_route_solves_nn2mips_model_to_its_optimum(bench):
+    model, H = _dyn(2), 2
+    sol, prog = _nn2mip_optimum(bench, model, H)
+    bench.one_thread_highspy()
+    rec = bench.solve_highspy(prog, 60.0, 1e-6)
+    assert rec["status"] == "optimal"
+    assert rec["objective"] == pytest.approx(sol.objective, rel=1e-5, abs=1e-6)
+    assert bench.plan_cost(model, PROBLEM, rec["actions"]) == pytest.approx(rec["objective"], abs=1e-5)
+    assert rec["bound"] <= rec["objective"] + 1e-9
+
+
+def _gurobi_or_skip():
+    pytest.importorskip("gurobipy", reason="the Gurobi reference needs gurobipy (the gurobi extra)")
+
+
+@pytest.mark.parametrize("formulation", ["bigm", "gurobi-max"])
+def test_gurobi_reference_agrees_with_cbc(bench, formulation):
+    _gurobi_or_skip()
+    model, H = _dyn(3), 2
+    sol, _ = _nn2mip_optimum(bench, model, H)
+    prog, _ = bench.build(model, PROBLEM, H, BOXES, formulation, "symbolic", None, "gurobi")
+    rec = bench.solve_one(prog, "gurobi", 60.0, 1e-6)
+    assert rec["status"] == "optimal"
+    assert rec["objective"] == pytest.approx(sol.objective, rel=1e-5, abs=1e-6)
+    assert bench.plan_cost(model, PROBLEM, rec["actions"]) == pytest.approx(rec["objective"], abs=1e-5)
+
+
+def test_gurobi_too_large_for_the_licence_is_a_row_not_a_failure(bench):
+    _gurobi_or_skip()
+    from nn2mip.models.mlp import DynamicsMLP
+    from nn2mip.solvers import gurobi
+
+    if not gurobi.size_limited():
+        pytest.skip("this Gurobi licence is not size-limited: no model is too large for it")
+    torch.manual_seed(0)
+    model = DynamicsMLP(2, 1, hidden=(64, 64)).double().eval()
+    prog, _ = bench.build(model, PROBLEM, 12, BOXES, "bigm", "symbolic", None, "gurobi")
+    assert prog.model.num_cols > gurobi.RESTRICTED_LIMITS["variables"]
+    rec = bench.solve_one(prog, "gurobi", 5.0)
+    assert rec["status"] == "too_large" and rec["note"] == "too large for the licence"
+    assert rec["objective"] is None and rec["wall_s"] is None
+
+
+def test_configs_product_drops_pairs_a_formulation_refuses(bench):
+    args = argparse.Namespace(configs=None, formulations="bigm,sos1,gurobi-max", bounds="symbolic,lp",
+                              solvers="cbc,gurobi,omlt-highs")
+    cells = bench.parse_configs(args)
+    assert ("gurobi-max", "symbolic", "cbc") not in cells  # Gurobi's max_ rows: gurobi only
+    assert ("gurobi-max", "lp", "gurobi") in cells and ("sos1", "symbolic", "cbc") in cells
+    assert [c for c in cells if c[2] == "omlt-highs"] == [("bigm", "interval", "omlt-highs")]  # once, own bounds
+    args.configs = "cbc:sos1,omlt-highs:partition,gurobi:bigm:lp"
+    assert bench.parse_configs(args) == [("sos1", "symbolic", "cbc"), ("partition", "interval", "omlt-highs"),
+                                         ("bigm", "lp", "gurobi")]
+    for bad in ("cbc", "scip:bigm", "omlt-highs:sos1", "cbc:gurobi-max"):
+        args.configs = bad
+        with pytest.raises((SystemExit, Nn2mipError)):
+            bench.parse_configs(args)
+
+
+def test_check_problem_counts_disagreements_and_false_bounds(bench):
+    row = lambda st, obj, bound, cost: ({}, {"status": st, "objective": obj, "bound": bound, "plan_cost": cost})  # noqa: E731
+    ok = [row("optimal", 100.0, 99.995, 100.0), row("optimal", 100.005, 100.0, 100.005), row("feasible", 101, 90, 101)]
+    assert bench.check_problem(ok, 1e-4) == (100.0, 0, 0)
+    off = ok + [row("optimal", 100.5, 100.5, 100.5)]  # a claimed optimum 0.5 % above another: both wrong-footed
+    assert bench.check_problem(off, 1e-4) == (100.0, 1, 1)  # and its bound lies above a plan of cost 100
+
+
+def test_ratio_counts_unproven_times_at_the_cap(bench):
+    r = bench._ratio([1.0, None, 4.0], [2.0, 5.0, None], 10.0, {0, 1, 2})
+    assert r["problems"] == 3 and r["censored"] == 2
+    assert r["numerator_unproven"] == 1 and r["denominator_unproven"] == 1
+    assert r["geomean"] == pytest.approx((0.5 * 2.0 * 0.4) ** (1 / 3))
+    assert bench._ratio([1.0, 2.0], [1.0, 1.0], 10.0, {1})["median"] == pytest.approx(2.0)
+    assert bench._ratio([1.0], [1.0], 10.0, set()) is None
+
+
+def test_references_pick_the_best_open_source_cell_and_compare_on_gurobis_problems(bench):
+    def cell(solver, form, times):
+        return {"model": "m", "horizon": 2, "formulation": form, "bounds": "symbolic", "solver": solver,
+                "rows": [{"status": "optimal" if t is not None else "feasible", "wall_s": t if t is not None else 10.0}
+                         for t in times]}
+    result = {"models": {"m": {}}, "cells": [cell("cbc", "bigm", [1.0, 2.0, None]), cell("cbc", "sos1", [0.5, None, None]),
+                                            cell("highspy", "bigm", [3.0, 3.0, 3.0]),
+                                            cell("gurobi", "bigm", [0.5, 1.0, None]),
+                                            cell("omlt-highs", "bigm", [6.0, None, 6.0])]}
+    (e,) = bench.references(result, 10.0)
+    assert e["best_open_source"] == "bigm/symbolic/highspy"  # the most proofs wins over speed
+    assert e["gurobi_proven"] == 2
+    assert e["best_open_source_over_gurobi"]["median"] == pytest.approx((6.0 + 3.0) / 2)  # problems 0 and 1 only
+    assert e["nn2mip_highspy_over_omlt_highs"]["geomean"] == pytest.approx((0.5 * 0.3 * 0.5) ** (1 / 3))
+    assert e["proven"]["bigm/symbolic/omlt-highs"] == 2
+
+
+@pytest.mark.slow
+def test_references_end_to_end_on_a_trained_push_model(bench, tmp_path):
+    """The bench's own run: Gurobi and OMLT cells next to nn2mip's, every optimum agreeing."""
+    pytest.importorskip("omlt", reason="the OMLT reference needs the bench extra (omlt)")
+    _gurobi_or_skip()
+    out = tmp_path / "refs.json"
+    result = bench.main(["--models", "push24", "--horizons", "1", "--problems", "2", "--cap", "10",
+                         "--train-epochs", "2", "--transitions", "600",
+                         "--configs", "cbc:bigm,highspy:bigm,gurobi:bigm,omlt-highs:bigm", "-o", str(out),
+                         "--plot", str(tmp_path / "refs.png")])
+    assert out.exists() and (tmp_path / "refs.png").exists()
+    assert sum(p["disagreements"] + p["bound_violations"] + p["plan_mismatches"] for p in result["problems"]) == 0
+    (ref,) = result["references"]
+    assert ref["proven"]["bigm/symbolic/gurobi"] == 2 and "best_open_source_over_gurobi" in ref
+    assert "nn2mip_highspy_over_omlt_highs" in ref
