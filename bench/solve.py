@@ -519,13 +519,14 @@ def run(args) -> dict:
     return result
 
 
-def _times(result, name, H, conf, cap):
-    """Per problem: wall seconds to a proven optimum, or None (not proven within ``cap``)."""
+def _times(result, name, H, conf, cap, clock="wall_s"):
+    """Per problem: seconds (``clock``: wall_s or cpu_s) to a proven optimum, or None (not proven
+    within ``cap``)."""
     cell = next((c for c in result["cells"] if c["model"] == name and c["horizon"] == H
                  and (c["formulation"], c["bounds"], c["solver"]) == conf), None)
     if cell is None:
         return None
-    return [r["wall_s"] if r["status"] == "optimal" else None for r in cell["rows"]]
+    return [r[clock] if r["status"] == "optimal" else None for r in cell["rows"]]
 
 
 def _ratio(num, den, cap, keep):
@@ -547,13 +548,15 @@ def references(result, cap) -> list[dict]:
     """Per model and horizon: the best open-source configuration (most proofs, then the least
     total time with unproven problems at ``cap``) against Gurobi on big-M, on the problems Gurobi
     proved; and nn2mip against OMLT on the same solver (big-M both; nn2mip on highspy, the
-    binary OMLT's route runs, and on python-mip's HiGHS), on every problem."""
+    binary OMLT's route runs, and on python-mip's HiGHS), on every problem. Wall-clock ratios,
+    and CPU-time ones (``_cpu``; what a loaded machine distorts less; unproven still at ``cap``)."""
     out = []
     for name in result["models"]:
         for H in sorted({c["horizon"] for c in result["cells"] if c["model"] == name}):
             confs = [(c["formulation"], c["bounds"], c["solver"]) for c in result["cells"]
                      if c["model"] == name and c["horizon"] == H]
             times = {conf: _times(result, name, H, conf, cap) for conf in confs}
+            cpu = {conf: _times(result, name, H, conf, cap, "cpu_s") for conf in confs}
             score = lambda ts: (-sum(t is not None for t in ts), sum(cap if t is None else t for t in ts))  # noqa: E731
             open_src = [c for c in confs if c[2] in OPEN_SOURCE]
             best = min(open_src, key=lambda c: score(times[c])) if open_src else None
@@ -566,12 +569,14 @@ def references(result, cap) -> list[dict]:
                 solved = {i for i, t in enumerate(times[gur]) if t is not None}
                 entry["gurobi_proven"] = len(solved)
                 entry["best_open_source_over_gurobi"] = _ratio(times[best], times[gur], cap, solved)
+                entry["best_open_source_over_gurobi_cpu"] = _ratio(cpu[best], cpu[gur], cap, solved)
             if omlt:
                 every = set(range(len(times[omlt])))
                 for s in ("highspy", "highs"):
                     mine = next((c for c in confs if c[2] == s and c[0] == "bigm"), None)
                     if mine:
                         entry[f"nn2mip_{s}_over_omlt_highs"] = _ratio(times[mine], times[omlt], cap, every)
+                        entry[f"nn2mip_{s}_over_omlt_highs_cpu"] = _ratio(cpu[mine], cpu[omlt], cap, every)
                 if best:
                     entry["best_open_source_over_omlt_highs"] = _ratio(times[best], times[omlt], cap, every)
             out.append(entry)
@@ -654,8 +659,41 @@ def plot_references(result: dict, path: Path) -> None:
     b.set_ylabel("time ratio (geometric mean)")
     b.legend(fontsize=6)
     names = ", ".join(f"{n} ({m['relus']} ReLUs)" for n, m in result["models"].items())
-    fig.suptitle(f"{names}: references, {result['settings']['problems']} problems per H, one thread", fontsize=9)
+    fig.suptitle(f"{names}: references, {result['settings']['problems']} problems per H, one thread, "
+                 f"cap {cap:g} s", fontsize=9)
     save_figure(fig, path)
+
+
+def merge(args) -> dict:
+    """Runs of one model setting over other horizons (e.g. one run per horizon, each under the
+    time a run may take) as one result: cells and problems joined, references recomputed."""
+    from nn2mip.fileio import atomic_path
+
+    parts = [json.loads(Path(p).read_text()) for p in args.merge]
+    first = parts[0]
+    for p in parts[1:]:
+        if p["models"] != first["models"] or p["configs"] != first["configs"]:
+            raise SystemExit("--merge takes runs of the same models (and epochs) and configurations")
+        if p["settings"]["cap"] != first["settings"]["cap"]:
+            raise SystemExit("--merge takes runs with the same --cap")
+    result = {**first, "runs": [{"file": str(f), "settings": p["settings"], "machine": p["machine"],
+                                 "seconds": p.get("seconds")} for f, p in zip(args.merge, parts)],
+              "cells": [c for p in parts for c in p["cells"]], "problems": [q for p in parts for q in p["problems"]]}
+    result["settings"] = {**first["settings"], "horizons": ",".join(sorted({str(c["horizon"]) for c in result["cells"]},
+                                                                            key=int)),
+                          "problems": ",".join(str(p["settings"]["problems"]) for p in parts)}
+    result["seconds"] = sum(p.get("seconds") or 0 for p in parts)
+    result["references"] = references(result, first["settings"]["cap"])
+    if args.output:
+        with atomic_path(Path(args.output), force=True) as tmp:
+            Path(tmp).write_text(json.dumps(result, indent=1))
+    if args.plot:
+        plot_references(result, Path(args.plot))
+    print(json.dumps({"disagreements": sum(p["disagreements"] for p in result["problems"]),
+                      "bound_violations": sum(p["bound_violations"] for p in result["problems"]),
+                      "plan_mismatches": sum(p["plan_mismatches"] for p in result["problems"]),
+                      "references": result["references"]}, indent=1))
+    return result
 
 
 def main(argv=None) -> dict:
@@ -676,7 +714,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--quick", action="store_true", help="push24, H in {1, 2}, 2 problems, CBC, 5 s cap")
     ap.add_argument("-o", "--output")
     ap.add_argument("--plot")
+    ap.add_argument("--merge", nargs="+", metavar="JSON",
+                    help="join the cells of earlier runs (the same model settings, other horizons) into one summary "
+                         "with -o / --plot, the references recomputed; nothing is solved")
     args = ap.parse_args(argv)
+    if args.merge:
+        return merge(args)
     if args.quick:
         args.models, args.horizons, args.problems, args.solvers, args.cap = "push24", "1,2", 2, "cbc", 5.0
         args.train_seconds, args.transitions = 3.0, 1000

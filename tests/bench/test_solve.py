@@ -2,6 +2,7 @@
 
 import argparse
 import importlib.util
+import json
 from pathlib import Path
 
 import numpy as np
@@ -184,7 +185,8 @@ def test_ratio_counts_unproven_times_at_the_cap(bench):
 def test_references_pick_the_best_open_source_cell_and_compare_on_gurobis_problems(bench):
     def cell(solver, form, times):
         return {"model": "m", "horizon": 2, "formulation": form, "bounds": "symbolic", "solver": solver,
-                "rows": [{"status": "optimal" if t is not None else "feasible", "wall_s": t if t is not None else 10.0}
+                "rows": [{"status": "optimal" if t is not None else "feasible", "wall_s": t if t is not None else 10.0,
+                          "cpu_s": t if t is not None else 10.0}
                          for t in times]}
     result = {"models": {"m": {}}, "cells": [cell("cbc", "bigm", [1.0, 2.0, None]), cell("cbc", "sos1", [0.5, None, None]),
                                             cell("highspy", "bigm", [3.0, 3.0, 3.0]),
@@ -213,3 +215,26 @@ def test_references_end_to_end_on_a_trained_push_model(bench, tmp_path):
     (ref,) = result["references"]
     assert ref["proven"]["bigm/symbolic/gurobi"] == 2 and "best_open_source_over_gurobi" in ref
     assert "nn2mip_highspy_over_omlt_highs" in ref
+
+
+def test_merge_joins_runs_over_horizons_and_recomputes_the_references(bench, tmp_path):
+    def run(H, gur, mine):
+        cells = [{"model": "m", "horizon": H, "formulation": "bigm", "bounds": "symbolic", "solver": s,
+                  "rows": [{"status": "optimal", "wall_s": t, "cpu_s": t / 2}]} for s, t in (("gurobi", gur), ("cbc", mine))]
+        return {"models": {"m": {"relus": 4}}, "configs": ["bigm/symbolic/cbc", "bigm/symbolic/gurobi"],
+                "settings": {"cap": 10.0, "problems": 1, "horizons": str(H)}, "machine": {}, "seconds": 1.0,
+                "cells": cells, "problems": [{"disagreements": 0, "bound_violations": 0, "plan_mismatches": 0}]}
+    paths = []
+    for H, gur, mine in ((1, 1.0, 3.0), (5, 2.0, 1.0)):
+        paths.append(tmp_path / f"h{H}.json")
+        paths[-1].write_text(json.dumps(run(H, gur, mine)))
+    out = tmp_path / "merged.json"
+    result = bench.main(["--merge", *map(str, paths), "-o", str(out), "--plot", str(tmp_path / "merged.png")])
+    assert [e["horizon"] for e in result["references"]] == [1, 5]
+    assert [e["best_open_source_over_gurobi"]["geomean"] for e in result["references"]] == pytest.approx([3.0, 0.5])
+    assert result["settings"]["horizons"] == "1,5" and json.loads(out.read_text())["seconds"] == 2.0
+    other = run(2, 1.0, 1.0)
+    other["settings"]["cap"] = 20.0
+    paths[1].write_text(json.dumps(other))
+    with pytest.raises(SystemExit):  # times under another cap do not mix
+        bench.main(["--merge", *map(str, paths)])
