@@ -520,28 +520,28 @@ def run(args) -> dict:
 
 
 def _times(result, name, H, conf, cap, clock="wall_s"):
-    """Per problem: seconds (``clock``: wall_s or cpu_s) to a proven optimum, or None (not proven
-    within ``cap``)."""
+    """Per problem ``(seconds, proven)``: the ``clock`` (wall_s or cpu_s) a solve took and whether
+    it proved the optimum; a solve that did not is a lower bound on the time to optimality (a
+    row without a time, e.g. too large for the licence, counts as ``cap``)."""
     cell = next((c for c in result["cells"] if c["model"] == name and c["horizon"] == H
                  and (c["formulation"], c["bounds"], c["solver"]) == conf), None)
     if cell is None:
         return None
-    return [r[clock] if r["status"] == "optimal" else None for r in cell["rows"]]
+    return [(r.get(clock) if r.get(clock) is not None else cap, r["status"] == "optimal") for r in cell["rows"]]
 
 
-def _ratio(num, den, cap, keep):
-    """Ratios num/den over the problems in ``keep``, an unproven time counted as ``cap`` (so a
-    ratio with an unproven numerator is a lower bound, with an unproven denominator an upper
-    one): geometric mean, median, min, max, and how many were censored."""
-    pairs = [((a if a is not None else cap), (b if b is not None else cap), a is None or b is None)
-             for i, (a, b) in enumerate(zip(num, den)) if i in keep]
+def _ratio(num, den, keep):
+    """Ratios num/den of ``(seconds, proven)`` pairs over the problems in ``keep``: geometric mean,
+    median, min, max, and how many are censored (an unproven numerator makes that ratio a lower
+    bound, an unproven denominator an upper one)."""
+    pairs = [(a, b) for i, (a, b) in enumerate(zip(num, den)) if i in keep]
     if not pairs:
         return None
-    r = np.array([a / max(b, 1e-3) for a, b, _ in pairs])
+    r = np.array([a[0] / max(b[0], 1e-3) for a, b in pairs])
     return {"problems": len(pairs), "geomean": float(np.exp(np.mean(np.log(r)))), "median": float(np.median(r)),
-            "min": float(r.min()), "max": float(r.max()), "censored": int(sum(c for *_, c in pairs)),
-            "numerator_unproven": int(sum(a is None for i, (a, _) in enumerate(zip(num, den)) if i in keep)),
-            "denominator_unproven": int(sum(b is None for i, (_, b) in enumerate(zip(num, den)) if i in keep))}
+            "min": float(r.min()), "max": float(r.max()), "censored": int(sum(not (a[1] and b[1]) for a, b in pairs)),
+            "numerator_unproven": int(sum(not a[1] for a, _ in pairs)),
+            "denominator_unproven": int(sum(not b[1] for _, b in pairs))}
 
 
 def references(result, cap) -> list[dict]:
@@ -549,7 +549,8 @@ def references(result, cap) -> list[dict]:
     total time with unproven problems at ``cap``) against Gurobi on big-M, on the problems Gurobi
     proved; and nn2mip against OMLT on the same solver (big-M both; nn2mip on highspy, the
     binary OMLT's route runs, and on python-mip's HiGHS), on every problem. Wall-clock ratios,
-    and CPU-time ones (``_cpu``; what a loaded machine distorts less; unproven still at ``cap``)."""
+    and CPU-time ones (``_cpu``: what a loaded machine distorts less); an unproven solve enters
+    with the time it ran (the cap, on the wall clock), a bound on its time to optimality."""
     out = []
     for name in result["models"]:
         for H in sorted({c["horizon"] for c in result["cells"] if c["model"] == name}):
@@ -557,28 +558,28 @@ def references(result, cap) -> list[dict]:
                      if c["model"] == name and c["horizon"] == H]
             times = {conf: _times(result, name, H, conf, cap) for conf in confs}
             cpu = {conf: _times(result, name, H, conf, cap, "cpu_s") for conf in confs}
-            score = lambda ts: (-sum(t is not None for t in ts), sum(cap if t is None else t for t in ts))  # noqa: E731
+            score = lambda ts: (-sum(ok for _, ok in ts), sum(t for t, _ in ts))  # noqa: E731
             open_src = [c for c in confs if c[2] in OPEN_SOURCE]
             best = min(open_src, key=lambda c: score(times[c])) if open_src else None
             gur = next((c for c in confs if c[2] == "gurobi" and c[0] == "bigm"), None)
             omlt = next((c for c in confs if c[2] == "omlt-highs" and c[0] == "bigm"), None)
             entry = {"model": name, "horizon": H, "best_open_source": "/".join(best) if best else None,
-                     "proven": {"/".join(c): sum(t is not None for t in times[c]) for c in confs},
+                     "proven": {"/".join(c): sum(ok for _, ok in times[c]) for c in confs},
                      "problems": len(next(iter(times.values()))) if times else 0}
             if best and gur:
-                solved = {i for i, t in enumerate(times[gur]) if t is not None}
+                solved = {i for i, (_, ok) in enumerate(times[gur]) if ok}
                 entry["gurobi_proven"] = len(solved)
-                entry["best_open_source_over_gurobi"] = _ratio(times[best], times[gur], cap, solved)
-                entry["best_open_source_over_gurobi_cpu"] = _ratio(cpu[best], cpu[gur], cap, solved)
+                entry["best_open_source_over_gurobi"] = _ratio(times[best], times[gur], solved)
+                entry["best_open_source_over_gurobi_cpu"] = _ratio(cpu[best], cpu[gur], solved)
             if omlt:
                 every = set(range(len(times[omlt])))
                 for s in ("highspy", "highs"):
                     mine = next((c for c in confs if c[2] == s and c[0] == "bigm"), None)
                     if mine:
-                        entry[f"nn2mip_{s}_over_omlt_highs"] = _ratio(times[mine], times[omlt], cap, every)
-                        entry[f"nn2mip_{s}_over_omlt_highs_cpu"] = _ratio(cpu[mine], cpu[omlt], cap, every)
+                        entry[f"nn2mip_{s}_over_omlt_highs"] = _ratio(times[mine], times[omlt], every)
+                        entry[f"nn2mip_{s}_over_omlt_highs_cpu"] = _ratio(cpu[mine], cpu[omlt], every)
                 if best:
-                    entry["best_open_source_over_omlt_highs"] = _ratio(times[best], times[omlt], cap, every)
+                    entry["best_open_source_over_omlt_highs"] = _ratio(times[best], times[omlt], every)
             out.append(entry)
     return out
 

@@ -173,13 +173,15 @@ def test_check_problem_counts_disagreements_and_false_bounds(bench):
     assert bench.check_problem(off, 1e-4) == (100.0, 1, 1)  # and its bound lies above a plan of cost 100
 
 
-def test_ratio_counts_unproven_times_at_the_cap(bench):
-    r = bench._ratio([1.0, None, 4.0], [2.0, 5.0, None], 10.0, {0, 1, 2})
+def test_ratio_counts_censored_pairs(bench):
+    """An unproven solve enters with the time it ran, and the pair is counted as censored."""
+    num, den = [(1.0, True), (10.0, False), (4.0, True)], [(2.0, True), (5.0, True), (10.0, False)]
+    r = bench._ratio(num, den, {0, 1, 2})
     assert r["problems"] == 3 and r["censored"] == 2
     assert r["numerator_unproven"] == 1 and r["denominator_unproven"] == 1
     assert r["geomean"] == pytest.approx((0.5 * 2.0 * 0.4) ** (1 / 3))
-    assert bench._ratio([1.0, 2.0], [1.0, 1.0], 10.0, {1})["median"] == pytest.approx(2.0)
-    assert bench._ratio([1.0], [1.0], 10.0, set()) is None
+    assert bench._ratio(num, den, {1})["median"] == pytest.approx(2.0)
+    assert bench._ratio(num, den, set()) is None
 
 
 def test_references_pick_the_best_open_source_cell_and_compare_on_gurobis_problems(bench):
