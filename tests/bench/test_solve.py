@@ -240,3 +240,30 @@ def test_merge_joins_runs_over_horizons_and_recomputes_the_references(bench, tmp
     paths[1].write_text(json.dumps(other))
     with pytest.raises(SystemExit):  # times under another cap do not mix
         bench.main(["--merge", *map(str, paths)])
+
+
+# ---------------------------------------------------------------- horizon bounds and the warm CBC route
+@pytest.mark.parametrize("bounds", ["step-lp", "horizon-lp"])
+def test_lp_bound_settings_keep_the_optimum_and_count_their_seconds(bench, bounds):
+    """step-lp / horizon-lp build with compile's bound_budget: the optimum is nn2mip's without LP
+    bounds, the root bound is no weaker, and the LP seconds are part of the row."""
+    model = _dyn(1)
+    ref, ref_prog = _nn2mip_optimum(bench, model, 3)
+    args = argparse.Namespace(cap=60.0, gap=1e-6)
+    rec = bench.solve_config(model, PROBLEM, 3, BOXES, None, ("bigm", bounds, "cbc"), args)
+    assert rec["status"] == "optimal"
+    assert rec["objective"] == pytest.approx(ref.objective, rel=1e-5, abs=1e-6)
+    assert rec["bounds_s"] > 0
+    assert rec["root"] >= bench.root_bound(ref_prog, 5.0) - 1e-6
+
+
+def test_cbc_warm_starts_from_mppi_and_reaches_the_same_optimum(bench):
+    model = _dyn(2)
+    ref, _ = _nn2mip_optimum(bench, model, 2)
+    args = argparse.Namespace(cap=60.0, gap=1e-6)
+    rec = bench.solve_config(model, PROBLEM, 2, BOXES, None, ("bigm", "horizon-lp", "cbc-warm"), args)
+    assert rec["status"] == "optimal"
+    assert rec["objective"] == pytest.approx(ref.objective, rel=1e-5, abs=1e-6)
+    assert rec["warm_s"] > 0 and rec["bounds_s"] >= rec["warm_s"]  # the MPPI plan's seconds count
+    assert ("bigm", "horizon-lp", "cbc-warm") in bench.parse_configs(argparse.Namespace(
+        configs="cbc-warm:bigm:horizon-lp", bounds="symbolic", formulations="bigm", solvers="cbc"))
