@@ -531,17 +531,30 @@ def _times(result, name, H, conf, cap, clock="wall_s"):
 
 
 def _ratio(num, den, keep):
-    """Ratios num/den of ``(seconds, proven)`` pairs over the problems in ``keep``: geometric mean,
-    median, min, max, and how many are censored (an unproven numerator makes that ratio a lower
-    bound, an unproven denominator an upper one)."""
-    pairs = [(a, b) for i, (a, b) in enumerate(zip(num, den)) if i in keep]
-    if not pairs:
+    """Ratios num/den of ``(seconds, proven)`` pairs over the problems in ``keep`` where at least
+    one side proved the optimum (two unproven solves say nothing about times to optimality:
+    counted as ``both_unproven``): geometric mean, median, min, max, and how many are censored
+    (an unproven numerator makes that ratio a lower bound, an unproven denominator an upper one)."""
+    both = [(a, b) for i, (a, b) in enumerate(zip(num, den)) if i in keep]
+    pairs = [(a, b) for a, b in both if a[1] or b[1]]
+    if not both:
         return None
-    r = np.array([a[0] / max(b[0], 1e-3) for a, b in pairs])
-    return {"problems": len(pairs), "geomean": float(np.exp(np.mean(np.log(r)))), "median": float(np.median(r)),
-            "min": float(r.min()), "max": float(r.max()), "censored": int(sum(not (a[1] and b[1]) for a, b in pairs)),
-            "numerator_unproven": int(sum(not a[1] for a, _ in pairs)),
-            "denominator_unproven": int(sum(not b[1] for _, b in pairs))}
+    out = {"problems": len(pairs), "both_unproven": len(both) - len(pairs), "geomean": None, "median": None,
+           "min": None, "max": None, "censored": int(sum(not (a[1] and b[1]) for a, b in pairs)),
+           "numerator_unproven": int(sum(not a[1] for a, _ in pairs)),
+           "denominator_unproven": int(sum(not b[1] for _, b in pairs))}
+    if pairs:
+        r = np.array([a[0] / max(b[0], 1e-3) for a, b in pairs])
+        out.update(geomean=float(np.exp(np.mean(np.log(r)))), median=float(np.median(r)), min=float(r.min()),
+                   max=float(r.max()))
+    return out
+
+
+def _median_of(result, name, H, conf, key):
+    cell = next(c for c in result["cells"] if c["model"] == name and c["horizon"] == H
+                and (c["formulation"], c["bounds"], c["solver"]) == conf)
+    vals = [r[key] for r in cell["rows"] if r.get(key) is not None]
+    return float(np.median(vals)) if vals else None
 
 
 def references(result, cap) -> list[dict]:
@@ -565,6 +578,8 @@ def references(result, cap) -> list[dict]:
             omlt = next((c for c in confs if c[2] == "omlt-highs" and c[0] == "bigm"), None)
             entry = {"model": name, "horizon": H, "best_open_source": "/".join(best) if best else None,
                      "proven": {"/".join(c): sum(ok for _, ok in times[c]) for c in confs},
+                     "median_final_gap": {"/".join(c): _median_of(result, name, H, c, "gap") for c in confs},
+                     "median_root_gap": {"/".join(c): _median_of(result, name, H, c, "root_gap") for c in confs},
                      "problems": len(next(iter(times.values()))) if times else 0}
             if best and gur:
                 solved = {i for i, (_, ok) in enumerate(times[gur]) if ok}
@@ -650,14 +665,19 @@ def plot_references(result: dict, path: Path) -> None:
     for key, label in (("best_open_source_over_gurobi", "best open-source / Gurobi (Gurobi-solved)"),
                        ("nn2mip_highspy_over_omlt_highs", "nn2mip / OMLT, both big-M on highspy"),
                        ("best_open_source_over_omlt_highs", "best open-source / OMLT-HiGHS")):
-        pts = [(e["horizon"], e[key]["geomean"]) for e in refs if e.get(key)]
+        pts = [(e["horizon"], e[key]) for e in refs if e.get(key) and e[key]["geomean"] is not None]
         if pts:
-            b.plot(*zip(*pts), "o-", label=label)
+            line, = b.plot([h for h, _ in pts], [r["geomean"] for _, r in pts], "o-", label=label)
+            for h, r in pts:  # how many pairs, how many of them censored (a bound, not a time)
+                if r["censored"]:
+                    b.plot([h], [r["geomean"]], "o", mfc="white", color=line.get_color())
+                b.annotate(f"{r['problems']}/{r['censored']}c", (h, r["geomean"]), fontsize=6,
+                           textcoords="offset points", xytext=(3, 3))
     for y in (1.0, 2.0):
         b.axhline(y, color="k", lw=0.6, ls=":")
     b.set_yscale("log")
     b.set_xlabel("horizon H")
-    b.set_ylabel("time ratio (geometric mean)")
+    b.set_ylabel("time ratio (geomean; open: some censored)")
     b.legend(fontsize=6)
     names = ", ".join(f"{n} ({m['relus']} ReLUs)" for n, m in result["models"].items())
     fig.suptitle(f"{names}: references, {result['settings']['problems']} problems per H, one thread, "

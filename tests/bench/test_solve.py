@@ -182,13 +182,15 @@ def test_ratio_counts_censored_pairs(bench):
     assert r["geomean"] == pytest.approx((0.5 * 2.0 * 0.4) ** (1 / 3))
     assert bench._ratio(num, den, {1})["median"] == pytest.approx(2.0)
     assert bench._ratio(num, den, set()) is None
+    none = bench._ratio([(10.0, False)], [(10.0, False)], {0})  # two unproven solves: no ratio
+    assert none["problems"] == 0 and none["both_unproven"] == 1 and none["geomean"] is None
 
 
 def test_references_pick_the_best_open_source_cell_and_compare_on_gurobis_problems(bench):
     def cell(solver, form, times):
         return {"model": "m", "horizon": 2, "formulation": form, "bounds": "symbolic", "solver": solver,
                 "rows": [{"status": "optimal" if t is not None else "feasible", "wall_s": t if t is not None else 10.0,
-                          "cpu_s": t if t is not None else 10.0}
+                          "cpu_s": t if t is not None else 10.0, "gap": 0.0 if t is not None else 0.1}
                          for t in times]}
     result = {"models": {"m": {}}, "cells": [cell("cbc", "bigm", [1.0, 2.0, None]), cell("cbc", "sos1", [0.5, None, None]),
                                             cell("highspy", "bigm", [3.0, 3.0, 3.0]),
@@ -200,6 +202,7 @@ def test_references_pick_the_best_open_source_cell_and_compare_on_gurobis_proble
     assert e["best_open_source_over_gurobi"]["median"] == pytest.approx((6.0 + 3.0) / 2)  # problems 0 and 1 only
     assert e["nn2mip_highspy_over_omlt_highs"]["geomean"] == pytest.approx((0.5 * 0.3 * 0.5) ** (1 / 3))
     assert e["proven"]["bigm/symbolic/omlt-highs"] == 2
+    assert e["median_final_gap"]["sos1/symbolic/cbc"] == pytest.approx(0.1)  # two of three unproven
 
 
 @pytest.mark.slow
