@@ -439,7 +439,7 @@ def check_problem(recs, gap: float) -> tuple[float | None, int, int]:
     feas = [r.get("plan_cost") for _, r in recs if r.get("plan_cost") is not None]
     best = min(feas) if feas else None
     bad = sum(1 for _, r in recs if best is not None and r.get("bound") is not None
-              and r["status"] in ("optimal", "feasible") and r["bound"] > best + 1e-6 * max(1.0, abs(best)))
+              and r["status"] in ("optimal", "feasible", "no_solution") and r["bound"] > best + 1e-6 * max(1.0, abs(best)))
     return opt, int(dis), int(bad)
 
 

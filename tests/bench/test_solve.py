@@ -171,6 +171,8 @@ def test_check_problem_counts_disagreements_and_false_bounds(bench):
     assert bench.check_problem(ok, 1e-4) == (100.0, 0, 0)
     off = ok + [row("optimal", 100.5, 100.5, 100.5)]  # a claimed optimum 0.5 % above another: both wrong-footed
     assert bench.check_problem(off, 1e-4) == (100.0, 1, 1)  # and its bound lies above a plan of cost 100
+    stopped = ok + [row("no_solution", None, 100.2, None)]  # no plan, but a "proven" bound above one
+    assert bench.check_problem(stopped, 1e-4) == (100.0, 0, 1)
 
 
 def test_ratio_counts_censored_pairs(bench):
