@@ -16,8 +16,26 @@ faces ``gap`` apart (a range), the gate's middle shifted by ``shift`` (a range) 
 the line. The T (about 120 across whichever way it turns) passes only when the plan steers it
 through the gap in a suitable orientation; ``n_obstacles=1`` keeps one of the two boxes.
 Start and goal are kept at least ``clearance`` from every box, and the boxes inside the
-workspace. ``obstacles=[vertices, ...]``
+workspace (``inside=True``; ``False``: each box runs past the workspace's edge, a wall). ``obstacles=[vertices, ...]``
 fixes the obstacles for every episode instead.
+
+``scene`` picks the defaults of these options from :data:`SCENES` (an explicit option wins):
+
+* ``"gate"`` (default): the gate above, wide (190-230) and near the line; the straight push
+  passes in most scenes.
+* ``"narrow_gate"``: a gap of 160-180, so the T (120 across with its bar across the gap) has
+  20-30 to spare on each side.
+* ``"offset_gate"``: the gate shifted 110-150 to a random side (``shift_sides``) and only scenes
+  whose straight path is blocked (``blocked``): the T's centre moved straight from start to goal
+  would pass within ``blocked_margin`` (60, the T's half width) of a box, so the straight push
+  hits it; the T goes through the gap or around the box.
+* ``"wall"``: a wall across the line (two boxes 400 long, each running past the workspace's
+  edge, ``inside=False``, so there is no way around) with an opening of 220-250 shifted 100-140
+  to a random side, straight path blocked; start and goal 200-240 apart.
+
+Every scene leaves a way through: the T at ``gate["centre"]`` with its bar across the gap
+(:meth:`passage_pose`) keeps ``(gap - 120) / 2`` from both boxes (the gaps are at least
+160); ``gate`` (centre, unit direction from start to goal, gap) describes the episode's gate.
 
 :meth:`body_point_maps` gives points along the T's bar and stem axes as linear maps of the
 observation (:meth:`pusher_point_maps`, points along a push, of the action); kept ``margin`` (about 25 with the default spacing) outside the obstacles they keep
@@ -34,6 +52,7 @@ import numpy as np
 import pymunk
 
 from nn2mip.envs.push_t import PushTEnv
+from nn2mip.errors import Nn2mipError
 
 OBSTACLE_TYPE = 7  # pymunk collision types: obstacles, the T's shapes, the pusher
 T_TYPE = 8
@@ -75,34 +94,62 @@ def box(center, half_size, angle: float = 0.0) -> np.ndarray:
     return local @ np.array([[c, s], [-s, c]]) + np.asarray(center, float)
 
 
+class SceneError(Nn2mipError, ValueError):
+    """Scene options that cannot make a scene (an unknown preset, a range that is not positive)."""
+
+
+#: scene presets: the sampler's options (see the module doc); "gate" is the default
+SCENES = {
+    "gate": {"distance": (160.0, 200.0), "max_turn": np.pi / 4, "half_size": (20.0, 40.0), "gap": (190.0, 230.0),
+             "shift": (-30.0, 30.0), "shift_sides": False, "blocked": False, "blocked_margin": 60.0, "inside": True},
+    "narrow_gate": {"gap": (160.0, 180.0)},
+    "offset_gate": {"gap": (190.0, 230.0), "shift": (110.0, 150.0), "shift_sides": True, "blocked": True},
+    "wall": {"distance": (200.0, 240.0), "half_size": (20.0, 200.0), "gap": (220.0, 250.0), "shift": (100.0, 140.0),
+             "shift_sides": True, "blocked": True, "inside": False},
+}
+
+
 class PushTObstaclesEnv(PushTEnv):
     """Push-T among static convex obstacles; see the module docstring. Other keyword arguments
     go to :class:`PushTEnv`."""
 
     name = "push_t_obstacles"
 
-    def __init__(self, obstacles=None, n_obstacles: int = 2, distance=(160.0, 200.0), max_turn: float = np.pi / 4,
-                 half_size=(20.0, 40.0), gap=(190.0, 230.0), shift=(-30.0, 30.0), clearance: float = 15.0,
-                 start_margin: float = 120.0, **kw):
+    def __init__(self, obstacles=None, n_obstacles: int = 2, scene: str = "gate", distance=None,
+                 max_turn: float | None = None, half_size=None, gap=None, shift=None, shift_sides: bool | None = None,
+                 blocked: bool | None = None, blocked_margin: float | None = None, inside: bool | None = None,
+                 clearance: float = 15.0, start_margin: float = 120.0, **kw):
         super().__init__(**kw)
+        if scene not in SCENES:
+            raise SceneError(f"unknown scene {scene!r}; choose one of {', '.join(SCENES)}")
+        given = {"distance": distance, "max_turn": max_turn, "half_size": half_size, "gap": gap, "shift": shift,
+                 "shift_sides": shift_sides, "blocked": blocked, "blocked_margin": blocked_margin, "inside": inside}
+        opts = {**SCENES["gate"], **SCENES[scene], **{k: v for k, v in given.items() if v is not None}}
+        self.scene = scene
         self.fixed_obstacles = None if obstacles is None else [np.asarray(o, float) for o in obstacles]
         for o in self.fixed_obstacles or []:
             convex_faces(o)  # a bad polygon fails here, not in the first episode
         if n_obstacles not in (1, 2):
             raise ValueError(f"n_obstacles must be 1 or 2 (one box of the gate, or both); got {n_obstacles}")
         self.n_obstacles = int(n_obstacles)
-        self.distance = tuple(float(x) for x in distance)
-        self.max_turn = float(max_turn)
-        self.half_size = np.broadcast_to(np.asarray(half_size, float), (2,)).copy()
-        self.gap, self.shift = tuple(map(float, gap)), tuple(map(float, shift))
+        self.distance = tuple(float(x) for x in opts["distance"])
+        self.max_turn = float(opts["max_turn"])
+        self.half_size = np.broadcast_to(np.asarray(opts["half_size"], float), (2,)).copy()
+        self.gap, self.shift = tuple(map(float, opts["gap"])), tuple(map(float, opts["shift"]))
+        self.shift_sides, self.blocked = bool(opts["shift_sides"]), bool(opts["blocked"])
+        self.blocked_margin, self.inside = float(opts["blocked_margin"]), bool(opts["inside"])
+        if min(self.gap) <= 0 or min(self.distance) <= 0 or min(self.half_size) <= 0:
+            raise SceneError(f"gap, distance and half_size must be positive; got gap={self.gap}, "
+                             f"distance={self.distance}, half_size={self.half_size.tolist()}")
         self.clearance = float(clearance)
         self.start_margin = float(start_margin)
         self.obstacles: list[np.ndarray] = []
+        self.gate: dict | None = None
         self.collisions = {"contacts": 0, "t_contacts": 0, "pusher_contacts": 0, "steps": 0}
         self._scene_goal = None
 
     def env_kwargs(self) -> dict:
-        return {**super().env_kwargs(), "n_obstacles": self.n_obstacles}
+        return {**super().env_kwargs(), "n_obstacles": self.n_obstacles, "scene": self.scene}
 
     # -- scene --------------------------------------------------------------------------------
     def _body_points_of_pose(self, pose, spacing: float = 10.0) -> np.ndarray:
@@ -127,8 +174,14 @@ class PushTObstaclesEnv(PushTEnv):
                 return False
         return True
 
-    def _sample_scene(self, rng, tries: int = 200):
-        """``(start pose, goal pose, obstacles)`` of a random scene (see the module doc)."""
+    def _blocks(self, start, goal_xy, obstacles) -> bool:
+        """Whether the T's origin moved straight from ``start`` to ``goal_xy`` passes within
+        ``blocked_margin`` of an obstacle (the straight push would hit it)."""
+        line = start[:2] + np.linspace(0.0, 1.0, 41)[:, None] * (goal_xy - start[:2])
+        return any(penetration(line, o, self.blocked_margin).max() > 0 for o in obstacles)
+
+    def _sample_scene(self, rng, tries: int = 400):
+        """``(start pose, goal pose, obstacles, gate)`` of a random scene (see the module doc)."""
         m = self.start_margin
         lo, hi = m, self.workspace - m
         for _ in range(tries):
@@ -139,19 +192,39 @@ class PushTObstaclesEnv(PushTEnv):
             if np.any(goal_xy < 0.5 * lo) or np.any(goal_xy > self.workspace - 0.5 * lo):
                 continue
             goal = np.array([*goal_xy, start[2] + rng.uniform(-self.max_turn, self.max_turn)])
+            gate = None
             if self.fixed_obstacles is not None:
                 obstacles = self.fixed_obstacles
             else:
                 normal = np.array([-d[1], d[0]])
-                mid = (start[:2] + goal_xy) / 2 + rng.uniform(*self.shift) * normal
-                across = rng.uniform(*self.gap) / 2 + self.half_size[1]
+                shift = rng.uniform(*self.shift)
+                gap = rng.uniform(*self.gap)
+                mid = (start[:2] + goal_xy) / 2 + shift * normal
+                across = gap / 2 + self.half_size[1]
                 sides = [1.0, -1.0][:self.n_obstacles] if rng.uniform() < 0.5 else [-1.0, 1.0][:self.n_obstacles]
+                if self.shift_sides and rng.uniform() < 0.5:  # drawn last: the default scenes keep their draws
+                    mid = mid - 2 * shift * normal
                 obstacles = [box(mid + sd * across * normal, self.half_size, phi) for sd in sides]
-            inside = all(np.all((o >= 0) & (o <= self.workspace)) for o in obstacles)
-            if inside and self._clear((start, goal), obstacles):
-                return start, goal, [np.asarray(o, float) for o in obstacles]
+                gate = {"centre": mid, "direction": d, "gap": gap}
+            within = [np.all((o >= 0) & (o <= self.workspace)) for o in obstacles]
+            # inside: every box within the workspace; else (a wall) every box reaching past its edge
+            placed = all(within) if self.inside else not any(within)
+            if not placed or (self.blocked and not self._blocks(start, goal_xy, obstacles)):
+                continue
+            if self._clear((start, goal), obstacles):
+                return start, goal, [np.asarray(o, float) for o in obstacles], gate
         raise RuntimeError(f"{self.name}: no scene with start and goal {self.clearance:g} clear of the obstacles "
                            f"in {tries} tries; lower clearance or move the obstacles")
+
+    def passage_pose(self) -> np.ndarray:
+        """A pose ``(x, y, angle)`` of the T in the gate's opening, its bar across the gap and its
+        stem towards the goal: ``(gap - 120) / 2`` clear of both boxes (a generated scene only)."""
+        if self.gate is None:
+            raise RuntimeError(f"{self.name}: passage_pose needs a generated scene (reset first; not with "
+                               "fixed obstacles)")
+        d = self.gate["direction"]
+        # the T's frame: x along the bar, y along the stem; the stem along d puts the bar along the normal
+        return np.array([*self.gate["centre"], np.arctan2(d[1], d[0]) - np.pi / 2])
 
     def _sample_pose(self, rng) -> np.ndarray:
         if getattr(self, "_pending_start", None) is not None:
@@ -160,7 +233,7 @@ class PushTObstaclesEnv(PushTEnv):
         return super()._sample_pose(rng)
 
     def _build(self, rng) -> None:
-        start, goal, self.obstacles = self._sample_scene(rng)
+        start, goal, self.obstacles, self.gate = self._sample_scene(rng)
         self._scene_goal = self.keypoints_of_pose(goal)
         self._pending_start = start
         super()._build(rng)

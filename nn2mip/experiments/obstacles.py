@@ -56,6 +56,9 @@ class ObstaclesConfig:
     relus: int = 12  # the spectrum model every planner plans on
     # the task and the loop
     n_obstacles: int = 2
+    scene: str = "gate"  # the scene preset of push_t_obstacles (SCENES: gate, narrow_gate, offset_gate, wall)
+    first_goal: int = 0  # goals are scenes seed + first_goal + k (a run split over processes, see merge)
+    terminal_weight: float = 0.0  # extra weight of the last predicted step in every planner's cost
     goals: int = 40
     steps: int = 15
     max_minutes: float | None = None  # stop after the goal that passes this much wall clock (None: all goals)
@@ -179,7 +182,9 @@ class ScenePlanner:
         pred = predict(self.raw_model, states, actions, plan)
         st = inner.last_stats or {}
         self.audit.append({"depth": float(np.max(self.constraint.violation(pred, plan))), "status": st.get("status"),
-                           "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds")})
+                           "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds"),
+                           "plan_source": st.get("plan_source"), "gap": st.get("gap"),
+                           "solve_seconds": st.get("solve_seconds")})
         return plan
 
 
@@ -205,7 +210,7 @@ def build_planner(cfg: ObstaclesConfig, name: str, model, setup, region, constra
 
     con = copy.deepcopy(constraint)
     con.weight = float(weight)
-    cost = Cost("l1", constraints=(con,))
+    cost = Cost("l1", terminal_weight=cfg.terminal_weight, constraints=(con,))
     opts = dict(cfg.planner_options.get(name, {}))
     if isinstance(opts.get("warm_planner"), dict):  # the MIP's warm-start sampler: same cost, penalty included
         opts["warm_planner"] = {**opts["warm_planner"], "cost": cost}
@@ -239,6 +244,13 @@ def episode_record(env, planner, ep: dict, observations) -> dict:
         out["optimal_fraction"] = float(np.mean([s == "optimal" for s in status])) if status else None
         out["constraint_binaries_median"] = float(np.median([a["constraint_binaries"] for a in audit
                                                              if a["constraint_binaries"] is not None]))
+        # per-step solve statistics: how often the solver's own plan was taken over the warm start,
+        # whether it had an incumbent at all, and its gap at the time limit
+        out["solver_plans"] = int(sum(a.get("plan_source") == "solver" for a in audit))
+        out["statuses"] = {k: int(sum(x == k for x in status)) for k in sorted(set(status))}
+        gaps = [a["gap"] for a in audit if a.get("gap") is not None]
+        out["gaps"] = [float(g) for g in gaps]
+        out["solve_seconds"] = [float(a["solve_seconds"]) for a in audit if a.get("solve_seconds") is not None]
     return out
 
 
@@ -297,6 +309,20 @@ def summarize(records: list[dict], names, reference: str, boot: int, seed: int =
             "fallbacks": int(sum(r["fallbacks"] for r in rs)), "errors": int(sum(r["errors"] for r in rs))}
         if any("optimal_fraction" in r for r in rs):
             out["planners"][n]["optimal_fraction"] = float(np.mean([r.get("optimal_fraction") or 0.0 for r in rs]))
+        if any("statuses" in r for r in rs):  # the MIP's per-step solve statistics over all its plans
+            st = {}
+            for r in rs:
+                for k_, v in r["statuses"].items():
+                    st[k_] = st.get(k_, 0) + v
+            gaps = [g for r in rs for g in r["gaps"]]
+            solve = [x for r in rs for x in r["solve_seconds"]]
+            out["planners"][n]["solve"] = {
+                "statuses": st, "solver_plan_fraction": float(sum(r["solver_plans"] for r in rs) / max(
+                    sum(r["plans"] for r in rs), 1)),
+                "gap_median": float(np.median(gaps)) if gaps else None,
+                "gap_quartiles": [float(np.quantile(gaps, q)) for q in (0.25, 0.75)] if gaps else None,
+                "solve_seconds_median": float(np.median(solve)) if solve else None,
+                "constraint_binaries_median": float(np.median([r["constraint_binaries_median"] for r in rs]))}
     if reference in out["planners"]:
         ref = [r["success"] for r in by[reference][:k]]
         for n in names:
@@ -334,10 +360,15 @@ def targets(summary: dict, exact=("mip", "bab"), reference: str = "mppi") -> dic
 
 
 # ---- the run --------------------------------------------------------------------------------
-def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> dict:
+def result_name(cfg: ObstaclesConfig) -> str:
+    """The results' file stem: ``closed_loop`` for the default gate scenes, ``closed_loop_<scene>`` else."""
+    return "closed_loop" if cfg.scene == "gate" else f"closed_loop_{cfg.scene}"
+
+
+def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False, name: str | None = None) -> dict:
     """Train (or reuse ``model_dir``'s) model, tune the penalty, run ``cfg.goals`` goals with every
-    planner of ``cfg.planners`` interleaved goal by goal, and write ``out/closed_loop.json`` (after
-    every goal) and ``out/closed_loop.png``. Returns the JSON payload."""
+    planner of ``cfg.planners`` interleaved goal by goal, and write ``out/<name>.json`` (after
+    every goal) and ``out/<name>.png`` (``name``: :func:`result_name`). Returns the JSON payload."""
     from nn2mip.control.factory import planner_setup
     from nn2mip.control.obstacles import ObstacleConstraint
     from nn2mip.envs import make
@@ -349,7 +380,8 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> di
     model_dir = Path(model_dir) if model_dir is not None else out / "model"
     spectrum_dir = train_model(cfg, model_dir, progress=progress)
     model, meta, relus = load_model(spectrum_dir, cfg.relus)
-    env = make("push_t_obstacles", n_obstacles=cfg.n_obstacles)
+    name = name or result_name(cfg)
+    env = make("push_t_obstacles", n_obstacles=cfg.n_obstacles, scene=cfg.scene)
     env.reset(seed=cfg.seed)
     setup = planner_setup(meta, env)
     region = push_region(cfg, env, model_dir / "push_t.npz")
@@ -384,7 +416,7 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> di
         f"{relus}-ReLU model, penalty weight {weight:g}")
     t_loop = time.perf_counter()
     for k in range(cfg.goals):
-        seed = cfg.seed + k
+        seed = cfg.seed + cfg.first_goal + k
         for n in names:
             payload["records"].append(run_goal(env, planners[n], cfg, seed))
             if n == names[0]:
@@ -393,16 +425,51 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False) -> di
         payload["summary"] = summarize(payload["records"], names, cfg.reference, cfg.boot, cfg.seed)
         payload["targets"] = targets(payload["summary"], reference=cfg.reference)
         payload["seconds"] = time.perf_counter() - t_start
-        write_json(out / "closed_loop.json", payload)
+        write_json(out / f"{name}.json", payload)
         say(f"  goal {k + 1}/{cfg.goals}: " + ", ".join(
             f"{n} {'ok' if r['success'] else ('hit' if r['contacts'] else 'miss')} {r['distance']:.0f}"
             for n, r in zip(names, payload["records"][-len(names):])))
-        plot(payload, out / "closed_loop.png")  # every goal: an interrupted run keeps its figure
+        plot(payload, out / f"{name}.png")  # every goal: an interrupted run keeps its figure
         if cfg.max_minutes is not None and time.perf_counter() - t_loop > 60 * cfg.max_minutes and k + 1 < cfg.goals:
             payload["stopped_early"] = f"after {k + 1} of {cfg.goals} goals: max_minutes={cfg.max_minutes:g} passed"
-            write_json(out / "closed_loop.json", payload)
+            write_json(out / f"{name}.json", payload)
             say(payload["stopped_early"])
             break
+    return payload
+
+
+def merge(paths, out, name: str) -> dict:
+    """One payload from runs of the same configuration over disjoint goals (``first_goal``), e.g. the
+    halves of a run split over two processes: records and scenes concatenated in seed order, the
+    summary and the target recomputed; written to ``out/<name>.json`` and ``.png``."""
+    from nn2mip.experiments.demo.common import write_json
+
+    parts = [json.loads(Path(p).read_text()) for p in paths]
+    base = parts[0]
+    for p in parts[1:]:
+        a = {k: v for k, v in p["config"].items() if k not in ("first_goal", "goals", "max_minutes")}
+        b = {k: v for k, v in base["config"].items() if k not in ("first_goal", "goals", "max_minutes")}
+        if a != b or p["penalty_weight"] != base["penalty_weight"]:
+            raise ValueError(f"merge: {paths[0]} and another part differ in their configuration; merge only "
+                             "parts of one run")
+    seeds = [s["seed"] for p in parts for s in p["scenes"]]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError("merge: the parts share goals (give each part its own first_goal)")
+    names = list(base["config"]["planners"])
+    payload = dict(base)
+    payload["records"] = sorted((r for p in parts for r in p["records"]),
+                                key=lambda r: (r["seed"], names.index(r["planner"])))
+    payload["scenes"] = sorted((s for p in parts for s in p["scenes"]), key=lambda s: s["seed"])
+    payload["parts"] = [{"path": str(pth), "first_goal": p["config"]["first_goal"], "goals": len(p["scenes"]),
+                         "seconds": p.get("seconds")} for pth, p in zip(paths, parts)]
+    payload["config"] = {**base["config"], "first_goal": min(p["config"]["first_goal"] for p in parts),
+                         "goals": len(payload["scenes"])}
+    payload["summary"] = summarize(payload["records"], names, base["config"]["reference"], base["config"]["boot"],
+                                   base["config"]["seed"])
+    payload["targets"] = targets(payload["summary"], reference=base["config"]["reference"])
+    out = Path(out)
+    write_json(out / f"{name}.json", payload)
+    plot(payload, out / f"{name}.png")
     return payload
 
 
@@ -489,14 +556,33 @@ def main(argv=None) -> int:
     ap.add_argument("--max-minutes", type=float, help="stop after the goal that passes this much wall clock")
     ap.add_argument("--tune-goals", type=int, help="scenes the penalty weight is tuned on")
     ap.add_argument("--quick", action="store_true", help="a tiny model and 2 short goals")
+    ap.add_argument("--scene", help="scene preset of push_t_obstacles: gate (default), narrow_gate, offset_gate, wall")
+    ap.add_argument("--first-goal", type=int, help="start at this goal (scene seed offset), for a split run")
+    ap.add_argument("--terminal-weight", type=float, help="extra cost weight of the last predicted step")
+    ap.add_argument("--margin", type=float, help="how far the T's body points stay outside the obstacles")
+    ap.add_argument("--formulation", help="the MIP's ReLU formulation (bigm, sos1, ideal, partition)")
+    ap.add_argument("--mip-warm-time", type=float, help="seconds of the MIP's MPPI warm start, within its step")
+    ap.add_argument("--name", help="file stem of the results (default closed_loop[_<scene>])")
+    ap.add_argument("--merge", nargs="+", metavar="JSON",
+                    help="only merge these parts of one split run into OUT/NAME.json/.png")
     a = ap.parse_args(argv)
+    if a.merge:
+        res = merge(a.merge, a.out, a.name or Path(a.merge[0]).stem.split(".")[0])
+        print(json.dumps({"summary": res["summary"], "targets": res["targets"]}, indent=1))
+        return 0
     cfg = ObstaclesConfig.quick() if a.quick else ObstaclesConfig()
-    for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus", "max_minutes", "tune_goals"):
+    for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus", "max_minutes", "tune_goals",
+              "scene", "first_goal", "terminal_weight", "margin"):
         if getattr(a, k) is not None:
             setattr(cfg, k, getattr(a, k))
+    mip_opts = cfg.planner_options.setdefault("mip", {})
+    if a.formulation:
+        mip_opts["formulation"] = a.formulation
+    if a.mip_warm_time is not None:
+        mip_opts["warm_planner"] = {**mip_opts.get("warm_planner", {}), "time_limit": a.mip_warm_time}
     if a.planners:
         cfg.planners = tuple(p.strip() for p in a.planners.split(",") if p.strip())
     torch.set_num_threads(1)  # small models: one thread (nn2mip.experiments.demo.common.small_model_threads)
-    res = run(cfg, a.out, model_dir=a.model_dir)
+    res = run(cfg, a.out, model_dir=a.model_dir, name=a.name)
     print(json.dumps({"summary": res["summary"], "targets": res["targets"]}, indent=1))
     return 0

@@ -80,3 +80,84 @@ def test_bad_obstacles_are_refused():
         PushTObstaclesEnv(obstacles=[[(0, 0), (2, 0), (1, 0.2), (2, 2), (0, 2)]])
     with pytest.raises(ValueError, match="n_obstacles"):
         PushTObstaclesEnv(n_obstacles=3)
+
+
+def test_the_default_scenes_are_those_of_before_the_presets():
+    """The default ("gate") sampler draws as it did: seed 0's boxes, pinned from the committed
+    closed-loop results (results/push_obstacles/closed_loop.json, scene seed 0)."""
+    env = make("push_t_obstacles")
+    env.reset(seed=0)
+    assert env.scene == "gate" and env.gate is not None
+    assert np.allclose(env.obstacles[0][0], [442.1158027317692, 94.83917704094492], atol=1e-9)
+    assert np.allclose(env.obstacles[1][2], [118.85218837733943, 316.4550566305339], atol=1e-9)
+    assert np.allclose(env.goal[:2], [353.11679754709553, 339.8327973976936], atol=1e-9)
+    env = PushTObstaclesEnv(scene="gate", gap=(190.0, 230.0))  # an explicit option equal to the preset's
+    env.reset(seed=0)
+    assert np.allclose(env.obstacles[0][0], [442.1158027317692, 94.83917704094492], atol=1e-9)
+
+
+@pytest.mark.parametrize("scene", ["narrow_gate", "offset_gate", "wall"])
+def test_scene_presets_are_feasible_and_start_and_goal_clear(scene):
+    env = make("push_t_obstacles", scene=scene)
+    lo_gap, hi_gap = env.gap
+    blocked = 0
+    for seed in range(12):
+        obs, info = env.reset(seed=seed)
+        assert info["collisions"]["contacts"] == 0 and len(env.obstacles) == 2
+        gap = env.gate["gap"]
+        assert lo_gap <= gap <= hi_gap and gap >= 160.0
+        # the boxes' inner faces are the gap apart, across the start-goal line
+        c0, c1 = (o.mean(0) for o in env.obstacles)
+        inner = np.linalg.norm(c1 - c0) - 2 * env.half_size[1]
+        assert inner == pytest.approx(gap, abs=1e-6)
+        for pose in (env.pose, env.pose_of_keypoints(env.goal)):
+            pts = env._body_points_of_pose(pose)
+            assert all(penetration(pts, o, env.clearance - 1e-6).max() == 0 for o in env.obstacles)
+        # the T fits through: in the opening with its bar across it keeps (gap - 120) / 2 from both boxes
+        pts = env._body_points_of_pose(env.passage_pose())
+        room = (gap - 120.0) / 2
+        assert room >= 20.0
+        assert all(penetration(pts, o, room - 1e-6).max() == 0 for o in env.obstacles)
+        assert any(penetration(pts, o, room + 1.0).max() > 0 for o in env.obstacles)  # and no more
+        # ... and the simulator agrees: the T placed there touches nothing
+        env.set_pose(env.passage_pose())
+        far = [5.0, 5.0, 5.0, 6.0] if env.pose[0] > 100 or env.pose[1] > 100 else [495.0, 495.0, 495.0, 494.0]
+        _, _, _, _, info = env.step(far)
+        assert info["collisions"]["contacts"] == 0
+        if scene == "wall":
+            # the wall runs past the workspace on both sides: no way around it
+            assert all(np.any((o < 0) | (o > env.workspace)) for o in env.obstacles)
+        else:
+            assert all(np.all((o >= 0) & (o <= env.workspace)) for o in env.obstacles)
+        blocked += env._blocks(env.pose, env.pose_of_keypoints(env.goal)[:2], env.obstacles)
+    if env.blocked:  # offset scenes: the straight push from start to goal runs into a box, every time
+        assert blocked == 12
+
+
+def test_offset_scenes_put_the_gate_off_the_line_and_the_default_does_not_block():
+    env = make("push_t_obstacles", scene="offset_gate")
+    sides = set()
+    for seed in range(12):
+        obs, _ = env.reset(seed=seed)
+        start, goal = env.pose[:2], env.pose_of_keypoints(env.goal)[:2]
+        d = (goal - start) / np.linalg.norm(goal - start)
+        off = np.dot(env.gate["centre"] - (start + goal) / 2, np.array([-d[1], d[0]]))
+        assert 110.0 - 1e-6 <= abs(off) <= 150.0 + 1e-6
+        sides.add(np.sign(off))
+    assert sides == {-1.0, 1.0}
+    env = make("push_t_obstacles")  # the default gate: near the line, most straight pushes pass
+    free = 0
+    for seed in range(12):
+        env.reset(seed=seed)
+        free += not env._blocks(env.pose, env.pose_of_keypoints(env.goal)[:2], env.obstacles)
+    assert free >= 6
+
+
+def test_bad_scene_options_are_refused():
+    from nn2mip.envs.push_t_obstacles import SceneError
+    from nn2mip.errors import Nn2mipError
+
+    with pytest.raises(SceneError, match="unknown scene 'maze'"):
+        PushTObstaclesEnv(scene="maze")
+    with pytest.raises(Nn2mipError, match="positive"):
+        PushTObstaclesEnv(scene="wall", gap=(0.0, 10.0))
