@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nn2mip.errors import Nn2mipError
+
 #: a plan "enters" an obstacle when a point goes deeper than this (workspace units, where the T is
 #: 120 wide): above the solver's tolerances (integrality 1e-6 times a big-M of a few hundred)
 ENTER_TOL = 1e-3
@@ -438,6 +440,10 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False, name:
     return payload
 
 
+class MergeError(Nn2mipError, ValueError):
+    """Result files that are not parts of one split run."""
+
+
 def merge(paths, out, name: str) -> dict:
     """One payload from runs of the same configuration over disjoint goals (``first_goal``), e.g. the
     halves of a run split over two processes: records and scenes concatenated in seed order, the
@@ -450,11 +456,11 @@ def merge(paths, out, name: str) -> dict:
         a = {k: v for k, v in p["config"].items() if k not in ("first_goal", "goals", "max_minutes")}
         b = {k: v for k, v in base["config"].items() if k not in ("first_goal", "goals", "max_minutes")}
         if a != b or p["penalty_weight"] != base["penalty_weight"]:
-            raise ValueError(f"merge: {paths[0]} and another part differ in their configuration; merge only "
+            raise MergeError(f"merge: {paths[0]} and another part differ in their configuration; merge only "
                              "parts of one run")
     seeds = [s["seed"] for p in parts for s in p["scenes"]]
     if len(set(seeds)) != len(seeds):
-        raise ValueError("merge: the parts share goals (give each part its own first_goal)")
+        raise MergeError("merge: the parts share goals (give each part its own first_goal)")
     names = list(base["config"]["planners"])
     payload = dict(base)
     payload["records"] = sorted((r for p in parts for r in p["records"]),
@@ -505,7 +511,8 @@ def plot(payload: dict, path) -> None:
     ax.set_xticklabels(names)
     ax.set_ylim(0, 1.15)
     ax.set_ylabel(f"fraction of {payload['summary']['goals']} goals")
-    ax.set_title(f"push-T with obstacles, {payload['config']['time_limit']:g} s/step, H={payload['config']['horizon']}")
+    ax.set_title(f"push-T with obstacles ({payload['config'].get('scene', 'gate')}), "
+                 f"{payload['config']['time_limit']:g} s/step, H={payload['config']['horizon']}")
     ax.legend(fontsize=8, loc="upper left")
     # the trajectory picture: the first scene where the exact planner succeeded and the reference did not
     recs = payload["records"]

@@ -89,3 +89,51 @@ def test_scene_planner_follows_the_env_obstacles():
     assert all(np.array_equal(a, b) for a, b in zip(con.polygons, env.obstacles)) and p.inner.was_reset
     p.plan((obs[None].astype(float), np.zeros((0, 4))), env.goal)
     assert p.audit[-1]["depth"] == 0.0  # the T starts clear and stays
+
+
+def _part(first, goals, weight=10.0):
+    from nn2mip.envs.push_t_obstacles import box
+
+    cfg = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(ObstaclesConfig(
+        planners=("mip", "mppi"), first_goal=first, goals=goals, boot=200, scene="wall")).items()}
+    recs, scenes = [], []
+    for s in range(first, first + goals):
+        for n in ("mip", "mppi"):
+            r = _rec(n, s, success=(n == "mip" and s % 2 == 0), distance=5.0 + s)
+            r["centres"] = [[100.0, 100.0], [150.0, 120.0 + s]]
+            if n == "mip":
+                r.update(statuses={"feasible": 4, "optimal": 1}, solver_plans=3, gaps=[0.5, 0.25],
+                         solve_seconds=[0.9, 0.8], constraint_binaries_median=90.0, optimal_fraction=0.2)
+            recs.append(r)
+        scenes.append({"seed": s, "obstacles": [box((250.0, 250.0), (20.0, 40.0)).tolist()],
+                       "goal": [300.0, 300.0, 420.0, 300.0, 360.0, 300.0, 360.0, 405.0], "start": [100.0, 100.0]})
+    return {"config": cfg, "penalty_weight": weight, "records": recs, "scenes": scenes, "seconds": 1.0}
+
+
+def test_merge_joins_the_parts_of_a_split_run(tmp_path):
+    from nn2mip.experiments.obstacles import MergeError, merge
+
+    paths = []
+    for first, goals in ((0, 3), (3, 2)):
+        paths.append(tmp_path / f"part{first}.json")
+        paths[-1].write_text(json.dumps(_part(first, goals)))
+    res = merge(paths, tmp_path, "closed_loop_wall")
+    assert (tmp_path / "closed_loop_wall.png").stat().st_size > 1000
+    on_disk = json.loads((tmp_path / "closed_loop_wall.json").read_text())
+    assert on_disk["summary"] == json.loads(json.dumps(res["summary"]))
+    assert [s["seed"] for s in res["scenes"]] == [0, 1, 2, 3, 4] and res["config"]["goals"] == 5
+    pl = res["summary"]["planners"]
+    assert res["summary"]["goals"] == 5 and pl["mip"]["success_rate"] == 0.6 and pl["mppi"]["success_rate"] == 0.0
+    # the MIP's per-step solve statistics, summed over every plan of both parts
+    solve = pl["mip"]["solve"]
+    assert solve["statuses"] == {"feasible": 20, "optimal": 5} and solve["solver_plan_fraction"] == 15 / 25
+    assert solve["gap_median"] == pytest.approx(0.375) and solve["solve_seconds_median"] == pytest.approx(0.85)
+    assert "solve" not in pl["mppi"]
+    assert res["summary"]["paired"]["mip"]["success_minus_mppi"]["difference"] == pytest.approx(0.6)
+    # parts that overlap, or come from different settings, are refused
+    (tmp_path / "dup.json").write_text(json.dumps(_part(2, 2)))
+    with pytest.raises(MergeError, match="share goals"):
+        merge([paths[0], tmp_path / "dup.json"], tmp_path, "x")
+    (tmp_path / "other.json").write_text(json.dumps(_part(5, 2, weight=100.0)))
+    with pytest.raises(MergeError, match="differ"):
+        merge([paths[0], tmp_path / "other.json"], tmp_path, "x")
