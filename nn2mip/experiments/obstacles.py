@@ -59,6 +59,8 @@ class ObstaclesConfig:
     # the task and the loop
     n_obstacles: int = 2
     scene: str = "gate"  # the scene preset of push_t_obstacles (SCENES: gate, narrow_gate, offset_gate, wall)
+    gap: tuple | None = None  # the range of the gate's opening (None: the preset's)
+    shift: tuple | None = None  # the range of its shift off the start-goal line (None: the preset's)
     first_goal: int = 0  # goals are scenes seed + first_goal + k (a run split over processes, see merge)
     terminal_weight: float = 0.0  # extra weight of the last predicted step in every planner's cost
     goals: int = 40
@@ -316,8 +318,8 @@ def summarize(records: list[dict], names, reference: str, boot: int, seed: int =
             for r in rs:
                 for k_, v in r["statuses"].items():
                     st[k_] = st.get(k_, 0) + v
-            gaps = [g for r in rs for g in r["gaps"]]
-            solve = [x for r in rs for x in r["solve_seconds"]]
+            gaps = [g for r in rs for g in r.get("gaps", [])]  # absent from slim records
+            solve = [x for r in rs for x in r.get("solve_seconds", [])]
             out["planners"][n]["solve"] = {
                 "statuses": st, "solver_plan_fraction": float(sum(r["solver_plans"] for r in rs) / max(
                     sum(r["plans"] for r in rs), 1)),
@@ -362,6 +364,14 @@ def targets(summary: dict, exact=("mip", "bab"), reference: str = "mppi") -> dic
 
 
 # ---- the run --------------------------------------------------------------------------------
+def scene_env(cfg: ObstaclesConfig):
+    """The ``push_t_obstacles`` env of ``cfg``: its scene preset, ``gap`` and ``shift`` where set."""
+    from nn2mip.envs import make
+
+    return make("push_t_obstacles", n_obstacles=cfg.n_obstacles, scene=cfg.scene,
+                **{k: tuple(getattr(cfg, k)) for k in ("gap", "shift") if getattr(cfg, k) is not None})
+
+
 def result_name(cfg: ObstaclesConfig) -> str:
     """The results' file stem: ``closed_loop`` for the default gate scenes, ``closed_loop_<scene>`` else."""
     return "closed_loop" if cfg.scene == "gate" else f"closed_loop_{cfg.scene}"
@@ -373,7 +383,6 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False, name:
     every goal) and ``out/<name>.png`` (``name``: :func:`result_name`). Returns the JSON payload."""
     from nn2mip.control.factory import planner_setup
     from nn2mip.control.obstacles import ObstacleConstraint
-    from nn2mip.envs import make
     from nn2mip.experiments.demo.common import write_json
 
     out = Path(out)
@@ -383,7 +392,7 @@ def run(cfg: ObstaclesConfig, out, model_dir=None, progress: bool = False, name:
     spectrum_dir = train_model(cfg, model_dir, progress=progress)
     model, meta, relus = load_model(spectrum_dir, cfg.relus)
     name = name or result_name(cfg)
-    env = make("push_t_obstacles", n_obstacles=cfg.n_obstacles, scene=cfg.scene)
+    env = scene_env(cfg)
     env.reset(seed=cfg.seed)
     setup = planner_setup(meta, env)
     region = push_region(cfg, env, model_dir / "push_t.npz")
@@ -444,10 +453,17 @@ class MergeError(Nn2mipError, ValueError):
     """Result files that are not parts of one split run."""
 
 
-def merge(paths, out, name: str) -> dict:
+#: per-record lists that :func:`merge` drops with ``slim=True`` (the trajectories and per-step lists)
+BULKY = ("centres", "start_obs", "gaps", "solve_seconds")
+
+
+def merge(paths, out, name: str, slim: bool = False) -> dict:
     """One payload from runs of the same configuration over disjoint goals (``first_goal``), e.g. the
     halves of a run split over two processes: records and scenes concatenated in seed order, the
-    summary and the target recomputed; written to ``out/<name>.json`` and ``.png``."""
+    summary and the target recomputed; written to ``out/<name>.json`` and ``.png``. ``slim``: the
+    JSON keeps each record's scalars (enough to recompute every interval) but not its
+    trajectory and per-step lists (:data:`BULKY`), nor the scenes' polygons, only the plotted
+    scene's (the figure is drawn from the full payload)."""
     from nn2mip.experiments.demo.common import write_json
 
     parts = [json.loads(Path(p).read_text()) for p in paths]
@@ -474,8 +490,13 @@ def merge(paths, out, name: str) -> dict:
                                    base["config"]["seed"])
     payload["targets"] = targets(payload["summary"], reference=base["config"]["reference"])
     out = Path(out)
+    picked = plot(payload, out / f"{name}.png")
+    if slim:
+        payload = {**payload, "slim": f"per-record {', '.join(BULKY)} and the polygons of scenes other than "
+                                      f"the plotted one ({picked}) left out",
+                   "records": [{k: v for k, v in r.items() if k not in BULKY} for r in payload["records"]],
+                   "scenes": [s if s["seed"] == picked else {"seed": s["seed"]} for s in payload["scenes"]]}
     write_json(out / f"{name}.json", payload)
-    plot(payload, out / f"{name}.png")
     return payload
 
 
@@ -484,9 +505,9 @@ def _cpus() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
-def plot(payload: dict, path) -> None:
+def plot(payload: dict, path) -> int:
     """Success rates with their 95% intervals (hatched: reached, contact or not), and one scene's
-    trajectories of the T's centre with the obstacles, start and goal."""
+    trajectories of the T's centre with the obstacles, start and goal; returns that scene's seed."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -543,6 +564,7 @@ def plot(payload: dict, path) -> None:
     with atomic_path(path, force=True, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
+    return int(pick)
 
 
 def main(argv=None) -> int:
@@ -566,20 +588,25 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", help="scene preset of push_t_obstacles: gate (default), narrow_gate, offset_gate, wall")
     ap.add_argument("--first-goal", type=int, help="start at this goal (scene seed offset), for a split run")
     ap.add_argument("--terminal-weight", type=float, help="extra cost weight of the last predicted step")
+    ap.add_argument("--gap", type=lambda v: tuple(float(x) for x in v.split(",")),
+                    help="the opening's range LO,HI (default: the scene preset's)")
+    ap.add_argument("--shift", type=lambda v: tuple(float(x) for x in v.split(",")),
+                    help="the range LO,HI of the opening's shift off the start-goal line (default: the preset's)")
     ap.add_argument("--margin", type=float, help="how far the T's body points stay outside the obstacles")
     ap.add_argument("--formulation", help="the MIP's ReLU formulation (bigm, sos1, ideal, partition)")
     ap.add_argument("--mip-warm-time", type=float, help="seconds of the MIP's MPPI warm start, within its step")
     ap.add_argument("--name", help="file stem of the results (default closed_loop[_<scene>])")
     ap.add_argument("--merge", nargs="+", metavar="JSON",
                     help="only merge these parts of one split run into OUT/NAME.json/.png")
+    ap.add_argument("--slim", action="store_true", help="with --merge: leave the trajectories out of the JSON")
     a = ap.parse_args(argv)
     if a.merge:
-        res = merge(a.merge, a.out, a.name or Path(a.merge[0]).stem.split(".")[0])
+        res = merge(a.merge, a.out, a.name or Path(a.merge[0]).stem.split(".")[0], slim=a.slim)
         print(json.dumps({"summary": res["summary"], "targets": res["targets"]}, indent=1))
         return 0
     cfg = ObstaclesConfig.quick() if a.quick else ObstaclesConfig()
     for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus", "max_minutes", "tune_goals",
-              "scene", "first_goal", "terminal_weight", "margin"):
+              "scene", "first_goal", "terminal_weight", "margin", "gap", "shift"):
         if getattr(a, k) is not None:
             setattr(cfg, k, getattr(a, k))
     mip_opts = cfg.planner_options.setdefault("mip", {})

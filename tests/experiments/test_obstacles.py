@@ -130,6 +130,11 @@ def test_merge_joins_the_parts_of_a_split_run(tmp_path):
     assert solve["gap_median"] == pytest.approx(0.375) and solve["solve_seconds_median"] == pytest.approx(0.85)
     assert "solve" not in pl["mppi"]
     assert res["summary"]["paired"]["mip"]["success_minus_mppi"]["difference"] == pytest.approx(0.6)
+    slim = merge(paths, tmp_path / "slim", "closed_loop_wall", slim=True)
+    assert slim["summary"] == res["summary"] and all("centres" not in r for r in slim["records"])
+    assert sum("obstacles" in sc for sc in slim["scenes"]) == 1  # the plotted scene's polygons only
+    again = summarize(slim["records"], ["mip", "mppi"], "mppi", boot=200)  # the scalars suffice
+    assert again["paired"] == res["summary"]["paired"]
     # parts that overlap, or come from different settings, are refused
     (tmp_path / "dup.json").write_text(json.dumps(_part(2, 2)))
     with pytest.raises(MergeError, match="share goals"):
@@ -137,3 +142,15 @@ def test_merge_joins_the_parts_of_a_split_run(tmp_path):
     (tmp_path / "other.json").write_text(json.dumps(_part(5, 2, weight=100.0)))
     with pytest.raises(MergeError, match="differ"):
         merge([paths[0], tmp_path / "other.json"], tmp_path, "x")
+
+
+def test_the_config_picks_the_scene_and_the_results_file():
+    from nn2mip.experiments.obstacles import result_name, scene_env
+
+    cfg = ObstaclesConfig(scene="wall", gap=(240.0, 270.0), shift=(100.0, 110.0))
+    env = scene_env(cfg)
+    assert (env.scene, env.gap, env.shift, env.inside) == ("wall", (240.0, 270.0), (100.0, 110.0), False)
+    env.reset(seed=0)
+    assert 240.0 <= env.gate["gap"] <= 270.0
+    assert result_name(cfg) == "closed_loop_wall" and result_name(ObstaclesConfig()) == "closed_loop"
+    assert scene_env(ObstaclesConfig()).gap == (190.0, 230.0)  # the default gate
