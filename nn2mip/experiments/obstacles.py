@@ -61,6 +61,10 @@ class ObstaclesConfig:
     scene: str = "gate"  # the scene preset of push_t_obstacles (SCENES: gate, narrow_gate, offset_gate, wall)
     gap: tuple | None = None  # the range of the gate's opening (None: the preset's)
     shift: tuple | None = None  # the range of its shift off the start-goal line (None: the preset's)
+    distance: tuple | None = None  # the range of the start-goal distance (None: the preset's)
+    # how far start and goal poses keep from the boxes (None: the env's 15); above ``margin`` the goal
+    # is reachable without a body point entering the grown boxes
+    clearance: float | None = None
     first_goal: int = 0  # goals are scenes seed + first_goal + k (a run split over processes, see merge)
     terminal_weight: float = 0.0  # extra weight of the last predicted step in every planner's cost
     goals: int = 40
@@ -365,11 +369,13 @@ def targets(summary: dict, exact=("mip", "bab"), reference: str = "mppi") -> dic
 
 # ---- the run --------------------------------------------------------------------------------
 def scene_env(cfg: ObstaclesConfig):
-    """The ``push_t_obstacles`` env of ``cfg``: its scene preset, ``gap`` and ``shift`` where set."""
+    """The ``push_t_obstacles`` env of ``cfg``: its scene preset; ``gap``, ``shift``, ``distance`` and
+    ``clearance`` where set."""
     from nn2mip.envs import make
 
     return make("push_t_obstacles", n_obstacles=cfg.n_obstacles, scene=cfg.scene,
-                **{k: tuple(getattr(cfg, k)) for k in ("gap", "shift") if getattr(cfg, k) is not None})
+                **{k: tuple(getattr(cfg, k)) for k in ("gap", "shift", "distance") if getattr(cfg, k) is not None},
+                **({} if cfg.clearance is None else {"clearance": float(cfg.clearance)}))
 
 
 def result_name(cfg: ObstaclesConfig) -> str:
@@ -592,6 +598,9 @@ def main(argv=None) -> int:
                     help="the opening's range LO,HI (default: the scene preset's)")
     ap.add_argument("--shift", type=lambda v: tuple(float(x) for x in v.split(",")),
                     help="the range LO,HI of the opening's shift off the start-goal line (default: the preset's)")
+    ap.add_argument("--distance", type=lambda v: tuple(float(x) for x in v.split(",")),
+                    help="the range LO,HI of the start-goal distance (default: the preset's)")
+    ap.add_argument("--clearance", type=float, help="how far start and goal keep from the obstacles")
     ap.add_argument("--margin", type=float, help="how far the T's body points stay outside the obstacles")
     ap.add_argument("--formulation", help="the MIP's ReLU formulation (bigm, sos1, ideal, partition)")
     ap.add_argument("--mip-warm-time", type=float, help="seconds of the MIP's MPPI warm start, within its step")
@@ -606,7 +615,7 @@ def main(argv=None) -> int:
         return 0
     cfg = ObstaclesConfig.quick() if a.quick else ObstaclesConfig()
     for k in ("goals", "steps", "time_limit", "horizon", "penalty_weight", "relus", "max_minutes", "tune_goals",
-              "scene", "first_goal", "terminal_weight", "margin", "gap", "shift"):
+              "scene", "first_goal", "terminal_weight", "margin", "gap", "shift", "clearance", "distance"):
         if getattr(a, k) is not None:
             setattr(cfg, k, getattr(a, k))
     mip_opts = cfg.planner_options.setdefault("mip", {})

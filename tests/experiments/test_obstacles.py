@@ -154,3 +154,7 @@ def test_the_config_picks_the_scene_and_the_results_file():
     assert 240.0 <= env.gate["gap"] <= 270.0
     assert result_name(cfg) == "closed_loop_wall" and result_name(ObstaclesConfig()) == "closed_loop"
     assert scene_env(ObstaclesConfig()).gap == (190.0, 230.0)  # the default gate
+    env = scene_env(ObstaclesConfig(scene="wall", distance=(260.0, 300.0), clearance=50.0))
+    assert (env.distance, env.clearance) == ((260.0, 300.0), 50.0)
+    obs, _ = env.reset(seed=1)
+    assert 260.0 <= np.linalg.norm(env.pose[:2] - env.pose_of_keypoints(env.goal)[:2]) <= 300.0
