@@ -26,7 +26,7 @@ fixes the obstacles for every episode instead.
 * ``"narrow_gate"``: a gap of 160-180, so the T (120 across with its bar across the gap) has
   20-30 to spare on each side.
 * ``"offset_gate"``: the gate shifted 110-150 to a random side (``shift_sides``) and only scenes
-  whose straight path is blocked (``blocked``): the T's centre moved straight from start to goal
+  whose straight path is blocked (``blocked``): the T's origin (its bar's centre) moved straight from start to goal
   would pass within ``blocked_margin`` (60, the T's half width) of a box, so the straight push
   hits it; the T goes through the gap or around the box.
 * ``"wall"``: a wall across the line (two boxes 400 long, each running past the workspace's
@@ -34,8 +34,8 @@ fixes the obstacles for every episode instead.
   to a random side, straight path blocked; start and goal 200-240 apart.
 
 Every scene leaves a way through: the T at ``gate["centre"]`` with its bar across the gap
-(:meth:`passage_pose`) keeps ``(gap - 120) / 2`` from both boxes (the gaps are at least
-160); ``gate`` (centre, unit direction from start to goal, gap) describes the episode's gate.
+(:meth:`passage_pose`) keeps ``(gap - 120) / 2`` from both boxes (the presets' gaps are at
+least 160; a gap not above 120 is refused); ``gate`` (centre, unit direction from start to goal, gap) describes the episode's gate.
 
 :meth:`body_point_maps` gives points along the T's bar and stem axes as linear maps of the
 observation (:meth:`pusher_point_maps`, points along a push, of the action); kept ``margin`` (about 25 with the default spacing) outside the obstacles they keep
@@ -51,7 +51,7 @@ from __future__ import annotations
 import numpy as np
 import pymunk
 
-from nn2mip.envs.push_t import PushTEnv
+from nn2mip.envs.push_t import BAR, PushTEnv
 from nn2mip.errors import Nn2mipError
 
 OBSTACLE_TYPE = 7  # pymunk collision types: obstacles, the T's shapes, the pusher
@@ -141,6 +141,9 @@ class PushTObstaclesEnv(PushTEnv):
         if min(self.gap) <= 0 or min(self.distance) <= 0 or min(self.half_size) <= 0:
             raise SceneError(f"gap, distance and half_size must be positive; got gap={self.gap}, "
                              f"distance={self.distance}, half_size={self.half_size.tolist()}")
+        if self.fixed_obstacles is None and min(self.gap) <= BAR[0] * self.scale:
+            raise SceneError(f"a gap of {min(self.gap):g} does not let the T ({BAR[0] * self.scale:g} across) "
+                             "through; widen gap")
         self.clearance = float(clearance)
         self.start_margin = float(start_margin)
         self.obstacles: list[np.ndarray] = []

@@ -161,3 +161,5 @@ def test_bad_scene_options_are_refused():
         PushTObstaclesEnv(scene="maze")
     with pytest.raises(Nn2mipError, match="positive"):
         PushTObstaclesEnv(scene="wall", gap=(0.0, 10.0))
+    with pytest.raises(SceneError, match="does not let the T"):
+        PushTObstaclesEnv(scene="narrow_gate", gap=(100.0, 170.0))
