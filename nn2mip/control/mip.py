@@ -5,8 +5,8 @@ writes the cost of :mod:`nn2mip.control.costs` on it (the goal lives in fixed
 variables, so a new goal only moves bounds), and at each step fixes the history window
 (``Program.set_initial``; ``retighten=True`` re-propagates bounds from the new initial
 state, ``False`` only fixes it), warm-starts from the shifted previous plan (optionally
-from an MPPI plan, whichever is cheaper under the model), and solves with a per-step
-time limit and relative gap. When time runs out the solver's incumbent is returned
+from an MPPI plan: the cheaper under the model of those that meet the program's constraints,
+else the cheaper), and solves with a per-step time limit and relative gap. When time runs out the solver's incumbent is returned
 and its gap recorded. Optional constraints:
 
 * ``trust_region=(lo, hi)``: predicted states 1..H stay in the box (e.g. the data's
@@ -30,7 +30,8 @@ choice is recorded in ``last_stats["plan_source"]`` (``"solver"`` or ``"warm_sta
 status (the solver's), objective (MIP), model_objective (the cost of the returned plan by
 a torch rollout: equal to the MIP's for l1/linf, the true squared distance for l2sq),
 best_bound, gap, binaries, relu_binaries, warm_start (its source), warm_objective (the warm
-start's cost under the model: how much the solver improved on it), plan_source.
+start's cost under the model: how much the solver improved on it), warm_feasible (whether it
+meets the constraints), plan_source.
 """
 
 from __future__ import annotations
@@ -190,20 +191,26 @@ class MIPPlanner(Planner):
         else:
             prog.set_initial(states, actions, retighten=False)
         self._set_goal(goal)
-        warm, source = None, None
+        warms = []  # (source, plan): the shifted previous plan, the MPPI plan
         if self.warm_mode is not None and self.previous is not None:
-            warm, source = self.warm_start(), "shift"
+            shifted = self.warm_start()
             if self.action_region is not None:  # the shifted plan may have left the region
-                warm = self.action_region.project_plan(self.model, states, actions, warm)
+                shifted = self.action_region.project_plan(self.model, states, actions, shifted)
+            warms.append(("shift", shifted))
         if self.warm_mode == "mppi":
-            cand = self.warm_planner.plan((states, actions), goal)
-            if warm is None or evaluate(self.model, states, actions, cand[None], self.cost, goal)[0] < \
-                    evaluate(self.model, states, actions, warm[None], self.cost, goal)[0]:
-                warm, source = cand, "mppi"
-        if warm is not None and self.action_values is not None:
-            warm = self.action_values[np.abs(warm[..., None] - self.action_values).argmin(-1)]
-        warm_cost = (None if warm is None else
-                     float(evaluate(self.model, states, actions, np.asarray(warm, float)[None], self.cost, goal)[0]))
+            warms.append(("mppi", self.warm_planner.plan((states, actions), goal)))
+        if self.action_values is not None:
+            warms = [(k, self.action_values[np.abs(w[..., None] - self.action_values).argmin(-1)]) for k, w in warms]
+        warm, source, warm_cost, warm_ok = None, None, None, False
+        if warms:
+            # a warm start that meets the program's constraints is an incumbent from the solver's
+            # first node (and the plan if the solver finds none): the cheapest such, else the cheapest
+            # (a sampler's penalised cost can rank a plan that breaks a hard constraint first)
+            wcost = evaluate(self.model, states, actions, np.stack([np.asarray(w, float) for _, w in warms]),
+                             self.cost, goal)
+            ok = [self._satisfies_constraints(states, actions, np.asarray(w, float), goal) for _, w in warms]
+            i = min(range(len(warms)), key=lambda j: (not ok[j], wcost[j]))
+            (source, warm), warm_cost, warm_ok = warms[i], float(wcost[i]), ok[i]
         # the solver's own overrun (start-up, final LP) is learnt from past steps and taken
         # off the limit, so a step's wall clock stays near time_limit (fair comparisons)
         limit = max(self.time_limit - (time.perf_counter() - t0) - self._overrun, 0.05)
@@ -216,7 +223,7 @@ class MIPPlanner(Planner):
                  "relu_binaries": int(sum(getattr(prog, "binaries_per_step", []) or [])), "warm_start": source,
                  **({"constraint_binaries": int(sum(c["binaries"] for c in self.cost.last_constraint_counts))}
                     if self.cost.constraints else {}),
-                 "warm_objective": warm_cost}
+                 "warm_objective": warm_cost, "warm_feasible": warm_ok if warms else None}
         if sol.status == "infeasible":
             self.last_stats = {**stats, "seconds": time.perf_counter() - t0}
             extra = (f" (terminal_tolerance={self.terminal_tolerance}: the goal may be out of reach in "
@@ -236,7 +243,7 @@ class MIPPlanner(Planner):
             if self.action_values is not None:  # integrality tolerance: snap to the exact values
                 plan = self.action_values[np.abs(plan[..., None] - self.action_values).argmin(-1)]
             cands.append(("solver", plan))
-        if warm is not None and self._satisfies_constraints(states, actions, warm, goal):
+        if warm is not None and warm_ok:
             cands.append(("warm_start", np.asarray(warm, float)))
         if not cands:
             self.last_stats = {**stats, "seconds": time.perf_counter() - t0}

@@ -216,3 +216,46 @@ def test_bad_inputs_are_clear_errors():
         ObstacleConstraint([BOX], np.zeros((3, 4)))
     with pytest.raises(MissingBoundsError):
         constraint().add_to_mip(None, np.zeros((2, 2), dtype=object), None)
+
+
+def test_the_warm_start_that_meets_the_constraint_wins_over_a_cheaper_one_that_breaks_it():
+    """The MIP's warm start: a sampler plan that is cheaper (no penalty here) but runs through the
+    obstacle loses to the shifted previous plan that keeps clear, so the solver starts from an
+    incumbent; with no solution from the solver that plan is returned instead of an error."""
+    model = point_model()
+    con = constraint(0.05, weight=0.0)  # the sampler does not see the obstacle at all
+    y0, goal = np.array([0.0, -0.3]), np.array([0.0, 1.5])
+    hist = (y0[None], np.zeros((0, 2)))
+    through = np.array([[0.0, 0.9], [0.0, 0.9]])  # straight up, through the box
+    around = np.array([[1.0, 0.3], [1.0, 0.3]])  # off to the side, clear
+
+    class Fixed:  # a warm-start planner that always proposes the straight plan
+        def plan(self, history, goal):
+            return through.copy()
+
+        def reset(self):
+            pass
+
+    kw = dict(horizon=H, state_dim=2, action_dim=2, action_low=-1.0, action_high=1.0)
+    p = MIPPlanner(model, state_bounds=(-3.0, 3.0), cost=Cost("l1", constraints=(con,)), gap=0.0,
+                   time_limit=30.0, warm_planner=Fixed(), **kw)
+    assert con.violation(predict(model, *hist, through)) > 0.05  # the preconditions: through breaks it,
+    assert con.violation(predict(model, *hist, around)) == 0.0  # around keeps clear
+    from nn2mip.control.rollout import evaluate
+    costs = evaluate(model, *hist, np.stack([through, around]), p.cost, goal)
+    assert costs[0] < costs[1]  # ... and through is the cheaper under the (penalty-free) cost
+    p.previous = np.array([[0.0, 0.0], [1.0, 0.3]])  # shifted: `around`
+
+    class NoSolution:
+        status, actions, objective, best_bound, gap, seconds, message = "no_solution", None, None, None, None, 0.1, ""
+
+    p.program.solve = lambda **kw: NoSolution()
+    plan = p.plan(hist, goal)
+    st = p.last_stats
+    assert st["warm_start"] == "shift" and st["warm_feasible"] is True and st["plan_source"] == "warm_start"
+    np.testing.assert_allclose(plan, around)
+    # with only the breaking plan on offer there is no feasible warm start: a clear error, not that plan
+    p.previous = None
+    with pytest.raises(Exception, match="no feasible warm start"):
+        p.plan(hist, goal)
+    assert p.last_stats["warm_start"] == "mppi" and p.last_stats["warm_feasible"] is False
