@@ -4,7 +4,8 @@ The planner of ``examples/push_obstacles.py`` (the obstacle experiment's model, 
 obstacle rows and MPPI warm start, :func:`nn2mip.experiments.obstacles.build_planner`) plans once
 from the start state of each of ``--scenes`` scenes of ``--scene`` with every configuration
 ``H:formulation`` of ``--configs``, ``--time-limit`` seconds a step. Per configuration: how often
-CBC had an incumbent of its own, how often its plan beat the warm start, proved optimal, the
+CBC had an incumbent at the limit (its own or the warm start it was given), how often its plan
+was taken over the warm start, proved optimal, the
 median gap at the limit, and the summed cost under the model of the returned plans (a plan that
 could not be made counts as missing). The baseline is the first configuration of each horizon
 (costs over different horizons do not compare); the others of that horizon are reported as
@@ -86,7 +87,7 @@ def main(argv=None) -> int:
         print(json.dumps({
             "bench": "obstacle_mip_steps", "scene": a.scene, "horizon": H, "formulation": form,
             "time_limit": a.time_limit, "margin": a.margin, "relus": relus, "scenes": a.scenes,
-            "own_incumbent": sum(r["status"] in ("optimal", "feasible") for r in rows),
+            "incumbent": sum(r["status"] in ("optimal", "feasible") for r in rows),
             "solver_plan_taken": sum(r["source"] == "solver" for r in rows),
             "optimal": sum(r["status"] == "optimal" for r in rows),
             "no_plan": sum(r["cost"] is None for r in rows),
