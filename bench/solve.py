@@ -11,11 +11,15 @@ must agree on the optimum where two prove one: ``disagreements`` counts the exce
 
 Models (trained here in seconds, as bench/formulations.py does): ``push24`` (push_t,
 DynamicsMLP hidden 12,12), ``push15`` (hidden 8,7), ``cartpole16`` (CartPole-v1, hidden 8,8,
-discrete actions). Bounds: ``symbolic`` (the default per-step pipeline) and ``lp`` (the
+discrete actions), ``sort3`` (the sorting GNN with 8 ReLUs, lowered for N = 3 objects, trained
+in about a minute by the sorting experiments' chain, ``bench/sorting_task.py``: start scenes are
+seeded resets, the goal every object at its colour's goal centre, and every push is held to the
+sorting action region, one selector binary per object and step). Bounds: ``symbolic`` (the default per-step pipeline) and ``lp`` (the
 default plus LP-based tightening, ``LpBounds``, on every step's graph).
 
     python bench/solve.py -o runs/solve.json --plot results/solve/solve.png     # the full grid: hours
     python bench/solve.py --models push24 --horizons 1,2,5 --problems 5 --cap 10 -o runs/solve_small.json
+    python bench/solve.py --models sort3 --horizons 1,2,3,5,8 --problems 20 --cap 10 --solvers cbc
     python bench/solve.py --quick                                               # a one-minute smoke run
 """
 
@@ -32,7 +36,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/sorting_task.py
+
 MODELS = {"push24": ("push_t", (12, 12)), "push15": ("push_t", (8, 7)), "cartpole16": ("cartpole", (8, 8))}
+SORTING_MODELS = {"sort3": 3}  # name -> objects the sorting GNN is lowered for
 
 
 def train(task: str, hidden, transitions: int, seconds: float, seed: int = 0):
@@ -69,7 +76,9 @@ def step_passes_for(bounds: str):
     raise SystemExit(f"unknown bounds setting {bounds!r}; choose symbolic or lp")
 
 
-def build(model, problem, H, boxes, formulation, bounds, action_values):
+def build(model, problem, H, boxes, formulation, bounds, action_values, lower_options=None, region=None):
+    """The problem's MIP; ``lower_options`` go to ``nn2mip.compile`` (the GNN's ``n_objects``),
+    ``region`` (a sorting action region) adds its rows (``sorting_task.add_region``)."""
     import nn2mip
 
     y0, goal = problem
@@ -77,8 +86,12 @@ def build(model, problem, H, boxes, formulation, bounds, action_values):
     c0 = time.perf_counter()
     prog = nn2mip.compile(model, horizon=H, state_dim=y0.size, action_dim=ab[0].size, state_bounds=sb,
                           action_bounds=ab, action_values=action_values, initial=y0, formulation=formulation,
-                          step_passes=step_passes_for(bounds))
+                          step_passes=step_passes_for(bounds), **(lower_options or {}))
     prog.minimize_distance(goal, norm="l1")
+    if region is not None:
+        from sorting_task import add_region
+
+        add_region(prog, region, y0)
     return prog, time.perf_counter() - c0
 
 
@@ -108,9 +121,9 @@ class _quiet_stdout:
         os.close(self._null)
 
 
-def solve_one(prog, solver: str, cap: float) -> dict:
+def solve_one(prog, solver: str, cap: float, threads: int | None = None) -> dict:
     c0, t0 = time.process_time(), time.perf_counter()
-    sol = prog.solve(solver=solver, time_limit=cap)
+    sol = prog.solve(solver=solver, time_limit=cap, threads=threads)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     fin = lambda v: float(v) if v is not None and np.isfinite(v) else None  # noqa: E731
     return {"status": sol.status, "objective": fin(sol.objective), "bound": fin(sol.best_bound),
@@ -141,13 +154,23 @@ def run(args) -> dict:
               "settings": {k: v for k, v in vars(args).items() if k not in ("output", "plot")}, "models": {},
               "cells": [], "problems": []}
     for name in args.models.split(","):
-        task, hidden = MODELS[name]
-        model, ds = train(task, hidden, args.transitions, args.train_seconds)
-        probs, sb, ab = problems(ds, args.problems, 0)
-        values = None
-        if task == "cartpole":
-            values, ab = [0.0, 1.0], (np.zeros(1), np.ones(1))
-        result["models"][name] = {"task": task, "hidden": list(hidden), "relus": int(sum(hidden))}
+        lower, region, values = None, None, None
+        if name in SORTING_MODELS:
+            from sorting_task import sorting_task
+
+            st = sorting_task(SORTING_MODELS[name], args.problems, quick=args.quick)
+            model, probs, sb, ab = st.model, st.problems, st.state_bounds, st.action_bounds
+            lower, region = {"n_objects": st.n_objects}, st.region
+            result["models"][name] = {"task": "sorting", "relus": st.relus, "n_objects": st.n_objects, **st.info}
+        elif name in MODELS:
+            task, hidden = MODELS[name]
+            model, ds = train(task, hidden, args.transitions, args.train_seconds)
+            probs, sb, ab = problems(ds, args.problems, 0)
+            if task == "cartpole":
+                values, ab = [0.0, 1.0], (np.zeros(1), np.ones(1))
+            result["models"][name] = {"task": task, "hidden": list(hidden), "relus": int(sum(hidden))}
+        else:
+            raise SystemExit(f"unknown model {name!r}; choose from {', '.join([*MODELS, *SORTING_MODELS])}")
         for H in [int(h) for h in args.horizons.split(",")]:
             cells: dict = {}
             for k, problem in enumerate(probs):
@@ -156,9 +179,9 @@ def run(args) -> dict:
                     for b in args.bounds.split(","):
                         for s in args.solvers.split(","):
                             try:
-                                prog, compile_s = build(model, problem, H, (sb, ab), f, b, values)
+                                prog, compile_s = build(model, problem, H, (sb, ab), f, b, values, lower, region)
                                 root = root_bound(prog, min(args.cap, 5.0))
-                                rec = {**solve_one(prog, s, args.cap), "root": root, "compile_s": round(compile_s, 3)}
+                                rec = {**solve_one(prog, s, args.cap, args.threads), "root": root, "compile_s": round(compile_s, 3)}
                             except Exception as exc:  # a refusal (e.g. a formulation a solver lacks) is a row
                                 rec = {"status": "error", "objective": None, "bound": None, "gap": None,
                                        "wall_s": None, "binaries": None, "root": None,
@@ -214,22 +237,26 @@ def plot(result: dict, path: Path) -> None:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--models", default="push24,push15,cartpole16")
+    ap.add_argument("--models", help="of push24, push15, cartpole16, sort3 (default: the first three; --quick: push24)")
     ap.add_argument("--horizons", default="1,2,3,5,8")
     ap.add_argument("--problems", type=int, default=20)
     ap.add_argument("--solvers", default="cbc,highs")
     ap.add_argument("--formulations", default="all", help="'all' (every registered formulation) or a list")
     ap.add_argument("--bounds", default="symbolic,lp")
     ap.add_argument("--cap", type=float, default=60.0, help="seconds per solve")
+    ap.add_argument("--threads", type=int, default=1, help="solver threads (default 1: the machine is shared)")
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=20.0)
-    ap.add_argument("--quick", action="store_true", help="push24, H in {1, 2}, 2 problems, CBC, 5 s cap")
+    ap.add_argument("--quick", action="store_true", help="H in {1, 2}, 2 problems, CBC, 5 s cap, a small model "
+                                                         "(push24 unless --models names others)")
     ap.add_argument("-o", "--output")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
     if args.quick:
-        args.models, args.horizons, args.problems, args.solvers, args.cap = "push24", "1,2", 2, "cbc", 5.0
+        args.models = args.models or "push24"
+        args.horizons, args.problems, args.solvers, args.cap = "1,2", 2, "cbc", 5.0
         args.train_seconds, args.transitions = 3.0, 1000
+    args.models = args.models or "push24,push15,cartpole16"
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     result = run(args)

@@ -3,6 +3,7 @@
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "search_advantage.py"
@@ -33,3 +34,53 @@ def test_ratios_are_per_problem_sampler_over_mip(bench):
     assert r["cem"]["problems"] == 1 and r["cem"]["mean"] == pytest.approx(0.5)
     assert r["gd"] is None
     assert r["mip_proven_optimal_share"] == pytest.approx(0.5)
+
+
+def test_gain_ratio_is_over_holding_still(bench):
+    """gain = (still - sampler) / (still - MIP), only where the MIP gains anything."""
+    rows = [{"planner": "mip", "problem": 0, "objective": 6.0, "still_cost": 10.0, "status": "optimal", "seconds": 1},
+            {"planner": "mip", "problem": 1, "objective": 5.0, "still_cost": 5.0, "status": "optimal", "seconds": 1},
+            {"planner": "mppi", "problem": 0, "objective": 8.0, "still_cost": 10.0},
+            {"planner": "mppi", "problem": 1, "objective": 5.0, "still_cost": 5.0}]
+    r = bench.ratios(rows, boot=100)
+    assert r["mppi"]["problems"] == 2  # the cost ratio counts both
+    assert r["mppi"]["gain"]["problems"] == 1  # problem 1: the MIP gains nothing, no gain ratio
+    assert r["mppi"]["gain"]["mean"] == pytest.approx(0.5)
+
+
+def test_sorting_rows_keep_every_plan_in_the_push_region(bench, small_sorting_task):
+    """plan_all with the sorting push region: every planner's plan lies in it (rows in the MIP,
+    projection for the samplers), each row records it, and where the MIP proves its optimum no
+    sampler's plan costs less under the model."""
+    task = small_sorting_task(2, problems=2)
+    probs = [((y0[None], np.zeros((0, 4))), goal) for y0, goal in task.problems]
+    rows = bench.plan_all(task.model, task.setup(), probs, 1, 0.3, "bigm", 0, ("mppi", "gd"), task.region)
+    assert len(rows) == 3 * 2 and all(r["error"] is None for r in rows)
+    assert all(r["region_violation"] <= 1e-5 for r in rows)
+    mip = {r["problem"]: r for r in rows if r["planner"] == "mip"}
+    for r in rows:
+        m = mip[r["problem"]]
+        assert r["still_cost"] == pytest.approx(float(np.abs(probs[r["problem"]][0][0][-1] - probs[r["problem"]][1])
+                                                      .sum()))
+        if m["status"] == "optimal":
+            assert m["objective"] <= r["objective"] + 1e-6 * (1 + abs(r["objective"]))
+    summary = bench.ratios(rows, boot=100)
+    assert summary["max_region_violation"] <= 1e-5 and 0.0 <= summary["mip_solver_plan_share"] <= 1.0
+
+
+def test_sorting_refuses_bab(bench):
+    with pytest.raises(SystemExit, match="bab"):
+        bench.main(["--task", "sorting", "--planners", "mppi,bab", "--horizons", "1", "--goals", "1"])
+
+
+@pytest.mark.slow
+def test_quick_sorting_run(bench, tmp_path, monkeypatch):
+    """The whole --task sorting path at --quick size (trains the quick GNN under tmp_path)."""
+    monkeypatch.chdir(tmp_path)
+    res = bench.main(["--quick", "--task", "sorting", "--plot", str(tmp_path / "f.png")])
+    assert res["task"] == "sorting" and res["model"]["n_objects"] == 3
+    assert [c["horizon"] for c in res["cases"]] == [1, 2]
+    for c in res["cases"]:
+        assert {"mppi", "cem", "gd"} <= {k for k, v in c["ratios"].items() if v}
+        assert c["ratios"]["max_region_violation"] <= 1e-5
+    assert (tmp_path / "f.png").stat().st_size > 0

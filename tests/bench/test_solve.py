@@ -43,3 +43,45 @@ def test_root_bound_is_a_valid_bound_below_the_optimum(bench):
     sol = prog.solve(time_limit=30)
     assert sol.status == "optimal"
     assert root <= sol.objective + 1e-7
+
+
+def test_sorting_build_holds_pushes_to_the_region_and_stays_exact(bench, small_sorting_task):
+    """build() with the GNN's lowering options and the push region: the solve is optimal, its
+    objective the torch cost of its plan, the root bound below it, and the region binds (the
+    optimum is no better than the unrestricted one)."""
+    import numpy as np
+
+    from nn2mip.control.costs import Cost
+    from nn2mip.control.rollout import evaluate, predict
+
+    task = small_sorting_task(2)
+    problem = task.problems[1]
+    boxes = (task.state_bounds, task.action_bounds)
+    prog, _ = bench.build(task.model, problem, 2, boxes, "bigm", "symbolic", None, {"n_objects": 2}, task.region)
+    root = bench.root_bound(prog, 5.0)
+    rec = bench.solve_one(prog, "cbc", 60.0, threads=1)
+    assert rec["status"] == "optimal" and rec["binaries"] >= 2 * 2  # the selectors at least
+    assert root <= rec["objective"] + 1e-7
+    plan = np.asarray(prog.solve(solver="cbc", time_limit=60).actions, float).reshape(2, 4)
+    y0, goal = problem
+    hist = (y0[None], np.zeros((0, 4)))
+    assert evaluate(task.model, *hist, plan[None], Cost("l1"), goal)[0] == pytest.approx(rec["objective"], abs=1e-6)
+    assert np.max(task.region.violation(predict(task.model, *hist, plan)[:-1], plan)) <= 1e-5
+    free, _ = bench.build(task.model, problem, 2, boxes, "bigm", "symbolic", None, {"n_objects": 2})
+    assert bench.solve_one(free, "cbc", 60.0)["objective"] <= rec["objective"] + 1e-6
+
+
+def test_unknown_model_name_is_refused(bench):
+    with pytest.raises(SystemExit, match="unknown model 'push99'"):
+        bench.main(["--models", "push99", "--horizons", "1", "--problems", "1"])
+
+
+@pytest.mark.slow
+def test_quick_run_of_the_sorting_model(bench, tmp_path, monkeypatch):
+    """The whole sort3 path at --quick size (a minute: trains the quick GNN under tmp_path)."""
+    monkeypatch.chdir(tmp_path)
+    res = bench.main(["--quick", "--models", "sort3", "--formulations", "bigm", "--bounds", "symbolic"])
+    assert res["models"]["sort3"]["n_objects"] == 3 and res["models"]["sort3"]["relus"] <= 8
+    assert {c["horizon"] for c in res["cells"]} == {1, 2}
+    assert all(not c["errors"] for c in res["cells"])
+    assert sum(p["disagreements"] for p in res["problems"]) == 0
