@@ -14,8 +14,9 @@ DynamicsMLP hidden 12,12), ``push15`` (hidden 8,7), ``cartpole16`` (CartPole-v1,
 discrete actions), ``sort3`` (the sorting GNN with 8 ReLUs, lowered for N = 3 objects, trained
 in about a minute by the sorting experiments' chain, ``bench/sorting_task.py``: start scenes are
 seeded resets, the goal every object at its colour's goal centre, and every push is held to the
-sorting action region, one selector binary per object and step). Bounds: ``symbolic`` (the default per-step pipeline) and ``lp`` (the
-default plus LP-based tightening, ``LpBounds``, on every step's graph).
+sorting action region, one selector binary per object and step). Bounds: ``symbolic`` (the
+default per-step pipeline) and ``lp`` (the default plus LP-based tightening, ``LpBounds``, on
+every step's graph).
 
     python bench/solve.py -o runs/solve.json --plot results/solve/solve.png     # the full grid: hours
     python bench/solve.py --models push24 --horizons 1,2,5 --problems 5 --cap 10 -o runs/solve_small.json
