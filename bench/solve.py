@@ -11,7 +11,10 @@ must agree on the optimum where two prove one: ``disagreements`` counts the exce
 
 Models (trained here in seconds, as bench/formulations.py does): ``push24`` (push_t,
 DynamicsMLP hidden 12,12), ``push15`` (hidden 8,7), ``cartpole16`` (CartPole-v1, hidden 8,8,
-discrete actions). Bounds: ``symbolic`` (the default per-step pipeline) and ``lp`` (the
+discrete actions), ``sort3`` (the sorting GNN with 8 ReLUs, lowered for N = 3 objects, trained
+in about a minute by the sorting experiments' chain, ``bench/sorting_task.py``: start scenes are
+seeded resets, the goal every object at its colour's goal centre, and every push is held to the
+sorting action region, one selector binary per object and step). Bounds: ``symbolic`` (the default per-step pipeline) and ``lp`` (the
 default plus LP-based tightening, ``LpBounds``, on every step's graph), ``step-lp`` and
 ``horizon-lp`` (``compile(..., bound_budget=--bound-budget, bound_scope=step | horizon)``: LPs over
 each step's window box, or over one LP of the whole unroll). The LP seconds count towards the
@@ -19,6 +22,7 @@ time to a proof.
 
     python bench/solve.py -o runs/solve.json --plot results/solve/solve.png     # the full grid: hours
     python bench/solve.py --models push24 --horizons 1,2,5 --problems 5 --cap 10 -o runs/solve_small.json
+    python bench/solve.py --models sort3 --horizons 1,2,3,5,8 --problems 20 --cap 10 --solvers cbc
     python bench/solve.py --quick                                               # a one-minute smoke run
 
 References (``--configs`` lists ``solver:formulation[:bounds]`` cells instead of the product of
@@ -59,7 +63,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/sorting_task.py
+
 MODELS = {"push24": ("push_t", (12, 12)), "push15": ("push_t", (8, 7)), "cartpole16": ("cartpole", (8, 8))}
+SORTING_MODELS = {"sort3": 3}  # name -> objects the sorting GNN is lowered for
 
 
 def train(task: str, hidden, transitions: int, seconds: float, seed: int = 0, epochs: int | None = None):
@@ -112,7 +119,10 @@ NN2MIP_SOLVERS = ("cbc", "highs", "gurobi", "highspy", "cbc-warm")
 WARM_OPTIONS = {"cuts": 0, "cbc:heur": "off"}
 
 
-def build(model, problem, H, boxes, formulation, bounds, action_values, solver="cbc"):
+def build(model, problem, H, boxes, formulation, bounds, action_values, lower_options=None, region=None,
+          solver="cbc"):
+    """The problem's MIP; ``lower_options`` go to ``nn2mip.compile`` (the GNN's ``n_objects``),
+    ``region`` (a sorting action region) adds its rows (``sorting_task.add_region``)."""
     import nn2mip
 
     y0, goal = problem
@@ -122,8 +132,12 @@ def build(model, problem, H, boxes, formulation, bounds, action_values, solver="
                           action_bounds=ab, action_values=action_values, initial=y0, formulation=formulation,
                           step_passes=step_passes_for(bounds), solver="cbc" if solver in ("highspy", "cbc-warm") else solver,
                           **({"bound_budget": BOUND_BUDGET[0], "bound_scope": bounds.split("-")[0]}
-                             if bounds in ("horizon-lp", "step-lp") else {}))
+                             if bounds in ("horizon-lp", "step-lp") else {}), **(lower_options or {}))
     prog.minimize_distance(goal, norm="l1")
+    if region is not None:
+        from sorting_task import add_region
+
+        add_region(prog, region, y0)
     return prog, time.perf_counter() - c0
 
 
@@ -176,7 +190,8 @@ def mppi_plan(model, problem, H, boxes, seed: int = 0):
     return plan, time.perf_counter() - t0
 
 
-def solve_one(prog, solver: str, cap: float, gap: float = 1e-4, warm_start=None, options=None) -> dict:
+def solve_one(prog, solver: str, cap: float, gap: float = 1e-4, warm_start=None, options=None,
+              threads: int = 1) -> dict:
     """nn2mip's solve on one thread; Gurobi's size-limited licence refusing the model is status
     ``too_large``, a missing gurobipy or licence ``unavailable`` (neither is a solver failure)."""
     from nn2mip.errors import SolverError
@@ -191,7 +206,7 @@ def solve_one(prog, solver: str, cap: float, gap: float = 1e-4, warm_start=None,
             m = prog.model
             gurobi.env()  # SolverError when gurobipy or its licence is missing
             gurobi.check_fits(m.num_cols, m.num_rows, m.num_int)
-        sol = prog.solve(solver=solver, time_limit=cap, gap=gap, threads=1, warm_start=warm_start,
+        sol = prog.solve(solver=solver, time_limit=cap, gap=gap, threads=threads, warm_start=warm_start,
                          solver_options=options)
     except SolverError as exc:
         text = str(exc)
@@ -446,22 +461,25 @@ def parse_configs(args) -> list[tuple[str, str, str]]:
     return out
 
 
-def solve_config(model, problem, H, boxes, values, conf, args) -> dict:
+def solve_config(model, problem, H, boxes, values, conf, args, lower=None, region=None) -> dict:
     f, b, s = conf
     if s in PEERS:
         peer = OmltMpc(model, problem, H, boxes, f, gap=args.gap)
         rec = peer.solve(args.cap)
         return {**rec, "root": peer.root_bound(), "compile_s": round(peer.build_seconds, 3)}
-    prog, compile_s = build(model, problem, H, boxes, f, b, values, s)
+    if s in PEERS and region is not None:
+        raise SystemExit("OMLT's route has no sorting region")
+    prog, compile_s = build(model, problem, H, boxes, f, b, values, lower, region, solver=s)
     if s == "cbc-warm":
-        if values is not None:
-            raise SystemExit("cbc-warm's MPPI warm start plans continuous actions")
+        if values is not None or region is not None:
+            raise SystemExit("cbc-warm's MPPI warm start plans continuous actions without a region")
         plan, plan_s = mppi_plan(model, problem, H, boxes)
-        rec = solve_one(prog, "cbc", args.cap, args.gap, warm_start=plan, options=WARM_OPTIONS)
+        rec = solve_one(prog, "cbc", args.cap, args.gap, warm_start=plan, options=WARM_OPTIONS,
+                        threads=getattr(args, "threads", 1))
         rec["bounds_s"] = round(rec.get("bounds_s", 0.0) + plan_s, 3)
         rec["warm_s"] = round(plan_s, 3)
     else:
-        rec = solve_one(prog, s, args.cap, args.gap)
+        rec = solve_one(prog, s, args.cap, args.gap, threads=getattr(args, "threads", 1))
     root = None
     if rec["status"] not in ("too_large", "unavailable") and f != "gurobi-max":  # its max_ rows are not in an LP
         root = root_bound(prog, min(args.cap, 5.0))
@@ -507,23 +525,34 @@ def run(args) -> dict:
               "versions": versions(), "configs": ["/".join(c) for c in configs], "models": {},
               "cells": [], "problems": []}
     for name in args.models.split(","):
-        task, hidden = MODELS[name]
-        model, ds, epochs = train(task, hidden, args.transitions, args.train_seconds, epochs=args.train_epochs)
-        probs, sb, ab = problems(ds, args.problems, 0)
-        values = None
-        if task == "cartpole":
-            values, ab = [0.0, 1.0], (np.zeros(1), np.ones(1))
-        result["models"][name] = {"task": task, "hidden": list(hidden), "relus": int(sum(hidden)), "epochs": epochs}
+        lower, region, values = None, None, None
+        if name in SORTING_MODELS:
+            from sorting_task import sorting_task
+
+            st = sorting_task(SORTING_MODELS[name], args.problems, quick=args.quick)
+            model, probs, sb, ab = st.model, st.problems, st.state_bounds, st.action_bounds
+            lower, region = {"n_objects": st.n_objects}, st.region
+            result["models"][name] = {"task": "sorting", "relus": st.relus, "n_objects": st.n_objects, **st.info}
+        elif name in MODELS:
+            task, hidden = MODELS[name]
+            model, ds, epochs = train(task, hidden, args.transitions, args.train_seconds, epochs=args.train_epochs)
+            probs, sb, ab = problems(ds, args.problems, 0)
+            if task == "cartpole":
+                values, ab = [0.0, 1.0], (np.zeros(1), np.ones(1))
+            result["models"][name] = {"task": task, "hidden": list(hidden), "relus": int(sum(hidden)),
+                                      "epochs": epochs}
+        else:
+            raise SystemExit(f"unknown model {name!r}; choose from {', '.join([*MODELS, *SORTING_MODELS])}")
         for H in [int(h) for h in args.horizons.split(",")]:
             cells: dict = {}
             for k, problem in enumerate(probs):
                 recs = []
                 for j in range(len(configs)):  # the order rotates: a shared machine's load falls on all alike
                     conf = configs[(k + j) % len(configs)]
-                    if conf[2] in PEERS and values is not None:
-                        continue  # OMLT's route takes continuous actions only
+                    if conf[2] in PEERS and (values is not None or region is not None):
+                        continue  # OMLT's route takes continuous actions without a region only
                     try:
-                        rec = solve_config(model, problem, H, (sb, ab), values, conf, args)
+                        rec = solve_config(model, problem, H, (sb, ab), values, conf, args, lower, region)
                     except Exception as exc:  # a refusal is a row
                         rec = {"status": "error", "objective": None, "bound": None, "gap": None,
                                "wall_s": None, "binaries": None, "root": None,
@@ -759,7 +788,7 @@ def merge(args) -> dict:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--models", default="push24,push15,cartpole16")
+    ap.add_argument("--models", help="of push24, push15, cartpole16, sort3 (default: the first three; --quick: push24)")
     ap.add_argument("--horizons", default="1,2,3,5,8")
     ap.add_argument("--problems", type=int, default=20)
     ap.add_argument("--solvers", default="cbc,highs")
@@ -773,10 +802,12 @@ def main(argv=None) -> dict:
                     "instead of the product of --solvers, --formulations and --bounds")
     ap.add_argument("--gap", type=float, default=1e-4, help="relative MIP gap of every solve")
     ap.add_argument("--cap", type=float, default=60.0, help="seconds per solve")
+    ap.add_argument("--threads", type=int, default=1, help="solver threads (default 1: the machine is shared)")
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=20.0)
     ap.add_argument("--train-epochs", type=int, help="train exactly this many epochs (instead of --train-seconds)")
-    ap.add_argument("--quick", action="store_true", help="push24, H in {1, 2}, 2 problems, CBC, 5 s cap")
+    ap.add_argument("--quick", action="store_true", help="H in {1, 2}, 2 problems, CBC, 5 s cap, a small model "
+                                                         "(push24 unless --models names others)")
     ap.add_argument("-o", "--output")
     ap.add_argument("--plot")
     ap.add_argument("--merge", nargs="+", metavar="JSON",
@@ -786,8 +817,10 @@ def main(argv=None) -> dict:
     if args.merge:
         return merge(args)
     if args.quick:
-        args.models, args.horizons, args.problems, args.solvers, args.cap = "push24", "1,2", 2, "cbc", 5.0
+        args.models = args.models or "push24"
+        args.horizons, args.problems, args.solvers, args.cap = "1,2", 2, "cbc", 5.0
         args.train_seconds, args.transitions = 3.0, 1000
+    args.models = args.models or "push24,push15,cartpole16"
     torch.set_num_threads(1)
     BOUND_BUDGET[0] = args.bound_budget
     t0 = time.perf_counter()
