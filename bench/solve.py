@@ -352,7 +352,7 @@ class OmltMpc:
         self.opt.config.load_solution = False
         self.opt.config.stream_solver = False
         self.opt.config.mip_gap = float(gap)
-        self.opt.highs_options = {"threads": 1}
+        self.opt.highs_options = highs_threads()
         self.opt.set_instance(m)
         self.model, self.H, self.a = m, H, a
         self.binaries = sum(1 for v in m.component_data_objects(pyo.Var) if v.is_binary() and not v.fixed)
@@ -392,18 +392,26 @@ class OmltMpc:
         pyo.TransformationFactory("core.relax_integer_vars").apply_to(lp)
         opt = Highs()
         opt.config.load_solution = False
-        opt.highs_options = {"threads": 1}
+        opt.highs_options = highs_threads()
         res = opt.solve(lp)
         return _fin(res.best_feasible_objective) if res.termination_condition == TC.optimal else None
 
 
+def highs_threads() -> dict:
+    """appsi's HiGHS on one thread where this process's scheduler allows it."""
+    from nn2mip.solvers.highs import highspy_threads_option
+
+    return highspy_threads_option(1)
+
+
 def plan_cost(model, problem, actions) -> float:
     """The true L1 cost of ``actions`` (H, m) under the torch model from the problem's start."""
+    from nn2mip.control.rollout import predict
+
     y0, goal = problem
-    with torch.no_grad():
-        states = model.rollout(torch.as_tensor(np.asarray(y0, float))[None], None,
-                               torch.as_tensor(np.asarray(actions, float)))
-    return float(np.abs(states.numpy() - np.asarray(goal, float)).sum())
+    acts = np.asarray(actions, float)
+    states = predict(model, np.asarray(y0, float)[None], np.zeros((0, acts.shape[-1])), acts)[1:]
+    return float(np.abs(states - np.asarray(goal, float)).sum())
 
 
 # ---------------------------------------------------------------- the grid

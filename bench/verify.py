@@ -99,7 +99,9 @@ class OmltMargins:
         self.opt = Highs()
         self.opt.config.load_solution = False
         self.opt.config.stream_solver = False
-        self.opt.highs_options = {"threads": 1}
+        from nn2mip.solvers.highs import highspy_threads_option
+
+        self.opt.highs_options = highspy_threads_option(1)  # {} where the scheduler runs another count
         self.opt.set_instance(m)
         self.model, self.in_keys, self.out_keys = m, keys, sorted(m.nn.outputs.keys())
         self.build_seconds = time.perf_counter() - t0

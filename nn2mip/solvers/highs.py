@@ -83,3 +83,17 @@ def set_option(model: mip.Model, key: str, val) -> None:
         setter(key, int(val) if isinstance(val, bool) else val)
     except Exception as exc:
         raise SolverError(f"HiGHS refused option {key}={val!r} ({exc})") from exc
+
+
+def highspy_threads_option(threads: int = 1) -> dict:
+    """``{"threads": threads}`` for a highspy-based solve (appsi's HiGHS, a raw ``highspy.Highs``),
+    or ``{}`` when this process's HiGHS scheduler already runs another thread count: the
+    scheduler is process-wide and fixed by the first run, and HiGHS then refuses every run that
+    asks for a different count (appsi reports ``TerminationCondition.unknown``)."""
+    import highspy
+
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("threads", int(threads))
+    h.addVar(0.0, 1.0)
+    return {"threads": int(threads)} if h.run() != highspy.HighsStatus.kError else {}

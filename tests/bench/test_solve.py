@@ -126,7 +126,7 @@ def test_gurobi_reference_agrees_with_cbc(bench, formulation):
     _gurobi_or_skip()
     model, H = _dyn(3), 2
     sol, _ = _nn2mip_optimum(bench, model, H)
-    prog, _ = bench.build(model, PROBLEM, H, BOXES, formulation, "symbolic", None, "gurobi")
+    prog, _ = bench.build(model, PROBLEM, H, BOXES, formulation, "symbolic", None, solver="gurobi")
     rec = bench.solve_one(prog, "gurobi", 60.0, 1e-6)
     assert rec["status"] == "optimal"
     assert rec["objective"] == pytest.approx(sol.objective, rel=1e-5, abs=1e-6)
@@ -142,7 +142,7 @@ def test_gurobi_too_large_for_the_licence_is_a_row_not_a_failure(bench):
         pytest.skip("this Gurobi licence is not size-limited: no model is too large for it")
     torch.manual_seed(0)
     model = DynamicsMLP(2, 1, hidden=(64, 64)).double().eval()
-    prog, _ = bench.build(model, PROBLEM, 12, BOXES, "bigm", "symbolic", None, "gurobi")
+    prog, _ = bench.build(model, PROBLEM, 12, BOXES, "bigm", "symbolic", None, solver="gurobi")
     assert prog.model.num_cols > gurobi.RESTRICTED_LIMITS["variables"]
     rec = bench.solve_one(prog, "gurobi", 5.0)
     assert rec["status"] == "too_large" and rec["note"] == "too large for the licence"
