@@ -63,7 +63,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/sorting_task.py
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/sorting_task.py, bench/formulations.py
+from formulations import push_problems as problems  # noqa: E402  (dataset start/goal pairs, 10 % margin boxes)
 
 MODELS = {"push24": ("push_t", (12, 12)), "push15": ("push_t", (8, 7)), "cartpole16": ("cartpole", (8, 8))}
 SORTING_MODELS = {"sort3": 3}  # name -> objects the sorting GNN is lowered for
@@ -82,17 +83,6 @@ def train(task: str, hidden, transitions: int, seconds: float, seed: int = 0, ep
         epochs = max(1, int(seconds / max(time.perf_counter() - t0, 1e-3)))
     model, _ = train_dynamics(ds, hidden=hidden, epochs=epochs, rollout=2, progress=False, seed=seed)
     return model.double().eval(), ds, epochs
-
-
-def problems(ds, count: int, seed: int):
-    """``count`` (start, goal) pairs of dataset states, and the state/action boxes (10 % margin)."""
-    rng = np.random.default_rng(seed)
-    obs = ds.obs.reshape(-1, ds.obs.shape[-1])
-    acts = ds.actions.reshape(-1, ds.actions.shape[-1])
-    picks = rng.choice(obs.shape[0], size=(count, 2), replace=False)
-    lo, hi = obs.min(0), obs.max(0)
-    m = 0.1 * (hi - lo)
-    return [(obs[i], obs[j]) for i, j in picks], (lo - m, hi + m), (acts.min(0), acts.max(0))
 
 
 def step_passes_for(bounds: str):
@@ -315,6 +305,8 @@ class OmltMpc:
         from omlt.neuralnet import ReluBigMFormulation, ReluPartitionFormulation
         from pyomo.contrib.appsi.solvers import Highs
 
+        from nn2mip.solvers.highs import highspy_threads_option
+
         t0 = time.perf_counter()
         y0, goal = (np.asarray(v, dtype=float) for v in problem)
         (slo, shi), (alo, ahi) = boxes
@@ -352,7 +344,7 @@ class OmltMpc:
         self.opt.config.load_solution = False
         self.opt.config.stream_solver = False
         self.opt.config.mip_gap = float(gap)
-        self.opt.highs_options = highs_threads()
+        self.opt.highs_options = highspy_threads_option(1)  # {} where the scheduler runs another count
         self.opt.set_instance(m)
         self.model, self.H, self.a = m, H, a
         self.binaries = sum(1 for v in m.component_data_objects(pyo.Var) if v.is_binary() and not v.fixed)
@@ -388,20 +380,15 @@ class OmltMpc:
         from pyomo.contrib.appsi.base import TerminationCondition as TC
         from pyomo.contrib.appsi.solvers import Highs
 
+        from nn2mip.solvers.highs import highspy_threads_option
+
         lp = self.model.clone()
         pyo.TransformationFactory("core.relax_integer_vars").apply_to(lp)
         opt = Highs()
         opt.config.load_solution = False
-        opt.highs_options = highs_threads()
+        opt.highs_options = highspy_threads_option(1)
         res = opt.solve(lp)
         return _fin(res.best_feasible_objective) if res.termination_condition == TC.optimal else None
-
-
-def highs_threads() -> dict:
-    """appsi's HiGHS on one thread where this process's scheduler allows it."""
-    from nn2mip.solvers.highs import highspy_threads_option
-
-    return highspy_threads_option(1)
 
 
 def plan_cost(model, problem, actions) -> float:
@@ -514,14 +501,12 @@ def one_thread_highspy() -> None:
     a later run asking for another count fails ("the scheduler has already been initialized"):
     nn2mip's LP bounds run highspy with the default, so the bench sets it first."""
     try:
-        import highspy
+        import highspy  # noqa: F401
     except ImportError:
         return
-    h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("threads", 1)
-    h.addVar(0.0, 1.0)
-    h.run()
+    from nn2mip.solvers.highs import highspy_threads_option
+
+    highspy_threads_option(1)  # its probe run is the scheduler's first
 
 
 def run(args) -> dict:

@@ -78,24 +78,24 @@ def dense(W) -> np.ndarray:
     return W.toarray() if sp.issparse(W) else np.asarray(W)
 
 
+def _used(W, axis: int) -> np.ndarray:
+    """Per column (``axis=0``) or row (``axis=1``): whether it has a nonzero entry."""
+    if sp.issparse(W):
+        out = np.zeros(W.shape[1 - axis], bool)
+        c = sp.coo_array(W)
+        out[(c.col if axis == 0 else c.row)[c.data != 0]] = True
+        return out
+    return np.any(W != 0, axis=axis)
+
+
 def used_cols(W) -> np.ndarray:
     """Per column: whether it has a nonzero entry."""
-    if sp.issparse(W):
-        out = np.zeros(W.shape[1], bool)
-        c = sp.coo_array(W)
-        out[c.col[c.data != 0]] = True
-        return out
-    return np.any(W != 0, axis=0)
+    return _used(W, 0)
 
 
 def used_rows(W) -> np.ndarray:
     """Per row: whether it has a nonzero entry."""
-    if sp.issparse(W):
-        out = np.zeros(W.shape[0], bool)
-        c = sp.coo_array(W)
-        out[c.row[c.data != 0]] = True
-        return out
-    return np.any(W != 0, axis=1)
+    return _used(W, 1)
 
 
 def pos_neg(W):

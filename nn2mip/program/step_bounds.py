@@ -90,15 +90,28 @@ def bigm_spread(graph: Graph) -> tuple[int, float]:
     return count, spread
 
 
+def _start_record(graph: Graph) -> dict:
+    """A step's record before its LPs: binaries and big-M spread as they are."""
+    b0, r0 = bigm_spread(graph)
+    return dict(seconds=0.0, lps=0, tightened=0, stabilised=0, stopped=None, binaries_before=b0,
+                binaries_after=b0, bigm_range_before=r0, bigm_range_after=r0)
+
+
+def _finish_record(rec: dict, graph: Graph, stats: dict, t0: float) -> None:
+    """Fill ``rec`` in from the LpBounds run's ``stats`` and the tightened ``graph``."""
+    b1, r1 = bigm_spread(graph)
+    rec.update(seconds=time.perf_counter() - t0, lps=stats["lps"], tightened=stats["tightened"],
+               stabilised=stats["stabilised"], stopped=stats["stopped"], binaries_after=b1, bigm_range_after=r1)
+
+
 def lp_tighten(graph: Graph, seconds: float, solver: str = "highspy") -> tuple[Graph, dict]:
     """Run LpBounds (its LPs on ``solver``) for at most ``seconds`` (then StableRelu) on ``graph``;
     returns the graph and the step's record (``lps``, ``tightened``, ``stabilised``, ``stopped``,
     widths)."""
     from nn2mip.passes import LpBounds, StableRelu
 
-    b0, r0 = bigm_spread(graph)
-    rec = dict(seconds=0.0, lps=0, tightened=0, stabilised=0, stopped=None, binaries_before=b0,
-               binaries_after=b0, bigm_range_before=r0, bigm_range_after=r0)
+    rec = _start_record(graph)
+    b0 = rec["binaries_before"]
     if seconds <= 0 or b0 == 0:
         rec["stopped"] = "budget" if seconds <= 0 and b0 else None
         return graph, rec
@@ -108,10 +121,7 @@ def lp_tighten(graph: Graph, seconds: float, solver: str = "highspy") -> tuple[G
         graph, changed = lp.run(graph)
         if changed:
             graph, _ = StableRelu().run(graph)
-    b1, r1 = bigm_spread(graph)
-    rec.update(seconds=time.perf_counter() - t0, lps=lp.stats["lps"], tightened=lp.stats["tightened"],
-               stabilised=lp.stats["stabilised"], stopped=lp.stats["stopped"], binaries_after=b1,
-               bigm_range_after=r1)
+    _finish_record(rec, graph, lp.stats, t0)
     return graph, rec
 
 
@@ -153,9 +163,7 @@ class HorizonLP:
         returns the graph, the step's record (as :func:`lp_tighten`'s) and its outputs' columns."""
         from nn2mip.passes import LpBounds, StableRelu
 
-        b0, r0 = bigm_spread(graph)
-        rec = dict(seconds=0.0, lps=0, tightened=0, stabilised=0, stopped=None, binaries_before=b0,
-                   binaries_after=b0, bigm_range_before=r0, bigm_range_after=r0)
+        rec = _start_record(graph)
         inputs, start = {}, 0
         for node in graph.inputs:
             size = graph.node(node)["size"]
@@ -169,10 +177,9 @@ class HorizonLP:
             graph, changed, col = lp.tighten_on(self.lp, graph, inputs=inputs, outputs=True)
             if changed:
                 graph, _ = StableRelu().run(graph)
-        b1, r1 = bigm_spread(graph)
-        rec.update(seconds=time.perf_counter() - t0, lps=lp.stats["lps"], tightened=lp.stats["tightened"],
-                   stabilised=lp.stats["stabilised"], stopped=lp.stats["stopped"] if seconds > 0 else "budget",
-                   binaries_after=b1, bigm_range_after=r1)
+        _finish_record(rec, graph, lp.stats, t0)
+        if seconds <= 0:
+            rec["stopped"] = "budget"
         out = np.concatenate([col[o] for o in graph.outputs])
         return graph, rec, out
 
