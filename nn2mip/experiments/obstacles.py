@@ -98,7 +98,9 @@ class ObstaclesConfig:
         "cem": {},
         "gd": {"restarts": 32},
         "mip": {"warm_planner": {"name": "mppi", "time_limit": 0.1, "noise": 0.05, "temperature": 0.01,
-                                 "samples": 1000}}})
+                                 "samples": 1000}},
+        # branch and bound's MPPI warm start takes the tuned MPPI's settings too
+        "bab": {"warm_options": {"noise": 0.05, "temperature": 0.01, "samples": 1000}}})
     solver: str = "cbc"
     seed: int = 0
     workers: int = 2
@@ -164,10 +166,17 @@ class ScenePlanner:
     deepest body point its own predicted states put inside a grown obstacle, beyond its depth at
     the plan's start (``audit``: 0 when the plan keeps clear under the model, the constraint's
     :meth:`~nn2mip.control.obstacles.ObstacleConstraint.violation`) and the MIP's status and
-    obstacle binaries."""
+    obstacle binaries.
+
+    A plan call that fails (e.g. CBC found no plan and no warm start met the constraints) makes
+    :func:`~nn2mip.control.mpc.run_episode` carry on with the previous plan shifted by one step
+    (this experiment re-plans every step); that plan is executed too, so it is audited as well,
+    marked ``fallback`` (depth None when there was no previous plan: the loop then takes a
+    random action, which has no prediction to audit)."""
 
     def __init__(self, inner, env, constraint, model):
-        self.__dict__.update(inner=inner, env=env, constraint=constraint, raw_model=model, audit=[])
+        self.__dict__.update(inner=inner, env=env, constraint=constraint, raw_model=model, audit=[],
+                             last_plan=None)
 
     def __getattr__(self, name):
         return getattr(self.__dict__["inner"], name)
@@ -178,18 +187,35 @@ class ScenePlanner:
     def reset(self) -> None:
         self.constraint.set_polygons(self.env.obstacles)
         self.__dict__["audit"] = []
+        self.__dict__["last_plan"] = None
         self.inner.reset()
 
-    def plan(self, history, goal):
-        from nn2mip.control.base import check_history
+    def _depth(self, states, actions, plan) -> float:
         from nn2mip.control.rollout import predict
 
-        inner = self.inner
-        plan = inner.plan(history, goal)
-        states, actions = check_history(history, inner.state_dim, inner.action_dim, inner.history)
         pred = predict(self.raw_model, states, actions, plan)
+        return float(np.max(self.constraint.violation(pred, plan)))
+
+    def plan(self, history, goal):
+        from nn2mip.control.base import check_history, shift_plan
+
+        inner = self.inner
+        states, actions = check_history(history, inner.state_dim, inner.action_dim, inner.history)
+        try:
+            plan = inner.plan(history, goal)
+        except Exception:
+            st = inner.last_stats or {}
+            last = self.__dict__["last_plan"]
+            fallback = None if last is None else shift_plan(last, 1)  # what run_episode executes next
+            self.__dict__["last_plan"] = fallback
+            self.audit.append({"depth": None if fallback is None else self._depth(states, actions, fallback),
+                               "fallback": True, "status": st.get("status"),
+                               "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds"),
+                               "plan_source": "fallback", "gap": st.get("gap"), "solve_seconds": st.get("solve_seconds")})
+            raise
         st = inner.last_stats or {}
-        self.audit.append({"depth": float(np.max(self.constraint.violation(pred, plan))), "status": st.get("status"),
+        self.__dict__["last_plan"] = np.asarray(plan, float)
+        self.audit.append({"depth": self._depth(states, actions, plan), "fallback": False, "status": st.get("status"),
                            "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds"),
                            "plan_source": st.get("plan_source"), "gap": st.get("gap"),
                            "solve_seconds": st.get("solve_seconds")})
@@ -231,7 +257,9 @@ def build_planner(cfg: ObstaclesConfig, name: str, model, setup, region, constra
 def episode_record(env, planner, ep: dict, observations) -> dict:
     """What the experiment keeps of one episode (the simulator's verdict and the plans' audit)."""
     m = ep["metrics"]
-    audit = planner.audit
+    # the planner's own plans; the fallback plans executed after a failed call are counted apart
+    audit = [a for a in planner.audit if not a.get("fallback")]
+    fallback = [a for a in planner.audit if a.get("fallback")]
     secs = [r["seconds"] for r in ep["steps"] if r.get("replanned") and r.get("seconds") is not None]
     C, c0 = env.center_map()
     out = {"seed": ep["seed"], "planner": ep["planner"], "distance": float(m["distance"]),
@@ -243,6 +271,9 @@ def episode_record(env, planner, ep: dict, observations) -> dict:
            "max_plan_depth": float(max([a["depth"] for a in audit], default=0.0)),
            "step_seconds_median": float(np.median(secs)) if secs else None,
            "fallbacks": int(ep["fallbacks"]), "errors": int(ep["errors"]),
+           "fallback_plans": len(fallback),
+           "fallback_plans_entering": int(sum(a["depth"] is not None and a["depth"] > ENTER_TOL for a in fallback)),
+           "fallback_plans_unaudited": int(sum(a["depth"] is None for a in fallback)),
            "error_kinds": sorted({r["error"].split(":")[0] for r in ep["steps"] if r.get("error")}),
            "start_obs": np.asarray(observations[0], float).round(2).tolist(),
            "centres": (np.asarray(observations, float) @ C.T + c0).round(2).tolist()}
@@ -314,7 +345,12 @@ def summarize(records: list[dict], names, reference: str, boot: int, seed: int =
             "distance_mean": float(np.mean([r["distance"] for r in rs])),
             "distance_median": float(np.median([r["distance"] for r in rs])),
             "step_seconds_median": float(np.median(secs)) if secs else None,
-            "fallbacks": int(sum(r["fallbacks"] for r in rs)), "errors": int(sum(r["errors"] for r in rs))}
+            "fallbacks": int(sum(r["fallbacks"] for r in rs)), "errors": int(sum(r["errors"] for r in rs)),
+            # None where a record predates the fallback audit (unknown, not zero)
+            "fallback_plans_entering": (int(sum(r["fallback_plans_entering"] for r in rs))
+                                        if all("fallback_plans_entering" in r for r in rs) else None),
+            "fallback_plans_unaudited": (int(sum(r["fallback_plans_unaudited"] for r in rs))
+                                         if all("fallback_plans_unaudited" in r for r in rs) else None)}
         if any("optimal_fraction" in r for r in rs):
             out["planners"][n]["optimal_fraction"] = float(np.mean([r.get("optimal_fraction") or 0.0 for r in rs]))
         if any("statuses" in r for r in rs):  # the MIP's per-step solve statistics over all its plans
@@ -361,7 +397,10 @@ def targets(summary: dict, exact=("mip", "bab"), reference: str = "mppi") -> dic
     diff = summary["paired"].get(best, {}).get("success_minus_" + reference, {})
     ratio = pl[best]["success_rate"] / ref if ref > 0 else (float("inf") if pl[best]["success_rate"] > 0 else None)
     two_x = bool(pl[best]["success_rate"] >= 2 * ref and pl[best]["success_rate"] > 0)
-    clear = pl[best]["plans_entering"] == 0
+    # every executed plan counts: the planner's own and the fallbacks after a failed call (unknown
+    # for records without the fallback audit, or with a random fallback action: not clear)
+    clear = (pl[best]["plans_entering"] == 0 and pl[best].get("fallback_plans_entering") == 0
+             and pl[best].get("fallback_plans_unaudited") == 0)
     excl = bool(diff.get("excludes_zero")) and diff.get("difference", 0) > 0
     return {"evaluated": True, "best_exact": best, "success_ratio_to_" + reference: ratio, "two_x": two_x,
             "no_plan_enters": clear, "difference_ci_excludes_zero": excl, "met": bool(two_x and clear and excl)}

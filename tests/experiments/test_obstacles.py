@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 from nn2mip.experiments.obstacles import ObstaclesConfig, main, summarize, targets
 from nn2mip.experiments.stats import paired_difference
@@ -14,7 +15,8 @@ def _rec(planner, seed, success, distance, contacts=0, entering=0):
     return {"planner": planner, "seed": seed, "success": success, "reached": success or contacts > 0,
             "distance": distance, "contacts": contacts, "contact_steps": contacts, "plans": 5,
             "plans_entering": entering, "max_plan_depth": float(entering), "step_seconds_median": 0.5,
-            "fallbacks": 0, "errors": 0}
+            "fallbacks": 0, "errors": 0, "fallback_plans": 0, "fallback_plans_entering": 0,
+            "fallback_plans_unaudited": 0}
 
 
 def test_paired_difference_interval():
@@ -42,6 +44,14 @@ def test_summary_and_target_read_the_records():
     assert t["best_exact"] == "mip" and t["two_x"] and t["no_plan_enters"] and t["met"]
     recs[0]["plans_entering"] = 1  # one MIP plan entering an obstacle fails the target
     assert not targets(summarize(recs, ["mip", "mppi"], "mppi", boot=500))["met"]
+    recs[0]["plans_entering"] = 0
+    recs[2]["fallback_plans_entering"] = 1  # so does an executed fallback plan that enters one
+    summ = summarize(recs, ["mip", "mppi"], "mppi", boot=500)
+    assert summ["planners"]["mip"]["fallback_plans_entering"] == 1 and not targets(summ)["met"]
+    recs[2]["fallback_plans_entering"] = 0
+    del recs[4]["fallback_plans_entering"]  # a record without the audit: unknown, not clear
+    summ = summarize(recs, ["mip", "mppi"], "mppi", boot=500)
+    assert summ["planners"]["mip"]["fallback_plans_entering"] is None and not targets(summ)["no_plan_enters"]
 
 
 def test_quick_closed_loop_writes_its_json_and_plot(tmp_path, monkeypatch):
@@ -158,3 +168,57 @@ def test_the_config_picks_the_scene_and_the_results_file():
     assert (env.distance, env.clearance) == ((260.0, 300.0), 50.0)
     obs, _ = env.reset(seed=1)
     assert 260.0 <= np.linalg.norm(env.pose[:2] - env.pose_of_keypoints(env.goal)[:2]) <= 300.0
+
+
+def test_scene_planner_audits_the_fallback_plan_after_a_failed_call():
+    from nn2mip.control.base import PlanningError
+    from nn2mip.control.mpc import run_episode
+    from nn2mip.control.obstacles import ObstacleConstraint
+    from nn2mip.envs import make
+    from nn2mip.experiments.obstacles import ScenePlanner, episode_record
+
+    class FailsOnCall:  # plans a push toward an obstacle, then fails on the calls in `fail`
+        name, state_dim, action_dim, history, last_stats = "flaky", 8, 4, 1, {}
+        action_values, action_low, action_high = None, np.zeros(4), np.full(4, 512.0)
+
+        def __init__(self, fail, plan):
+            self.fail, self.calls, self.fixed = set(fail), 0, plan
+
+        def reset(self):
+            self.calls = 0
+
+        def plan(self, history, goal):
+            self.calls += 1
+            if self.calls in self.fail:
+                raise PlanningError("no plan")
+            return self.fixed
+
+    env = make("push_t_obstacles")
+    env.reset(seed=0)
+    con = ObstacleConstraint(env.obstacles, env.body_point_maps(), margin=5.0)
+    # a model that moves the T by the push's end - start: the plan's second action enters an obstacle
+    centre = np.asarray(env.obstacles[0], float).mean(0)
+
+    def model(x):
+        x = torch.as_tensor(x)
+        s, a = x[..., :8], x[..., 8:12]
+        return s + (a[..., 2:4] - a[..., 0:2]).repeat(*([1] * (s.dim() - 1)), 4)
+
+    obs, _ = env.reset(seed=0)
+    t_centre = np.asarray(obs, float).reshape(4, 2).mean(0)
+    towards = np.concatenate([t_centre, t_centre + (centre - t_centre)])  # one push onto the obstacle's centre
+    plan = np.stack([np.concatenate([t_centre, t_centre]), towards])  # stand still, then push in
+    p = ScenePlanner(FailsOnCall({2}, plan), env, con, model)
+    ep = run_episode(env, p, steps=3, seed=0)
+    assert ep["fallbacks"] == 1 and [a["fallback"] for a in p.audit] == [False, True, False]
+    # the first plan stands still for one step, then pushes in: it enters; so does its shift
+    assert p.audit[0]["depth"] > 0 and p.audit[1]["depth"] > 0
+    rec = episode_record(env, p, ep, [obs] * (len(ep["steps"]) + 1))
+    assert rec["plans"] == 2 and rec["fallback_plans"] == 1 and rec["fallback_plans_entering"] == 1
+    assert rec["fallback_plans_unaudited"] == 0
+    # a failure on the first call has no previous plan: the loop takes a random action, unaudited
+    p = ScenePlanner(FailsOnCall({1}, plan), env, con, model)
+    ep = run_episode(env, p, steps=2, seed=0)
+    assert p.audit[0]["fallback"] and p.audit[0]["depth"] is None
+    rec = episode_record(env, p, ep, [obs] * (len(ep["steps"]) + 1))
+    assert rec["fallback_plans_unaudited"] == 1 and rec["plans"] == 1
