@@ -122,14 +122,14 @@ def plan_forked(planner, hist, goal, timeout: float = 120.0):
 
 
 def plan_all(model, meta, ds, env, scenes, horizon: int, budget: float, weight: float, planners=PLANNERS,
-             seed: int = 0) -> list[dict]:
+             seed: int = 0, margin: float = 30.0) -> list[dict]:
     """Every planner once on every scene: a row per plan (module doc)."""
     from nn2mip.control.factory import planner_setup
     from nn2mip.experiments.obstacles import build_planner
 
     env.reset(seed=scenes[0])
     setup = planner_setup(meta, env)
-    cfg, region, constraint = setting(ds, env, budget, horizon)
+    cfg, region, constraint = setting(ds, env, budget, horizon, margin=margin)
     cfg.seed = seed
     rows = []
     for name in planners:
@@ -270,6 +270,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scene", default="gate",
+                    help="push_t_obstacles' scene preset: gate (default), narrow_gate, offset_gate, wall")
+    ap.add_argument("--margin", type=float, default=30.0, help="how far the T's body points stay outside the obstacles")
     ap.add_argument("--quick", action="store_true", help="H=2, 2 scenes, 0.5 s, 3 s of training")
     ap.add_argument("-o", "--output", help="write the JSON here (atomically; after every horizon)")
     ap.add_argument("--rows", help="also write every plan's row here (JSON)")
@@ -291,17 +294,19 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     model, ds, epochs = push_model(args.transitions, args.train_seconds, args.seed)
     meta = checkpoint_meta(model, ds, None)
-    env = make("push_t_obstacles", n_obstacles=2)
+    env = make("push_t_obstacles", n_obstacles=2, scene=args.scene)
     planners = tuple(p for p in args.planners.split(",") if p)
     scenes = list(range(args.seed, args.seed + args.scenes))
     result = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0],
                           "note": "2 CPU cores shared with other jobs; one thread per planner"},
               "model": {"relus": 24, "hidden": [12, 12], "epochs": epochs, "transitions": args.transitions},
-              "budget": args.budget, "penalty_weight": args.penalty_weight, "scenes": scenes, "planners": planners,
+              "budget": args.budget, "penalty_weight": args.penalty_weight, "scene": args.scene,
+              "margin": args.margin, "scenes": scenes, "planners": planners,
               "cases": [], "targets": {}}
     all_rows = []
     for h in (int(x) for x in args.horizons.split(",")):
-        rows = plan_all(model, meta, ds, env, scenes, h, args.budget, args.penalty_weight, planners, args.seed)
+        rows = plan_all(model, meta, ds, env, scenes, h, args.budget, args.penalty_weight, planners, args.seed,
+                        margin=args.margin)
         all_rows += rows
         case = {"horizon": h, "summary": summarize(rows)}
         result["cases"].append(case)

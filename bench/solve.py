@@ -38,6 +38,9 @@ References (``--configs`` lists ``solver:formulation[:bounds]`` cells instead of
   appsi interface (highspy). Bounds label ``interval``.
 * ``highspy``: nn2mip's model written to MPS and solved by the same highspy HiGHS that OMLT's
   route uses (``highs`` is python-mip's highsbox build, another HiGHS version).
+* ``scip``: nn2mip's model (with the formulation's root cuts, e.g. ``ideal``'s) written to MPS and
+  solved by SCIP through PySCIPOpt (the ``scip`` extra), whose dual bound at a time limit is the
+  bound of its open nodes (proven); the cut loop's seconds count towards the proof.
 
 Every solve runs on one thread at the relative gap ``--gap`` (1e-4, the solvers' default). Every
 returned plan is rolled through the torch model: ``plan_cost`` is its true L1 cost, and a plan
@@ -101,9 +104,11 @@ def step_passes_for(bounds: str):
 BOUND_BUDGET = [5.0]
 
 
-OPEN_SOURCE = ("cbc", "highs", "highspy", "cbc-warm")  # nn2mip's model on an open-source solver
+OPEN_SOURCE = ("cbc", "highs", "highspy", "cbc-warm", "scip")  # nn2mip's model on an open-source solver
 PEERS = ("omlt-highs",)
-NN2MIP_SOLVERS = ("cbc", "highs", "gurobi", "highspy", "cbc-warm")
+NN2MIP_SOLVERS = ("cbc", "highs", "gurobi", "highspy", "cbc-warm", "scip")
+#: solvers that read nn2mip's model (built on CBC, root cuts included) from an MPS file
+FILE_SOLVERS = ("highspy", "scip")
 #: "cbc-warm": CBC as the MPC planner can run it, from an MPPI plan (its seconds count towards the
 #: proof) with root cuts and heuristics off (the plan is the incumbent; CBC only branches)
 WARM_OPTIONS = {"cuts": 0, "cbc:heur": "off"}
@@ -120,7 +125,7 @@ def build(model, problem, H, boxes, formulation, bounds, action_values, lower_op
     c0 = time.perf_counter()
     prog = nn2mip.compile(model, horizon=H, state_dim=y0.size, action_dim=ab[0].size, state_bounds=sb,
                           action_bounds=ab, action_values=action_values, initial=y0, formulation=formulation,
-                          step_passes=step_passes_for(bounds), solver="cbc" if solver in ("highspy", "cbc-warm") else solver,
+                          step_passes=step_passes_for(bounds), solver="cbc" if solver in (*FILE_SOLVERS, "cbc-warm") else solver,
                           **({"bound_budget": BOUND_BUDGET[0], "bound_scope": bounds.split("-")[0]}
                              if bounds in ("horizon-lp", "step-lp") else {}), **(lower_options or {}))
     prog.minimize_distance(goal, norm="l1")
@@ -188,6 +193,8 @@ def solve_one(prog, solver: str, cap: float, gap: float = 1e-4, warm_start=None,
 
     if solver == "highspy":
         return solve_highspy(prog, cap, gap)
+    if solver == "scip":
+        return solve_scip(prog, cap, gap)
     c0, t0 = time.process_time(), time.perf_counter()
     try:
         if solver == "gurobi":
@@ -256,6 +263,56 @@ def solve_highspy(prog, cap: float, gap: float) -> dict:
     return {"status": status, "objective": _fin(obj), "bound": _fin(bound),
             "gap": _fin(info.mip_gap) if has_x else None, "bound_source": "solver" if bound is not None else "",
             "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"], "actions": acts}
+
+
+def solve_scip(prog, cap: float, gap: float) -> dict:
+    """nn2mip's model (built on CBC, with the formulation's root cuts) written to MPS and solved by
+    SCIP through PySCIPOpt on one thread: SCIP's dual bound is proven (it reports the bound of its
+    open nodes at a time limit). The cut loop's seconds count towards the proof (``bounds_s``)."""
+    import tempfile
+
+    import pyscipopt
+
+    from nn2mip.solvers.io import write_model
+
+    cut_s = 0.0
+    if prog.formulation.keeps_rows:
+        rep = prog.strengthen(cap)
+        cut_s = rep.seconds if rep is not None else 0.0
+    m = prog.model
+    with tempfile.TemporaryDirectory(prefix="solve-bench-") as tmp:
+        path = os.path.join(tmp, "model.mps")
+        write_model(m, path)
+        s = pyscipopt.Model()
+        s.hideOutput()
+        s.readProblem(path)
+    s.setParam("limits/time", max(float(cap) - cut_s, 0.01))
+    s.setParam("limits/gap", float(gap))
+    s.setParam("parallel/maxnthreads", 1)
+    s.setParam("lp/threads", 1)
+    const = float(m.objective_const)  # MPS keeps no objective constant: added back
+    c0, t0 = time.process_time(), time.perf_counter()
+    s.optimize()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    st = s.getStatus()
+    has_x = s.getNSols() > 0
+    status = ("optimal" if st in ("optimal", "gaplimit") else "infeasible" if st == "infeasible" else
+              ("feasible" if has_x else "no_solution") if st == "timelimit" else None)
+    if status is None:  # becomes an error row
+        raise RuntimeError(f"SCIP stopped with status {st!r}")
+    obj = s.getObjVal() + const if has_x else None
+    dual = s.getDualbound()
+    bound = dual + const if np.isfinite(dual) and abs(dual) < 1e19 else None
+    acts = None
+    if has_x:
+        best = s.getBestSol()
+        by_name = {v.name: v for v in s.getVars()}
+        acts = np.vectorize(lambda v: s.getSolVal(best, by_name[v.name]) if hasattr(v, "name") else float(v),
+                            otypes=[float])(prog.actions).tolist()
+    return {"status": status, "objective": _fin(obj), "bound": _fin(bound),
+            "gap": _fin(s.getGap()) if has_x else None, "bound_source": "solver" if bound is not None else "",
+            "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"], "actions": acts,
+            "bounds_s": round(cut_s + (prog.bound_report.seconds if prog.bound_report is not None else 0.0), 3)}
 
 
 # ---------------------------------------------------------------- the peer: OMLT on the same problem
@@ -436,7 +493,7 @@ def parse_configs(args) -> list[tuple[str, str, str]]:
             if s in PEERS and f not in ("bigm", "partition"):
                 raise SystemExit(f"{s} builds OMLT's bigm or partition, not {f!r}")
             if s not in PEERS:
-                get_formulation(f).check_solver("cbc" if s in ("highspy", "cbc-warm") else s)
+                get_formulation(f).check_solver("cbc" if s in (*FILE_SOLVERS, "cbc-warm") else s)
             out.append((f, b, s))
         return out
     forms = list(FORMULATIONS) if args.formulations == "all" else args.formulations.split(",")
@@ -449,7 +506,7 @@ def parse_configs(args) -> list[tuple[str, str, str]]:
                         out.append((f, "interval", s))
                     continue
                 try:
-                    get_formulation(f).check_solver("cbc" if s in ("highspy", "cbc-warm") else s)
+                    get_formulation(f).check_solver("cbc" if s in (*FILE_SOLVERS, "cbc-warm") else s)
                 except Exception:  # e.g. gurobi-max on CBC: not a cell
                     continue
                 out.append((f, b, s))

@@ -1,4 +1,4 @@
-"""bench/solve.py: the per-cell summary, the root bound, and the references (Gurobi, OMLT, highspy)."""
+"""bench/solve.py: the per-cell summary, the root bound, and the references (Gurobi, OMLT, highspy, SCIP)."""
 
 import argparse
 import importlib.util
@@ -115,6 +115,25 @@ def test_highspy_route_solves_nn2mips_model_to_its_optimum(bench):
     assert rec["objective"] == pytest.approx(sol.objective, rel=1e-5, abs=1e-6)
     assert bench.plan_cost(model, PROBLEM, rec["actions"]) == pytest.approx(rec["objective"], abs=1e-5)
     assert rec["bound"] <= rec["objective"] + 1e-9
+
+
+@pytest.mark.parametrize("formulation", ["bigm", "ideal"])
+def test_scip_route_solves_nn2mips_model_to_its_optimum(bench, formulation):
+    """SCIP (PySCIPOpt) on nn2mip's model written to MPS, the ideal formulation's root cuts included:
+    the optimum of CBC's independent solve, a plan whose torch rollout costs that much, and a
+    proven bound at or below it; a stop at a tiny time limit proves nothing above the optimum."""
+    model, H = _dyn(2), 2
+    sol, _ = _nn2mip_optimum(bench, model, H)
+    prog, _ = bench.build(model, PROBLEM, H, BOXES, formulation, "symbolic", None)
+    rec = bench.solve_scip(prog, 60.0, 1e-6)
+    assert rec["status"] == "optimal"
+    assert rec["objective"] == pytest.approx(sol.objective, rel=1e-5, abs=1e-6)
+    assert bench.plan_cost(model, PROBLEM, rec["actions"]) == pytest.approx(rec["objective"], abs=1e-5)
+    assert rec["bound"] <= rec["objective"] + 1e-9
+    prog, _ = bench.build(model, PROBLEM, H, BOXES, formulation, "symbolic", None)
+    quick = bench.solve_scip(prog, 0.01, 1e-6)
+    assert quick["status"] in ("optimal", "feasible", "no_solution")
+    assert quick["bound"] is None or quick["bound"] <= sol.objective + 1e-6 * (1 + abs(sol.objective))
 
 
 def _gurobi_or_skip():
