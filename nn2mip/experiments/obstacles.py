@@ -570,8 +570,10 @@ def plot(payload: dict, path) -> int:
     ax.bar(x - 0.2, rates, 0.4, yerr=[lo, hi], capsize=4, label="success (reached, no contact)")
     ax.bar(x + 0.2, [summ[n]["reached_rate"] for n in names], 0.4, hatch="//", alpha=0.5, label="reached")
     for i, n in enumerate(names):
+        fb = summ[n].get("fallback_plans_entering")
+        fb = f"\n+{fb} fallback plans enter" if fb else ""  # the shifted plans after failed calls
         ax.text(i, max(summ[n]["success_ci95"][1], summ[n]["reached_rate"]) + 0.03,
-                f"{summ[n]['episodes_with_contact']} with contact\n{summ[n]['plans_entering']} plans enter",
+                f"{summ[n]['episodes_with_contact']} with contact\n{summ[n]['plans_entering']} plans enter{fb}",
                 ha="center", fontsize=8)
     ax.set_xticks(x)
     ax.set_xticklabels(names)
