@@ -768,13 +768,17 @@ def plot_references(result: dict, path: Path) -> None:
 
     cap = result["settings"]["cap"]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10.5, 3.8))
-    for conf in result["configs"]:
-        cs = sorted((c for c in result["cells"] if "/".join((c["formulation"], c["bounds"], c["solver"])) == conf),
-                    key=lambda c: c["horizon"])
-        if not cs:
-            continue
-        med = [float(np.median([r["wall_s"] if r["status"] == "optimal" else cap for r in c["rows"]])) for c in cs]
-        a.plot([c["horizon"] for c in cs], med, "o-", label=f"{conf.replace('/symbolic', '')}")
+    models = list(result["models"])
+    styles = ("o-", "s--", "^:", "d-.")  # one line style per model, one colour per configuration
+    for j, conf in enumerate(result["configs"]):
+        for i, model in enumerate(models):
+            cs = sorted((c for c in result["cells"] if c["model"] == model
+                         and "/".join((c["formulation"], c["bounds"], c["solver"])) == conf), key=lambda c: c["horizon"])
+            if not cs:
+                continue
+            med = [float(np.median([r["wall_s"] if r["status"] == "optimal" else cap for r in c["rows"]])) for c in cs]
+            label = conf.replace('/symbolic', '') + (f" ({model})" if len(models) > 1 else "")
+            a.plot([c["horizon"] for c in cs], med, styles[i % len(styles)], color=f"C{j}", label=label)
     a.axhline(cap, color="k", lw=0.6, ls=":")
     a.set_yscale("log")
     a.set_xlabel("horizon H")
@@ -784,9 +788,13 @@ def plot_references(result: dict, path: Path) -> None:
     for key, label in (("best_open_source_over_gurobi", "best open-source / Gurobi (Gurobi-solved)"),
                        ("nn2mip_highspy_over_omlt_highs", "nn2mip / OMLT, both big-M on highspy"),
                        ("best_open_source_over_omlt_highs", "best open-source / OMLT-HiGHS")):
-        pts = [(e["horizon"], e[key]) for e in refs if e.get(key) and e[key]["geomean"] is not None]
-        if pts:
-            line, = b.plot([h for h, _ in pts], [r["geomean"] for _, r in pts], "o-", label=label)
+        for i, model in enumerate(models):
+            pts = [(e["horizon"], e[key]) for e in refs
+                   if e.get("model", model) == model and e.get(key) and e[key]["geomean"] is not None]
+            if not pts:
+                continue
+            line, = b.plot([h for h, _ in pts], [r["geomean"] for _, r in pts], styles[i % len(styles)],
+                           label=label + (f" ({model})" if len(models) > 1 else ""))
             for h, r in pts:  # how many pairs, how many of them censored (a bound, not a time)
                 if r["censored"]:
                     b.plot([h], [r["geomean"]], "o", mfc="white", color=line.get_color())
