@@ -178,7 +178,7 @@ def test_configs_product_drops_pairs_a_formulation_refuses(bench):
     args.configs = "cbc:sos1,omlt-highs:partition,gurobi:bigm:lp"
     assert bench.parse_configs(args) == [("sos1", "symbolic", "cbc"), ("partition", "interval", "omlt-highs"),
                                          ("bigm", "lp", "gurobi")]
-    for bad in ("cbc", "scip:bigm", "omlt-highs:sos1", "cbc:gurobi-max"):
+    for bad in ("cbc", "cplex:bigm", "omlt-highs:sos1", "cbc:gurobi-max"):
         args.configs = bad
         with pytest.raises((SystemExit, Nn2mipError)):
             bench.parse_configs(args)
