@@ -238,7 +238,12 @@ def solve_highspy(prog, cap: float, gap: float) -> dict:
         h = highspy.Highs()
         h.setOptionValue("output_flag", False)
         h.readModel(path)
-    for key, val in (("threads", 1), ("time_limit", float(cap)), ("mip_rel_gap", float(gap))):
+    from nn2mip.solvers.highs import highspy_threads_option
+
+    # one thread where this process's HiGHS scheduler allows it (it is fixed by the first run:
+    # after an earlier run with another count, asking for 1 makes HiGHS refuse the run)
+    opts = {**highspy_threads_option(1), "time_limit": float(cap), "mip_rel_gap": float(gap)}
+    for key, val in opts.items():
         h.setOptionValue(key, val)
     const = float(m.objective_const)  # MPS keeps no objective constant: added back
     c0, t0 = time.process_time(), time.perf_counter()

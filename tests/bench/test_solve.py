@@ -136,6 +136,33 @@ def test_scip_route_solves_nn2mips_model_to_its_optimum(bench, formulation):
     assert quick["bound"] is None or quick["bound"] <= sol.objective + 1e-6 * (1 + abs(sol.objective))
 
 
+def test_highspy_route_runs_after_highs_started_with_another_thread_count(tmp_path):
+    """HiGHS' scheduler is fixed by a process's first run; the route must still solve after a run
+    with the default count (nn2mip's LP bounds make one) instead of failing on threads=1. In a
+    child process, so this test's scheduler does not leak into the others."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "route.py"
+    script.write_text(f"""
+import importlib.util, sys
+import highspy, numpy as np, torch
+h = highspy.Highs(); h.setOptionValue("output_flag", False); h.addVar(0.0, 1.0); h.run()
+sys.path.insert(0, {str(BENCH.parent)!r})
+spec = importlib.util.spec_from_file_location("bench_solve", {str(BENCH)!r})
+b = importlib.util.module_from_spec(spec); spec.loader.exec_module(b)
+from nn2mip.models.mlp import DynamicsMLP
+torch.manual_seed(2)
+m = DynamicsMLP(2, 1, hidden=(6, 5)).double().eval()
+boxes = ((np.array([-3.0, -3.0]), np.array([3.0, 3.0])), (np.array([-1.0]), np.array([1.0])))
+prog, _ = b.build(m, (np.array([0.5, -0.5]), np.array([1.2, 0.9])), 2, boxes, "bigm", "symbolic", None)
+print(b.solve_highspy(prog, 60.0, 1e-6)["status"])
+""")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "optimal"
+
+
 def _gurobi_or_skip():
     pytest.importorskip("gurobipy", reason="the Gurobi reference needs gurobipy (the gurobi extra)")
 
