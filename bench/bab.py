@@ -42,12 +42,18 @@ def build_model(args):
     if args.model:
         from nn2mip.checkpoint import load_checkpoint
         return load_checkpoint(args.model)
+    return random_model((256, 256, 256), args.seed)
+
+
+def random_model(hidden=(256, 256, 256), seed: int = 0):
+    """``(model, meta)``: a freshly initialised residual MLP with these hidden widths and the
+    checkpoint contract of push-T (state 8, action 4, history 1)."""
     from nn2mip.envs import make
 
     env = make("push_t")
-    torch.manual_seed(args.seed)
+    torch.manual_seed(seed)
     layers, d = [], env.obs_dim + env.action_dim
-    for h in (256, 256, 256):
+    for h in hidden:
         layers += [torch.nn.Linear(d, h), torch.nn.ReLU()]
         d = h
     layers.append(torch.nn.Linear(d, env.obs_dim))
@@ -71,8 +77,11 @@ def _residual(net, S, A):
         def forward(self, x):
             return x[:, :S] + 20.0 * self.net(x / 256.0 - 1.0)
 
+        def relu_count(self) -> int:
+            return sum(m.out_features for m in net if isinstance(m, torch.nn.Linear)) - S
+
         def nn2mip_lower(self, **_):
-            g = Graph("random768")
+            g = Graph(f"random{self.relu_count()}")
             x = g.add_input("x", S + A)
             prev, lin = x, [m for m in net if isinstance(m, torch.nn.Linear)]
             for k, m in enumerate(lin):
@@ -92,6 +101,42 @@ def _residual(net, S, A):
             return g
 
     return Model().eval()
+
+
+def make_planners(model, setup, H, budget, cost, seed=0, batch=32, warm_fraction=0.3):
+    """``(bab, mppi)`` at horizon ``H`` with ``budget`` seconds a plan: BaB warm-started by the
+    tuned MPPI, and the tuned MPPI itself."""
+    from nn2mip.control.factory import make_planner
+
+    bab = make_planner("bab", model, setup, horizon=H, time_limit=budget, cost=cost, seed=seed,
+                       batch=batch, warm_fraction=warm_fraction, warm_options=TUNED_MPPI,
+                       local_noise=TUNED_MPPI["noise"], local_temperature=TUNED_MPPI["temperature"])
+    mppi = make_planner("mppi", model, setup, horizon=H, time_limit=budget, cost=cost, seed=seed, **TUNED_MPPI)
+    return bab, mppi
+
+
+def plan_row(model, bab, mppi, problem, cost) -> dict:
+    """BaB's and MPPI's plans of one problem: costs under the model, BaB's bound and search
+    statistics, ``ratio_bab_to_mppi``."""
+    from nn2mip.control.rollout import evaluate
+
+    (hist, goal) = problem
+    bab.reset()
+    mppi.reset()
+    t0 = time.perf_counter()
+    bplan = bab.plan(hist, goal)
+    b_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    mplan = mppi.plan(hist, goal)
+    m_s = time.perf_counter() - t0
+    bc, mc = evaluate(model, hist[0], hist[1], np.stack([bplan, mplan]), cost, goal)
+    st = bab.last_stats
+    return {"bab": {"cost": float(bc), "seconds": round(b_s, 2), "best_bound": st["best_bound"],
+                    "gap_abs": st["gap_abs"], "gap_rel": st["gap"], "subdomains": st["subdomains"],
+                    "open": st["open"], "pruned": st["pruned"], "rounds": st["rounds"],
+                    "warm_objective": st["warm_objective"], "status": st["status"]},
+            "mppi": {"cost": float(mc), "seconds": round(m_s, 2)},
+            "ratio_bab_to_mppi": float(bc / mc) if mc else None}
 
 
 def mip_row(model, setup, H, budget, problem, cost, solve: bool):
@@ -182,8 +227,7 @@ def main(argv=None) -> int:
         args.horizons, args.problems, args.budget = "2", 1, 1.0
     torch.set_num_threads(1)
     from nn2mip.control.costs import Cost
-    from nn2mip.control.factory import make_planner, planner_setup
-    from nn2mip.control.rollout import evaluate
+    from nn2mip.control.factory import planner_setup
     from nn2mip.envs import make
     from nn2mip.experiments.spectra import problems
 
@@ -197,11 +241,7 @@ def main(argv=None) -> int:
     rows = []
     width = None
     for H in (int(h) for h in args.horizons.split(",")):
-        bab = make_planner("bab", model, setup, horizon=H, time_limit=args.budget, cost=cost, seed=args.seed,
-                           batch=args.batch, warm_fraction=args.warm_fraction, warm_options=TUNED_MPPI,
-                           local_noise=TUNED_MPPI["noise"], local_temperature=TUNED_MPPI["temperature"])
-        mppi = make_planner("mppi", model, setup, horizon=H, time_limit=args.budget, cost=cost, seed=args.seed,
-                            **TUNED_MPPI)
+        bab, mppi = make_planners(model, setup, H, args.budget, cost, args.seed, args.batch, args.warm_fraction)
         if width is None:
             width = relaxation_width(model, setup, probs[0], bab, seed=args.seed)
             print(json.dumps({"model": args.model or "random", "relus": relus, "relaxation_width_h1": width}),
@@ -209,23 +249,8 @@ def main(argv=None) -> int:
             if args.width_only:
                 return 0
         for k, (hist, goal) in enumerate(probs):
-            bab.reset()
-            mppi.reset()
-            t0 = time.perf_counter()
-            bplan = bab.plan(hist, goal)
-            b_s = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            mplan = mppi.plan(hist, goal)
-            m_s = time.perf_counter() - t0
-            bc, mc = evaluate(model, hist[0], hist[1], np.stack([bplan, mplan]), cost, goal)
-            st = bab.last_stats
             row = {"horizon": H, "problem": k, "relus": relus, "budget_s": args.budget,
-                   "bab": {"cost": float(bc), "seconds": round(b_s, 2), "best_bound": st["best_bound"],
-                           "gap_abs": st["gap_abs"], "gap_rel": st["gap"], "subdomains": st["subdomains"],
-                           "open": st["open"], "pruned": st["pruned"], "rounds": st["rounds"],
-                           "warm_objective": st["warm_objective"], "status": st["status"]},
-                   "mppi": {"cost": float(mc), "seconds": round(m_s, 2)},
-                   "ratio_bab_to_mppi": float(bc / mc) if mc else None}
+                   **plan_row(model, bab, mppi, (hist, goal), cost)}
             if k == 0 or args.mip:
                 row["mip"] = mip_row(model, setup, H, args.budget, (hist, goal), cost, args.mip)
             print(json.dumps(row), flush=True)
