@@ -230,12 +230,12 @@ def main(argv=None) -> int:
     from nn2mip.control.factory import planner_setup
     from nn2mip.envs import make
     from nn2mip.experiments.spectra import problems
+    from nn2mip.sparsify.spectrum import count_relus
 
     model, meta = build_model(args)
     env = make("push_t")
     setup = planner_setup(meta, env)
-    relus = sum(int(getattr(m, "out_features", 0)) for m in model.modules()
-                if isinstance(m, torch.nn.Linear)) - env.obs_dim
+    relus = count_relus(model)  # not every hidden unit: a sparsified model's are ReLU, identity or zero
     cost = Cost()
     probs = problems(env, args.problems, setup["history"], seed=args.seed)
     rows = []

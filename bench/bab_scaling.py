@@ -16,7 +16,9 @@ of ``--horizons``, from the same ``--problems`` seeded push-T problems
 The certified gap of a plan is ``(cost - bound) / cost`` with the bound its planner proved
 (``None`` for the MIP when CBC reported no bound); costs are the L1 distance of the predicted
 keypoints to the goal's over the horizon (``Cost()``), evaluated with the torch model. Prints one
-JSON object per model, horizon and problem, then the summary (medians over problems);
+JSON object per model, horizon and problem, then the summary (medians over problems, and per model
+``relaxation_width_h1``: how much wider BaB's root bounds on the next state are than the spread of
+sampled pushes, bench/bab.py's measure);
 ``--output PREFIX`` writes PREFIX.json (summary and rows) and PREFIX.png (x: ReLUs, log scale;
 top: cost / MPPI's per horizon, bottom: certified gap per horizon; MIP and BaB).
 
@@ -80,18 +82,24 @@ def mip_entry(model, setup, H, budget, problem, cost, mppi_cost) -> dict:
     return row
 
 
-def sweep(entries, horizons, probs, budget, seed=0, batch=32, warm_fraction=0.3, log=print) -> list[dict]:
-    """One row per model, horizon and problem (see the module doc); ``log`` gets each as JSON."""
+def sweep(entries, horizons, probs, budget, seed=0, batch=32, warm_fraction=0.3, log=print):
+    """``(rows, widths)``: one row per model, horizon and problem (see the module doc; ``log`` gets
+    each as JSON), and per model how loose BaB's root is (bench/bab.py's ``relaxation_width``: the
+    next state's bounds over the whole action box at H=1 against the spread of sampled pushes,
+    on the first problem)."""
     from nn2mip.control.costs import Cost
     from nn2mip.control.factory import planner_setup
     from nn2mip.envs import make
     from nn2mip.sparsify.spectrum import count_relus
 
-    env, cost, rows = make("push_t"), Cost(), []
+    env, cost, rows, widths = make("push_t"), Cost(), [], {}
     for label, model, meta in entries:
         setup, relus = planner_setup(meta, env), count_relus(model)
         for H in horizons:
             bab_p, mppi = bab.make_planners(model, setup, H, budget, cost, seed, batch, warm_fraction)
+            if label not in widths:
+                widths[label] = bab.relaxation_width(model, setup, probs[0], bab_p, seed=seed)
+                log(json.dumps({"model": label, "relus": relus, "relaxation_width_h1": widths[label]}))
             for k, problem in enumerate(probs):
                 r = bab.plan_row(model, bab_p, mppi, problem, cost)
                 r["bab"]["ratio"] = r.pop("ratio_bab_to_mppi")
@@ -100,7 +108,7 @@ def sweep(entries, horizons, probs, budget, seed=0, batch=32, warm_fraction=0.3,
                        "mip": mip_entry(model, setup, H, budget, problem, cost, r["mppi"]["cost"])}
                 log(json.dumps(row))
                 rows.append(row)
-    return rows
+    return rows, widths
 
 
 def _median(values):
@@ -108,7 +116,7 @@ def _median(values):
     return float(np.median(values)) if values else None
 
 
-def summarise(rows) -> list[dict]:
+def summarise(rows, widths=None) -> list[dict]:
     """Per model (fewest ReLUs first) and horizon: medians over problems and the MIP's counts."""
     out = []
     for label in sorted({r["model"] for r in rows}, key=lambda m: next(r["relus"] for r in rows if r["model"] == m)):
@@ -126,6 +134,7 @@ def summarise(rows) -> list[dict]:
                                             max(r["bab"]["certified_gap"] for r in rs)],
                 "bab_optimal": sum(r["bab"]["status"] == "optimal" for r in rs),
                 "bab_subdomains_median": _median(r["bab"]["subdomains"] for r in rs),
+                "bab_seconds_max": max(r["bab"]["seconds"] for r in rs),
                 "mip_built": sum(bool(m.get("built")) for m in mips), "mip_found": sum(bool(m["found"]) for m in mips),
                 "mip_optimal": sum(m.get("status") == "optimal" for m in mips),
                 "mip_ratio_median": _median(m.get("ratio") for m in mips),
@@ -134,7 +143,8 @@ def summarise(rows) -> list[dict]:
                 "mip_seconds_max": max((m.get("seconds") or 0.0 for m in mips), default=None),
                 "mip_size": ({k: built[0][k] for k in ("vars", "rows", "binaries", "fits_size_limited_gurobi")}
                              if built else None)}
-        out.append({"model": label, "relus": mine[0]["relus"], "horizons": per_h})
+        out.append({"model": label, "relus": mine[0]["relus"], "relaxation_width_h1": (widths or {}).get(label),
+                    "horizons": per_h})
     return out
 
 
@@ -181,7 +191,8 @@ def plot(rows, path) -> None:
     ax[0, 0].set_ylabel("cost / tuned MPPI's")
     ax[1, 0].set_ylabel("certified gap (rel.)")
     ax[0, 0].legend(fontsize=7, loc="upper left")
-    fig.suptitle(f"pushing, {rows[0]['budget_s']:g} s per plan (hollow: MIP returned the MPPI warm start)",
+    fig.suptitle(f"pushing, {rows[0]['budget_s']:g} s per plan (hollow: CBC found no plan, the MIP returned its "
+                 "MPPI warm start; gap 1: no bound)",
                  fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=72)
@@ -213,11 +224,11 @@ def main(argv=None) -> int:
     horizons = [int(h) for h in args.horizons.split(",")]
     probs = problems(make("push_t"), args.problems, 1, seed=args.seed)
     t0 = time.perf_counter()
-    rows = sweep(entries, horizons, probs, args.budget, args.seed, args.batch, args.warm_fraction,
+    rows, widths = sweep(entries, horizons, probs, args.budget, args.seed, args.batch, args.warm_fraction,
                  log=lambda s: print(s, flush=True))
     summary = {"budget_s": args.budget, "problems": args.problems, "horizons": horizons, "seed": args.seed,
                "batch": args.batch, "warm_fraction": args.warm_fraction, "mppi": bab.TUNED_MPPI,
-               "models": summarise(rows), "wall_s": round(time.perf_counter() - t0, 1)}
+               "models": summarise(rows, widths), "wall_s": round(time.perf_counter() - t0, 1)}
     print(json.dumps({"summary": summary}), flush=True)
     if args.output:
         out = Path(args.output)

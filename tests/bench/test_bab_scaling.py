@@ -47,6 +47,8 @@ def test_quick_run_writes_summary_rows_and_figure(quick_run):
     assert sorted({r["relus"] for r in rows}) == [3, 8]
     assert [m["relus"] for m in summary["models"]] == [3, 8]
     for m in summary["models"]:
+        w = m["relaxation_width_h1"]  # sound bounds contain every sampled next state
+        assert w["forward_width"] >= w["sampled_width"] * (1 - 1e-6) and w["crown_width"] >= w["sampled_width"] * (1 - 1e-6)
         assert sorted(m["horizons"]) == ["1", "2"]
         for h in m["horizons"].values():
             assert h["problems"] == 1 and h["mip_built"] == 1
