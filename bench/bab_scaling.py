@@ -209,13 +209,13 @@ def main(argv=None) -> int:
     ap.add_argument("--warm-fraction", type=float, default=0.3, help="BaB's share of the budget for its MPPI "
                     "warm start")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--quick", action="store_true", help="two random tiny models, horizons 1,2, 1 problem, 0.3 s")
+    ap.add_argument("--quick", action="store_true", help="two random tiny models, horizons 1,2, 1 problem, 0.5 s")
     ap.add_argument("--output", help="write PREFIX.json (summary and rows) and PREFIX.png")
     args = ap.parse_args(argv)
     if not args.models and not args.quick:
         ap.error("give --models PATH,PATH,... or --quick")
     if args.quick:
-        args.horizons, args.problems, args.budget = "1,2", 1, 0.3
+        args.horizons, args.problems, args.budget = "1,2", 1, 0.5
     torch.set_num_threads(1)
     from nn2mip.envs import make
     from nn2mip.experiments.spectra import problems

@@ -67,12 +67,19 @@ def test_every_bound_is_below_every_plan(quick_run):
     """BaB's certified bound <= its plan's cost and CBC's bound <= the MIP's plan's, and each
     planner's bound is below the other's plan too (independent checks of the certificates); where
     CBC proves its optimum, neither BaB's nor MPPI's plan is cheaper."""
-    for r in quick_run[1]["rows"]:
+    rows = quick_run[1]["rows"]
+    # these MIPs have 3-16 binaries: CBC bounds them within the budget, bar a badly loaded machine
+    assert any(r["mip"]["best_bound"] is not None for r in rows)
+    for r in rows:
         b, m, mppi = r["bab"], r["mip"], r["mppi"]
-        assert below(b["best_bound"], b["cost"]) and below(m["best_bound"], m["cost"])
-        assert below(b["best_bound"], m["cost"]) and below(m["best_bound"], b["cost"])
-        assert below(b["best_bound"], mppi["cost"]) and below(m["best_bound"], mppi["cost"])
+        assert below(b["best_bound"], b["cost"]) and below(b["best_bound"], m["cost"])
+        assert below(b["best_bound"], mppi["cost"])
         assert b["certified_gap"] == pytest.approx((b["cost"] - b["best_bound"]) / b["cost"])
+        if m["best_bound"] is None:  # no bound from CBC: no certified gap either
+            assert m["certified_gap"] is None and m["status"] != "optimal"
+            continue
+        assert below(m["best_bound"], m["cost"]) and below(m["best_bound"], b["cost"])
+        assert below(m["best_bound"], mppi["cost"])
         assert 0.0 <= m["certified_gap"] <= 1.0
         assert m["certified_gap"] == pytest.approx(max((m["cost"] - m["best_bound"]) / m["cost"], 0.0), abs=1e-6)
         if m["status"] == "optimal":
