@@ -101,6 +101,11 @@ class BaBPlanner(Planner):
             (e.g. ``n_objects``, ``features`` for a GNN), as for :class:`MIPPlanner`.
         backward: also back-substitute the cost's linear pieces through the unroll (CROWN on the
             forward pass's intervals; default True: tighter, for little extra time).
+        alpha_iters, alpha_lr, alpha_rounds: alpha-CROWN on that back-substitution
+            (:func:`~nn2mip.control.bab_bounds.optimise_slopes`): ``alpha_iters`` projected Adam steps
+            (learning rate ``alpha_lr``, default 0.1) on the lower slopes of the unstable ReLUs per
+            box, keeping each box's best bound (never below CROWN's); at the root and the first
+            ``alpha_rounds`` branching rounds (None: every round). ``alpha_iters=0``: CROWN.
         device: torch device of the bounds and the search (default CPU; e.g. ``"cuda"``); rollouts run
             where the model's parameters are (plans move there and back). dtype: the bounds' dtype.
         seed: the sampling seed (same seed, same plans at a fixed number of rounds).
@@ -116,7 +121,8 @@ class BaBPlanner(Planner):
                  local_noise: float = 0.05, local_temperature: float = 0.1, search_share: float = 0.5, gap: float = 1e-4, tolerance: float = 1e-6,
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
-                 constraint_mode: str = "hard", feasibility_tol: float = 1e-6, **kw):
+                 constraint_mode: str = "hard", feasibility_tol: float = 1e-6, alpha_iters: int = 0,
+                 alpha_lr: float = 0.1, alpha_rounds: int | None = None, **kw):
         super().__init__(model, **kw)
         if self.action_values is not None:
             raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "
@@ -147,6 +153,11 @@ class BaBPlanner(Planner):
         self.gap, self.tolerance, self.max_subdomains = float(gap), float(tolerance), int(max_subdomains)
         self.max_rounds = None if max_rounds is None else int(max_rounds)
         self.backward = bool(backward)
+        if alpha_iters < 0 or alpha_lr <= 0 or (alpha_rounds is not None and alpha_rounds < 0):
+            raise ValueError(f"alpha_iters and alpha_rounds must be >= 0 and alpha_lr > 0; got {alpha_iters}, "
+                             f"{alpha_rounds}, {alpha_lr}")
+        self.alpha_iters, self.alpha_lr = int(alpha_iters), float(alpha_lr)
+        self.alpha_rounds = None if alpha_rounds is None else int(alpha_rounds)
         self.device = torch.device(device or "cpu")
         self.dtype = dtype
         self.seed = int(seed)
@@ -181,14 +192,20 @@ class BaBPlanner(Planner):
             self._warm.reset()
 
     # ---- pieces ---------------------------------------------------------------------------
-    def lower_bounds(self, states, actions, goal, f_lo: torch.Tensor, f_hi: torch.Tensor):
+    def lower_bounds(self, states, actions, goal, f_lo: torch.Tensor, f_hi: torch.Tensor,
+                     alpha_iters: int | None = None):
         """Cost bounds over boxes ``(B, H*A)`` of flattened plans: a
         :class:`~nn2mip.control.bab_bounds.CostBound` (``lb``, ``sensitivity``, ``corner``). With
         constraints, ``lb`` adds the penalty's lower bound (``constraint_mode="penalty"``) or is
-        ``inf`` where the box provably holds no feasible plan (``"hard"``; the push region always)."""
+        ``inf`` where the box provably holds no feasible plan (``"hard"``; the push region always).
+        ``alpha_iters``: alpha-CROWN steps (default the planner's ``alpha_iters``)."""
         forms, traces = self.bounds.unroll(states, actions, f_lo, f_hi)
-        back = (lambda lam: self.bounds.backward(lam, traces, states, actions)) if self.backward else None
-        cb = cost_lower_bound(self._goal_cost, forms, goal, f_lo, f_hi, self.action_dim, backward=back)
+        iters = self.alpha_iters if alpha_iters is None else int(alpha_iters)
+        back = ((lambda lam, alphas=None: self.bounds.backward(lam, traces, states, actions, alphas))
+                if self.backward else None)
+        slopes = self.bounds.crown_slopes(traces) if back is not None and iters > 0 else None
+        cb = cost_lower_bound(self._goal_cost, forms, goal, f_lo, f_hi, self.action_dim, backward=back,
+                              slopes=slopes, alpha_iters=iters, alpha_lr=self.alpha_lr)
         if not self.cons.active:
             return cb
         got = self.cons.lower(forms, states[-1], f_lo, f_hi)
@@ -314,7 +331,8 @@ class BaBPlanner(Planner):
             c_hi = torch.cat([p_hi.clone(), p_hi])
             c_hi[rows, d] = mid
             c_lo[k + rows, d] = mid
-            cb = self.lower_bounds(states, actions, goal, c_lo, c_hi)
+            cb = self.lower_bounds(states, actions, goal, c_lo, c_hi,
+                                   0 if self.alpha_rounds is not None and rounds > self.alpha_rounds else None)
             c_lb = torch.maximum(cb.lb, torch.cat([p_lb, p_lb]))  # a child is inside its parent
             c_sc = cb.sensitivity * (c_hi - c_lo)
             bounded += 2 * k

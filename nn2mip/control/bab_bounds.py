@@ -189,11 +189,13 @@ class StepNet:
                     trace[n] = (vals[p].l, vals[p].u)
         return Forms.cat([vals[n] for n in self.outputs])
 
-    def backward(self, L: torch.Tensor, trace: dict):
+    def backward(self, L: torch.Tensor, trace: dict, alpha: dict | None = None):
         """Back-substitution of ``L @ output`` (``L (B, output_size)``) to the inputs through the
         relaxations at the intervals of ``trace`` (CROWN): ``(Lin (B, input_size), c (B,))`` with
         ``L @ output >= Lin @ input + c`` for every input whose activations stay in ``trace``'s intervals.
-        One vector per box (no free-variable axis): far cheaper than :meth:`bound`."""
+        One vector per box (no free-variable axis): far cheaper than :meth:`bound`. ``alpha``:
+        activation node -> lower slopes ``(B, size)`` in ``[0, 1]`` for its unstable ReLUs
+        (alpha-CROWN: any such slope is sound; elsewhere CROWN's choice stays)."""
         coef, a = {}, 0
         for n, size in zip(self.outputs, self.output_sizes):
             coef[n] = coef[n] + L[:, a:a + size] if n in coef else L[:, a:a + size]
@@ -215,18 +217,25 @@ class StepNet:
                     add(p, C @ W)
             else:
                 _, _, p, relu, ident = op
-                s, t, alpha = _slopes(*trace[n], relu, ident)
+                s, t, alpha_n = _slopes(*trace[n], relu, ident)
+                if alpha is not None and n in alpha:
+                    alpha_n = torch.where(_unstable(*trace[n], relu), alpha[n], alpha_n)
                 Cp, Cn = C.clamp(min=0), C.clamp(max=0)  # positive: the lower relaxation; negative: the upper
                 const = const + (Cn * t).sum(1)
-                add(p, Cp * alpha + Cn * s)
+                add(p, Cp * alpha_n + Cn * s)
         zeros = L.new_zeros((L.shape[0], 0))
         return torch.cat([coef.get(n, zeros.new_zeros((L.shape[0], size))) for n, _, size in self.inputs], 1), const
+
+
+def _unstable(l, u, relu):  # noqa: E741
+    """The ReLUs whose interval straddles 0 (the only ones with a free lower slope)."""
+    return relu & (l < 0) & (u > 0)
 
 
 def _slopes(l, u, relu, ident):  # noqa: E741
     """Per unit, the relaxation ``alpha z <= act(z) <= s z + t`` on ``[l, u]`` (module doc)."""
     active = ident | (relu & (l >= 0))
-    unstable = relu & (l < 0) & (u > 0)
+    unstable = _unstable(l, u, relu)
     width = torch.where(unstable, u - l, torch.ones_like(u))
     s = torch.where(unstable, u / width, active.to(u.dtype))  # upper slope
     t = torch.where(unstable, -s * l, torch.zeros_like(u))  # upper intercept
@@ -288,10 +297,24 @@ class HorizonBounds:
             a_win = a_win[-(self.h - 1):] if self.h > 1 else []
         return [y.pad(self.nf) for y in out], traces
 
-    def backward(self, lam, traces, states_hist, actions_hist):
+    def crown_slopes(self, traces) -> list[dict]:
+        """CROWN's lower slopes at ``traces`` (:meth:`unroll`), per step a dict activation node ->
+        ``(B, size)``: the starting point of alpha-CROWN (:meth:`backward`'s ``alphas``)."""
+        out = []
+        for trace in traces:
+            d = {}
+            for op in self.step.ops:
+                if op[0] == "act" and op[1] in trace:
+                    d[op[1]] = _slopes(*trace[op[1]], op[3], op[4])[2]
+            out.append(d)
+        return out
+
+    def backward(self, lam, traces, states_hist, actions_hist, alphas=None):
         """Back-substitution of ``sum_t lam[t] @ y_{t+1}`` (``lam``: H tensors ``(B, S)`` or None)
         through the unrolled steps at the intervals of ``traces`` (:meth:`unroll`) down to the plan:
-        ``(G (B, H*A), c (B,))`` with ``sum_t lam[t] @ y_{t+1} >= G @ f + c`` on the boxes."""
+        ``(G (B, H*A), c (B,))`` with ``sum_t lam[t] @ y_{t+1} >= G @ f + c`` on the boxes.
+        ``alphas``: per step the lower slopes of its unstable ReLUs (:meth:`crown_slopes`'s layout,
+        values in ``[0, 1]``; None: CROWN's)."""
         ref = next(x for x in lam if x is not None)
         b, dev, dt = ref.shape[0], ref.device, ref.dtype
         t_ = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dt, device=dev)  # noqa: E731
@@ -305,7 +328,7 @@ class HorizonBounds:
             L = carry[k] if lam[k] is None else carry[k] + lam[k]
             if not bool(L.any()):
                 continue
-            Lin, c = self.step.backward(L, traces[k])
+            Lin, c = self.step.backward(L, traces[k], None if alphas is None else alphas[k])
             const = const + c
             for i in range(h):
                 j = k - (h - 1) + i  # the window's i-th state is y_j, its i-th action u_j
@@ -427,13 +450,22 @@ def check_cost(cost) -> None:
 
 
 def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: torch.Tensor,
-                     action_dim: int, backward=None):
+                     action_dim: int, backward=None, slopes: list[dict] | None = None, alpha_iters: int = 0,
+                     alpha_lr: float = 0.1):
     """A :class:`CostBound`: lower bounds ``(B,)`` of ``cost`` over the boxes ``(B, nf)`` from the
     forms of ``y_1 .. y_H`` (:meth:`HorizonBounds.states`), a sensitivity per free variable and a
     candidate plan. ``backward``: ``lam -> (G, c)`` (:meth:`HorizonBounds.backward` at the unroll's
     traces): the summed linear pieces are then also back-substituted through the unroll as one
     function of the states (CROWN), usually much tighter than composing the states' own forms;
-    the best of the three bounds (intervals, forms, back-substitution) is kept."""
+    the best of the three bounds (intervals, forms, back-substitution) is kept.
+
+    alpha-CROWN: with ``alpha_iters > 0`` and ``slopes`` (:meth:`HorizonBounds.crown_slopes` at
+    the same traces; ``backward`` then takes ``(lam, alphas)``), the lower slopes of the unstable
+    ReLUs of every step are free parameters in ``[0, 1]``, started at ``slopes`` and moved by
+    ``alpha_iters`` projected Adam steps (learning rate ``alpha_lr``) up the concretised
+    back-substituted bound (:func:`optimise_slopes`); per box the best iterate's bound is kept,
+    so the result is never below CROWN's and every iterate is sound. The forward intervals (the
+    relaxations' ``[l, u]``) are not re-derived."""
     b, nf = f_lo.shape
     dt, dev = f_lo.dtype, f_lo.device
     horizon = len(states)
@@ -486,16 +518,57 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     lb = torch.maximum(lin, widen(terms.interval, terms.interval))
     G = terms.G
     if back_ok and any(x is not None for x in lam):
-        Gb, cb = backward(lam)
-        Gb, cb = Gb + back_G, cb + back_c
-        blin = widen(concretize(Gb[:, :, None], cb[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
-                     terms.scale + cb.abs())
+        def back_bound(alphas):
+            Gb, cb = backward(lam) if alphas is None else backward(lam, alphas)
+            Gb, cb = Gb + back_G, cb + back_c
+            blin = widen(concretize(Gb[:, :, None], cb[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
+                         terms.scale + cb.abs())
+            return blin, Gb
+
+        if alpha_iters > 0 and slopes is not None:
+            blin, Gb = optimise_slopes(back_bound, slopes, alpha_iters, alpha_lr)
+        else:
+            blin, Gb = back_bound(None)
         G = torch.where((blin > lin)[:, None], Gb, G)
         lb = torch.maximum(lb, blin)
     lb = lb.clamp(min=0.0)  # every term is a non-negative weight times a norm (check_cost)
     # the corner minimising the summed linear pieces: a candidate plan (exact where the model is linear)
     corner = torch.where(G > 0, f_lo, torch.where(G < 0, f_hi, centre))
     return CostBound(lb, G.abs() + influence, corner)
+
+
+def optimise_slopes(bound, slopes: list[dict], iters: int, lr: float = 0.1):
+    """alpha-CROWN's loop: ``bound(alphas) -> (lb (B,), G (B, nf))`` is maximised per box over the
+    lower slopes ``alphas`` (``slopes``' layout, :meth:`HorizonBounds.crown_slopes`, started there)
+    by ``iters`` steps of Adam on ``sum(lb)`` (the boxes do not interact: each box's slopes follow
+    its own bound's gradient), each step projected onto ``[0, 1]``. Returns the best ``(lb, G)``
+    seen per box over the ``iters + 1`` evaluations (the first is CROWN's), detached."""
+    params = [[k, v.detach().clone()] for d in slopes for k, v in d.items()]
+    leaves = [v.requires_grad_(True) for _, v in params]
+    it = iter(leaves)
+    alphas = [{k: next(it) for k in d} for d in slopes]
+    opt = torch.optim.Adam(leaves, lr=lr, maximize=True) if leaves else None
+    best_lb = best_G = None
+    for i in range(iters + 1):
+        last = i == iters or opt is None
+        with torch.enable_grad() if not last else torch.no_grad():
+            lb, G = bound(alphas)
+        if best_lb is None:
+            best_lb, best_G = lb.detach().clone(), G.detach().clone()
+        else:
+            better = lb.detach() > best_lb
+            best_lb = torch.where(better, lb.detach(), best_lb)
+            best_G = torch.where(better[:, None], G.detach(), best_G)
+        if last:
+            break
+        opt.zero_grad(set_to_none=True)
+        if lb.requires_grad:
+            lb.sum().backward()
+        opt.step()
+        with torch.no_grad():
+            for v in leaves:
+                v.clamp_(0.0, 1.0)  # the projection: every slope in [0, 1] is a sound lower relaxation
+    return best_lb, best_G
 
 
 @dataclass
