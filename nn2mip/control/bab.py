@@ -103,9 +103,10 @@ class BaBPlanner(Planner):
             forward pass's intervals; default True: tighter, for little extra time).
         alpha_iters, alpha_lr, alpha_rounds: alpha-CROWN on that back-substitution
             (:func:`~nn2mip.control.bab_bounds.optimise_slopes`): ``alpha_iters`` projected Adam steps
-            (learning rate ``alpha_lr``, default 0.1) on the lower slopes of the unstable ReLUs per
+            (learning rate ``alpha_lr``, default 0.3) on the lower slopes of the unstable ReLUs per
             box, keeping each box's best bound (never below CROWN's); at the root and the first
             ``alpha_rounds`` branching rounds (None: every round). ``alpha_iters=0``: CROWN.
+            ``alpha_pieces`` (default True): the cost's linear pieces are optimised with the slopes.
         device: torch device of the bounds and the search (default CPU; e.g. ``"cuda"``); rollouts run
             where the model's parameters are (plans move there and back). dtype: the bounds' dtype.
         seed: the sampling seed (same seed, same plans at a fixed number of rounds).
@@ -122,7 +123,7 @@ class BaBPlanner(Planner):
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
                  constraint_mode: str = "hard", feasibility_tol: float = 1e-6, alpha_iters: int = 0,
-                 alpha_lr: float = 0.1, alpha_rounds: int | None = None, **kw):
+                 alpha_lr: float = 0.3, alpha_rounds: int | None = None, alpha_pieces: bool = True, **kw):
         super().__init__(model, **kw)
         if self.action_values is not None:
             raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "
@@ -158,6 +159,7 @@ class BaBPlanner(Planner):
                              f"{alpha_rounds}, {alpha_lr}")
         self.alpha_iters, self.alpha_lr = int(alpha_iters), float(alpha_lr)
         self.alpha_rounds = None if alpha_rounds is None else int(alpha_rounds)
+        self.alpha_pieces = bool(alpha_pieces)
         self.device = torch.device(device or "cpu")
         self.dtype = dtype
         self.seed = int(seed)
@@ -205,7 +207,8 @@ class BaBPlanner(Planner):
                 if self.backward else None)
         slopes = self.bounds.crown_slopes(traces) if back is not None and iters > 0 else None
         cb = cost_lower_bound(self._goal_cost, forms, goal, f_lo, f_hi, self.action_dim, backward=back,
-                              slopes=slopes, alpha_iters=iters, alpha_lr=self.alpha_lr)
+                              slopes=slopes, alpha_iters=iters, alpha_lr=self.alpha_lr,
+                              alpha_pieces=self.alpha_pieces)
         if not self.cons.active:
             return cb
         got = self.cons.lower(forms, states[-1], f_lo, f_hi)

@@ -46,6 +46,8 @@ from nn2mip.errors import Nn2mipError, ShapeError
 from nn2mip.ir import ID, RELU, Graph
 
 _OUTWARD = 1e-9
+#: the cost pieces' learning rate relative to the ReLU slopes' in alpha-CROWN (optimise_bound)
+PIECE_LR = 1.0
 
 
 class UnsupportedCostError(Nn2mipError, ValueError):
@@ -372,10 +374,11 @@ class Terms:
     interval: torch.Tensor  # (B,) the sum of every term's interval bound (the fallback)
 
 
-def abs_terms(terms: Terms, e: Forms, weight: torch.Tensor, centre: torch.Tensor, square: bool = False) -> None:
+def abs_terms(terms: Terms, e: Forms, weight: torch.Tensor, centre: torch.Tensor, square: bool = False) -> "Pieces":
     """Add ``sum_k weight_k |e_k|`` (or ``weight_k e_k^2`` with ``square``) of expressions ``e``
     (``(B, K)`` forms) to ``terms``: per entry the better (at the box centre) of its interval
-    bound and a linear piece (module doc). ``weight``: ``(K,)``, non-negative."""
+    bound and a linear piece (module doc). ``weight``: ``(K,)``, non-negative. Returns the
+    pieces as a function of ``e`` (:class:`Pieces`), for back-substitution."""
     zero = torch.zeros_like(e.l)
     dist = torch.maximum(torch.maximum(e.l, -e.u), zero)  # dist(0, [l, u])
     interval = dist * dist if square else dist
@@ -401,10 +404,44 @@ def abs_terms(terms: Terms, e: Forms, weight: torch.Tensor, centre: torch.Tensor
     terms.const = terms.const + (torch.where(use, zero, w * interval)).sum(1)
     terms.interval = terms.interval + (w * interval).sum(1)
     terms.scale = terms.scale + (w * (e.l.abs() + e.u.abs() + c.abs())).sum(1)
-    # the same pieces as a function of e itself, for back-substitution: sum lam e + lam_c
+    # the same pieces as a function of e itself, for back-substitution: sum lam e + lam_c. An
+    # entry whose interval bound is 0 (and so adds nothing) gets a piece too, at slope 0: as
+    # sound, equal at the start, and alpha-CROWN may tilt it (Pieces)
+    free = use | (interval <= 0)
     if square:
-        return wl * 2 * d, -(wl * d * d).sum(1)
-    return wl * torch.where(pos, 1.0, -1.0).to(w.dtype), zero.sum(1)
+        return Pieces(torch.where(free, w, zero), torch.where(use, d, zero), 0.5 * (e.u - e.l), True)
+    return Pieces(torch.where(free, w, zero), torch.where(use, torch.where(pos, 1.0, -1.0).to(w.dtype), zero),
+                  None, False)
+
+
+@dataclass
+class Pieces:
+    """The linear lower pieces of ``sum_k w_k |e_k|`` (or ``w_k e_k^2``) that a bounder adds, as a
+    function of a parameter ``p (B, K)`` in :attr:`range`: ``|e| >= p e`` for any ``p`` in
+    ``[-1, 1]`` (l1); ``e^2 >= 2 d e - d^2`` for any ``d = p0 + half p`` (l2sq, the tangent at ``d``).
+    ``p0`` is the bounder's own choice (:func:`abs_terms`: the sign or the tangent at the box centre,
+    0 where the interval is chosen); alpha-CROWN optimises ``p`` from there."""
+
+    w: torch.Tensor  # (B, K): the weight where the entry has a piece, else 0
+    p0: torch.Tensor  # (B, K): the starting parameter (l1: the slope; l2sq: the tangent point)
+    half: torch.Tensor | None  # (B, K): l2sq's step scale (half the entry's interval)
+    square: bool
+
+    def start(self) -> torch.Tensor:
+        """The free parameter at the bounder's choice (l1: the slope; l2sq: 0, the offset of ``d``)."""
+        return self.p0.clone() if not self.square else torch.zeros_like(self.p0)
+
+    @property
+    def range(self) -> tuple[float, float]:
+        # l2sq: any tangent point is sound; two half-widths either side of the start are enough
+        return (-2.0, 2.0) if self.square else (-1.0, 1.0)
+
+    def lam(self, p: torch.Tensor):
+        """``(lam (B, K), lam_c (B,))``: the pieces are ``lam @ e + lam_c``."""
+        if self.square:
+            d = self.p0 + self.half * p
+            return self.w * 2 * d, -(self.w * d * d).sum(1)
+        return self.w * p, self.w.new_zeros(self.w.shape[0])
 
 
 def _l1(terms, e, w, centre):
@@ -428,7 +465,8 @@ def _linf(terms, e, w, centre):
 #: of ``y_t - goal`` ``(B, S)``, ``weights`` ``(S,)`` (the step's weight per entry). A new cost
 #: term registers its bounder here (sound: it must only add lower bounds of its value). It returns
 #: None, or ``(lam (B, S), lam_c (B,))`` when the linear pieces it added to ``terms.G, terms.c``
-#: are ``lam @ e + lam_c`` with ``e``'s forms substituted (then they are also back-substituted).
+#: are ``lam @ e + lam_c`` with ``e``'s forms substituted (then they are also back-substituted),
+#: or a :class:`Pieces` (the same pieces as a function of parameters alpha-CROWN may move).
 TERM_BOUNDS = {"l1": _l1, "l2sq": _l2sq, "linf": _linf}
 
 
@@ -451,7 +489,7 @@ def check_cost(cost) -> None:
 
 def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: torch.Tensor,
                      action_dim: int, backward=None, slopes: list[dict] | None = None, alpha_iters: int = 0,
-                     alpha_lr: float = 0.1):
+                     alpha_lr: float = 0.3, alpha_pieces: bool = True):
     """A :class:`CostBound`: lower bounds ``(B,)`` of ``cost`` over the boxes ``(B, nf)`` from the
     forms of ``y_1 .. y_H`` (:meth:`HorizonBounds.states`), a sensitivity per free variable and a
     candidate plan. ``backward``: ``lam -> (G, c)`` (:meth:`HorizonBounds.backward` at the unroll's
@@ -463,9 +501,11 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     the same traces; ``backward`` then takes ``(lam, alphas)``), the lower slopes of the unstable
     ReLUs of every step are free parameters in ``[0, 1]``, started at ``slopes`` and moved by
     ``alpha_iters`` projected Adam steps (learning rate ``alpha_lr``) up the concretised
-    back-substituted bound (:func:`optimise_slopes`); per box the best iterate's bound is kept,
-    so the result is never below CROWN's and every iterate is sound. The forward intervals (the
-    relaxations' ``[l, u]``) are not re-derived."""
+    back-substituted bound (:func:`optimise_bound`); with ``alpha_pieces`` the goal terms' linear
+    pieces move too (:class:`Pieces`: the slope of ``|e|`` in ``[-1, 1]``, the tangent point of
+    ``e^2``; entries the intervals bounded by 0 start at slope 0). Per box the best iterate's
+    bound is kept, so the result is never below CROWN's and every iterate is sound. The forward
+    intervals (the relaxations' ``[l, u]``) are not re-derived."""
     b, nf = f_lo.shape
     dt, dev = f_lo.dtype, f_lo.device
     horizon = len(states)
@@ -477,6 +517,7 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     bounder = TERM_BOUNDS[cost.norm]
     influence = f_lo.new_zeros((b, nf))
     lam = [None] * horizon
+    pieces = [None] * horizon  # per step, the goal term's Pieces (parameters alpha-CROWN may move)
     back_ok = backward is not None
     back_G, back_c = f_lo.new_zeros((b, nf)), zero.clone()
     for t, y in enumerate(states):
@@ -486,6 +527,9 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
         got = bounder(terms, e, torch.full((y.l.shape[1],), float(w[t]), dtype=dt, device=dev), centre)
         if got is None:
             back_ok = False  # this term's pieces are not linear in the state: no back-substitution
+        elif isinstance(got, Pieces):
+            pieces[t] = got
+            lam[t] = got.lam(got.start())[0]
         else:
             lam[t] = got[0]
             back_c = back_c + got[1] - got[0] @ g  # lam @ (y - g) + lam_c
@@ -507,8 +551,8 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
         A = E.T.expand(b, -1, -1)
         c = f_lo.new_zeros((b, len(rows)))
         e = Forms(A, c, A, c, concretize(A, c, f_lo, f_hi, False), concretize(A, c, f_lo, f_hi, True))
-        la, lc = abs_terms(terms, e, torch.full((len(rows),), float(cost.action_weight), dtype=dt, device=dev),
-                           centre)
+        pa = abs_terms(terms, e, torch.full((len(rows),), float(cost.action_weight), dtype=dt, device=dev), centre)
+        la, lc = pa.lam(pa.start())  # exact forms in f: kept at the bounder's choice
         back_G, back_c = back_G + la @ E, back_c + lc
     widen = lambda v, scale: v - _OUTWARD * (1.0 + v.abs() + scale)  # noqa: E731 - float rounding
     lin = widen(concretize(terms.G[:, :, None], terms.c[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
@@ -518,17 +562,43 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     lb = torch.maximum(lin, widen(terms.interval, terms.interval))
     G = terms.G
     if back_ok and any(x is not None for x in lam):
-        def back_bound(alphas):
-            Gb, cb = backward(lam) if alphas is None else backward(lam, alphas)
-            Gb, cb = Gb + back_G, cb + back_c
+        steps = [t for t in range(horizon) if pieces[t] is not None]
+
+        def back_bound(alphas=None, ps=None):
+            lam_t, c = list(lam), back_c
+            for t in steps:  # the pieces at their parameters: lam @ (y - g) + lam_c
+                lam_t[t], lc = pieces[t].lam(pieces[t].start() if ps is None else ps[t])
+                c = c + lc - lam_t[t] @ g
+            Gb, cb = backward(lam_t) if alphas is None else backward(lam_t, alphas)
+            Gb, cb = Gb + back_G, cb + c
             blin = widen(concretize(Gb[:, :, None], cb[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
                          terms.scale + cb.abs())
             return blin, Gb
 
         if alpha_iters > 0 and slopes is not None:
-            blin, Gb = optimise_slopes(back_bound, slopes, alpha_iters, alpha_lr)
+            # the parameters: every step's ReLU slopes in [0, 1], then (alpha_pieces) with the cost's
+            # pieces too. Two phases: moving the pieces from the start slows the slopes' progress
+            # on small models (24-ReLU pushing at H = 10), while on large ones the pieces are what
+            # lifts the root from 0 (every entry's sign unknown at the centre: no piece to start)
+            groups = [(v, 0.0, 1.0) for d in slopes for v in d.values()]
+            n_alpha = len(groups)
+
+            def bound_of(values):
+                it = iter(values)
+                alphas = [{k: next(it) for k in d} for d in slopes]
+                ps = {t: next(it) for t in steps} if len(values) > n_alpha else None
+                return back_bound(alphas, ps)
+
+            first = alpha_iters - alpha_iters // 2 if alpha_pieces and steps else alpha_iters
+            blin, Gb, last = optimise_bound(bound_of, groups, first, alpha_lr)
+            if first < alpha_iters:
+                groups = [(v, 0.0, 1.0) for v in last[:n_alpha]]
+                groups += [(pieces[t].start(), *pieces[t].range, alpha_lr * PIECE_LR) for t in steps]
+                lb2, G2, _ = optimise_bound(bound_of, groups, alpha_iters - first, alpha_lr)
+                Gb = torch.where((lb2 > blin)[:, None], G2, Gb)
+                blin = torch.maximum(blin, lb2)
         else:
-            blin, Gb = back_bound(None)
+            blin, Gb = back_bound()
         G = torch.where((blin > lin)[:, None], Gb, G)
         lb = torch.maximum(lb, blin)
     lb = lb.clamp(min=0.0)  # every term is a non-negative weight times a norm (check_cost)
@@ -537,22 +607,25 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     return CostBound(lb, G.abs() + influence, corner)
 
 
-def optimise_slopes(bound, slopes: list[dict], iters: int, lr: float = 0.1):
-    """alpha-CROWN's loop: ``bound(alphas) -> (lb (B,), G (B, nf))`` is maximised per box over the
-    lower slopes ``alphas`` (``slopes``' layout, :meth:`HorizonBounds.crown_slopes`, started there)
-    by ``iters`` steps of Adam on ``sum(lb)`` (the boxes do not interact: each box's slopes follow
-    its own bound's gradient), each step projected onto ``[0, 1]``. Returns the best ``(lb, G)``
-    seen per box over the ``iters + 1`` evaluations (the first is CROWN's), detached."""
-    params = [[k, v.detach().clone()] for d in slopes for k, v in d.items()]
-    leaves = [v.requires_grad_(True) for _, v in params]
-    it = iter(leaves)
-    alphas = [{k: next(it) for k in d} for d in slopes]
-    opt = torch.optim.Adam(leaves, lr=lr, maximize=True) if leaves else None
+def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3):
+    """alpha-CROWN's loop: ``bound(values) -> (lb (B,), G (B, nf))`` is maximised per box over the
+    parameters ``values`` (one tensor per ``(start, low, high)`` of ``groups``, started at
+    ``start``: CROWN's slopes, the cost's own pieces) by ``iters`` steps of Adam on ``sum(lb)``
+    (the boxes do not interact: each box's parameters follow its own bound's gradient), each step
+    projected onto ``[low, high]`` (where every value gives a sound bound). Returns the best
+    ``(lb, G)`` seen per box over the ``iters + 1`` evaluations (the first is the start's), detached,
+    and the last parameters (a start for a further phase)."""
+    leaves = [v.detach().clone().requires_grad_(True) for v, *_ in groups]
+    rates = [g[3] if len(g) > 3 else lr for g in groups]  # a group may carry its own learning rate
+    # Adam by hand (ascent): torch.optim's first construction in a process takes seconds here
+    m = [torch.zeros_like(v) for v in leaves]
+    s = [torch.zeros_like(v) for v in leaves]
+    b1, b2, eps = 0.9, 0.999, 1e-8
     best_lb = best_G = None
     for i in range(iters + 1):
-        last = i == iters or opt is None
+        last = i == iters or not leaves
         with torch.enable_grad() if not last else torch.no_grad():
-            lb, G = bound(alphas)
+            lb, G = bound(leaves)
         if best_lb is None:
             best_lb, best_G = lb.detach().clone(), G.detach().clone()
         else:
@@ -561,14 +634,18 @@ def optimise_slopes(bound, slopes: list[dict], iters: int, lr: float = 0.1):
             best_G = torch.where(better[:, None], G.detach(), best_G)
         if last:
             break
-        opt.zero_grad(set_to_none=True)
-        if lb.requires_grad:
-            lb.sum().backward()
-        opt.step()
+        if not lb.requires_grad:
+            break
+        grads = torch.autograd.grad(lb.sum(), leaves, allow_unused=True)
         with torch.no_grad():
-            for v in leaves:
-                v.clamp_(0.0, 1.0)  # the projection: every slope in [0, 1] is a sound lower relaxation
-    return best_lb, best_G
+            for j, (v, gr, (_, low, high, *_)) in enumerate(zip(leaves, grads, groups)):
+                if gr is None:
+                    continue
+                m[j].mul_(b1).add_(gr, alpha=1 - b1)
+                s[j].mul_(b2).addcmul_(gr, gr, value=1 - b2)
+                step = rates[j] * (m[j] / (1 - b1 ** (i + 1))) / ((s[j] / (1 - b2 ** (i + 1))).sqrt() + eps)
+                v.add_(step).clamp_(low, high)  # the projection: every value there gives a sound relaxation
+    return best_lb, best_G, [v.detach() for v in leaves]
 
 
 @dataclass
