@@ -9,9 +9,12 @@ the best iterate kept: never below CROWN). This bench measures what that buys, p
   where there is one) with ``alpha_iters`` in ``--root-iters`` (0 = CROWN), and its seconds:
   the cleanest number (no search, no timing noise in the bound itself);
 * ``search``: BaB at equal time per plan (``--budget``) under each of ``--configs``
-  (``ITERS`` or ``ITERS@ROUNDS``: alpha-CROWN at the root and the first ``ROUNDS`` branching
-  rounds only; ``0``: CROWN): certified bound, relative gap, subdomains bounded, plan cost; per
-  problem the ratios to the CROWN run (``bound``, ``gap``, ``subdomains``), medians in the summary.
+  (``[ROOT+]ITERS[@ROUNDS]``: ``ROOT`` alpha-CROWN steps at the root (default ``ITERS``), ``ITERS``
+  in each branching round, in the first ``ROUNDS`` rounds only if given; ``0``: CROWN): certified
+  bound, relative gap, subdomains bounded, plan cost; per problem the ratios to the CROWN run
+  (``bound``, ``gap``, ``subdomains``), medians in the summary. With ``--max-rounds`` every run
+  stops after that many rounds instead (equal work, not equal time: give a budget that is not
+  reached, e.g. ``--budget 30 --warm-fraction 0.03``).
 
 Cases (``--cases``):
 
@@ -49,9 +52,12 @@ from bab import TUNED_MPPI  # noqa: E402 - bench/bab.py: the same BaB settings
 
 
 def parse_config(text: str) -> dict:
-    """``"10"`` -> alpha_iters 10 every round; ``"10@0"`` -> at the root only; ``"0"`` -> CROWN."""
-    iters, _, rounds = text.partition("@")
-    return {"alpha_iters": int(iters), "alpha_rounds": int(rounds) if rounds else None}
+    """``"10"`` -> alpha_iters 10 at the root and every round; ``"10@2"`` -> the root and the first 2
+    rounds; ``"50+0"`` -> 50 steps at the root, none after; ``"0"`` -> CROWN."""
+    head, _, rounds = text.partition("@")
+    root, _, iters = head.rpartition("+")
+    return {"alpha_iters": int(iters), "alpha_root_iters": int(root) if root else None,
+            "alpha_rounds": int(rounds) if rounds else None}
 
 
 def root_bounds(planner, hist, goal, iters_list) -> dict:
@@ -110,8 +116,9 @@ def compare(rows: list[dict], configs: list[str]) -> dict:
 
 
 def bab_options(args) -> dict:
-    return {"batch": args.batch, "warm_fraction": 0.3, "warm_options": dict(TUNED_MPPI),
-            "local_noise": TUNED_MPPI["noise"], "local_temperature": TUNED_MPPI["temperature"], "seed": args.seed}
+    return {"batch": args.batch, "warm_fraction": args.warm_fraction, "warm_options": dict(TUNED_MPPI),
+            "local_noise": TUNED_MPPI["noise"], "local_temperature": TUNED_MPPI["temperature"], "seed": args.seed,
+            "max_rounds": args.max_rounds}
 
 
 def push_cases(args, name, model, meta, horizons, n_problems, configs, root_iters):
@@ -159,7 +166,8 @@ def obstacle_cases(args, horizons, configs, root_iters):
         planners = {}
         for c in configs:
             cfg.planner_options = {**cfg.planner_options,
-                                   "bab": {**cfg.planner_options.get("bab", {}), **parse_config(c)}}
+                                   "bab": {**cfg.planner_options.get("bab", {}), **parse_config(c),
+                                           "warm_fraction": args.warm_fraction, "max_rounds": args.max_rounds}}
             planners[c] = build_planner(cfg, "bab", model, setup, region, constraint, env, 1.0)
         for s in scenes:
             obs, _ = env.reset(seed=s)
@@ -188,6 +196,8 @@ def main(argv=None) -> int:
     ap.add_argument("--root-iters", default="0,5,10,20,50,100")
     ap.add_argument("--budget", type=float, default=3.0, help="seconds per plan")
     ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--warm-fraction", type=float, default=0.3, help="BaB's MPPI warm start share of the budget")
+    ap.add_argument("--max-rounds", type=int, default=None, help="stop every run after this many rounds")
     ap.add_argument("--problems", type=int, default=3)
     ap.add_argument("--scenes", type=int, default=4)
     ap.add_argument("--push-horizons", default="5,10")
@@ -232,7 +242,8 @@ def main(argv=None) -> int:
                            root_iters)
         notes["full768"] = {"model": "random 12-256-256-256-8 (fresh init, seed %d; no checkpoint)" % args.seed,
                             "relus": 768}
-    summary = {"budget_s": args.budget, "batch": args.batch, "configs": configs, "root_iters": root_iters,
+    summary = {"budget_s": args.budget, "batch": args.batch, "max_rounds": args.max_rounds,
+               "warm_fraction": args.warm_fraction, "configs": configs, "root_iters": root_iters,
                "cases": notes, "seconds": round(time.perf_counter() - t0, 1),
                "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0],
                            "threads": torch.get_num_threads()},

@@ -107,6 +107,8 @@ class BaBPlanner(Planner):
             box, keeping each box's best bound (never below CROWN's); at the root and the first
             ``alpha_rounds`` branching rounds (None: every round). ``alpha_iters=0``: CROWN.
             ``alpha_pieces`` (default True): the cost's linear pieces are optimised with the slopes.
+            ``alpha_root_iters``: the steps at the root (one box; None: ``alpha_iters``). Every
+            descendant's bound is at least the root's, so a tight root helps the whole search.
         device: torch device of the bounds and the search (default CPU; e.g. ``"cuda"``); rollouts run
             where the model's parameters are (plans move there and back). dtype: the bounds' dtype.
         seed: the sampling seed (same seed, same plans at a fixed number of rounds).
@@ -123,7 +125,8 @@ class BaBPlanner(Planner):
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
                  constraint_mode: str = "hard", feasibility_tol: float = 1e-6, alpha_iters: int = 0,
-                 alpha_lr: float = 0.3, alpha_rounds: int | None = None, alpha_pieces: bool = True, **kw):
+                 alpha_lr: float = 0.3, alpha_rounds: int | None = None, alpha_pieces: bool = True,
+                 alpha_root_iters: int | None = None, **kw):
         super().__init__(model, **kw)
         if self.action_values is not None:
             raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "
@@ -154,12 +157,14 @@ class BaBPlanner(Planner):
         self.gap, self.tolerance, self.max_subdomains = float(gap), float(tolerance), int(max_subdomains)
         self.max_rounds = None if max_rounds is None else int(max_rounds)
         self.backward = bool(backward)
-        if alpha_iters < 0 or alpha_lr <= 0 or (alpha_rounds is not None and alpha_rounds < 0):
-            raise ValueError(f"alpha_iters and alpha_rounds must be >= 0 and alpha_lr > 0; got {alpha_iters}, "
-                             f"{alpha_rounds}, {alpha_lr}")
+        if (alpha_iters < 0 or alpha_lr <= 0 or (alpha_rounds is not None and alpha_rounds < 0)
+                or (alpha_root_iters is not None and alpha_root_iters < 0)):
+            raise ValueError(f"alpha_iters, alpha_root_iters and alpha_rounds must be >= 0 and alpha_lr > 0; got "
+                             f"{alpha_iters}, {alpha_root_iters}, {alpha_rounds}, {alpha_lr}")
         self.alpha_iters, self.alpha_lr = int(alpha_iters), float(alpha_lr)
         self.alpha_rounds = None if alpha_rounds is None else int(alpha_rounds)
         self.alpha_pieces = bool(alpha_pieces)
+        self.alpha_root_iters = self.alpha_iters if alpha_root_iters is None else int(alpha_root_iters)
         self.device = torch.device(device or "cpu")
         self.dtype = dtype
         self.seed = int(seed)
@@ -284,7 +289,7 @@ class BaBPlanner(Planner):
         inc.offer(self.evaluate(states, actions, goal, torch.cat(cands)))
         mean = inc.search_plan.clone()  # the local search's mean: the best by the penalised cost
         # the root
-        root = self.lower_bounds(states, actions, goal, lo, hi)
+        root = self.lower_bounds(states, actions, goal, lo, hi, self.alpha_root_iters)
         pool_lo, pool_hi, pool_lb, pool_sc = lo, hi, root.lb, root.sensitivity * (hi - lo)
         inc.offer(self.evaluate(states, actions, goal, root.corner))
         pruned_min, bounded, rounds, pruned = np.inf, 1, 0, 0

@@ -33,6 +33,16 @@ never below 0 (every cost term is a non-negative weight times a norm).
 A second linear bound back-substitutes the summed pieces through the whole unroll (CROWN, at the
 forward pass's intervals: :meth:`HorizonBounds.backward`, one vector per box, cheap); the best of
 intervals, forms and back-substitution is kept per box.
+
+**alpha-CROWN** (``cost_lower_bound(..., alpha_iters=k)``): the back-substitution is a function
+of the lower slope ``a`` of every unstable ReLU of every unrolled step (``a z <= relu(z)`` on
+``[l, u]`` for any ``a`` in ``[0, 1]``) and of the cost's own linear pieces (``|e| >= p e`` for
+any ``p`` in ``[-1, 1]``; ``e^2 >= 2 d e - d^2`` for any ``d``): every choice gives a sound bound.
+:func:`optimise_bound` runs ``k`` projected Adam steps per box up the concretised bound from
+CROWN's choice (half the steps on the slopes alone, then slopes and pieces together) and keeps
+each box's best iterate, so the result is never below CROWN's. The pieces matter on large
+models: over a wide box no entry of ``y_t - g`` has a known sign at the centre, CROWN's pieces are
+all 0 and so is its bound, while tilted pieces certify one. The forward intervals stay as they are.
 """
 
 from __future__ import annotations
@@ -48,6 +58,8 @@ from nn2mip.ir import ID, RELU, Graph
 _OUTWARD = 1e-9
 #: the cost pieces' learning rate relative to the ReLU slopes' in alpha-CROWN (optimise_bound)
 PIECE_LR = 1.0
+#: alpha-CROWN stops a phase early after this many steps without any box's bound improving
+STALL = 10
 
 
 class UnsupportedCostError(Nn2mipError, ValueError):
@@ -590,7 +602,9 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
                 return back_bound(alphas, ps)
 
             first = alpha_iters - alpha_iters // 2 if alpha_pieces and steps else alpha_iters
-            blin, Gb, last = optimise_bound(bound_of, groups, first, alpha_lr)
+            if alpha_pieces and steps and not any(bool(lam[t].any()) for t in steps):
+                first = 0  # no piece at the start anywhere (wide boxes): the slopes alone cannot move the bound
+            blin, Gb, last = optimise_bound(bound_of, groups, first, alpha_lr)  # first = 0: the start's bound
             if first < alpha_iters:
                 groups = [(v, 0.0, 1.0) for v in last[:n_alpha]]
                 groups += [(pieces[t].start(), *pieces[t].range, alpha_lr * PIECE_LR) for t in steps]
@@ -614,7 +628,8 @@ def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3):
     (the boxes do not interact: each box's parameters follow its own bound's gradient), each step
     projected onto ``[low, high]`` (where every value gives a sound bound). Returns the best
     ``(lb, G)`` seen per box over the ``iters + 1`` evaluations (the first is the start's), detached,
-    and the last parameters (a start for a further phase)."""
+    and the last parameters (a start for a further phase). Stops early after :data:`STALL` steps in
+    which no box's bound improved."""
     leaves = [v.detach().clone().requires_grad_(True) for v, *_ in groups]
     rates = [g[3] if len(g) > 3 else lr for g in groups]  # a group may carry its own learning rate
     # Adam by hand (ascent): torch.optim's first construction in a process takes seconds here
@@ -622,6 +637,7 @@ def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3):
     s = [torch.zeros_like(v) for v in leaves]
     b1, b2, eps = 0.9, 0.999, 1e-8
     best_lb = best_G = None
+    stall = 0
     for i in range(iters + 1):
         last = i == iters or not leaves
         with torch.enable_grad() if not last else torch.no_grad():
@@ -630,8 +646,13 @@ def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3):
             best_lb, best_G = lb.detach().clone(), G.detach().clone()
         else:
             better = lb.detach() > best_lb
+            gain = float((lb.detach() - best_lb).clamp(min=0).sum())
             best_lb = torch.where(better, lb.detach(), best_lb)
             best_G = torch.where(better[:, None], G.detach(), best_G)
+            # converged: no box gained over the last STALL steps (relative to the bounds' size)
+            stall = stall + 1 if gain <= 1e-6 * (1.0 + float(best_lb.abs().sum())) else 0
+            if stall >= STALL:
+                break
         if last:
             break
         if not lb.requires_grad:

@@ -80,8 +80,9 @@ def test_alpha_without_back_substitution_is_crown():
     assert torch.equal(a, b)
 
 
-@pytest.mark.parametrize("rounds", [None, 0])
-def test_bab_with_alpha_brackets_the_mip_optimum(rounds):
+@pytest.mark.parametrize("iters,root_iters,rounds", [(10, None, None), (10, None, 0), (0, 30, None)],
+                         ids=["every-round", "root-and-first", "root-only"])
+def test_bab_with_alpha_brackets_the_mip_optimum(iters, root_iters, rounds):
     """A random 2-8-8-2 ReLU dynamics at H=2 (as tests/control/test_bab.py): with alpha-CROWN (every
     round, or the root only) BaB's certified bound <= the optimum CBC proves <= BaB's plan cost,
     and its bound is at least CROWN's run's with the same rounds."""
@@ -96,7 +97,7 @@ def test_bab_with_alpha_brackets_the_mip_optimum(rounds):
     common = dict(time_budget=30.0, max_rounds=6, warm_fraction=0.0, search_share=0.0, batch=4, **kw)
     crown = BaBPlanner(model, **common)
     crown.plan(hist, goal)
-    bab = BaBPlanner(model, alpha_iters=10, alpha_rounds=rounds, **common)
+    bab = BaBPlanner(model, alpha_iters=iters, alpha_root_iters=root_iters, alpha_rounds=rounds, **common)
     plan = bab.plan(hist, goal)
     st = bab.last_stats
     assert st["best_bound"] <= mip_cost + 1e-7
@@ -105,7 +106,7 @@ def test_bab_with_alpha_brackets_the_mip_optimum(rounds):
     root = crown.lower_bounds(hist[0], hist[1], goal, torch.full((1, 2), -1.0, dtype=torch.float64),
                               torch.full((1, 2), 1.0, dtype=torch.float64))
     root_alpha = bab.lower_bounds(hist[0], hist[1], goal, torch.full((1, 2), -1.0, dtype=torch.float64),
-                                  torch.full((1, 2), 1.0, dtype=torch.float64))
+                                  torch.full((1, 2), 1.0, dtype=torch.float64), bab.alpha_root_iters)
     assert float(root_alpha.lb[0]) >= float(root.lb[0])
 
 
@@ -127,3 +128,5 @@ def test_bad_alpha_options_are_refused():
         BaBPlanner(model, horizon=2, state_dim=2, action_dim=1, alpha_iters=-1)
     with pytest.raises(ValueError, match="alpha_lr"):
         BaBPlanner(model, horizon=2, state_dim=2, action_dim=1, alpha_iters=3, alpha_lr=0.0)
+    with pytest.raises(ValueError, match="alpha_root_iters"):
+        BaBPlanner(model, horizon=2, state_dim=2, action_dim=1, alpha_root_iters=-2)
