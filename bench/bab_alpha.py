@@ -56,7 +56,7 @@ def parse_config(text: str) -> dict:
     rounds; ``"50+0"`` -> 50 steps at the root, none after; ``"0"`` -> CROWN."""
     head, _, rounds = text.partition("@")
     root, _, iters = head.rpartition("+")
-    return {"alpha_iters": int(iters), "alpha_root_iters": int(root) if root else None,
+    return {"alpha_iters": int(iters), "alpha_root_iters": int(root) if root else int(iters),
             "alpha_rounds": int(rounds) if rounds else None}
 
 
@@ -188,6 +188,38 @@ def obstacle_cases(args, horizons, configs, root_iters):
     return rows, epochs
 
 
+def plot(summary: dict, path: Path) -> None:
+    """Root bound per alpha-CROWN steps (relative to CROWN's; CROWN's 0 drawn at the bound itself)
+    and the certified gap per config, medians per case."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = list(summary["by_case"])
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4))
+    iters = [str(k) for k in summary["root_iters"]]
+    for j, case in enumerate(cases):
+        root = summary["by_case"][case]["root"]
+        ax.plot([int(k) for k in iters], [root[k]["bound_median"] / max(root[iters[-1]]["bound_median"], 1e-9)
+                                          for k in iters], marker="o", label=case, color=f"C{j}")
+    ax.set_xscale("symlog", linthresh=1)
+    ax.set_xlabel("alpha-CROWN steps at the root (0 = CROWN)")
+    ax.set_ylabel(f"root bound / the bound at {iters[-1]} steps (median)")
+    ax.legend(fontsize=7)
+    width = 0.8 / len(summary["configs"])
+    for k, c in enumerate(summary["configs"]):
+        bx.bar(np.arange(len(cases)) + k * width, [summary["by_case"][case][c]["gap_rel_median"] for case in cases],
+               width, label="CROWN" if c == "0" else c, color=f"C{k}")
+    bx.set_xticks(np.arange(len(cases)) + 0.4 - width / 2, cases, rotation=30, fontsize=7)
+    bx.set_ylabel("certified relative gap (median)")
+    bx.legend(fontsize=7)
+    bx.set_title(f"{summary['budget_s']:g} s per plan" if summary.get("max_rounds") is None
+                 else f"{summary['max_rounds']} rounds per plan", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", default="push24,obstacles,full768")
@@ -208,7 +240,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="one problem per case, the first horizon, 1 s")
     ap.add_argument("-o", "--output")
+    ap.add_argument("--plot", help="write the figure here (PNG); with --replot, from --output's JSON")
+    ap.add_argument("--replot", action="store_true", help="no runs: plot --output's summary")
     args = ap.parse_args(argv)
+    if args.replot:
+        plot(json.loads(Path(args.output).read_text())["summary"], Path(args.plot))
+        return 0
     torch.set_num_threads(1)
     if args.quick:
         args.problems = args.scenes = args.full_problems = 1
@@ -256,6 +293,8 @@ def main(argv=None) -> int:
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         Path(args.output).write_text(json.dumps({"summary": summary, "rows": rows}, indent=1) + "\n")
+    if args.plot:
+        plot(summary, Path(args.plot))
     return 0
 
 

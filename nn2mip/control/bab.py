@@ -107,8 +107,11 @@ class BaBPlanner(Planner):
             box, keeping each box's best bound (never below CROWN's); at the root and the first
             ``alpha_rounds`` branching rounds (None: every round). ``alpha_iters=0``: CROWN.
             ``alpha_pieces`` (default True): the cost's linear pieces are optimised with the slopes.
-            ``alpha_root_iters``: the steps at the root (one box; None: ``alpha_iters``). Every
-            descendant's bound is at least the root's, so a tight root helps the whole search.
+            ``alpha_root_iters``: the steps at the root (one box, default 50; None: ``alpha_iters``;
+            0 with ``alpha_iters=0``: CROWN throughout). Every descendant's bound is at least the
+            root's, so a tight root lifts the whole search for one box's work: at equal time per
+            plan the best setting measured (docs/results.md §12; ``alpha_iters=10`` every round
+            bounds ~3.5x slower and pays only where the bounds, not the subdomain count, limit).
         device: torch device of the bounds and the search (default CPU; e.g. ``"cuda"``); rollouts run
             where the model's parameters are (plans move there and back). dtype: the bounds' dtype.
         seed: the sampling seed (same seed, same plans at a fixed number of rounds).
@@ -126,7 +129,7 @@ class BaBPlanner(Planner):
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
                  constraint_mode: str = "hard", feasibility_tol: float = 1e-6, alpha_iters: int = 0,
                  alpha_lr: float = 0.3, alpha_rounds: int | None = None, alpha_pieces: bool = True,
-                 alpha_root_iters: int | None = None, **kw):
+                 alpha_root_iters: int | None = 50, **kw):
         super().__init__(model, **kw)
         if self.action_values is not None:
             raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "

@@ -80,7 +80,7 @@ def test_alpha_without_back_substitution_is_crown():
     assert torch.equal(a, b)
 
 
-@pytest.mark.parametrize("iters,root_iters,rounds", [(10, None, None), (10, None, 0), (0, 30, None)],
+@pytest.mark.parametrize("iters,root_iters,rounds", [(10, None, None), (10, None, 0), (0, 50, None)],
                          ids=["every-round", "root-and-first", "root-only"])
 def test_bab_with_alpha_brackets_the_mip_optimum(iters, root_iters, rounds):
     """A random 2-8-8-2 ReLU dynamics at H=2 (as tests/control/test_bab.py): with alpha-CROWN (every
@@ -95,7 +95,7 @@ def test_bab_with_alpha_brackets_the_mip_optimum(iters, root_iters, rounds):
     assert mip.last_stats["status"] == "optimal"
     mip_cost = float(evaluate(model, hist[0][None], hist[1], mip_plan[None], cost, goal)[0])
     common = dict(time_budget=30.0, max_rounds=6, warm_fraction=0.0, search_share=0.0, batch=4, **kw)
-    crown = BaBPlanner(model, **common)
+    crown = BaBPlanner(model, alpha_root_iters=0, **common)  # CROWN throughout
     crown.plan(hist, goal)
     bab = BaBPlanner(model, alpha_iters=iters, alpha_root_iters=root_iters, alpha_rounds=rounds, **common)
     plan = bab.plan(hist, goal)
