@@ -112,6 +112,8 @@ class BaBPlanner(Planner):
             root's, so a tight root lifts the whole search for one box's work: at equal time per
             plan the best setting measured (docs/results.md §12; ``alpha_iters=10`` every round
             bounds ~3.5x slower and pays only where the bounds, not the subdomain count, limit).
+            The root's steps stop after ``alpha_root_share`` of the budget (default 0.15), a round's
+            at the budget's end.
         device: torch device of the bounds and the search (default CPU; e.g. ``"cuda"``); rollouts run
             where the model's parameters are (plans move there and back). dtype: the bounds' dtype.
         seed: the sampling seed (same seed, same plans at a fixed number of rounds).
@@ -129,7 +131,7 @@ class BaBPlanner(Planner):
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
                  constraint_mode: str = "hard", feasibility_tol: float = 1e-6, alpha_iters: int = 0,
                  alpha_lr: float = 0.3, alpha_rounds: int | None = None, alpha_pieces: bool = True,
-                 alpha_root_iters: int | None = 50, **kw):
+                 alpha_root_iters: int | None = 50, alpha_root_share: float = 0.15, **kw):
         super().__init__(model, **kw)
         if self.action_values is not None:
             raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "
@@ -168,6 +170,9 @@ class BaBPlanner(Planner):
         self.alpha_rounds = None if alpha_rounds is None else int(alpha_rounds)
         self.alpha_pieces = bool(alpha_pieces)
         self.alpha_root_iters = self.alpha_iters if alpha_root_iters is None else int(alpha_root_iters)
+        if not 0.0 < alpha_root_share <= 1.0:
+            raise ValueError(f"alpha_root_share must be in (0, 1]; got {alpha_root_share}")
+        self.alpha_root_share = float(alpha_root_share)
         self.device = torch.device(device or "cpu")
         self.dtype = dtype
         self.seed = int(seed)
@@ -203,12 +208,13 @@ class BaBPlanner(Planner):
 
     # ---- pieces ---------------------------------------------------------------------------
     def lower_bounds(self, states, actions, goal, f_lo: torch.Tensor, f_hi: torch.Tensor,
-                     alpha_iters: int | None = None):
+                     alpha_iters: int | None = None, deadline: float | None = None):
         """Cost bounds over boxes ``(B, H*A)`` of flattened plans: a
         :class:`~nn2mip.control.bab_bounds.CostBound` (``lb``, ``sensitivity``, ``corner``). With
         constraints, ``lb`` adds the penalty's lower bound (``constraint_mode="penalty"``) or is
         ``inf`` where the box provably holds no feasible plan (``"hard"``; the push region always).
-        ``alpha_iters``: alpha-CROWN steps (default the planner's ``alpha_iters``)."""
+        ``alpha_iters``: alpha-CROWN steps (default the planner's ``alpha_iters``), none started
+        after ``deadline`` (a ``time.perf_counter()`` time)."""
         forms, traces = self.bounds.unroll(states, actions, f_lo, f_hi)
         iters = self.alpha_iters if alpha_iters is None else int(alpha_iters)
         back = ((lambda lam, alphas=None: self.bounds.backward(lam, traces, states, actions, alphas))
@@ -216,7 +222,7 @@ class BaBPlanner(Planner):
         slopes = self.bounds.crown_slopes(traces) if back is not None and iters > 0 else None
         cb = cost_lower_bound(self._goal_cost, forms, goal, f_lo, f_hi, self.action_dim, backward=back,
                               slopes=slopes, alpha_iters=iters, alpha_lr=self.alpha_lr,
-                              alpha_pieces=self.alpha_pieces)
+                              alpha_pieces=self.alpha_pieces, alpha_deadline=deadline)
         if not self.cons.active:
             return cb
         got = self.cons.lower(forms, states[-1], f_lo, f_hi)
@@ -292,7 +298,8 @@ class BaBPlanner(Planner):
         inc.offer(self.evaluate(states, actions, goal, torch.cat(cands)))
         mean = inc.search_plan.clone()  # the local search's mean: the best by the penalised cost
         # the root
-        root = self.lower_bounds(states, actions, goal, lo, hi, self.alpha_root_iters)
+        root = self.lower_bounds(states, actions, goal, lo, hi, self.alpha_root_iters,
+                                 min(deadline, time.perf_counter() + self.alpha_root_share * self.time_budget))
         pool_lo, pool_hi, pool_lb, pool_sc = lo, hi, root.lb, root.sensitivity * (hi - lo)
         inc.offer(self.evaluate(states, actions, goal, root.corner))
         pruned_min, bounded, rounds, pruned = np.inf, 1, 0, 0
@@ -343,7 +350,8 @@ class BaBPlanner(Planner):
             c_hi[rows, d] = mid
             c_lo[k + rows, d] = mid
             cb = self.lower_bounds(states, actions, goal, c_lo, c_hi,
-                                   0 if self.alpha_rounds is not None and rounds > self.alpha_rounds else None)
+                                   0 if self.alpha_rounds is not None and rounds > self.alpha_rounds else None,
+                                   deadline)
             c_lb = torch.maximum(cb.lb, torch.cat([p_lb, p_lb]))  # a child is inside its parent
             c_sc = cb.sensitivity * (c_hi - c_lo)
             bounded += 2 * k

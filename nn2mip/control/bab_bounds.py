@@ -47,6 +47,7 @@ all 0 and so is its bound, while tilted pieces certify one. The forward interval
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -501,7 +502,7 @@ def check_cost(cost) -> None:
 
 def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: torch.Tensor,
                      action_dim: int, backward=None, slopes: list[dict] | None = None, alpha_iters: int = 0,
-                     alpha_lr: float = 0.3, alpha_pieces: bool = True):
+                     alpha_lr: float = 0.3, alpha_pieces: bool = True, alpha_deadline: float | None = None):
     """A :class:`CostBound`: lower bounds ``(B,)`` of ``cost`` over the boxes ``(B, nf)`` from the
     forms of ``y_1 .. y_H`` (:meth:`HorizonBounds.states`), a sensitivity per free variable and a
     candidate plan. ``backward``: ``lam -> (G, c)`` (:meth:`HorizonBounds.backward` at the unroll's
@@ -517,7 +518,8 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     pieces move too (:class:`Pieces`: the slope of ``|e|`` in ``[-1, 1]``, the tangent point of
     ``e^2``; entries the intervals bounded by 0 start at slope 0). Per box the best iterate's
     bound is kept, so the result is never below CROWN's and every iterate is sound. The forward
-    intervals (the relaxations' ``[l, u]``) are not re-derived."""
+    intervals (the relaxations' ``[l, u]``) are not re-derived. ``alpha_deadline``: a
+    ``time.perf_counter()`` time after which no further step starts."""
     b, nf = f_lo.shape
     dt, dev = f_lo.dtype, f_lo.device
     horizon = len(states)
@@ -604,11 +606,11 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
             first = alpha_iters - alpha_iters // 2 if alpha_pieces and steps else alpha_iters
             if alpha_pieces and steps and not any(bool(lam[t].any()) for t in steps):
                 first = 0  # no piece at the start anywhere (wide boxes): the slopes alone cannot move the bound
-            blin, Gb, last = optimise_bound(bound_of, groups, first, alpha_lr)  # first = 0: the start's bound
-            if first < alpha_iters:
+            blin, Gb, last = optimise_bound(bound_of, groups, first, alpha_lr, alpha_deadline)  # 0: the start's
+            if first < alpha_iters and (alpha_deadline is None or time.perf_counter() < alpha_deadline):
                 groups = [(v, 0.0, 1.0) for v in last[:n_alpha]]
                 groups += [(pieces[t].start(), *pieces[t].range, alpha_lr * PIECE_LR) for t in steps]
-                lb2, G2, _ = optimise_bound(bound_of, groups, alpha_iters - first, alpha_lr)
+                lb2, G2, _ = optimise_bound(bound_of, groups, alpha_iters - first, alpha_lr, alpha_deadline)
                 Gb = torch.where((lb2 > blin)[:, None], G2, Gb)
                 blin = torch.maximum(blin, lb2)
         else:
@@ -621,7 +623,7 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     return CostBound(lb, G.abs() + influence, corner)
 
 
-def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3):
+def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3, deadline: float | None = None):
     """alpha-CROWN's loop: ``bound(values) -> (lb (B,), G (B, nf))`` is maximised per box over the
     parameters ``values`` (one tensor per ``(start, low, high)`` of ``groups``, started at
     ``start``: CROWN's slopes, the cost's own pieces) by ``iters`` steps of Adam on ``sum(lb)``
@@ -629,7 +631,7 @@ def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3):
     projected onto ``[low, high]`` (where every value gives a sound bound). Returns the best
     ``(lb, G)`` seen per box over the ``iters + 1`` evaluations (the first is the start's), detached,
     and the last parameters (a start for a further phase). Stops early after :data:`STALL` steps in
-    which no box's bound improved."""
+    which no box's bound improved, or once ``time.perf_counter()`` passes ``deadline``."""
     leaves = [v.detach().clone().requires_grad_(True) for v, *_ in groups]
     rates = [g[3] if len(g) > 3 else lr for g in groups]  # a group may carry its own learning rate
     # Adam by hand (ascent): torch.optim's first construction in a process takes seconds here
@@ -653,6 +655,8 @@ def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3):
             stall = stall + 1 if gain <= 1e-6 * (1.0 + float(best_lb.abs().sum())) else 0
             if stall >= STALL:
                 break
+        if deadline is not None and time.perf_counter() >= deadline:
+            break
         if last:
             break
         if not lb.requires_grad:

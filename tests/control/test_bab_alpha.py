@@ -130,3 +130,14 @@ def test_bad_alpha_options_are_refused():
         BaBPlanner(model, horizon=2, state_dim=2, action_dim=1, alpha_iters=3, alpha_lr=0.0)
     with pytest.raises(ValueError, match="alpha_root_iters"):
         BaBPlanner(model, horizon=2, state_dim=2, action_dim=1, alpha_root_iters=-2)
+
+
+def test_a_passed_deadline_leaves_crowns_bound():
+    """No step starts after ``alpha_deadline``: a deadline already passed gives CROWN's bound."""
+    model, hb, hist, goal = setup(3, hidden=(32, 32))
+    lo, hi = boxes(3, 8, 6, max_width=1.5)
+    forms, traces = hb.unroll(hist[0], hist[1], lo, hi)
+    back = lambda lam, alphas=None: hb.backward(lam, traces, hist[0], hist[1], alphas)  # noqa: E731
+    late = cost_lower_bound(Cost(), forms, goal, lo, hi, 2, backward=back, slopes=hb.crown_slopes(traces),
+                            alpha_iters=50, alpha_deadline=0.0).lb
+    assert torch.equal(late, bound(Cost(), hb, hist, goal, lo, hi, 2, 0).lb)
