@@ -98,20 +98,23 @@ def compare(rows: list[dict], configs: list[str]) -> dict:
              "subdomains_median": med(lambda s: s["subdomains"]), "objective_median": med(lambda s: s["objective"])}
         if c != "0" and base:
             pairs = [(r["search"][c], base[r["problem"]]) for r in rs if r["problem"] in base]
-            ratio = lambda a, b: float(a / b) if b else (1.0 if a == b else float("inf"))  # noqa: E731
-            e.update({"bound_ratio_median": float(np.median([ratio(a["best_bound"], b["best_bound"]) for a, b in pairs])),
-                      "gap_ratio_median": float(np.median([ratio(a["gap_rel"], b["gap_rel"]) for a, b in pairs])),
-                      "subdomains_ratio_median": float(np.median([ratio(a["subdomains"], b["subdomains"])
-                                                                   for a, b in pairs])),
+            def ratio(key):  # over the problems where the CROWN run's value is positive
+                got = [a[key] / b[key] for a, b in pairs if b[key] > 0]
+                return float(np.median(got)) if got else None
+
+            e.update({"bound_ratio_median": ratio("best_bound"), "gap_ratio_median": ratio("gap_rel"),
+                      "subdomains_ratio_median": ratio("subdomains"),
                       "bound_higher_share": float(np.mean([a["best_bound"] > b["best_bound"] for a, b in pairs]))})
         out[c] = e
     roots = [r["root"] for r in rows]
-    out["root"] = {k: {"bound_median": float(np.median([x[k]["bound"] for x in roots])),
-                       "seconds_median": float(np.median([x[k]["seconds"] for x in roots])),
-                       "ratio_to_crown_median": float(np.median([x[k]["bound"] / x["0"]["bound"] if x["0"]["bound"]
-                                                                 else (1.0 if x[k]["bound"] == 0 else float("inf"))
-                                                                 for x in roots]))}
-                   for k in roots[0]}
+    out["root"] = {}
+    for k in roots[0]:
+        # the ratio over the problems where CROWN's root bound is positive (None where none is)
+        ratios = [x[k]["bound"] / x["0"]["bound"] for x in roots if x["0"]["bound"] > 0]
+        out["root"][k] = {"bound_median": float(np.median([x[k]["bound"] for x in roots])),
+                          "seconds_median": float(np.median([x[k]["seconds"] for x in roots])),
+                          "ratio_to_crown_median": float(np.median(ratios)) if ratios else None,
+                          "positive_share": float(np.mean([x[k]["bound"] > 0 for x in roots]))}
     return out
 
 
@@ -217,7 +220,7 @@ def plot(summary: dict, path: Path) -> None:
     bx.set_title(f"{summary['budget_s']:g} s per plan" if summary.get("max_rounds") is None
                  else f"{summary['max_rounds']} rounds per plan", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=60)
 
 
 def main(argv=None) -> int:
