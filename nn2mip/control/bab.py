@@ -6,7 +6,8 @@ cost under the model, and proves how far its answer can be from the optimum:
 
 * **lower bounds**: for a batch of subdomains (sub-boxes), the cost's lower bound from linear
   bound propagation through the horizon-unrolled IR of the model with the history window
-  fixed (:mod:`nn2mip.control.bab_bounds`: any model the compiler lowers, GNNs included);
+  fixed (:mod:`nn2mip.control.bab_bounds`: any model the compiler lowers, GNNs included), the
+  root's by alpha-CROWN (``alpha_root_iters``; ``alpha_iters`` for every subdomain);
 * **upper bounds**: a few plans in each new subdomain (its centre, the corner its linear bound
   points to, uniform points) and an MPPI-style local search from the incumbent, scored by a batched
   rollout of the torch model, after an MPPI warm start over the whole box (``warm_fraction`` of
@@ -102,7 +103,7 @@ class BaBPlanner(Planner):
         backward: also back-substitute the cost's linear pieces through the unroll (CROWN on the
             forward pass's intervals; default True: tighter, for little extra time).
         alpha_iters, alpha_lr, alpha_rounds: alpha-CROWN on that back-substitution
-            (:func:`~nn2mip.control.bab_bounds.optimise_slopes`): ``alpha_iters`` projected Adam steps
+            (:func:`~nn2mip.control.bab_bounds.optimise_bound`): ``alpha_iters`` projected Adam steps
             (learning rate ``alpha_lr``, default 0.3) on the lower slopes of the unstable ReLUs per
             box, keeping each box's best bound (never below CROWN's); at the root and the first
             ``alpha_rounds`` branching rounds (None: every round). ``alpha_iters=0``: CROWN.
@@ -164,14 +165,14 @@ class BaBPlanner(Planner):
         self.backward = bool(backward)
         if (alpha_iters < 0 or alpha_lr <= 0 or (alpha_rounds is not None and alpha_rounds < 0)
                 or (alpha_root_iters is not None and alpha_root_iters < 0)):
-            raise ValueError(f"alpha_iters, alpha_root_iters and alpha_rounds must be >= 0 and alpha_lr > 0; got "
+            raise PlanningError(f"alpha_iters, alpha_root_iters and alpha_rounds must be >= 0 and alpha_lr > 0; got "
                              f"{alpha_iters}, {alpha_root_iters}, {alpha_rounds}, {alpha_lr}")
         self.alpha_iters, self.alpha_lr = int(alpha_iters), float(alpha_lr)
         self.alpha_rounds = None if alpha_rounds is None else int(alpha_rounds)
         self.alpha_pieces = bool(alpha_pieces)
         self.alpha_root_iters = self.alpha_iters if alpha_root_iters is None else int(alpha_root_iters)
         if not 0.0 < alpha_root_share <= 1.0:
-            raise ValueError(f"alpha_root_share must be in (0, 1]; got {alpha_root_share}")
+            raise PlanningError(f"alpha_root_share must be in (0, 1]; got {alpha_root_share}")
         self.alpha_root_share = float(alpha_root_share)
         self.device = torch.device(device or "cpu")
         self.dtype = dtype

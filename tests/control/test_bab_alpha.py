@@ -123,7 +123,11 @@ def test_history_two_planner_with_alpha_stays_below_sampled_plans():
 
 
 def test_bad_alpha_options_are_refused():
+    from nn2mip.errors import Nn2mipError
+
     model = mlp(2, 1, (4,))
+    with pytest.raises(Nn2mipError, match="alpha_root_share"):
+        BaBPlanner(model, horizon=2, state_dim=2, action_dim=1, alpha_root_share=0.0)
     with pytest.raises(ValueError, match="alpha_iters"):
         BaBPlanner(model, horizon=2, state_dim=2, action_dim=1, alpha_iters=-1)
     with pytest.raises(ValueError, match="alpha_lr"):
@@ -141,3 +145,16 @@ def test_a_passed_deadline_leaves_crowns_bound():
     late = cost_lower_bound(Cost(), forms, goal, lo, hi, 2, backward=back, slopes=hb.crown_slopes(traces),
                             alpha_iters=50, alpha_deadline=0.0).lb
     assert torch.equal(late, bound(Cost(), hb, hist, goal, lo, hi, 2, 0).lb)
+
+
+def test_factory_passes_the_alpha_options():
+    from nn2mip.control.factory import make_planner
+    from nn2mip.control.toy import pwa_model
+
+    setup_ = {"state_dim": 1, "action_dim": 1, "history": 1, "action_low": np.array([-1.0]),
+              "action_high": np.array([1.0]), "action_values": None}
+    p = make_planner("bab", pwa_model(), setup_, horizon=2, time_limit=0.2, alpha_iters=5, alpha_root_iters=7,
+                     alpha_rounds=1, alpha_lr=0.2)
+    assert (p.alpha_iters, p.alpha_root_iters, p.alpha_rounds, p.alpha_lr) == (5, 7, 1, 0.2)
+    p.plan((np.zeros(1), np.zeros((0, 1))), np.array([0.5]))
+    assert p.last_stats["best_bound"] <= p.last_stats["objective"] + 1e-9
