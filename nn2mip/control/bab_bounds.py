@@ -33,10 +33,21 @@ never below 0 (every cost term is a non-negative weight times a norm).
 A second linear bound back-substitutes the summed pieces through the whole unroll (CROWN, at the
 forward pass's intervals: :meth:`HorizonBounds.backward`, one vector per box, cheap); the best of
 intervals, forms and back-substitution is kept per box.
+
+**alpha-CROWN** (``cost_lower_bound(..., alpha_iters=k)``): the back-substitution is a function
+of the lower slope ``a`` of every unstable ReLU of every unrolled step (``a z <= relu(z)`` on
+``[l, u]`` for any ``a`` in ``[0, 1]``) and of the cost's own linear pieces (``|e| >= p e`` for
+any ``p`` in ``[-1, 1]``; ``e^2 >= 2 d e - d^2`` for any ``d``): every choice gives a sound bound.
+:func:`optimise_bound` runs ``k`` projected Adam steps per box up the concretised bound from
+CROWN's choice (half the steps on the slopes alone, then slopes and pieces together) and keeps
+each box's best iterate, so the result is never below CROWN's. The pieces matter on large
+models: over a wide box no entry of ``y_t - g`` has a known sign at the centre, CROWN's pieces are
+all 0 and so is its bound, while tilted pieces certify one. The forward intervals stay as they are.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +57,10 @@ from nn2mip.errors import Nn2mipError, ShapeError
 from nn2mip.ir import ID, RELU, Graph
 
 _OUTWARD = 1e-9
+#: the cost pieces' learning rate relative to the ReLU slopes' in alpha-CROWN (optimise_bound)
+PIECE_LR = 1.0
+#: alpha-CROWN stops a phase early after this many steps without any box's bound improving
+STALL = 10
 
 
 class UnsupportedCostError(Nn2mipError, ValueError):
@@ -189,11 +204,13 @@ class StepNet:
                     trace[n] = (vals[p].l, vals[p].u)
         return Forms.cat([vals[n] for n in self.outputs])
 
-    def backward(self, L: torch.Tensor, trace: dict):
+    def backward(self, L: torch.Tensor, trace: dict, alpha: dict | None = None):
         """Back-substitution of ``L @ output`` (``L (B, output_size)``) to the inputs through the
         relaxations at the intervals of ``trace`` (CROWN): ``(Lin (B, input_size), c (B,))`` with
         ``L @ output >= Lin @ input + c`` for every input whose activations stay in ``trace``'s intervals.
-        One vector per box (no free-variable axis): far cheaper than :meth:`bound`."""
+        One vector per box (no free-variable axis): far cheaper than :meth:`bound`. ``alpha``:
+        activation node -> lower slopes ``(B, size)`` in ``[0, 1]`` for its unstable ReLUs
+        (alpha-CROWN: any such slope is sound; elsewhere CROWN's choice stays)."""
         coef, a = {}, 0
         for n, size in zip(self.outputs, self.output_sizes):
             coef[n] = coef[n] + L[:, a:a + size] if n in coef else L[:, a:a + size]
@@ -215,18 +232,25 @@ class StepNet:
                     add(p, C @ W)
             else:
                 _, _, p, relu, ident = op
-                s, t, alpha = _slopes(*trace[n], relu, ident)
+                s, t, alpha_n = _slopes(*trace[n], relu, ident)
+                if alpha is not None and n in alpha:
+                    alpha_n = torch.where(_unstable(*trace[n], relu), alpha[n], alpha_n)
                 Cp, Cn = C.clamp(min=0), C.clamp(max=0)  # positive: the lower relaxation; negative: the upper
                 const = const + (Cn * t).sum(1)
-                add(p, Cp * alpha + Cn * s)
+                add(p, Cp * alpha_n + Cn * s)
         zeros = L.new_zeros((L.shape[0], 0))
         return torch.cat([coef.get(n, zeros.new_zeros((L.shape[0], size))) for n, _, size in self.inputs], 1), const
+
+
+def _unstable(l, u, relu):  # noqa: E741
+    """The ReLUs whose interval straddles 0 (the only ones with a free lower slope)."""
+    return relu & (l < 0) & (u > 0)
 
 
 def _slopes(l, u, relu, ident):  # noqa: E741
     """Per unit, the relaxation ``alpha z <= act(z) <= s z + t`` on ``[l, u]`` (module doc)."""
     active = ident | (relu & (l >= 0))
-    unstable = relu & (l < 0) & (u > 0)
+    unstable = _unstable(l, u, relu)
     width = torch.where(unstable, u - l, torch.ones_like(u))
     s = torch.where(unstable, u / width, active.to(u.dtype))  # upper slope
     t = torch.where(unstable, -s * l, torch.zeros_like(u))  # upper intercept
@@ -288,10 +312,24 @@ class HorizonBounds:
             a_win = a_win[-(self.h - 1):] if self.h > 1 else []
         return [y.pad(self.nf) for y in out], traces
 
-    def backward(self, lam, traces, states_hist, actions_hist):
+    def crown_slopes(self, traces) -> list[dict]:
+        """CROWN's lower slopes at ``traces`` (:meth:`unroll`), per step a dict activation node ->
+        ``(B, size)``: the starting point of alpha-CROWN (:meth:`backward`'s ``alphas``)."""
+        out = []
+        for trace in traces:
+            d = {}
+            for op in self.step.ops:
+                if op[0] == "act" and op[1] in trace:
+                    d[op[1]] = _slopes(*trace[op[1]], op[3], op[4])[2]
+            out.append(d)
+        return out
+
+    def backward(self, lam, traces, states_hist, actions_hist, alphas=None):
         """Back-substitution of ``sum_t lam[t] @ y_{t+1}`` (``lam``: H tensors ``(B, S)`` or None)
         through the unrolled steps at the intervals of ``traces`` (:meth:`unroll`) down to the plan:
-        ``(G (B, H*A), c (B,))`` with ``sum_t lam[t] @ y_{t+1} >= G @ f + c`` on the boxes."""
+        ``(G (B, H*A), c (B,))`` with ``sum_t lam[t] @ y_{t+1} >= G @ f + c`` on the boxes.
+        ``alphas``: per step the lower slopes of its unstable ReLUs (:meth:`crown_slopes`'s layout,
+        values in ``[0, 1]``; None: CROWN's)."""
         ref = next(x for x in lam if x is not None)
         b, dev, dt = ref.shape[0], ref.device, ref.dtype
         t_ = lambda a: torch.as_tensor(np.asarray(a, float), dtype=dt, device=dev)  # noqa: E731
@@ -305,7 +343,7 @@ class HorizonBounds:
             L = carry[k] if lam[k] is None else carry[k] + lam[k]
             if not bool(L.any()):
                 continue
-            Lin, c = self.step.backward(L, traces[k])
+            Lin, c = self.step.backward(L, traces[k], None if alphas is None else alphas[k])
             const = const + c
             for i in range(h):
                 j = k - (h - 1) + i  # the window's i-th state is y_j, its i-th action u_j
@@ -349,10 +387,11 @@ class Terms:
     interval: torch.Tensor  # (B,) the sum of every term's interval bound (the fallback)
 
 
-def abs_terms(terms: Terms, e: Forms, weight: torch.Tensor, centre: torch.Tensor, square: bool = False) -> None:
+def abs_terms(terms: Terms, e: Forms, weight: torch.Tensor, centre: torch.Tensor, square: bool = False) -> "Pieces":
     """Add ``sum_k weight_k |e_k|`` (or ``weight_k e_k^2`` with ``square``) of expressions ``e``
     (``(B, K)`` forms) to ``terms``: per entry the better (at the box centre) of its interval
-    bound and a linear piece (module doc). ``weight``: ``(K,)``, non-negative."""
+    bound and a linear piece (module doc). ``weight``: ``(K,)``, non-negative. Returns the
+    pieces as a function of ``e`` (:class:`Pieces`), for back-substitution."""
     zero = torch.zeros_like(e.l)
     dist = torch.maximum(torch.maximum(e.l, -e.u), zero)  # dist(0, [l, u])
     interval = dist * dist if square else dist
@@ -378,10 +417,44 @@ def abs_terms(terms: Terms, e: Forms, weight: torch.Tensor, centre: torch.Tensor
     terms.const = terms.const + (torch.where(use, zero, w * interval)).sum(1)
     terms.interval = terms.interval + (w * interval).sum(1)
     terms.scale = terms.scale + (w * (e.l.abs() + e.u.abs() + c.abs())).sum(1)
-    # the same pieces as a function of e itself, for back-substitution: sum lam e + lam_c
+    # the same pieces as a function of e itself, for back-substitution: sum lam e + lam_c. An
+    # entry whose interval bound is 0 (and so adds nothing) gets a piece too, at slope 0: as
+    # sound, equal at the start, and alpha-CROWN may tilt it (Pieces)
+    free = use | (interval <= 0)
     if square:
-        return wl * 2 * d, -(wl * d * d).sum(1)
-    return wl * torch.where(pos, 1.0, -1.0).to(w.dtype), zero.sum(1)
+        return Pieces(torch.where(free, w, zero), torch.where(use, d, zero), 0.5 * (e.u - e.l), True)
+    return Pieces(torch.where(free, w, zero), torch.where(use, torch.where(pos, 1.0, -1.0).to(w.dtype), zero),
+                  None, False)
+
+
+@dataclass
+class Pieces:
+    """The linear lower pieces of ``sum_k w_k |e_k|`` (or ``w_k e_k^2``) that a bounder adds, as a
+    function of a parameter ``p (B, K)`` in :attr:`range`: ``|e| >= p e`` for any ``p`` in
+    ``[-1, 1]`` (l1); ``e^2 >= 2 d e - d^2`` for any ``d = p0 + half p`` (l2sq, the tangent at ``d``).
+    ``p0`` is the bounder's own choice (:func:`abs_terms`: the sign or the tangent at the box centre,
+    0 where the interval is chosen); alpha-CROWN optimises ``p`` from there."""
+
+    w: torch.Tensor  # (B, K): the weight where the entry has a piece, else 0
+    p0: torch.Tensor  # (B, K): the starting parameter (l1: the slope; l2sq: the tangent point)
+    half: torch.Tensor | None  # (B, K): l2sq's step scale (half the entry's interval)
+    square: bool
+
+    def start(self) -> torch.Tensor:
+        """The free parameter at the bounder's choice (l1: the slope; l2sq: 0, the offset of ``d``)."""
+        return self.p0.clone() if not self.square else torch.zeros_like(self.p0)
+
+    @property
+    def range(self) -> tuple[float, float]:
+        # l2sq: any tangent point is sound; two half-widths either side of the start are enough
+        return (-2.0, 2.0) if self.square else (-1.0, 1.0)
+
+    def lam(self, p: torch.Tensor):
+        """``(lam (B, K), lam_c (B,))``: the pieces are ``lam @ e + lam_c``."""
+        if self.square:
+            d = self.p0 + self.half * p
+            return self.w * 2 * d, -(self.w * d * d).sum(1)
+        return self.w * p, self.w.new_zeros(self.w.shape[0])
 
 
 def _l1(terms, e, w, centre):
@@ -405,7 +478,8 @@ def _linf(terms, e, w, centre):
 #: of ``y_t - goal`` ``(B, S)``, ``weights`` ``(S,)`` (the step's weight per entry). A new cost
 #: term registers its bounder here (sound: it must only add lower bounds of its value). It returns
 #: None, or ``(lam (B, S), lam_c (B,))`` when the linear pieces it added to ``terms.G, terms.c``
-#: are ``lam @ e + lam_c`` with ``e``'s forms substituted (then they are also back-substituted).
+#: are ``lam @ e + lam_c`` with ``e``'s forms substituted (then they are also back-substituted),
+#: or a :class:`Pieces` (the same pieces as a function of parameters alpha-CROWN may move).
 TERM_BOUNDS = {"l1": _l1, "l2sq": _l2sq, "linf": _linf}
 
 
@@ -427,13 +501,25 @@ def check_cost(cost) -> None:
 
 
 def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: torch.Tensor,
-                     action_dim: int, backward=None):
+                     action_dim: int, backward=None, slopes: list[dict] | None = None, alpha_iters: int = 0,
+                     alpha_lr: float = 0.3, alpha_pieces: bool = True, alpha_deadline: float | None = None):
     """A :class:`CostBound`: lower bounds ``(B,)`` of ``cost`` over the boxes ``(B, nf)`` from the
     forms of ``y_1 .. y_H`` (:meth:`HorizonBounds.states`), a sensitivity per free variable and a
     candidate plan. ``backward``: ``lam -> (G, c)`` (:meth:`HorizonBounds.backward` at the unroll's
     traces): the summed linear pieces are then also back-substituted through the unroll as one
     function of the states (CROWN), usually much tighter than composing the states' own forms;
-    the best of the three bounds (intervals, forms, back-substitution) is kept."""
+    the best of the three bounds (intervals, forms, back-substitution) is kept.
+
+    alpha-CROWN: with ``alpha_iters > 0`` and ``slopes`` (:meth:`HorizonBounds.crown_slopes` at
+    the same traces; ``backward`` then takes ``(lam, alphas)``), the lower slopes of the unstable
+    ReLUs of every step are free parameters in ``[0, 1]``, started at ``slopes`` and moved by
+    ``alpha_iters`` projected Adam steps (learning rate ``alpha_lr``) up the concretised
+    back-substituted bound (:func:`optimise_bound`); with ``alpha_pieces`` the goal terms' linear
+    pieces move too (:class:`Pieces`: the slope of ``|e|`` in ``[-1, 1]``, the tangent point of
+    ``e^2``; entries the intervals bounded by 0 start at slope 0). Per box the best iterate's
+    bound is kept, so the result is never below CROWN's and every iterate is sound. The forward
+    intervals (the relaxations' ``[l, u]``) are not re-derived. ``alpha_deadline``: a
+    ``time.perf_counter()`` time after which no further step starts."""
     b, nf = f_lo.shape
     dt, dev = f_lo.dtype, f_lo.device
     horizon = len(states)
@@ -445,6 +531,7 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     bounder = TERM_BOUNDS[cost.norm]
     influence = f_lo.new_zeros((b, nf))
     lam = [None] * horizon
+    pieces = [None] * horizon  # per step, the goal term's Pieces (parameters alpha-CROWN may move)
     back_ok = backward is not None
     back_G, back_c = f_lo.new_zeros((b, nf)), zero.clone()
     for t, y in enumerate(states):
@@ -454,6 +541,9 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
         got = bounder(terms, e, torch.full((y.l.shape[1],), float(w[t]), dtype=dt, device=dev), centre)
         if got is None:
             back_ok = False  # this term's pieces are not linear in the state: no back-substitution
+        elif isinstance(got, Pieces):
+            pieces[t] = got
+            lam[t] = got.lam(got.start())[0]
         else:
             lam[t] = got[0]
             back_c = back_c + got[1] - got[0] @ g  # lam @ (y - g) + lam_c
@@ -475,8 +565,8 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
         A = E.T.expand(b, -1, -1)
         c = f_lo.new_zeros((b, len(rows)))
         e = Forms(A, c, A, c, concretize(A, c, f_lo, f_hi, False), concretize(A, c, f_lo, f_hi, True))
-        la, lc = abs_terms(terms, e, torch.full((len(rows),), float(cost.action_weight), dtype=dt, device=dev),
-                           centre)
+        pa = abs_terms(terms, e, torch.full((len(rows),), float(cost.action_weight), dtype=dt, device=dev), centre)
+        la, lc = pa.lam(pa.start())  # exact forms in f: kept at the bounder's choice
         back_G, back_c = back_G + la @ E, back_c + lc
     widen = lambda v, scale: v - _OUTWARD * (1.0 + v.abs() + scale)  # noqa: E731 - float rounding
     lin = widen(concretize(terms.G[:, :, None], terms.c[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
@@ -486,16 +576,101 @@ def cost_lower_bound(cost, states: list[Forms], goal, f_lo: torch.Tensor, f_hi: 
     lb = torch.maximum(lin, widen(terms.interval, terms.interval))
     G = terms.G
     if back_ok and any(x is not None for x in lam):
-        Gb, cb = backward(lam)
-        Gb, cb = Gb + back_G, cb + back_c
-        blin = widen(concretize(Gb[:, :, None], cb[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
-                     terms.scale + cb.abs())
+        steps = [t for t in range(horizon) if pieces[t] is not None]
+
+        def back_bound(alphas=None, ps=None):
+            lam_t, c = list(lam), back_c
+            for t in steps:  # the pieces at their parameters: lam @ (y - g) + lam_c
+                lam_t[t], lc = pieces[t].lam(pieces[t].start() if ps is None else ps[t])
+                c = c + lc - lam_t[t] @ g
+            Gb, cb = backward(lam_t) if alphas is None else backward(lam_t, alphas)
+            Gb, cb = Gb + back_G, cb + c
+            blin = widen(concretize(Gb[:, :, None], cb[:, None], f_lo, f_hi, upper=False)[:, 0] + terms.const,
+                         terms.scale + cb.abs())
+            return blin, Gb
+
+        if alpha_iters > 0 and slopes is not None:
+            # the parameters: every step's ReLU slopes in [0, 1], then (alpha_pieces) with the cost's
+            # pieces too. Two phases: moving the pieces from the start slows the slopes' progress
+            # on small models (24-ReLU pushing at H = 10), while on large ones the pieces are what
+            # lifts the root from 0 (every entry's sign unknown at the centre: no piece to start)
+            groups = [(v, 0.0, 1.0) for d in slopes for v in d.values()]
+            n_alpha = len(groups)
+
+            def bound_of(values):
+                it = iter(values)
+                alphas = [{k: next(it) for k in d} for d in slopes]
+                ps = {t: next(it) for t in steps} if len(values) > n_alpha else None
+                return back_bound(alphas, ps)
+
+            first = alpha_iters - alpha_iters // 2 if alpha_pieces and steps else alpha_iters
+            if alpha_pieces and steps and not any(bool(lam[t].any()) for t in steps):
+                first = 0  # no piece at the start anywhere (wide boxes): the slopes alone cannot move the bound
+            blin, Gb, last = optimise_bound(bound_of, groups, first, alpha_lr, alpha_deadline)  # 0: the start's
+            if first < alpha_iters and (alpha_deadline is None or time.perf_counter() < alpha_deadline):
+                groups = [(v, 0.0, 1.0) for v in last[:n_alpha]]
+                groups += [(pieces[t].start(), *pieces[t].range, alpha_lr * PIECE_LR) for t in steps]
+                lb2, G2, _ = optimise_bound(bound_of, groups, alpha_iters - first, alpha_lr, alpha_deadline)
+                Gb = torch.where((lb2 > blin)[:, None], G2, Gb)
+                blin = torch.maximum(blin, lb2)
+        else:
+            blin, Gb = back_bound()
         G = torch.where((blin > lin)[:, None], Gb, G)
         lb = torch.maximum(lb, blin)
     lb = lb.clamp(min=0.0)  # every term is a non-negative weight times a norm (check_cost)
     # the corner minimising the summed linear pieces: a candidate plan (exact where the model is linear)
     corner = torch.where(G > 0, f_lo, torch.where(G < 0, f_hi, centre))
     return CostBound(lb, G.abs() + influence, corner)
+
+
+def optimise_bound(bound, groups: list, iters: int, lr: float = 0.3, deadline: float | None = None):
+    """alpha-CROWN's loop: ``bound(values) -> (lb (B,), G (B, nf))`` is maximised per box over the
+    parameters ``values`` (one tensor per ``(start, low, high)`` of ``groups``, started at
+    ``start``: CROWN's slopes, the cost's own pieces) by ``iters`` steps of Adam on ``sum(lb)``
+    (the boxes do not interact: each box's parameters follow its own bound's gradient), each step
+    projected onto ``[low, high]`` (where every value gives a sound bound). Returns the best
+    ``(lb, G)`` seen per box over the ``iters + 1`` evaluations (the first is the start's), detached,
+    and the last parameters (a start for a further phase). Stops early after :data:`STALL` steps in
+    which no box's bound improved, or once ``time.perf_counter()`` passes ``deadline``."""
+    leaves = [v.detach().clone().requires_grad_(True) for v, *_ in groups]
+    rates = [g[3] if len(g) > 3 else lr for g in groups]  # a group may carry its own learning rate
+    # Adam by hand (ascent): torch.optim's first construction in a process takes seconds here
+    m = [torch.zeros_like(v) for v in leaves]
+    s = [torch.zeros_like(v) for v in leaves]
+    b1, b2, eps = 0.9, 0.999, 1e-8
+    best_lb = best_G = None
+    stall = 0
+    for i in range(iters + 1):
+        last = i == iters or not leaves
+        with torch.enable_grad() if not last else torch.no_grad():
+            lb, G = bound(leaves)
+        if best_lb is None:
+            best_lb, best_G = lb.detach().clone(), G.detach().clone()
+        else:
+            better = lb.detach() > best_lb
+            gain = float((lb.detach() - best_lb).clamp(min=0).sum())
+            best_lb = torch.where(better, lb.detach(), best_lb)
+            best_G = torch.where(better[:, None], G.detach(), best_G)
+            # converged: no box gained over the last STALL steps (relative to the bounds' size)
+            stall = stall + 1 if gain <= 1e-6 * (1.0 + float(best_lb.abs().sum())) else 0
+            if stall >= STALL:
+                break
+        if deadline is not None and time.perf_counter() >= deadline:
+            break
+        if last:
+            break
+        if not lb.requires_grad:
+            break
+        grads = torch.autograd.grad(lb.sum(), leaves, allow_unused=True)
+        with torch.no_grad():
+            for j, (v, gr, (_, low, high, *_)) in enumerate(zip(leaves, grads, groups)):
+                if gr is None:
+                    continue
+                m[j].mul_(b1).add_(gr, alpha=1 - b1)
+                s[j].mul_(b2).addcmul_(gr, gr, value=1 - b2)
+                step = rates[j] * (m[j] / (1 - b1 ** (i + 1))) / ((s[j] / (1 - b2 ** (i + 1))).sqrt() + eps)
+                v.add_(step).clamp_(low, high)  # the projection: every value there gives a sound relaxation
+    return best_lb, best_G, [v.detach() for v in leaves]
 
 
 @dataclass
