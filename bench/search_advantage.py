@@ -16,7 +16,8 @@ Tasks (``--task``):
   are seeded resets, the goal every object at its colour's goal centre. Every planner is held
   to the sorting action region (each push at one of the objects): rows in the MIP, projection
   onto the same set for MPPI, CEM and GD (their plans are feasible by construction; each plan's
-  ``region_violation`` is recorded). ``bab`` is not offered there (it searches the action box).
+  ``region_violation`` is recorded). ``bab`` branches on the object each push goes at, then on
+  the boxes (:mod:`nn2mip.control.bab`), its plans scored projected into the same region.
 
     python bench/search_advantage.py -o runs/search_advantage.json --plot results/search_advantage/push_t.png
     python bench/search_advantage.py --task sorting --goals 20 -o runs/sa_sorting.json --plot runs/sa_sorting.png
@@ -39,7 +40,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/formulations.py: the same model recipe
 
 SAMPLERS = ("mppi", "cem", "gd", "bab")  # compared against the MIP; bab: branch and bound on linear bounds
-TASK_PLANNERS = {"push_t": SAMPLERS, "sorting": ("mppi", "cem", "gd")}  # the default comparison per task
+TASK_PLANNERS = {"push_t": SAMPLERS, "sorting": SAMPLERS}  # the default comparison per task
 
 
 def train_model(transitions: int, seconds: float, seed: int):
@@ -83,7 +84,8 @@ def plan_all(model, setup, probs, horizon: int, budget: float, formulation: str,
             # plan gains is still_cost - objective
             still = float(cost.weights(horizon).sum() * np.abs(np.asarray(hist[0][-1], float) - goal).sum())
             rows.append({"planner": name, "problem": k, "objective": obj, "seconds": round(time.perf_counter() - t0, 3),
-                         "status": st.get("status"), "gap": st.get("gap"), "error": err, "still_cost": still,
+                         "status": st.get("status"), "gap": st.get("gap"), "best_bound": st.get("best_bound"), "error": err,
+                         "still_cost": still,
                          **({"region_violation": viol, "plan_source": st.get("plan_source")}
                             if action_region is not None else {})})
     return rows
@@ -177,7 +179,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--formulation", default="bigm")
     ap.add_argument("--task", default="push_t", choices=sorted(TASK_PLANNERS))
     ap.add_argument("--objects", type=int, default=3, help="sorting: objects in the scene (default 3)")
-    ap.add_argument("--planners", help="compared against the MIP (default: mppi,cem,gd,bab; sorting: mppi,cem,gd)")
+    ap.add_argument("--planners", help="compared against the MIP (default: mppi,cem,gd,bab)")
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
@@ -189,9 +191,6 @@ def main(argv=None) -> dict:
         args.horizons, args.budgets, args.goals, args.train_seconds = "1,2", "1", 3, 5.0
     horizons = [int(h) for h in args.horizons.split(",")]
     planners = tuple(p for p in (args.planners or ",".join(TASK_PLANNERS[args.task])).split(",") if p and p != "mip")
-    if args.task == "sorting" and "bab" in planners:
-        raise SystemExit("--task sorting: the bab planner searches the action box and cannot take the sorting "
-                         "push region; leave bab out of --planners")
     budgets = [float(b) for b in args.budgets.split(",")]
     torch.set_num_threads(1)
 

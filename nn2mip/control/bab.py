@@ -118,9 +118,20 @@ class BaBPlanner(Planner):
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
                  constraint_mode: str = "hard", feasibility_tol: float = 1e-6, **kw):
         super().__init__(model, **kw)
+        self._values = None
         if self.action_values is not None:
-            raise PlanningError("the branch-and-bound planner searches a box of continuous actions; this model has "
-                                "discrete action_values: use the MIP planner (exact over the values) or a sampler")
+            # discrete actions: the allowed values inside each dimension's action box; the root box is their hull
+            v = self.action_values
+            inside = [(v >= lo - 1e-12) & (v <= hi + 1e-12) for lo, hi in zip(self.action_low, self.action_high)]
+            if not all(m.any() for m in inside):
+                raise PlanningError(f"no allowed action value {v.tolist()} lies inside the action box "
+                                    f"[{self.action_low.tolist()}, {self.action_high.tolist()}] of every dimension: "
+                                    "widen action_low/action_high or fix action_values")
+            if action_region is not None:
+                raise PlanningError("the branch-and-bound planner takes discrete action_values or an action_region, "
+                                    "not both (the region's cuts would leave the values' boxes): drop one")
+            self._values = torch.as_tensor(v, dtype=dtype, device=torch.device(device or "cpu"))
+            self._value_box = (np.array([v[m].min() for m in inside]), np.array([v[m].max() for m in inside]))
         check_cost(self.cost)
         if constraint_mode not in ("hard", "penalty"):
             raise ValueError(f"constraint_mode must be 'hard' or 'penalty'; got {constraint_mode!r}")
@@ -169,7 +180,8 @@ class BaBPlanner(Planner):
             from nn2mip.control.sampling import MPPI
             self._warm = MPPI(self._roll_model, horizon=self.horizon, state_dim=self.state_dim,
                               action_dim=self.action_dim, history=self.history, action_low=self.action_low,
-                              action_high=self.action_high, cost=self.cost, seed=self.seed,
+                              action_high=self.action_high, action_values=self.action_values, cost=self.cost,
+                              seed=self.seed,
                               time_budget=self.warm_fraction * self.time_budget,
                               **{"samples": 256, **(warm_options or {})})
 
@@ -181,17 +193,22 @@ class BaBPlanner(Planner):
             self._warm.reset()
 
     # ---- pieces ---------------------------------------------------------------------------
-    def lower_bounds(self, states, actions, goal, f_lo: torch.Tensor, f_hi: torch.Tensor):
+    def lower_bounds(self, states, actions, goal, f_lo: torch.Tensor, f_hi: torch.Tensor, choice=None,
+                     out: dict | None = None):
         """Cost bounds over boxes ``(B, H*A)`` of flattened plans: a
         :class:`~nn2mip.control.bab_bounds.CostBound` (``lb``, ``sensitivity``, ``corner``). With
         constraints, ``lb`` adds the penalty's lower bound (``constraint_mode="penalty"``) or is
-        ``inf`` where the box provably holds no feasible plan (``"hard"``; the push region always)."""
+        ``inf`` where the box provably holds no feasible plan (``"hard"``; the push region always).
+        ``choice (B, H)``: the sorting region's object per step (-1 undecided; module doc);
+        ``out`` (a dict) receives the state forms (``"forms"``)."""
         forms, traces = self.bounds.unroll(states, actions, f_lo, f_hi)
+        if out is not None:
+            out["forms"] = forms
         back = (lambda lam: self.bounds.backward(lam, traces, states, actions)) if self.backward else None
         cb = cost_lower_bound(self._goal_cost, forms, goal, f_lo, f_hi, self.action_dim, backward=back)
         if not self.cons.active:
             return cb
-        got = self.cons.lower(forms, states[-1], f_lo, f_hi)
+        got = self.cons.lower(forms, states[-1], f_lo, f_hi, choice)
         lb = cb.lb + got["penalty"] if self.constraint_mode == "penalty" else cb.lb
         dead = got["region"] > self.feasibility_tol
         if self.constraint_mode == "hard":
@@ -205,7 +222,8 @@ class BaBPlanner(Planner):
         constraint excess), ``region`` (the region's violation), ``search`` (goal + penalty: what the
         local search minimises) and ``value`` (the incumbent's criterion: ``inf`` for a plan that is
         not feasible, see the module doc)."""
-        p = plans.reshape(-1, self.horizon, self.action_dim).to(device=self._model_device, dtype=self.model_dtype)
+        p = self._round(plans).reshape(-1, self.horizon, self.action_dim).to(device=self._model_device,
+                                                                             dtype=self.model_dtype)
         with torch.no_grad():
             traj = rollout(self._roll_model, states, actions, p)
             if self.action_region is not None:
@@ -231,8 +249,47 @@ class BaBPlanner(Planner):
         """The incumbent's criterion of ``plans (B, H*A)`` (:meth:`evaluate`'s ``value``)."""
         return self.evaluate(states, actions, goal, plans)["value"]
 
+    def _round(self, plans: torch.Tensor) -> torch.Tensor:
+        """Flattened plans ``(B, H*A)`` rounded to the nearest allowed value in each dimension's action
+        box (unchanged without discrete ``action_values``)."""
+        if self._values is None:
+            return plans
+        T = lambda x: torch.as_tensor(np.tile(x, self.horizon), dtype=plans.dtype, device=plans.device)  # noqa: E731
+        # clamped into the hull of a dimension's values first: the nearest value is then one of them
+        x = torch.minimum(torch.maximum(plans, T(self._value_box[0])), T(self._value_box[1]))
+        v = self._values.to(device=plans.device, dtype=plans.dtype)
+        return v[(x[..., None] - v).abs().argmin(-1)]
+
+    def _split(self, lo: torch.Tensor, hi: torch.Tensor, d: torch.Tensor):
+        """Where boxes ``(k, nf)`` split along dimension ``d (k,)``: ``(upper end of the first
+        child, lower end of the second)``; the midpoint, or with discrete values the two halves
+        of the values in ``[lo, hi]`` (each child the hull of its half: a single value is a point)."""
+        rows = torch.arange(len(d), device=lo.device)
+        a, b = lo[rows, d], hi[rows, d]
+        if self._values is None:
+            mid = 0.5 * (a + b)
+            return mid, mid
+        v = self._values.to(device=lo.device, dtype=lo.dtype)
+        tol = 1e-9 * (1.0 + v.abs().max())
+        i0 = torch.searchsorted(v, a - tol)  # the first value >= a
+        i1 = torch.searchsorted(v, b + tol, right=True) - 1  # the last value <= b
+        m = torch.div(i0 + i1, 2, rounding_mode="floor")
+        return v[m], v[(m + 1).clamp(max=len(v) - 1)]
+
     def _local_round(self, states, actions, goal, mean, inc, lo, hi):
-        """One MPPI round around ``mean`` in the whole box: the new mean (the incumbent ``inc`` is updated)."""
+        """One MPPI round around ``mean`` in the whole box: the new mean (the incumbent ``inc`` is updated).
+        With discrete values: the best plan so far with each entry redrawn from the allowed values with
+        probability ``max(local_noise, 1 / (H A))``; the new mean is the best plan."""
+        if self._values is not None:
+            base = self._round(inc.search_plan[None] if inc.search_plan is not None else mean[None])
+            shape = (self.local_samples, lo.shape[1])
+            draw = self._values[torch.randint(len(self._values), shape, generator=self.gen, device=self.device)]
+            flip = torch.rand(shape, generator=self.gen, dtype=self.dtype, device=self.device) < max(
+                self.local_noise, 1.0 / lo.shape[1])
+            local = torch.where(flip, draw.to(self.dtype), base)
+            local[0] = base[0]
+            inc.offer(self.evaluate(states, actions, goal, local))
+            return inc.search_plan.clone()
         eps = torch.randn((self.local_samples, lo.shape[1]), generator=self.gen, dtype=self.dtype, device=self.device)
         local = torch.maximum(torch.minimum(mean + eps * self.local_noise * (hi - lo), hi), lo)
         local[0] = mean
@@ -241,12 +298,56 @@ class BaBPlanner(Planner):
         wts = torch.softmax(-(c - c.min()) / max(self.local_temperature * spread, 1e-12), dim=0)
         return (wts[:, None] * local).sum(0)
 
+    def _bound(self, states, actions, goal, lo, hi, choice):
+        """Bound boxes ``(B, nf)`` with object choices ``choice (B, H)`` (``(B, 0)`` without the sorting
+        region): ``(CostBound, lo, hi)``. With the sorting region each box is cut to its choices
+        before (step 0, exact at ``y_0``) and after the bound (every step, at the states' intervals
+        over the box: the bound stays valid for the smaller box); a box left with no push is ``inf``."""
+        if not self.cons.choices:
+            return self.lower_bounds(states, actions, goal, lo, hi), lo, hi
+        lo, hi, ok = self.cons.shrink_choices(None, states[-1], lo, hi, choice)
+        got = {}
+        cb = self.lower_bounds(states, actions, goal, lo, hi, choice, out=got)
+        lo, hi, ok2 = self.cons.shrink_choices(got["forms"], states[-1], lo, hi, choice)
+        lb = torch.where(ok & ok2, cb.lb, torch.full_like(cb.lb, np.inf))
+        return CostBound(lb, cb.sensitivity, cb.corner), lo, hi
+
+    def _children(self, p_lo, p_hi, p_sc, p_k):
+        """Children ``(lo, hi, choice, parent)`` of the subdomains ``(k, nf)``: a subdomain with an
+        undecided step (the sorting region) gets one child per object for its earliest undecided
+        step; the others are split in two along their most influential dimension (``_split``)."""
+        dev = p_lo.device
+        n = self.cons.choices
+        undecided = (p_k < 0).any(1) if p_k.shape[1] else torch.zeros(len(p_lo), dtype=torch.bool, device=dev)
+        parts = []
+        obj = torch.nonzero(undecided)[:, 0]
+        if len(obj):
+            t = torch.argmax((p_k[obj] < 0).to(torch.int8), dim=1)  # the earliest undecided step
+            rep = obj.repeat_interleave(n)
+            ks = p_k[rep].clone()
+            ks[torch.arange(len(rep), device=dev), t.repeat_interleave(n)] = torch.arange(n, device=dev).repeat(len(obj))
+            parts.append((p_lo[rep], p_hi[rep], ks, rep))
+        box = torch.nonzero(~undecided)[:, 0]
+        if len(box):
+            lo, hi, sc = p_lo[box], p_hi[box], p_sc[box]
+            width = hi - lo
+            score = torch.where(sc.amax(1, keepdim=True) > 0, sc, width)
+            d = torch.argmax(score, dim=1)
+            rows = torch.arange(len(box), device=dev)
+            up, down = self._split(lo, hi, d)
+            c_lo, c_hi = torch.cat([lo, lo.clone()]), torch.cat([hi.clone(), hi])
+            c_hi[rows, d] = up
+            c_lo[len(box) + rows, d] = down
+            parts.append((c_lo, c_hi, torch.cat([p_k[box], p_k[box]]), torch.cat([box, box])))
+        return tuple(torch.cat([p[i] for p in parts]) for i in range(4))
+
     def _plan(self, states, actions, goal):
         t0 = time.perf_counter()
         deadline = t0 + self.time_budget
         dev, dt = self.device, self.dtype
-        lo = torch.as_tensor(np.tile(self.action_low, self.horizon), dtype=dt, device=dev)[None]
-        hi = torch.as_tensor(np.tile(self.action_high, self.horizon), dtype=dt, device=dev)[None]
+        box_lo, box_hi = (self.action_low, self.action_high) if self._values is None else self._value_box
+        lo = torch.as_tensor(np.tile(box_lo, self.horizon), dtype=dt, device=dev)[None]
+        hi = torch.as_tensor(np.tile(box_hi, self.horizon), dtype=dt, device=dev)[None]
         # the push region: the root box shrunk to the actions it allows (every feasible plan stays in)
         lo, hi = self.cons.tighten(lambda a, b: self.bounds.states(states, actions, a, b), states[-1], lo, hi)
         inc = _Incumbent()
@@ -263,23 +364,33 @@ class BaBPlanner(Planner):
             cands.append(torch.as_tensor(self.warm_start().reshape(1, -1), dtype=dt, device=dev).clamp(lo, hi))
         inc.offer(self.evaluate(states, actions, goal, torch.cat(cands)))
         mean = inc.search_plan.clone()  # the local search's mean: the best by the penalised cost
-        # the root
-        root = self.lower_bounds(states, actions, goal, lo, hi)
-        pool_lo, pool_hi, pool_lb, pool_sc = lo, hi, root.lb, root.sensitivity * (hi - lo)
+        # the root; a subdomain is a box and, with the sorting region, an object per step (-1: undecided)
+        root_k = torch.full((1, self.horizon if self.cons.choices else 0), -1, dtype=torch.long, device=dev)
+        root, r_lo, r_hi = self._bound(states, actions, goal, lo, hi, root_k)
+        pool_lo, pool_hi, pool_lb, pool_sc, pool_k = r_lo, r_hi, root.lb, root.sensitivity * (r_hi - r_lo), root_k
         inc.offer(self.evaluate(states, actions, goal, root.corner))
-        pruned_min, bounded, rounds, pruned = np.inf, 1, 0, 0
+        pruned_min, leaf_min, bounded, rounds, pruned, leaves = np.inf, np.inf, 1, 0, 0, 0
         last_round = 0.0
         capped = False
+        fan = max(2, self.cons.choices)  # children per split subdomain, at most
         while True:
             # prune: subdomains that cannot beat the incumbent (or, at inf, hold no feasible plan)
             dead = pool_lb >= inc.value - self.tolerance
+            # leaves: a single plan (a point box, every object decided: discrete values), nothing to split;
+            # their bounds stay in the certified one
+            leaf = ~dead & ((pool_hi - pool_lo).amax(1) <= 0) & ~(pool_k < 0).any(1)
+            if bool(leaf.any()):
+                leaf_min = min(leaf_min, float(pool_lb[leaf].min()))
+                leaves += int(leaf.sum())
             if bool(dead.any()):
                 pruned_min = min(pruned_min, float(pool_lb[dead].min()))
                 pruned += int(dead.sum())
-                alive = ~dead
-                pool_lo, pool_hi, pool_lb, pool_sc = pool_lo[alive], pool_hi[alive], pool_lb[alive], pool_sc[alive]
+            if bool(dead.any() or leaf.any()):
+                alive = ~(dead | leaf)
+                pool_lo, pool_hi, pool_lb, pool_sc, pool_k = (pool_lo[alive], pool_hi[alive], pool_lb[alive],
+                                                              pool_sc[alive], pool_k[alive])
             open_min = float(pool_lb.min()) if len(pool_lb) else np.inf
-            bound = min(open_min, pruned_min, inc.value)
+            bound = min(open_min, pruned_min, leaf_min, inc.value)
             if not len(pool_lb) or (inc.plan is not None and inc.value - bound
                                     <= max(self.tolerance, self.gap * max(abs(inc.value), 1e-10))):
                 break  # (without a feasible incumbent the gap is inf: the search goes on)
@@ -294,7 +405,7 @@ class BaBPlanner(Planner):
                     if 2 * time.perf_counter() - t_local >= deadline:  # the next would overrun
                         break
                 break
-            if len(pool_lb) + 2 * self.batch > self.max_subdomains:
+            if len(pool_lb) + fan * self.batch > self.max_subdomains:
                 capped = True
                 break
             rounds += 1
@@ -302,24 +413,16 @@ class BaBPlanner(Planner):
             k = min(self.batch, len(pool_lb))
             order = torch.argsort(pool_lb)
             take, keep = order[:k], order[k:]
-            p_lo, p_hi, p_lb, p_sc = pool_lo[take], pool_hi[take], pool_lb[take], pool_sc[take]
-            pool_lo, pool_hi, pool_lb, pool_sc = pool_lo[keep], pool_hi[keep], pool_lb[keep], pool_sc[keep]
-            # split each along its most influential dimension (the widest when the scores tie at 0)
-            width = p_hi - p_lo
-            score = torch.where(p_sc.amax(1, keepdim=True) > 0, p_sc, width)
-            d = torch.argmax(score, dim=1)
-            rows = torch.arange(k, device=dev)
-            mid = 0.5 * (p_lo[rows, d] + p_hi[rows, d])
-            c_lo = torch.cat([p_lo, p_lo.clone()])
-            c_hi = torch.cat([p_hi.clone(), p_hi])
-            c_hi[rows, d] = mid
-            c_lo[k + rows, d] = mid
-            cb = self.lower_bounds(states, actions, goal, c_lo, c_hi)
-            c_lb = torch.maximum(cb.lb, torch.cat([p_lb, p_lb]))  # a child is inside its parent
+            p_lo, p_hi, p_lb, p_sc, p_k = pool_lo[take], pool_hi[take], pool_lb[take], pool_sc[take], pool_k[take]
+            pool_lo, pool_hi, pool_lb, pool_sc, pool_k = (pool_lo[keep], pool_hi[keep], pool_lb[keep], pool_sc[keep],
+                                                          pool_k[keep])
+            c_lo, c_hi, c_k, parent = self._children(p_lo, p_hi, p_sc, p_k)
+            cb, c_lo, c_hi = self._bound(states, actions, goal, c_lo, c_hi, c_k)
+            c_lb = torch.maximum(cb.lb, p_lb[parent])  # a child is inside its parent
             c_sc = cb.sensitivity * (c_hi - c_lo)
-            bounded += 2 * k
+            bounded += len(c_lo)
             # new incumbents: each child's centre, the corner its linear bound points to, uniform samples
-            u = torch.rand((2 * k, self.samples - 1, lo.shape[1]), generator=self.gen, dtype=dt, device=dev)
+            u = torch.rand((len(c_lo), self.samples - 1, lo.shape[1]), generator=self.gen, dtype=dt, device=dev)
             plans = torch.cat([(0.5 * (c_lo + c_hi))[:, None], cb.corner[:, None],
                                c_lo[:, None] + u * (c_hi - c_lo)[:, None]], 1)
             inc.offer(self.evaluate(states, actions, goal, plans.reshape(-1, lo.shape[1])))
@@ -336,8 +439,9 @@ class BaBPlanner(Planner):
             pool_hi = torch.cat([pool_hi, c_hi])
             pool_lb = torch.cat([pool_lb, c_lb])
             pool_sc = torch.cat([pool_sc, c_sc])
+            pool_k = torch.cat([pool_k, c_k])
         open_min = float(pool_lb.min()) if len(pool_lb) else np.inf
-        bound = min(open_min, pruned_min, inc.value)
+        bound = min(open_min, pruned_min, leaf_min, inc.value)
         found = inc.plan is not None
         best = inc.plan if found else inc.search_plan
         ev = self.evaluate(states, actions, goal, best[None])
@@ -349,7 +453,7 @@ class BaBPlanner(Planner):
         self.last_stats = {"planner": self.name, "seconds": time.perf_counter() - t0, "objective": objective,
                            "best_bound": bound, "gap": rel, "gap_abs": gap_abs,
                            "status": status, "subdomains": bounded,
-                           "open": int(len(pool_lb)), "pruned": pruned, "rounds": rounds,
+                           "open": int(len(pool_lb)), "pruned": pruned, "leaves": leaves, "rounds": rounds,
                            "warm_objective": warm_cost, "capped": capped}
         if self.cons.active:
             self.last_stats.update(feasible=found, goal_cost=float(ev["goal"][0]), penalty=float(ev["penalty"][0]),

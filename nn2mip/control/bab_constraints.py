@@ -26,6 +26,16 @@ and a push region (:class:`~nn2mip.control.region.PushRegion`) contribute:
   (``u_0`` at the known ``y_0`` exactly; ``u_t`` at ``y_t``'s interval over the box so far, a
   few passes): every plan in the region stays inside.
 
+* **the sorting region** (:class:`~nn2mip.control.sorting_region.SortingRegion`: the push goes at
+  *one* of N objects, a union of per-object boxes): a subdomain carries per step an object choice
+  ``k_t`` (``-1``: undecided). Object ``k``'s rows (``|start - c_k| <= radius``, ``|end - c_k| <=
+  end_radius``, ``c_k`` entries ``2k, 2k+1`` of ``y_t``) are bounded like the push region's; the
+  union's violation is ``max(min_k v_k, v_push)`` (the ``max_push`` rows are the same for every
+  object), so an undecided step is bounded by ``min_k`` of the objects' row bounds (sound: the
+  min of lower bounds) and a decided step by its object's. :meth:`ConstraintBounds.shrink_choices`
+  cuts each step's push to its object's box at ``c_k``'s interval (step 0: ``y_0``, exact), an
+  undecided step to the hull of the N boxes.
+
 Each bound is at most the true value for every plan in the box (float rounding aside: the
 concretisations widen outward, sums of non-negative terms are widened by ``1e-9`` relative);
 at a point box the state forms are exact and so are these bounds.
@@ -84,11 +94,13 @@ class ConstraintBounds:
     def __init__(self, constraints=(), region=None, *, horizon: int, state_dim: int, action_dim: int):
         check_constraints(constraints)
         from nn2mip.control.region import PushRegion
+        from nn2mip.control.sorting_region import SortingRegion
 
-        if region is not None and type(region) is not PushRegion:
-            raise UnsupportedCostError(f"the branch-and-bound planner bounds a PushRegion only, got "
-                                       f"{type(region).__name__}: add its rows in nn2mip.control.bab_constraints")
+        if region is not None and type(region) not in (PushRegion, SortingRegion):
+            raise UnsupportedCostError(f"the branch-and-bound planner bounds a PushRegion or a SortingRegion only, "
+                                       f"got {type(region).__name__}: add its rows in nn2mip.control.bab_constraints")
         self.constraints, self.region = tuple(constraints), region
+        self.sorting = type(region) is SortingRegion
         self.H, self.S, self.A = int(horizon), int(state_dim), int(action_dim)
         if region is not None and (region.C.shape[1] != self.S or max(region.start + region.end) >= self.A):
             raise UnsupportedCostError(f"the push region maps a state of {region.C.shape[1]} entries and actions "
@@ -98,6 +110,11 @@ class ConstraintBounds:
     @property
     def active(self) -> bool:
         return bool(self.constraints) or self.region is not None
+
+    @property
+    def choices(self) -> int:
+        """Objects a push may go at (the sorting region's N), 0 without a union to branch on."""
+        return self.region.n_objects if self.sorting else 0
 
     # ---- rows --------------------------------------------------------------------------------
     @staticmethod
@@ -145,12 +162,59 @@ class ConstraintBounds:
         t = lambda x: torch.as_tensor(np.array(x, float), dtype=dt, device=dev)  # noqa: E731
         return t(A_), t(B_), t(C_)
 
+    def _sorting_rows(self, dt, dev):
+        """``(a (N*8, S), b (N*8, A), c (N*8,))`` object ``k``'s rows ``8k .. 8k+7`` (start and end
+        near ``c_k``) and ``(a, b, c)`` of the ``max_push`` rows (None without it), all ``<= 0``."""
+        r = self.region
+        A_, B_, C_ = [], [], []
+        for k in range(r.n_objects):
+            for j in range(2):
+                ck = np.zeros(self.S)
+                ck[2 * k + j] = 1.0
+                for idx, rad in ((r.start[j], r.radius[j]), (r.end[j], r.end_radius[j])):
+                    e = np.zeros(self.A)
+                    e[idx] = 1.0
+                    A_ += [-ck, ck]
+                    B_ += [e, -e]
+                    C_ += [-rad, -rad]
+        t = lambda x: torch.as_tensor(np.array(x, float), dtype=dt, device=dev)  # noqa: E731
+        push = None
+        if r.max_push is not None:
+            P_b, P_c = [], []
+            for j in range(2):
+                d = np.zeros(self.A)
+                d[r.end[j]], d[r.start[j]] = 1.0, -1.0
+                P_b += [d, -d]
+                P_c += [-r.max_push[j], -r.max_push[j]]
+            push = (t(np.zeros((len(P_c), self.S))), t(P_b), t(P_c))
+        return (t(A_), t(B_), t(C_)), push
+
+    def _sorting_lower(self, states, start, f_lo, f_hi, choice):
+        """The sorting region's violation bound ``(B,)`` (module doc); ``choice (B, H)``: each
+        step's object, -1 undecided (None: all undecided)."""
+        b = f_lo.shape[0]
+        n = self.region.n_objects
+        (a, bb, c), push = self._sorting_rows(f_lo.dtype, f_lo.device)
+        reg = f_lo.new_zeros(b)
+        for t in range(f_lo.shape[1] // self.A):
+            y = start if t == 0 else states[t - 1]
+            per = row_lower(y, a, c, f_lo, f_hi, act=(bb, t * self.A)).reshape(b, n, -1).amax(-1)  # (B, N)
+            v = per.amin(1)
+            if choice is not None:
+                k = choice[:, t]
+                v = torch.where(k >= 0, per.gather(1, k.clamp(min=0)[:, None])[:, 0], v)
+            if push is not None:
+                v = torch.maximum(v, row_lower(y, push[0], push[2], f_lo, f_hi, act=(push[1], t * self.A)).amax(1))
+            reg = torch.maximum(reg, v)
+        return reg
+
     # ---- bounds ------------------------------------------------------------------------------
-    def lower(self, states: list[Forms], y0, f_lo: torch.Tensor, f_hi: torch.Tensor) -> dict:
+    def lower(self, states: list[Forms], y0, f_lo: torch.Tensor, f_hi: torch.Tensor, choice=None) -> dict:
         """Lower bounds over the boxes ``(B, nf)`` from the forms of ``y_1 .. y_H`` and the known
         ``y_0``: ``penalty`` ``(B,)`` (the cost's constraint penalty, summed over constraints),
         ``violation`` ``(B,)`` (the largest excess of any constraint) and ``region`` ``(B,)``
-        (the largest region row excess; 0 without a region)."""
+        (the largest region row excess; 0 without a region). ``choice (B, H)``: the sorting
+        region's object per step and box (-1 or None: undecided; module doc)."""
         b, nf = f_lo.shape
         dt, dev = f_lo.dtype, f_lo.device
         y0 = torch.as_tensor(np.asarray(y0, float).reshape(-1), dtype=dt, device=dev)
@@ -185,7 +249,9 @@ class ConstraintBounds:
                     total = total + depth.sum(1)
                     viol = torch.maximum(viol, depth.amax(1))
             pen = pen + con.weight * total
-        if self.region is not None:
+        if self.sorting:
+            reg = self._sorting_lower(states, start, f_lo, f_hi, choice)
+        elif self.region is not None:
             a, bb, c = self._region_rows(dt, dev)
             for t in range(nf // self.A):
                 y = start if t == 0 else states[t - 1]
@@ -201,6 +267,14 @@ class ConstraintBounds:
         Returns ``(lo, hi)``; unchanged without a region."""
         r = self.region
         if r is None:
+            return lo, hi
+        if self.sorting:  # every step undecided: the hull of the objects' boxes
+            lo, hi, ok = self.shrink_choices(None, y0, lo, hi, None)
+            for _ in range(passes if self.H > 1 and bool(ok.all()) else 0):
+                n_lo, n_hi, ok = self.shrink_choices(unroll(lo, hi), y0, lo, hi, None)
+                if not bool(ok.all()):
+                    break
+                lo, hi = n_lo, n_hi
             return lo, hi
         lo, hi = lo.clone(), hi.clone()
         dt, dev = lo.dtype, lo.device
@@ -218,6 +292,50 @@ class ConstraintBounds:
                 if not self._shrink(lo, hi, t, low[:, :2], -low[:, 2:]):
                     return lo, hi
         return lo, hi
+
+    def shrink_choices(self, states, y0, lo: torch.Tensor, hi: torch.Tensor, choice):
+        """The boxes ``(B, nf)`` shrunk to the sorting region (module doc): each step's push to
+        its object's box around ``c_k`` in ``[c_lo, c_hi]`` (step 0 at the known ``y_0``; step
+        ``t >= 1`` at the interval of ``states[t - 1]``, the forms over these boxes, or only step 0
+        with ``states=None``), an undecided step (``choice`` -1 or None) to the hull of the boxes
+        that are not empty. Returns ``(lo, hi, ok (B,))``: ``ok`` False where a step has no push
+        left (no plan of the box is in the region; its box is then left as it was)."""
+        r = self.region
+        dt, dev = lo.dtype, lo.device
+        b, n = lo.shape[0], r.n_objects
+        T = lambda x: torch.as_tensor(np.asarray(x, float), dtype=dt, device=dev)  # noqa: E731
+        rad, erad = T(r.radius), T(r.end_radius)
+        mp = None if r.max_push is None else T(r.max_push)
+        y0 = T(np.asarray(y0, float).reshape(-1))
+        new_lo, new_hi = lo.clone(), hi.clone()
+        ok = torch.ones(b, dtype=torch.bool, device=dev)
+        steps = 1 if states is None else lo.shape[1] // self.A
+        for t in range(steps):
+            if t == 0:
+                c_lo = c_hi = y0.reshape(n, 2).expand(b, n, 2)
+            else:
+                c_lo, c_hi = states[t - 1].l.reshape(b, n, 2), states[t - 1].u.reshape(b, n, 2)
+            off = t * self.A
+            s_idx, e_idx = [off + i for i in r.start], [off + i for i in r.end]
+            s_lo = torch.maximum(lo[:, None, s_idx], c_lo - rad)  # (B, N, 2)
+            s_hi = torch.minimum(hi[:, None, s_idx], c_hi + rad)
+            e_lo, e_hi = lo[:, None, e_idx], hi[:, None, e_idx]
+            if mp is not None:
+                e_lo, e_hi = torch.maximum(e_lo, s_lo - mp), torch.minimum(e_hi, s_hi + mp)
+            e_lo, e_hi = torch.maximum(e_lo, c_lo - erad), torch.minimum(e_hi, c_hi + erad)
+            live = ((s_lo <= s_hi) & (e_lo <= e_hi)).all(-1)  # (B, N): object k's box is not empty
+            k = None if choice is None else choice[:, t]
+            if k is not None:  # a decided step keeps its object only
+                live = live & ((k[:, None] < 0) | (torch.arange(n, device=dev)[None] == k[:, None]))
+            inf = torch.full_like(s_lo, np.inf)
+            box = torch.cat([torch.where(live[..., None], s_lo, inf), torch.where(live[..., None], e_lo, inf)], -1)
+            top = torch.cat([torch.where(live[..., None], s_hi, -inf), torch.where(live[..., None], e_hi, -inf)], -1)
+            step_ok = live.any(1)
+            idx = s_idx + e_idx
+            new_lo[:, idx] = torch.where(step_ok[:, None], box.amin(1), lo[:, idx])
+            new_hi[:, idx] = torch.where(step_ok[:, None], top.amax(1), hi[:, idx])
+            ok = ok & step_ok
+        return torch.where(ok[:, None], new_lo, lo), torch.where(ok[:, None], new_hi, hi), ok
 
     def _shrink(self, lo, hi, t: int, c_lo, c_hi) -> bool:
         """Shrink step ``t``'s push in ``lo, hi`` (in place) to the region around a centre in
