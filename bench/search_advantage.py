@@ -18,6 +18,10 @@ Tasks (``--task``):
   onto the same set for MPPI, CEM and GD (their plans are feasible by construction; each plan's
   ``region_violation`` is recorded). ``bab`` branches on the object each push goes at, then on
   the boxes (:mod:`nn2mip.control.bab`), its plans scored projected into the same region.
+* ``cartpole``: CartPole-v1 with its discrete actions {0, 1}: a 16-ReLU DynamicsMLP (hidden 8, 8)
+  trained on random transitions for ``--train-seconds`` (bench/solve.py's ``cartpole16`` recipe),
+  problems a dataset state to reach another (seeded), every planner over the two values (the MIP
+  exact over them, ``bab`` branching on them).
 
     python bench/search_advantage.py -o runs/search_advantage.json --plot results/search_advantage/push_t.png
     python bench/search_advantage.py --task sorting --goals 20 -o runs/sa_sorting.json --plot runs/sa_sorting.png
@@ -40,7 +44,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/formulations.py: the same model recipe
 
 SAMPLERS = ("mppi", "cem", "gd", "bab")  # compared against the MIP; bab: branch and bound on linear bounds
-TASK_PLANNERS = {"push_t": SAMPLERS, "sorting": SAMPLERS}  # the default comparison per task
+TASK_PLANNERS = {"push_t": SAMPLERS, "sorting": SAMPLERS, "cartpole": SAMPLERS}  # the default comparison per task
 
 
 def train_model(transitions: int, seconds: float, seed: int):
@@ -207,6 +211,23 @@ def main(argv=None) -> dict:
         model, setup, region = task.model, task.setup(), task.region
         probs = [((y0[None], np.zeros((0, 4))), goal) for y0, goal in task.problems]
         model_info = {"relus": task.relus, "n_objects": task.n_objects, **task.info}
+    elif args.task == "cartpole":
+        from formulations import push_problems
+
+        from nn2mip.envs.collect import collect
+        from nn2mip.train import checkpoint_meta, train_dynamics
+
+        ds = collect("cartpole", transitions=args.transitions, seed=args.seed, progress=False)
+        t1 = time.perf_counter()
+        train_dynamics(ds, hidden=(8, 8), epochs=1, rollout=2, progress=False, seed=args.seed)
+        epochs = max(1, int(args.train_seconds / max(time.perf_counter() - t1, 1e-3)))
+        model, _ = train_dynamics(ds, hidden=(8, 8), epochs=epochs, rollout=2, progress=False, seed=args.seed)
+        model = model.double().eval()
+        setup = planner_setup(checkpoint_meta(model, ds, None), make("cartpole"))
+        pairs, _, _ = push_problems(ds, args.goals, 1000 + args.seed)
+        probs = [((y0[None], np.zeros((0, 1))), goal) for y0, goal in pairs]
+        model_info = {"relus": 16, "hidden": [8, 8], "epochs": epochs, "transitions": args.transitions,
+                      "action_values": [float(v) for v in setup["action_values"]]}
     else:
         model, meta, epochs = train_model(args.transitions, args.train_seconds, args.seed)
         env = make("push_t")

@@ -54,8 +54,8 @@ def test_sorting_rows_keep_every_plan_in_the_push_region(bench, small_sorting_ta
     sampler's plan costs less under the model."""
     task = small_sorting_task(2, problems=2)
     probs = [((y0[None], np.zeros((0, 4))), goal) for y0, goal in task.problems]
-    rows = bench.plan_all(task.model, task.setup(), probs, 1, 0.3, "bigm", 0, ("mppi", "gd"), task.region)
-    assert len(rows) == 3 * 2 and all(r["error"] is None for r in rows)
+    rows = bench.plan_all(task.model, task.setup(), probs, 1, 0.3, "bigm", 0, ("mppi", "gd", "bab"), task.region)
+    assert len(rows) == 4 * 2 and all(r["error"] is None for r in rows)
     assert all(r["region_violation"] <= 1e-5 for r in rows)
     mip = {r["problem"]: r for r in rows if r["planner"] == "mip"}
     for r in rows:
@@ -64,13 +64,12 @@ def test_sorting_rows_keep_every_plan_in_the_push_region(bench, small_sorting_ta
                                                       .sum()))
         if m["status"] == "optimal":
             assert m["objective"] <= r["objective"] + 1e-6 * (1 + abs(r["objective"]))
+        if r["planner"] == "bab":  # branch and bound on the same region: a certified bound below its plan
+            assert r["best_bound"] <= r["objective"] + 1e-9
+            if m["status"] == "optimal":
+                assert r["best_bound"] <= m["objective"] + 1e-6 * (1 + abs(m["objective"]))
     summary = bench.ratios(rows, boot=100)
     assert summary["max_region_violation"] <= 1e-5 and 0.0 <= summary["mip_solver_plan_share"] <= 1.0
-
-
-def test_sorting_refuses_bab(bench):
-    with pytest.raises(SystemExit, match="bab"):
-        bench.main(["--task", "sorting", "--planners", "mppi,bab", "--horizons", "1", "--goals", "1"])
 
 
 @pytest.mark.slow

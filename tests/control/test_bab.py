@@ -126,8 +126,9 @@ def test_gnn_model_plans_with_a_certified_bound():
 def test_refusals_are_clear():
     model = mlp(2, 1, (4,))
     kw = dict(horizon=2, state_dim=2, action_dim=1)
-    with pytest.raises(PlanningError, match="discrete"):
-        BaBPlanner(model, action_values=[-1.0, 0.0, 1.0], **kw)
+    # discrete values are searched (tests/control/test_bab_discrete.py); values outside the box are not
+    with pytest.raises(PlanningError, match="action value"):
+        BaBPlanner(model, action_values=[2.0, 3.0], action_low=-1.0, action_high=1.0, **kw)
     with pytest.raises(UnsupportedCostError, match="non-negative"):
         BaBPlanner(model, cost=Cost("l1", step_weights=-1.0), **kw)
 
