@@ -122,6 +122,17 @@ def ratios(rows: list[dict], boot: int = 2000, seed: int = 0) -> dict:
                           and r["still_cost"] - mip[r["problem"]] > 1e-9 * (1 + abs(r["still_cost"]))], float)
         if gains.size:
             out[s]["gain"] = _summary(gains, rng, boot)
+        # a planner that certifies a bound (bab): its gap, and its bound against the MIP's proven one
+        mip_bound = {r["problem"]: r.get("best_bound") for r in rows if r["planner"] == "mip"}
+        cert = [r for r in mine if r.get("best_bound") is not None and r.get("gap") is not None]
+        if cert:
+            both = [(r["best_bound"], mip_bound[r["problem"]]) for r in cert if mip_bound.get(r["problem"]) is not None]
+            out[s]["certified"] = {
+                "problems": len(cert), "median_gap": float(np.median([r["gap"] for r in cert])),
+                "optimal_share": float(np.mean([r["status"] == "optimal" for r in cert])),
+                **({"median_bound_over_mip_bound": float(np.median([b / m for b, m in both if m > 0])),
+                    "tighter_than_mip_share": float(np.mean([b > m + 1e-9 * (1 + abs(m)) for b, m in both]))}
+                   if both else {})}
     m = [r for r in rows if r["planner"] == "mip"]
     out["mip_proven_optimal_share"] = float(np.mean([r["status"] == "optimal" for r in m])) if m else None
     out["mip_median_seconds"] = float(np.median([r["seconds"] for r in m])) if m else None

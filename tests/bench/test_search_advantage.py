@@ -48,6 +48,19 @@ def test_gain_ratio_is_over_holding_still(bench):
     assert r["mppi"]["gain"]["mean"] == pytest.approx(0.5)
 
 
+def test_certified_summary_compares_bounds_with_the_mip(bench):
+    rows = [{"planner": "mip", "problem": 0, "objective": 10.0, "best_bound": 4.0, "status": "feasible", "seconds": 1},
+            {"planner": "mip", "problem": 1, "objective": 8.0, "best_bound": 8.0, "status": "optimal", "seconds": 1},
+            {"planner": "bab", "problem": 0, "objective": 10.0, "best_bound": 6.0, "gap": 0.4, "status": "feasible"},
+            {"planner": "bab", "problem": 1, "objective": 8.0, "best_bound": 8.0, "gap": 0.0, "status": "optimal"},
+            {"planner": "mppi", "problem": 0, "objective": 11.0}]
+    r = bench.ratios(rows, boot=50)
+    c = r["bab"]["certified"]
+    assert c["problems"] == 2 and c["median_gap"] == pytest.approx(0.2) and c["optimal_share"] == 0.5
+    assert c["median_bound_over_mip_bound"] == pytest.approx(1.25) and c["tighter_than_mip_share"] == 0.5
+    assert "certified" not in r["mppi"]
+
+
 def test_sorting_rows_keep_every_plan_in_the_push_region(bench, small_sorting_task):
     """plan_all with the sorting push region: every planner's plan lies in it (rows in the MIP,
     projection for the samplers), each row records it, and where the MIP proves its optimum no
