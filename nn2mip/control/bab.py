@@ -366,11 +366,14 @@ class BaBPlanner(Planner):
         mean = inc.search_plan.clone()  # the local search's mean: the best by the penalised cost
         # the root; a subdomain is a box and, with the sorting region, an object per step (-1: undecided)
         root_k = torch.full((1, self.horizon if self.cons.choices else 0), -1, dtype=torch.long, device=dev)
+        t_root = time.perf_counter()
         root, r_lo, r_hi = self._bound(states, actions, goal, lo, hi, root_k)
         pool_lo, pool_hi, pool_lb, pool_sc, pool_k = r_lo, r_hi, root.lb, root.sensitivity * (r_hi - r_lo), root_k
         inc.offer(self.evaluate(states, actions, goal, root.corner))
         pruned_min, leaf_min, bounded, rounds, pruned, leaves = np.inf, np.inf, 1, 0, 0, 0
-        last_round = 0.0
+        # a round bounds at least as many boxes as the root: the first one is not started when the
+        # root's time would already take it past the budget (on the sorting GNN at H=8 it overran 40 %)
+        last_round = time.perf_counter() - t_root
         capped = False
         fan = max(2, self.cons.choices)  # children per split subdomain, at most
         while True:

@@ -263,18 +263,16 @@ class ConstraintBounds:
         """The root box ``(1, nf)`` shrunk to the push region (module doc): ``unroll(lo, hi)`` gives
         the state forms over a box. ``u_0`` at the known ``y_0``; then ``passes`` times, every later
         ``u_t`` at ``y_t``'s interval over the box so far (each pass is sound: the box only shrinks;
-        ``passes`` unrolls rather than one per step, which at H=20 took most of a 2 s budget).
-        Returns ``(lo, hi)``; unchanged without a region."""
+        ``passes`` unrolls rather than one per step, which at H=20 took most of a 2 s budget; the sorting
+        region: step 0 only). Returns ``(lo, hi)``; unchanged without a region."""
         r = self.region
         if r is None:
             return lo, hi
-        if self.sorting:  # every step undecided: the hull of the objects' boxes
-            lo, hi, ok = self.shrink_choices(None, y0, lo, hi, None)
-            for _ in range(passes if self.H > 1 and bool(ok.all()) else 0):
-                n_lo, n_hi, ok = self.shrink_choices(unroll(lo, hi), y0, lo, hi, None)
-                if not bool(ok.all()):
-                    break
-                lo, hi = n_lo, n_hi
+        if self.sorting:
+            # step 0 only (the hull of the objects' boxes at y_0): the planner cuts every step after each
+            # bound (shrink_choices on the bound's own forms), and on the sorting GNN three more unrolls
+            # of the root took 0.7 s at H=5, most of a 1 s budget
+            lo, hi, _ = self.shrink_choices(None, y0, lo, hi, None)
             return lo, hi
         lo, hi = lo.clone(), hi.clone()
         dt, dev = lo.dtype, lo.device
