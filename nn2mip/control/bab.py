@@ -50,6 +50,22 @@ the region; the root box is shrunk (a few unroll passes) to the actions the regi
 it can reach, and subdomains whose bounds prove a region row broken are pruned. The bounds stay
 sound: the region only removes plans.
 
+**The sorting region** (a :class:`~nn2mip.control.sorting_region.SortingRegion`: each push at *one*
+of N objects, a union) is branched on: a subdomain carries per step an object (or none yet); an
+undecided step is bounded by the least of the N objects' row bounds, a decided one by its object's
+rows, and each box is cut to its objects' push boxes after every bound
+(:meth:`~nn2mip.control.bab_constraints.ConstraintBounds.shrink_choices`). A subdomain with an
+undecided step is split into N children, one per object of its earliest undecided step
+(``object_order``); the others along a dimension, as above. Plans are scored projected onto the
+union (the samplers' rule), so every incumbent is in the region.
+
+**Discrete actions** (``action_values``): each dimension's set of allowed values inside its box is
+split in two halves, each child the hull box of its half (a single value is a point box; the bound
+over a hull is a bound over its values); every plan scored is rounded to the allowed values, and
+the local search redraws entries of the best plan among them. A subdomain of one plan (a point
+box, every object decided) is a leaf: its bound stays in the certified one (``leaves`` in
+``last_stats``).
+
 The bound is sound for the IR of the model, which equals the torch model up to float
 rounding; plans are scored with the torch model (its dtype), bounds are computed in float64
 by default. Vectorised in torch over subdomains; ``device="cuda"`` runs the bounds and the search
@@ -107,6 +123,9 @@ class BaBPlanner(Planner):
         action_region: a :class:`~nn2mip.control.region.PushRegion` (module doc) or None.
         constraint_mode: ``"hard"`` or ``"penalty"``: what the cost's constraints mean (module doc).
         feasibility_tol: the largest constraint or region excess a feasible plan may have (default 1e-6).
+        object_order: with the sorting region, whose object is decided first: ``"earliest"`` (the
+            earliest undecided step, default) or ``"influence"`` (the undecided step of largest
+            width x sensitivity summed over its push).
     """
 
     name = "bab"
@@ -116,7 +135,7 @@ class BaBPlanner(Planner):
                  local_noise: float = 0.05, local_temperature: float = 0.1, search_share: float = 0.5, gap: float = 1e-4, tolerance: float = 1e-6,
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
-                 constraint_mode: str = "hard", feasibility_tol: float = 1e-6, **kw):
+                 constraint_mode: str = "hard", feasibility_tol: float = 1e-6, object_order: str = "earliest", **kw):
         super().__init__(model, **kw)
         self._values = None
         if self.action_values is not None:
@@ -133,6 +152,9 @@ class BaBPlanner(Planner):
             self._values = torch.as_tensor(v, dtype=dtype, device=torch.device(device or "cpu"))
             self._value_box = (np.array([v[m].min() for m in inside]), np.array([v[m].max() for m in inside]))
         check_cost(self.cost)
+        if object_order not in ("earliest", "influence"):
+            raise ValueError(f"object_order must be 'earliest' or 'influence'; got {object_order!r}")
+        self.object_order = object_order
         if constraint_mode not in ("hard", "penalty"):
             raise ValueError(f"constraint_mode must be 'hard' or 'penalty'; got {constraint_mode!r}")
         self.constraint_mode, self.feasibility_tol = constraint_mode, float(feasibility_tol)
@@ -322,7 +344,12 @@ class BaBPlanner(Planner):
         parts = []
         obj = torch.nonzero(undecided)[:, 0]
         if len(obj):
-            t = torch.argmax((p_k[obj] < 0).to(torch.int8), dim=1)  # the earliest undecided step
+            und = p_k[obj] < 0
+            if self.object_order == "influence":  # the undecided step whose push box moves the bound most
+                step_sc = p_sc[obj].reshape(len(obj), self.horizon, self.action_dim).sum(2)
+                t = torch.argmax(torch.where(und, step_sc, torch.full_like(step_sc, -np.inf)), dim=1)
+            else:
+                t = torch.argmax(und.to(torch.int8), dim=1)  # the earliest undecided step
             rep = obj.repeat_interleave(n)
             ks = p_k[rep].clone()
             ks[torch.arange(len(rep), device=dev), t.repeat_interleave(n)] = torch.arange(n, device=dev).repeat(len(obj))

@@ -105,13 +105,19 @@ def test_sorting_bounds_are_sound_and_exact_at_points():
     assert reg_lb == pytest.approx(np.array(exact), abs=1e-6) and np.all(reg_lb > 1.0)
 
 
-def test_sorting_branches_on_the_object_first():
-    """One round from the root: N children, one per object of step 0, each cut to its object's box."""
+@pytest.mark.parametrize("order", ["earliest", "influence"])
+def test_sorting_branches_on_the_object_first(order):
+    """One round from the root: N children, one per object of a step, each cut to its object's box;
+    a second round: each child split decides the other step's object (N children again)."""
     reg = region()
-    p = BaBPlanner(pushing_mlp(), action_region=reg, warm_fraction=0.0, max_rounds=1, local_samples=0,
-                   **planner_kw(2))
-    p.plan((SCENE[None], np.zeros((0, 4))), GOAL)
-    assert p.last_stats["subdomains"] == 1 + N
+    for rounds in (1, 2):
+        p = BaBPlanner(pushing_mlp(), action_region=reg, warm_fraction=0.0, max_rounds=rounds, local_samples=0,
+                       object_order=order, **planner_kw(2))
+        p.plan((SCENE[None], np.zeros((0, 4))), GOAL)
+        more = p.last_stats["subdomains"] - (1 + N)
+        assert more == 0 if rounds == 1 else (more > 0 and more % N == 0)
+    with pytest.raises(ValueError, match="object_order"):
+        BaBPlanner(pushing_mlp(), action_region=reg, object_order="latest", **planner_kw(2))
     lo, hi, ok = p.cons.shrink_choices(None, SCENE, torch.zeros((N, 8), dtype=torch.float64),
                                        torch.full((N, 8), 10.0, dtype=torch.float64),
                                        torch.tensor([[k, -1] for k in range(N)]))

@@ -1,0 +1,105 @@
+"""Which step's object branch and bound decides first on the sorting task, at a fixed round count.
+
+On the sorting GNN of ``bench/sorting_task.py`` (8 ReLUs, lowered for ``--objects`` objects) with
+its push region, :class:`nn2mip.control.bab.BaBPlanner` runs exactly ``--rounds`` branching rounds
+per problem (no warm start, no local search: the incumbents come from the subdomains' own
+candidate plans, so the run is the same on any machine) for each ``object_order``:
+
+* ``earliest``: the object of the earliest undecided step (the default);
+* ``influence``: the undecided step whose push box has the largest width x sensitivity.
+
+Per horizon and rule: the certified bound, the plan's cost under the model, subdomains, pruned and
+seconds per problem, and the per-problem ratios of each rule's bound and cost over ``earliest``'s
+(bound above 1: the rule certifies more). Prints and writes (``-o``) one JSON object.
+
+    python bench/bab_branching.py --horizons 2,3 --problems 10 --rounds 20 -o runs/bab_branching.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/sorting_task.py
+
+RULES = ("earliest", "influence")
+
+
+def run(task, horizon: int, rounds: int, rule: str, batch: int) -> list[dict]:
+    from nn2mip.control.costs import Cost
+    from nn2mip.control.factory import make_planner
+    from nn2mip.control.rollout import evaluate, predict
+
+    cost = Cost(norm="l1")
+    p = make_planner("bab", task.model, task.setup(), horizon=horizon, time_limit=600.0, cost=cost,
+                     action_region=task.region, max_rounds=rounds, warm_fraction=0.0, local_samples=0,
+                     batch=batch, object_order=rule)
+    rows = []
+    for k, (y0, goal) in enumerate(task.problems):
+        p.reset()
+        hist = (y0[None], np.zeros((0, 4)))
+        t0 = time.perf_counter()
+        plan = p.plan(hist, goal)
+        st = p.last_stats
+        obj = float(evaluate(task.model, *hist, plan[None], cost, goal)[0])
+        viol = float(np.max(task.region.violation(predict(task.model, *hist, plan)[:-1], plan)))
+        rows.append({"problem": k, "rule": rule, "objective": obj, "best_bound": st["best_bound"], "gap": st["gap"],
+                     "subdomains": st["subdomains"], "pruned": st["pruned"], "rounds": st["rounds"],
+                     "seconds": round(time.perf_counter() - t0, 3), "region_violation": viol})
+    return rows
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--horizons", default="2,3")
+    ap.add_argument("--problems", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=20)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--objects", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="the quick GNN, H=2, 2 problems, 3 rounds")
+    ap.add_argument("-o", "--output")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.horizons, args.problems, args.rounds = "2", 2, 3
+    torch.set_num_threads(1)
+    from sorting_task import sorting_task
+
+    task = sorting_task(args.objects, args.problems, seed=args.seed, quick=args.quick)
+    out = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0]},
+           "model": {"relus": task.relus, "n_objects": task.n_objects, "region": task.region.describe()},
+           "settings": {k: v for k, v in vars(args).items() if k != "output"}, "cases": []}
+    for h in [int(x) for x in args.horizons.split(",")]:
+        rows = {rule: run(task, h, args.rounds, rule, args.batch) for rule in RULES}
+        base = rows["earliest"]
+        summary = {}
+        for rule, rs in rows.items():
+            summary[rule] = {
+                "median_bound": float(np.median([r["best_bound"] for r in rs])),
+                "median_objective": float(np.median([r["objective"] for r in rs])),
+                "median_gap": float(np.median([r["gap"] for r in rs])),
+                "median_seconds": float(np.median([r["seconds"] for r in rs])),
+                "bound_over_earliest": [r["best_bound"] / b["best_bound"] for r, b in zip(rs, base)],
+                "cost_over_earliest": [r["objective"] / b["objective"] for r, b in zip(rs, base)],
+                "max_region_violation": float(max(r["region_violation"] for r in rs))}
+        out["cases"].append({"horizon": h, "summary": summary, "rows": [r for rs in rows.values() for r in rs]})
+        print(f"H={h}: " + ", ".join(f"{k} bound {v['median_bound']:.1f} gap {v['median_gap']:.3f} "
+                                     f"{v['median_seconds']:.1f}s" for k, v in summary.items()),
+              file=sys.stderr, flush=True)
+    text = json.dumps(out, indent=1)
+    if args.output:
+        Path(args.output).write_text(text)
+    print(json.dumps([{"horizon": c["horizon"], **c["summary"]} for c in out["cases"]], indent=1))
+    return out
+
+
+if __name__ == "__main__":
+    main()
