@@ -1,18 +1,22 @@
-"""Which step's object branch and bound decides first on the sorting task, at a fixed round count.
+"""Branching rules of branch and bound on the sorting task: which object first, and filling the batch.
 
 On the sorting GNN of ``bench/sorting_task.py`` (8 ReLUs, lowered for ``--objects`` objects) with
-its push region, :class:`nn2mip.control.bab.BaBPlanner` runs exactly ``--rounds`` branching rounds
-per problem (no warm start, no local search: the incumbents come from the subdomains' own
-candidate plans, so the run is the same on any machine) for each ``object_order``:
+its push region, :class:`nn2mip.control.bab.BaBPlanner` plans every problem with each variant
+(interleaved problem by problem, so a shared machine's load falls on all alike):
 
-* ``earliest``: the object of the earliest undecided step (the default);
-* ``influence``: the undecided step whose push box has the largest width x sensitivity.
+* ``earliest``: the object of the earliest undecided step first, the batch filled (the defaults);
+* ``influence``: the undecided step whose push box has the largest width x sensitivity first;
+* ``no_fill``: ``fill_batch=False`` (each round splits each chosen subdomain once).
 
-Per horizon and rule: the certified bound, the plan's cost under the model, subdomains, pruned and
-seconds per problem, and the per-problem ratios of each rule's bound and cost over ``earliest``'s
-(bound above 1: the rule certifies more). Prints and writes (``-o``) one JSON object.
+Either exactly ``--rounds`` rounds (no warm start, no local search: the incumbents come from the
+subdomains' own candidate plans, the same on any machine) or, with ``--budget``, the planner's
+defaults at that many seconds a plan. Per horizon and variant: the certified bound, the plan's
+cost under the model, subdomains, pruned and seconds per problem, and the per-problem ratios of
+each variant's bound and cost over ``earliest``'s (bound above 1: the variant certifies more).
+Prints and writes (``-o``) one JSON object.
 
     python bench/bab_branching.py --horizons 2,3 --problems 10 --rounds 20 -o runs/bab_branching.json
+    python bench/bab_branching.py --horizons 1,2,3 --problems 10 --budget 1 -o runs/bab_branching_1s.json
 """
 
 from __future__ import annotations
@@ -30,30 +34,33 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/sorting_task.py
 
-RULES = ("earliest", "influence")
+VARIANTS = {"earliest": {}, "influence": {"object_order": "influence"}, "no_fill": {"fill_batch": False}}
 
 
-def run(task, horizon: int, rounds: int, rule: str, batch: int) -> list[dict]:
+def run(task, horizon: int, rounds: int, budget, batch: int) -> dict:
     from nn2mip.control.costs import Cost
     from nn2mip.control.factory import make_planner
     from nn2mip.control.rollout import evaluate, predict
 
     cost = Cost(norm="l1")
-    p = make_planner("bab", task.model, task.setup(), horizon=horizon, time_limit=600.0, cost=cost,
-                     action_region=task.region, max_rounds=rounds, warm_fraction=0.0, local_samples=0,
-                     batch=batch, object_order=rule)
-    rows = []
+    fixed = {} if budget else {"max_rounds": rounds, "warm_fraction": 0.0, "local_samples": 0}
+    planners = {name: make_planner("bab", task.model, task.setup(), horizon=horizon,
+                                   time_limit=budget or 600.0, cost=cost, action_region=task.region, batch=batch,
+                                   **fixed, **opts) for name, opts in VARIANTS.items()}
+    rows = {name: [] for name in VARIANTS}
     for k, (y0, goal) in enumerate(task.problems):
-        p.reset()
-        hist = (y0[None], np.zeros((0, 4)))
-        t0 = time.perf_counter()
-        plan = p.plan(hist, goal)
-        st = p.last_stats
-        obj = float(evaluate(task.model, *hist, plan[None], cost, goal)[0])
-        viol = float(np.max(task.region.violation(predict(task.model, *hist, plan)[:-1], plan)))
-        rows.append({"problem": k, "rule": rule, "objective": obj, "best_bound": st["best_bound"], "gap": st["gap"],
-                     "subdomains": st["subdomains"], "pruned": st["pruned"], "rounds": st["rounds"],
-                     "seconds": round(time.perf_counter() - t0, 3), "region_violation": viol})
+        for name, p in planners.items():
+            p.reset()
+            hist = (y0[None], np.zeros((0, 4)))
+            t0 = time.perf_counter()
+            plan = p.plan(hist, goal)
+            st = p.last_stats
+            obj = float(evaluate(task.model, *hist, plan[None], cost, goal)[0])
+            viol = float(np.max(task.region.violation(predict(task.model, *hist, plan)[:-1], plan)))
+            rows[name].append({"problem": k, "variant": name, "objective": obj, "best_bound": st["best_bound"],
+                               "gap": st["gap"], "subdomains": st["subdomains"], "pruned": st["pruned"],
+                               "rounds": st["rounds"], "seconds": round(time.perf_counter() - t0, 3),
+                               "region_violation": viol})
     return rows
 
 
@@ -62,6 +69,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--horizons", default="2,3")
     ap.add_argument("--problems", type=int, default=10)
     ap.add_argument("--rounds", type=int, default=20)
+    ap.add_argument("--budget", type=float, help="seconds a plan (the planner's defaults) instead of --rounds")
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--objects", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
@@ -78,7 +86,7 @@ def main(argv=None) -> dict:
            "model": {"relus": task.relus, "n_objects": task.n_objects, "region": task.region.describe()},
            "settings": {k: v for k, v in vars(args).items() if k != "output"}, "cases": []}
     for h in [int(x) for x in args.horizons.split(",")]:
-        rows = {rule: run(task, h, args.rounds, rule, args.batch) for rule in RULES}
+        rows = run(task, h, args.rounds, args.budget, args.batch)
         base = rows["earliest"]
         summary = {}
         for rule, rs in rows.items():
@@ -87,6 +95,9 @@ def main(argv=None) -> dict:
                 "median_objective": float(np.median([r["objective"] for r in rs])),
                 "median_gap": float(np.median([r["gap"] for r in rs])),
                 "median_seconds": float(np.median([r["seconds"] for r in rs])),
+                "median_subdomains": float(np.median([r["subdomains"] for r in rs])),
+                "median_bound_over_earliest": float(np.median([r["best_bound"] / b["best_bound"]
+                                                               for r, b in zip(rs, base)])),
                 "bound_over_earliest": [r["best_bound"] / b["best_bound"] for r, b in zip(rs, base)],
                 "cost_over_earliest": [r["objective"] / b["objective"] for r, b in zip(rs, base)],
                 "max_region_violation": float(max(r["region_violation"] for r in rs))}

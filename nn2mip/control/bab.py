@@ -12,7 +12,8 @@ cost under the model, and proves how far its answer can be from the optimum:
   rollout of the torch model, after an MPPI warm start over the whole box (``warm_fraction`` of
   the budget, from the shifted previous plan); the cheapest is the incumbent;
 * **branching**: the ``batch`` open subdomains of least lower bound are split in two, each
-  along its most influential dimension (width x the bound's sensitivity to it); a child's
+  along its most influential dimension (width x the bound's sensitivity to it), and the children
+  again while there are fewer than ``batch`` of them (``fill_batch``); a child's
   bound is at least its parent's; subdomains whose bound is within ``tolerance`` of the
   incumbent are pruned;
 * until ``time_budget`` seconds are spent or the gap closes (``gap`` relative, like the MIP's).
@@ -126,6 +127,9 @@ class BaBPlanner(Planner):
         object_order: with the sorting region, whose object is decided first: ``"earliest"`` (the
             earliest undecided step, default) or ``"influence"`` (the undecided step of largest
             width x sensitivity summed over its push).
+        fill_batch: while a round has fewer than ``batch`` children, split them again before bounding
+            (default True; up to 2 x ``batch`` boxes a round): the first rounds from the root then bound
+            as many boxes as later ones, for about the same time on a model whose bound is mostly overhead.
     """
 
     name = "bab"
@@ -135,7 +139,8 @@ class BaBPlanner(Planner):
                  local_noise: float = 0.05, local_temperature: float = 0.1, search_share: float = 0.5, gap: float = 1e-4, tolerance: float = 1e-6,
                  max_subdomains: int = 200_000, max_rounds: int | None = None, compile_model=None, compile_options: dict | None = None,
                  backward: bool = True, device=None, dtype=torch.float64, seed: int = 0, action_region=None,
-                 constraint_mode: str = "hard", feasibility_tol: float = 1e-6, object_order: str = "earliest", **kw):
+                 constraint_mode: str = "hard", feasibility_tol: float = 1e-6, object_order: str = "earliest",
+                 fill_batch: bool = True, **kw):
         super().__init__(model, **kw)
         self._values = None
         if self.action_values is not None:
@@ -154,7 +159,7 @@ class BaBPlanner(Planner):
         check_cost(self.cost)
         if object_order not in ("earliest", "influence"):
             raise ValueError(f"object_order must be 'earliest' or 'influence'; got {object_order!r}")
-        self.object_order = object_order
+        self.object_order, self.fill_batch = object_order, bool(fill_batch)
         if constraint_mode not in ("hard", "penalty"):
             raise ValueError(f"constraint_mode must be 'hard' or 'penalty'; got {constraint_mode!r}")
         self.constraint_mode, self.feasibility_tol = constraint_mode, float(feasibility_tol)
@@ -435,7 +440,7 @@ class BaBPlanner(Planner):
                     if 2 * time.perf_counter() - t_local >= deadline:  # the next would overrun
                         break
                 break
-            if len(pool_lb) + fan * self.batch > self.max_subdomains:
+            if len(pool_lb) + 2 * fan * self.batch > self.max_subdomains:
                 capped = True
                 break
             rounds += 1
@@ -447,6 +452,16 @@ class BaBPlanner(Planner):
             pool_lo, pool_hi, pool_lb, pool_sc, pool_k = (pool_lo[keep], pool_hi[keep], pool_lb[keep], pool_sc[keep],
                                                           pool_k[keep])
             c_lo, c_hi, c_k, parent = self._children(p_lo, p_hi, p_sc, p_k)
+            # a small pool fills the batch: children are split again before bounding (up to 2 x batch
+            # boxes; a skipped level's bound is only looser than its children's, which keep their
+            # parent's), so the first rounds from the root bound more than a handful of boxes each
+            p_w = p_hi - p_lo
+            while self.fill_batch and fan * len(c_lo) <= 2 * self.batch and bool(
+                    (((c_hi - c_lo).amax(1) > 0) | (c_k < 0).any(1) if c_k.shape[1] else (c_hi - c_lo).amax(1) > 0)
+                    .all()):
+                g_sc = p_sc[parent] * torch.where(p_w[parent] > 0, (c_hi - c_lo) / p_w[parent].clamp(min=1e-300), 0.0)
+                c_lo, c_hi, c_k, sub = self._children(c_lo, c_hi, g_sc, c_k)
+                parent = parent[sub]
             cb, c_lo, c_hi = self._bound(states, actions, goal, c_lo, c_hi, c_k)
             c_lb = torch.maximum(cb.lb, p_lb[parent])  # a child is inside its parent
             c_sc = cb.sensitivity * (c_hi - c_lo)

@@ -112,7 +112,7 @@ def test_sorting_branches_on_the_object_first(order):
     reg = region()
     for rounds in (1, 2):
         p = BaBPlanner(pushing_mlp(), action_region=reg, warm_fraction=0.0, max_rounds=rounds, local_samples=0,
-                       object_order=order, **planner_kw(2))
+                       object_order=order, batch=1, **planner_kw(2))
         p.plan((SCENE[None], np.zeros((0, 4))), GOAL)
         more = p.last_stats["subdomains"] - (1 + N)
         assert more == 0 if rounds == 1 else (more > 0 and more % N == 0)
