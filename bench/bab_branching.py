@@ -8,6 +8,9 @@ its push region, :class:`nn2mip.control.bab.BaBPlanner` plans every problem with
 * ``influence``: the undecided step whose push box has the largest width x sensitivity first;
 * ``no_fill``: ``fill_batch=False`` (each round splits each chosen subdomain once).
 
+``--task push_t`` (no region: ``earliest`` and ``no_fill`` only) runs the 24-ReLU pushing MLP of
+``bench/search_advantage.py`` on its seeded push-T problems.
+
 Either exactly ``--rounds`` rounds (no warm start, no local search: the incumbents come from the
 subdomains' own candidate plans, the same on any machine) or, with ``--budget``, the planner's
 defaults at that many seconds a plan. Per horizon and variant: the certified bound, the plan's
@@ -17,6 +20,7 @@ Prints and writes (``-o``) one JSON object.
 
     python bench/bab_branching.py --horizons 2,3 --problems 10 --rounds 20 -o runs/bab_branching.json
     python bench/bab_branching.py --horizons 1,2,3 --problems 10 --budget 1 -o runs/bab_branching_1s.json
+    python bench/bab_branching.py --task push_t --horizons 2,5,10 --problems 8 --budget 1   # fill_batch only
 """
 
 from __future__ import annotations
@@ -37,26 +41,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/sorting_task.p
 VARIANTS = {"earliest": {}, "influence": {"object_order": "influence"}, "no_fill": {"fill_batch": False}}
 
 
-def run(task, horizon: int, rounds: int, budget, batch: int) -> dict:
+def run(model, setup, probs, region, horizon: int, rounds: int, budget, batch: int, variants) -> dict:
     from nn2mip.control.costs import Cost
     from nn2mip.control.factory import make_planner
     from nn2mip.control.rollout import evaluate, predict
 
     cost = Cost(norm="l1")
     fixed = {} if budget else {"max_rounds": rounds, "warm_fraction": 0.0, "local_samples": 0}
-    planners = {name: make_planner("bab", task.model, task.setup(), horizon=horizon,
-                                   time_limit=budget or 600.0, cost=cost, action_region=task.region, batch=batch,
-                                   **fixed, **opts) for name, opts in VARIANTS.items()}
-    rows = {name: [] for name in VARIANTS}
-    for k, (y0, goal) in enumerate(task.problems):
+    planners = {name: make_planner("bab", model, setup, horizon=horizon, time_limit=budget or 600.0, cost=cost,
+                                   action_region=region, batch=batch, **fixed, **VARIANTS[name])
+                for name in variants}
+    rows = {name: [] for name in variants}
+    for k, (hist, goal) in enumerate(probs):
         for name, p in planners.items():
             p.reset()
-            hist = (y0[None], np.zeros((0, 4)))
             t0 = time.perf_counter()
             plan = p.plan(hist, goal)
             st = p.last_stats
-            obj = float(evaluate(task.model, *hist, plan[None], cost, goal)[0])
-            viol = float(np.max(task.region.violation(predict(task.model, *hist, plan)[:-1], plan)))
+            obj = float(evaluate(model, *hist, plan[None], cost, goal)[0])
+            viol = (float(np.max(region.violation(predict(model, *hist, plan)[:-1], plan))) if region is not None
+                    else 0.0)
             rows[name].append({"problem": k, "variant": name, "objective": obj, "best_bound": st["best_bound"],
                                "gap": st["gap"], "subdomains": st["subdomains"], "pruned": st["pruned"],
                                "rounds": st["rounds"], "seconds": round(time.perf_counter() - t0, 3),
@@ -72,6 +76,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--budget", type=float, help="seconds a plan (the planner's defaults) instead of --rounds")
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--objects", type=int, default=3)
+    ap.add_argument("--task", default="sorting", choices=("sorting", "push_t"),
+                    help="push_t: the 24-ReLU pushing MLP of bench/search_advantage.py (trained for 30 s), no "
+                         "region: only fill_batch is compared")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="the quick GNN, H=2, 2 problems, 3 rounds")
     ap.add_argument("-o", "--output")
@@ -79,14 +86,32 @@ def main(argv=None) -> dict:
     if args.quick:
         args.horizons, args.problems, args.rounds = "2", 2, 3
     torch.set_num_threads(1)
-    from sorting_task import sorting_task
+    if args.task == "sorting":
+        from sorting_task import sorting_task
 
-    task = sorting_task(args.objects, args.problems, seed=args.seed, quick=args.quick)
+        task = sorting_task(args.objects, args.problems, seed=args.seed, quick=args.quick)
+        model, setup, region = task.model, task.setup(), task.region
+        probs = [((y0[None], np.zeros((0, 4))), goal) for y0, goal in task.problems]
+        info = {"relus": task.relus, "n_objects": task.n_objects, "region": task.region.describe()}
+        variants = tuple(VARIANTS)
+    else:
+        from search_advantage import train_model
+
+        from nn2mip.control.factory import planner_setup
+        from nn2mip.envs import make
+        from nn2mip.experiments.spectra import problems
+
+        model, meta, epochs = train_model(3000, 5.0 if args.quick else 30.0, args.seed)
+        env = make("push_t")
+        setup, region = planner_setup(meta, env), None
+        probs = problems(env, args.problems, setup["history"], 1000 + args.seed)
+        info = {"relus": 24, "hidden": [12, 12], "epochs": epochs}
+        variants = ("earliest", "no_fill")
     out = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0]},
-           "model": {"relus": task.relus, "n_objects": task.n_objects, "region": task.region.describe()},
+           "task": args.task, "model": info,
            "settings": {k: v for k, v in vars(args).items() if k != "output"}, "cases": []}
     for h in [int(x) for x in args.horizons.split(",")]:
-        rows = run(task, h, args.rounds, args.budget, args.batch)
+        rows = run(model, setup, probs, region, h, args.rounds, args.budget, args.batch, variants)
         base = rows["earliest"]
         summary = {}
         for rule, rs in rows.items():
