@@ -16,7 +16,12 @@ Tasks (``--task``):
   are seeded resets, the goal every object at its colour's goal centre. Every planner is held
   to the sorting action region (each push at one of the objects): rows in the MIP, projection
   onto the same set for MPPI, CEM and GD (their plans are feasible by construction; each plan's
-  ``region_violation`` is recorded). ``bab`` is not offered there (it searches the action box).
+  ``region_violation`` is recorded). ``bab`` branches on the object each push goes at, then on
+  the boxes (:mod:`nn2mip.control.bab`), its plans scored projected into the same region.
+* ``cartpole``: CartPole-v1 with its discrete actions {0, 1}: a 16-ReLU DynamicsMLP (hidden 8, 8)
+  trained on random transitions for ``--train-seconds`` (bench/solve.py's ``cartpole16`` recipe),
+  problems a dataset state to reach another (seeded), every planner over the two values (the MIP
+  exact over them, ``bab`` branching on them).
 
     python bench/search_advantage.py -o runs/search_advantage.json --plot results/search_advantage/push_t.png
     python bench/search_advantage.py --task sorting --goals 20 -o runs/sa_sorting.json --plot runs/sa_sorting.png
@@ -39,7 +44,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/formulations.py: the same model recipe
 
 SAMPLERS = ("mppi", "cem", "gd", "bab")  # compared against the MIP; bab: branch and bound on linear bounds
-TASK_PLANNERS = {"push_t": SAMPLERS, "sorting": ("mppi", "cem", "gd")}  # the default comparison per task
+TASK_PLANNERS = {"push_t": SAMPLERS, "sorting": SAMPLERS, "cartpole": SAMPLERS}  # the default comparison per task
 
 
 def train_model(transitions: int, seconds: float, seed: int):
@@ -83,7 +88,8 @@ def plan_all(model, setup, probs, horizon: int, budget: float, formulation: str,
             # plan gains is still_cost - objective
             still = float(cost.weights(horizon).sum() * np.abs(np.asarray(hist[0][-1], float) - goal).sum())
             rows.append({"planner": name, "problem": k, "objective": obj, "seconds": round(time.perf_counter() - t0, 3),
-                         "status": st.get("status"), "gap": st.get("gap"), "error": err, "still_cost": still,
+                         "status": st.get("status"), "gap": st.get("gap"), "best_bound": st.get("best_bound"), "error": err,
+                         "still_cost": still,
                          **({"region_violation": viol, "plan_source": st.get("plan_source")}
                             if action_region is not None else {})})
     return rows
@@ -116,6 +122,17 @@ def ratios(rows: list[dict], boot: int = 2000, seed: int = 0) -> dict:
                           and r["still_cost"] - mip[r["problem"]] > 1e-9 * (1 + abs(r["still_cost"]))], float)
         if gains.size:
             out[s]["gain"] = _summary(gains, rng, boot)
+        # a planner that certifies a bound (bab): its gap, and its bound against the MIP's proven one
+        mip_bound = {r["problem"]: r.get("best_bound") for r in rows if r["planner"] == "mip"}
+        cert = [r for r in mine if r.get("best_bound") is not None and r.get("gap") is not None]
+        if cert:
+            both = [(r["best_bound"], mip_bound[r["problem"]]) for r in cert if mip_bound.get(r["problem"]) is not None]
+            out[s]["certified"] = {
+                "problems": len(cert), "median_gap": float(np.median([r["gap"] for r in cert])),
+                "optimal_share": float(np.mean([r["status"] == "optimal" for r in cert])),
+                **({"median_bound_over_mip_bound": float(np.median([b / m for b, m in both if m > 0])),
+                    "tighter_than_mip_share": float(np.mean([b > m + 1e-9 * (1 + abs(m)) for b, m in both]))}
+                   if both else {})}
     m = [r for r in rows if r["planner"] == "mip"]
     out["mip_proven_optimal_share"] = float(np.mean([r["status"] == "optimal" for r in m])) if m else None
     out["mip_median_seconds"] = float(np.median([r["seconds"] for r in m])) if m else None
@@ -177,7 +194,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--formulation", default="bigm")
     ap.add_argument("--task", default="push_t", choices=sorted(TASK_PLANNERS))
     ap.add_argument("--objects", type=int, default=3, help="sorting: objects in the scene (default 3)")
-    ap.add_argument("--planners", help="compared against the MIP (default: mppi,cem,gd,bab; sorting: mppi,cem,gd)")
+    ap.add_argument("--planners", help="compared against the MIP (default: mppi,cem,gd,bab)")
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
@@ -189,9 +206,6 @@ def main(argv=None) -> dict:
         args.horizons, args.budgets, args.goals, args.train_seconds = "1,2", "1", 3, 5.0
     horizons = [int(h) for h in args.horizons.split(",")]
     planners = tuple(p for p in (args.planners or ",".join(TASK_PLANNERS[args.task])).split(",") if p and p != "mip")
-    if args.task == "sorting" and "bab" in planners:
-        raise SystemExit("--task sorting: the bab planner searches the action box and cannot take the sorting "
-                         "push region; leave bab out of --planners")
     budgets = [float(b) for b in args.budgets.split(",")]
     torch.set_num_threads(1)
 
@@ -208,6 +222,23 @@ def main(argv=None) -> dict:
         model, setup, region = task.model, task.setup(), task.region
         probs = [((y0[None], np.zeros((0, 4))), goal) for y0, goal in task.problems]
         model_info = {"relus": task.relus, "n_objects": task.n_objects, **task.info}
+    elif args.task == "cartpole":
+        from formulations import push_problems
+
+        from nn2mip.envs.collect import collect
+        from nn2mip.train import checkpoint_meta, train_dynamics
+
+        ds = collect("cartpole", transitions=args.transitions, seed=args.seed, progress=False)
+        t1 = time.perf_counter()
+        train_dynamics(ds, hidden=(8, 8), epochs=1, rollout=2, progress=False, seed=args.seed)
+        epochs = max(1, int(args.train_seconds / max(time.perf_counter() - t1, 1e-3)))
+        model, _ = train_dynamics(ds, hidden=(8, 8), epochs=epochs, rollout=2, progress=False, seed=args.seed)
+        model = model.double().eval()
+        setup = planner_setup(checkpoint_meta(model, ds, None), make("cartpole"))
+        pairs, _, _ = push_problems(ds, args.goals, 1000 + args.seed)
+        probs = [((y0[None], np.zeros((0, 1))), goal) for y0, goal in pairs]
+        model_info = {"relus": 16, "hidden": [8, 8], "epochs": epochs, "transitions": args.transitions,
+                      "action_values": [float(v) for v in setup["action_values"]]}
     else:
         model, meta, epochs = train_model(args.transitions, args.train_seconds, args.seed)
         env = make("push_t")

@@ -106,7 +106,7 @@ def test_bab_with_alpha_brackets_the_mip_optimum(iters, root_iters, rounds):
     root = crown.lower_bounds(hist[0], hist[1], goal, torch.full((1, 2), -1.0, dtype=torch.float64),
                               torch.full((1, 2), 1.0, dtype=torch.float64))
     root_alpha = bab.lower_bounds(hist[0], hist[1], goal, torch.full((1, 2), -1.0, dtype=torch.float64),
-                                  torch.full((1, 2), 1.0, dtype=torch.float64), bab.alpha_root_iters)
+                                  torch.full((1, 2), 1.0, dtype=torch.float64), alpha_iters=bab.alpha_root_iters)
     assert float(root_alpha.lb[0]) >= float(root.lb[0])
 
 
