@@ -269,7 +269,10 @@ def main(argv=None) -> int:
         from nn2mip.checkpoint import load_checkpoint
         model, meta = load_checkpoint(args.push_model)
         rows += push_cases(args, "push24", model, meta, hs(args.push_horizons), args.problems, configs, root_iters)
-        notes["push24"] = {"model": args.push_model, "relus": 24}
+        from nn2mip.sparsify.spectrum import count_relus
+
+        # the case is named for its usual checkpoint; any push-T checkpoint runs (count its ReLUs)
+        notes["push24"] = {"model": args.push_model, "relus": count_relus(model)}
     if "obstacles" in cases:
         got, epochs = obstacle_cases(args, hs(args.obstacle_horizons), configs, root_iters)
         rows += got
