@@ -10,7 +10,8 @@ the MIP's plan is better under the model: that is the search advantage.
 Tasks (``--task``):
 
 * ``push_t`` (default): a 24-ReLU DynamicsMLP (hidden 12, 12) trained on random push_t
-  transitions for ``--train-seconds`` (the same recipe as bench/formulations.py, longer);
+  transitions for ``--train-seconds`` (the same recipe as bench/formulations.py, longer), or the
+  checkpoint ``--model`` (e.g. a sparsified one from ``nn2mip sparsify``);
 * ``sorting``: the sorting GNN with 8 ReLUs lowered for ``--objects`` objects (default 3), from
   the sorting experiments' chain at a one-minute size (``bench/sorting_task.py``); start scenes
   are seeded resets, the goal every object at its colour's goal centre. Every planner is held
@@ -197,6 +198,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--planners", help="compared against the MIP (default: mppi,cem,gd,bab)")
     ap.add_argument("--transitions", type=int, default=3000)
     ap.add_argument("--train-seconds", type=float, default=30.0)
+    ap.add_argument("--model", help="push_t: plan with this checkpoint (nn2mip train / sparsify) instead of training one")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="H in {1, 2}, 3 problems, 1 s, 5 s of training")
     ap.add_argument("-o", "--output", help="write the JSON here (atomically)")
@@ -215,6 +217,8 @@ def main(argv=None) -> dict:
 
     t0 = time.perf_counter()
     region = None
+    if args.model and args.task != "push_t":
+        ap.error("--model takes a push_t checkpoint (sorting and cartpole train their own models)")
     if args.task == "sorting":
         from sorting_task import sorting_task
 
@@ -239,6 +243,15 @@ def main(argv=None) -> dict:
         probs = [((y0[None], np.zeros((0, 1))), goal) for y0, goal in pairs]
         model_info = {"relus": 16, "hidden": [8, 8], "epochs": epochs, "transitions": args.transitions,
                       "action_values": [float(v) for v in setup["action_values"]]}
+    elif args.model:
+        from nn2mip.checkpoint import load_checkpoint
+        from nn2mip.sparsify.spectrum import count_relus
+
+        model, meta = load_checkpoint(args.model)
+        env = make("push_t")
+        setup = planner_setup(meta, env)
+        probs = problems(env, args.goals, setup["history"], 1000 + args.seed)
+        model_info = {"checkpoint": args.model, "relus": count_relus(model)}
     else:
         model, meta, epochs = train_model(args.transitions, args.train_seconds, args.seed)
         env = make("push_t")

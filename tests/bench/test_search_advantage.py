@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "search_advantage.py"
 
@@ -96,3 +97,21 @@ def test_quick_sorting_run(bench, tmp_path, monkeypatch):
         assert {"mppi", "cem", "gd"} <= {k for k, v in c["ratios"].items() if v}
         assert c["ratios"]["max_region_violation"] <= 1e-5
     assert (tmp_path / "f.png").stat().st_size > 0
+
+
+def test_push_run_plans_with_a_given_checkpoint(bench, tmp_path):
+    """--model: the push_t comparison on a saved checkpoint (its ReLUs counted), no training."""
+    from nn2mip.checkpoint import save_checkpoint
+    from nn2mip.models.mlp import DynamicsMLP
+
+    torch.manual_seed(0)
+    ranges = {"obs_min": [0.0] * 8, "obs_max": [500.0] * 8, "action_min": [0.0] * 4, "action_max": [500.0] * 4}
+    path = save_checkpoint(tmp_path / "m.pt", DynamicsMLP(8, 4, hidden=[5]).double(),
+                           {"obs_dim": 8, "action_dim": 4, "history": 1, "data_ranges": ranges})
+    res = bench.main(["--model", str(path), "--horizons", "1", "--goals", "2", "--budgets", "0.3",
+                      "--planners", "mppi", "-o", str(tmp_path / "r.json")])
+    assert res["model"] == {"checkpoint": str(path), "relus": 5}
+    rows = res["cases"][0]["rows"]
+    assert {r["planner"] for r in rows} == {"mip", "mppi"} and len(rows) == 4
+    with pytest.raises(SystemExit):
+        bench.main(["--model", str(path), "--task", "cartpole", "--goals", "1"])
