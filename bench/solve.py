@@ -17,8 +17,10 @@ seeded resets, the goal every object at its colour's goal centre, and every push
 sorting action region, one selector binary per object and step). Bounds: ``symbolic`` (the default per-step pipeline) and ``lp`` (the
 default plus LP-based tightening, ``LpBounds``, on every step's graph), ``step-lp`` and
 ``horizon-lp`` (``compile(..., bound_budget=--bound-budget, bound_scope=step | horizon)``: LPs over
-each step's window box, or over one LP of the whole unroll). The LP seconds count towards the
-time to a proof.
+each step's window box, or over one LP of the whole unroll), ``step-milp`` and ``horizon-milp``
+(the same, then ``bound_method="milp"``: MIPs over the program so far with what is left of the
+budget, ``--bound-milp-time`` seconds per bound). The LP and MIP seconds count towards the time to a
+proof; ``bound_report`` per row keeps what they did (big-M spread, binaries before and after).
 
     python bench/solve.py -o runs/solve.json --plot results/solve/solve.png     # the full grid: hours
     python bench/solve.py --models push24 --horizons 1,2,5 --problems 5 --cap 10 -o runs/solve_small.json
@@ -92,13 +94,17 @@ def step_passes_for(bounds: str):
         return None
     if bounds == "lp":
         return [*step_passes(), LpBounds()]
-    if bounds in ("horizon-lp", "step-lp"):  # the default passes, then bound_budget's LPs
+    if bounds in BUDGET_BOUNDS:  # the default passes, then bound_budget's LPs (and MIPs)
         return None
-    raise SystemExit(f"unknown bounds setting {bounds!r}; choose symbolic, lp, step-lp or horizon-lp")
+    raise SystemExit(f"unknown bounds setting {bounds!r}; choose symbolic, lp, {', '.join(BUDGET_BOUNDS)}")
 
 
 #: seconds of LP bound tightening per build for the step-lp / horizon-lp settings (--bound-budget)
 BOUND_BUDGET = [5.0]
+#: seconds per bound MIP for step-milp / horizon-milp (--bound-milp-time)
+BOUND_MILP_TIME = [0.5]
+#: the bounds settings that run compile's bound_budget: "<scope>-<method>"
+BUDGET_BOUNDS = ("step-lp", "horizon-lp", "step-milp", "horizon-milp")
 
 
 OPEN_SOURCE = ("cbc", "highs", "highspy", "cbc-warm")  # nn2mip's model on an open-source solver
@@ -121,14 +127,39 @@ def build(model, problem, H, boxes, formulation, bounds, action_values, lower_op
     prog = nn2mip.compile(model, horizon=H, state_dim=y0.size, action_dim=ab[0].size, state_bounds=sb,
                           action_bounds=ab, action_values=action_values, initial=y0, formulation=formulation,
                           step_passes=step_passes_for(bounds), solver="cbc" if solver in ("highspy", "cbc-warm") else solver,
-                          **({"bound_budget": BOUND_BUDGET[0], "bound_scope": bounds.split("-")[0]}
-                             if bounds in ("horizon-lp", "step-lp") else {}), **(lower_options or {}))
+                          **(budget_options(bounds) if bounds in BUDGET_BOUNDS else {}), **(lower_options or {}))
     prog.minimize_distance(goal, norm="l1")
     if region is not None:
         from sorting_task import add_region
 
         add_region(prog, region, y0)
     return prog, time.perf_counter() - c0
+
+
+def budget_options(bounds: str) -> dict:
+    """compile's keywords for a ``<scope>-<method>`` bounds setting."""
+    scope, method = bounds.split("-")
+    opts = {"bound_budget": BOUND_BUDGET[0], "bound_scope": scope}
+    if method == "milp":
+        opts.update(bound_method="milp", bound_milp_time=BOUND_MILP_TIME[0])
+    return opts
+
+
+def bigm_spread_of(prog) -> float:
+    """The sum of ``u - l`` over the program's ReLUs that need a binary (the big-M spread)."""
+    from nn2mip.program.step_bounds import bigm_spread
+
+    return round(sum(bigm_spread(g)[1] for g in getattr(prog, "graphs", None) or [prog.graph]), 4)
+
+
+def bound_summary(prog) -> dict | None:
+    """What the bound tightening did in a build (``prog.bound_report`` without its steps)."""
+    rep = prog.bound_report
+    if rep is None:
+        return None
+    d = rep.as_dict()
+    d.pop("steps")
+    return {k: round(v, 4) if isinstance(v, float) else v for k, v in d.items()}
 
 
 def root_bound(prog, time_limit: float) -> float | None:
@@ -212,7 +243,8 @@ def solve_one(prog, solver: str, cap: float, gap: float = 1e-4, warm_start=None,
             "gap": _fin(sol.gap), "bound_source": getattr(sol, "bound_source", None),
             "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"], "actions": acts,
             # LP bound tightening is part of the time to a proof (it runs before the solve)
-            "bounds_s": round(prog.bound_report.seconds, 3) if prog.bound_report is not None else 0.0}
+            "bounds_s": round(prog.bound_report.seconds, 3) if prog.bound_report is not None else 0.0,
+            "bound_report": bound_summary(prog), "bigm_spread": bigm_spread_of(prog)}
 
 
 def solve_highspy(prog, cap: float, gap: float) -> dict:
@@ -578,6 +610,7 @@ def run(args) -> dict:
                       f"root gap {cell['median_root_gap']}, median t* {cell['median_time_to_optimal_s']}",
                       file=sys.stderr, flush=True)
     result["references"] = references(result, args.cap)
+    result["root_gap_ratios"] = root_gap_ratios(result)
     return result
 
 
@@ -658,6 +691,54 @@ def references(result, cap) -> list[dict]:
                 if best:
                     entry["best_open_source_over_omlt_highs"] = _ratio(times[best], times[omlt], every)
             out.append(entry)
+    return out
+
+
+def root_gap_ratios(result, base=("bigm", "symbolic", "cbc")) -> list[dict]:
+    """Per model, horizon and configuration: the root gap of ``base`` (plain big-M) over the
+    configuration's, per problem, as a median. Where no configuration proved the problem's optimum
+    the ratio is bracketed: ``(opt - root_base) / (opt - root)`` falls as ``opt`` rises (the
+    configuration's root is the higher one), so the best plan found (an upper bound on the
+    optimum) gives a lower bound on the ratio and the best proven bound an upper one."""
+    out = []
+    for name in result["models"]:
+        for H in sorted({c["horizon"] for c in result["cells"] if c["model"] == name}):
+            cells = {(c["formulation"], c["bounds"], c["solver"]): c for c in result["cells"]
+                     if c["model"] == name and c["horizon"] == H}
+            if base not in cells:
+                continue
+            probs = [p for p in result["problems"] if p["model"] == name and p["horizon"] == H]
+            n = len(probs)
+            best_plan = [min((r["objective"] for c in cells.values() for r in [c["rows"][k]]
+                              if r.get("objective") is not None and r["status"] in ("optimal", "feasible")),
+                             default=None) for k in range(n)]
+            best_bound = [max((r["bound"] for c in cells.values() for r in [c["rows"][k]]
+                               if r.get("bound") is not None and r["status"] in ("optimal", "feasible")),
+                              default=None) for k in range(n)]
+            for conf, cell in cells.items():
+                exact, low, high, spread = [], [], [], []
+                for k, p in enumerate(probs):
+                    rb, rc = cells[base]["rows"][k].get("root"), cell["rows"][k].get("root")
+                    sb, sc = cells[base]["rows"][k].get("bigm_spread"), cell["rows"][k].get("bigm_spread")
+                    if sb and sc is not None:  # against plain big-M's build of the same problem
+                        spread.append(1 - sc / sb)
+                    if rb is None or rc is None:
+                        continue
+                    ratio = lambda opt: (opt - rb) / max(opt - rc, 1e-9)  # noqa: E731
+                    if p["optimum"] is not None:
+                        exact.append(ratio(p["optimum"]))
+                    elif best_plan[k] is not None and best_bound[k] is not None:
+                        low.append(ratio(best_plan[k]))
+                        high.append(ratio(max(best_bound[k], rc + 1e-9)))
+                rows = cell["rows"]
+                med = lambda v: float(np.median(v)) if v else None  # noqa: E731
+                out.append({"model": name, "horizon": H, "config": "/".join(conf),
+                            "root_gap_ratio_vs_bigm": med(exact), "problems_with_optimum": len(exact),
+                            "ratio_bracket_without_optimum": [med(low), med(high)], "problems_bracketed": len(low),
+                            "median_bigm_spread_shrink": med(spread),
+                            "median_binaries": med([r["binaries"] for r in rows if r.get("binaries") is not None]),
+                            "median_bounds_s": med([r.get("bounds_s", 0.0) for r in rows]),
+                            "median_final_gap": med([r["gap"] for r in rows if r.get("gap") is not None])})
     return out
 
 
@@ -767,6 +848,7 @@ def merge(args) -> dict:
                           "problems": ",".join(str(p["settings"]["problems"]) for p in parts)}
     result["seconds"] = sum(p.get("seconds") or 0 for p in parts)
     result["references"] = references(result, first["settings"]["cap"])
+    result["root_gap_ratios"] = root_gap_ratios(result)
     if args.output:
         with atomic_path(Path(args.output), force=True) as tmp:
             Path(tmp).write_text(json.dumps(result, indent=1))
@@ -775,7 +857,7 @@ def merge(args) -> dict:
     print(json.dumps({"disagreements": sum(p["disagreements"] for p in result["problems"]),
                       "bound_violations": sum(p["bound_violations"] for p in result["problems"]),
                       "plan_mismatches": sum(p["plan_mismatches"] for p in result["problems"]),
-                      "references": result["references"]}, indent=1))
+                      "references": result["references"], "root_gap_ratios": result["root_gap_ratios"]}, indent=1))
     return result
 
 
@@ -788,9 +870,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--formulations", default="all", help="'all' (every registered formulation) or a list")
     ap.add_argument("--bounds", default="symbolic,lp",
                     help="symbolic (the default passes), lp (LpBounds in every step's passes), step-lp / "
-                         "horizon-lp (compile's bound_budget with that bound_scope)")
+                         "horizon-lp (compile's bound_budget with that bound_scope), step-milp / horizon-milp "
+                         "(the same, then MIPs: bound_method='milp')")
     ap.add_argument("--bound-budget", type=float, default=5.0,
                     help="seconds of LP tightening per build for step-lp / horizon-lp (default 5)")
+    ap.add_argument("--bound-milp-time", type=float, default=0.5,
+                    help="seconds per bound MIP for step-milp / horizon-milp (default 0.5)")
     ap.add_argument("--configs", help="solver:formulation[:bounds] cells (e.g. cbc:bigm,gurobi:bigm,omlt-highs:bigm) "
                     "instead of the product of --solvers, --formulations and --bounds")
     ap.add_argument("--gap", type=float, default=1e-4, help="relative MIP gap of every solve")
@@ -816,6 +901,7 @@ def main(argv=None) -> dict:
     args.models = args.models or "push24,push15,cartpole16"
     torch.set_num_threads(1)
     BOUND_BUDGET[0] = args.bound_budget
+    BOUND_MILP_TIME[0] = args.bound_milp_time
     t0 = time.perf_counter()
     result = run(args)
     result["seconds"] = round(time.perf_counter() - t0, 1)
@@ -831,7 +917,7 @@ def main(argv=None) -> dict:
                       "disagreements": sum(p["disagreements"] for p in result["problems"]),
                       "bound_violations": sum(p["bound_violations"] for p in result["problems"]),
                       "plan_mismatches": sum(p["plan_mismatches"] for p in result["problems"]),
-                      "references": result["references"],
+                      "references": result["references"], "root_gap_ratios": result["root_gap_ratios"],
                       "cells": [{k: v for k, v in c.items() if k != "rows"} for c in result["cells"]]}, indent=1))
     return result
 

@@ -13,6 +13,7 @@ from nn2mip.formulations import get_formulation
 from nn2mip.lowering import lower
 from nn2mip.program.base import bounds_pair
 from nn2mip.program.horizon import Program
+from nn2mip.program.milp_bounds import add_milp_record, check_method, check_milp_time, milp_tighten
 from nn2mip.program.network import NetworkProgram
 from nn2mip.program.step_bounds import BoundReport, check_budget, check_scope, lp_tighten
 
@@ -23,7 +24,8 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                     frontend: str | None = None, solver: str = "cbc", debug: bool = False, name: str | None = None,
                     step_passes=None, max_size: int | None = sizing.DEFAULT_MAX_SIZE, progress: bool = False,
                     formulation="bigm", bound_budget=None, bound_solver: str = "highspy",
-                    bound_scope: str = "horizon", **lower_options):
+                    bound_scope: str = "horizon", bound_method: str = "lp", bound_milp_time=None,
+                    **lower_options):
     """Compile ``model`` into a :class:`NetworkProgram` (no ``horizon``) or a :class:`Program`.
 
     Args:
@@ -73,10 +75,20 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
             over one LP of the whole unroll before them (the plan's actions shared, the
             initial window fixed), so the states' correlations count; ``"step"``: over the step's
             window box alone (cheaper LPs, looser). See :class:`nn2mip.program.step_bounds.HorizonLP`.
+        bound_method: ``"lp"`` (default) or ``"milp"``: after the LPs, what is left of each step's
+            share of ``bound_budget`` goes to MIPs (MIPVerify's progressive tightening, layer by
+            layer): each still-unstable unit, and each next-state unit, is maximised and minimised
+            over the big-M MIP of the program so far (the unroll, or the step's box with
+            ``bound_scope="step"``), taking only HiGHS' proven dual bound (highspy, whatever
+            ``bound_solver``). :mod:`nn2mip.program.milp_bounds`.
+        bound_milp_time: seconds per bound MIP with ``bound_method="milp"`` (default 0.5); a MIP
+            stopped there still gives its proven dual bound.
     """
     formulation = get_formulation(formulation)  # an unknown name fails before any lowering
     budget = None if bound_budget is None else check_budget(bound_budget)
     check_scope(bound_scope)
+    check_method(bound_method)
+    milp_time = check_milp_time(bound_milp_time)
     if horizon is None:
         for key, val in (("state_dim", state_dim), ("action_dim", action_dim), ("state_bounds", state_bounds),
                          ("action_bounds", action_bounds), ("action_values", action_values), ("initial", initial)):
@@ -87,8 +99,11 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
         formulation.check_solver(solver)
         report = None
         if budget is not None:
-            report = BoundReport(budget=budget)
+            report = BoundReport(budget=budget, method=bound_method)
             graph, step = lp_tighten(graph, budget, solver=bound_solver)
+            if bound_method == "milp":
+                graph, mstats = milp_tighten(graph, max(budget - step["seconds"], 0.0), milp_time)
+                add_milp_record(step, graph, mstats)
             report.add(step)
         # fail here, naming the node, not midway through emit
         check_emittable(graph, "bigm" if formulation.needs_bounds(solver) else formulation.encoding)
@@ -124,4 +139,5 @@ def compile_program(model, horizon: int | None = None, *, input_bounds=None, sta
                    action_bounds=action_bounds, action_values=action_values, initial=initial,
                    bounds_through_time=btt, step_passes=step_passes, solver=solver, name=name or "plan",
                    progress=progress, formulation=formulation, bound_budget=budget,
-                   bound_solver=bound_solver, bound_scope=bound_scope)
+                   bound_solver=bound_solver, bound_scope=bound_scope, bound_method=bound_method,
+                   bound_milp_time=milp_time)

@@ -56,6 +56,13 @@ from nn2mip.passes.symbolic_bounds import LinearForms
 from nn2mip.pipeline import PassManager
 from nn2mip.program import costs
 from nn2mip.program.base import ProgramBase, bounds_pair, finite, mip_bound, record_start
+from nn2mip.program.milp_bounds import (
+    HorizonMILP,
+    add_milp_record,
+    check_method,
+    check_milp_time,
+    milp_tighten,
+)
 from nn2mip.program.solution import Solution, values_of
 from nn2mip.program.step_bounds import BoundReport, HorizonLP, check_budget, check_scope, lp_tighten
 from nn2mip.solvers import SolveResult, make_model, no_cyclic_gc
@@ -74,8 +81,12 @@ class Program(ProgramBase):
                  state_bounds=None, action_bounds=None, action_values=None, initial=None,
                  bounds_through_time: bool = True, step_passes=None, solver: str = "cbc",
                  name: str = "plan", progress: bool = False, formulation="bigm", bound_budget=None,
-                 bound_solver: str = "highspy", bound_scope: str = "horizon"):
+                 bound_solver: str = "highspy", bound_scope: str = "horizon", bound_method: str = "lp",
+                 bound_milp_time=None):
         self._init_base(solver, formulation)
+        #: "lp", or "milp": MIPs over the program so far after the LPs (:mod:`nn2mip.program.milp_bounds`)
+        self.bound_method = check_method(bound_method)
+        self.bound_milp_time = check_milp_time(bound_milp_time)  # seconds per bound MIP
         #: seconds of LP bound tightening per build (None: none), see :mod:`nn2mip.program.step_bounds`
         self.bound_budget = None if bound_budget is None else check_budget(bound_budget)
         #: the :class:`~nn2mip.program.step_bounds.BoundReport` of the last build (None without a budget)
@@ -253,12 +264,19 @@ class Program(ProgramBase):
         free_box = (np.concatenate(f_lo + A_lo[h - 1:]), np.concatenate(f_hi + A_hi[h - 1:]))
         self.graphs, self.records, self.binaries_per_step = [], [], []
         self.bounds_empty = []
-        report = None if self.bound_budget is None else BoundReport(budget=self.bound_budget)
+        report = None if self.bound_budget is None else BoundReport(budget=self.bound_budget,
+                                                                    method=self.bound_method)
         hlp = S_cols = A_cols = None
         if report is not None and self.bound_scope == "horizon" and self.bound_budget > 0:  # window, actions
             hlp = HorizonLP(self.bound_solver)
             S_cols = [hlp.columns(lo, hi) for lo, hi in zip(S_lo, S_hi)]
             A_cols = [hlp.columns(lo, hi) for lo, hi in zip(A_lo, A_hi)]
+        milp = report is not None and self.bound_method == "milp"
+        hmilp = Sm_cols = Am_cols = None
+        if milp and hlp is not None:  # the same unroll as a MIP (discrete actions relaxed to their box)
+            hmilp = HorizonMILP(self.bound_milp_time)
+            Sm_cols = [hmilp.columns(lo, hi) for lo, hi in zip(S_lo, S_hi)]
+            Am_cols = [hmilp.columns(lo, hi) for lo, hi in zip(A_lo, A_hi)]
         steps = range(H)
         if getattr(self, "progress", False):
             from tqdm.auto import tqdm
@@ -279,6 +297,14 @@ class Program(ProgramBase):
                     g, step, out_cols = hlp.tighten(g, np.concatenate(S_cols[t:t + h] + A_cols[t:t + h]), share)
                 else:
                     g, step = lp_tighten(g, share, solver=self.bound_solver)
+                if milp:  # then MIPs with what is left of the share, on the LP-tightened bounds
+                    left = max(share - step["seconds"], 0.0)
+                    if hmilp is not None:
+                        g, mstats, mout = hmilp.tighten(g, np.concatenate(Sm_cols[t:t + h] + Am_cols[t:t + h]), left)
+                        hlp.refine(g)  # later steps' LPs see the MIPs' bounds
+                    else:
+                        g, mstats = milp_tighten(g, left, self.bound_milp_time)
+                    add_milp_record(step, g, mstats)
                 report.add(step)
             window = np.concatenate(S_vars[t:t + h] + A_vars[t:t + h])
             parts, start = [], 0
@@ -295,6 +321,9 @@ class Program(ProgramBase):
                 ok = nlo <= nhi
                 hlp.bound_outputs(out_cols, np.where(ok, nlo, -np.inf), np.where(ok, nhi, np.inf))
                 S_cols.append(out_cols)
+                if hmilp is not None:
+                    hmilp.bound_outputs(mout, np.where(ok, nlo, -np.inf), np.where(ok, nhi, np.inf))
+                    Sm_cols.append(mout)
             rec = self._new_record()
             out = emit(g, model, parts, prefix=f"t{t}_", record=rec)
             self.formulation.extend(model, g, rec, prefix=f"t{t}_")

@@ -48,6 +48,18 @@ class BoundReport:
     bigm_range_before: float = 0.0
     bigm_range_after: float = 0.0
     steps: list = field(default_factory=list)
+    #: ``bound_method="milp"`` (:mod:`nn2mip.program.milp_bounds`): "lp" or "milp"
+    method: str = "lp"
+    #: the MILP stage, summed over the steps (0 with ``method="lp"``): its seconds (part of
+    #: ``seconds``), MIPs solved, MIPs stopped at the per-bound limit, units it tightened /
+    #: stabilised, and binaries and big-M spread as the LP stage left them
+    milp_seconds: float = 0.0
+    mips: int = 0
+    milp_timeouts: int = 0
+    milp_tightened: int = 0
+    milp_stabilised: int = 0
+    lp_binaries_after: int = 0
+    lp_bigm_range_after: float = 0.0
 
     def add(self, step: dict) -> None:
         self.steps.append(step)
@@ -55,13 +67,24 @@ class BoundReport:
                     "bigm_range_before", "bigm_range_after"):
             setattr(self, key, getattr(self, key) + step[key])
         self.stopped += int(step["stopped"] is not None)
+        for key in MILP_KEYS:
+            setattr(self, key, getattr(self, key) + step.get(key, 0))
+        self.lp_binaries_after += step.get("lp_binaries_after", step["binaries_after"])
+        self.lp_bigm_range_after += step.get("lp_bigm_range_after", step["bigm_range_after"])
 
     def as_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("budget", "seconds", "lps", "tightened", "stabilised", "stopped",
                                            "binaries_before", "binaries_after", "bigm_range_before",
                                            "bigm_range_after")}
+        if self.method != "lp":
+            d.update({k: getattr(self, k) for k in ("method", *MILP_KEYS, "lp_binaries_after",
+                                                    "lp_bigm_range_after")})
         d["steps"] = list(self.steps)
         return d
+
+
+#: the MILP stage's per-step record entries that :class:`BoundReport` sums
+MILP_KEYS = ("milp_seconds", "mips", "milp_timeouts", "milp_tightened", "milp_stabilised")
 
 
 def check_budget(budget) -> float:
@@ -153,6 +176,7 @@ class HorizonLP:
 
         self.solver = solver
         self.lp = LpBounds(solver=solver).new_lp()
+        self._cols: dict = {}  # the last step's LP column per unit and node (for refine)
 
     def columns(self, lo, hi) -> np.ndarray:
         """Fresh columns in ``[lo, hi]`` (``lo == hi``: fixed values)."""
@@ -177,11 +201,52 @@ class HorizonLP:
             graph, changed, col = lp.tighten_on(self.lp, graph, inputs=inputs, outputs=True)
             if changed:
                 graph, _ = StableRelu().run(graph)
+        self._cols = col
         _finish_record(rec, graph, lp.stats, t0)
         if seconds <= 0:
             rec["stopped"] = "budget"
         out = np.concatenate([col[o] for o in graph.outputs])
         return graph, rec, out
+
+    def refine(self, graph: Graph) -> None:
+        """Bring the last step's rows up to ``graph``'s bounds once a later stage (the MILP one,
+        :mod:`nn2mip.program.milp_bounds`) tightened them: the affine units' columns get the new
+        boxes, and every ReLU that had triangle rows gets the new triangle's upper row (or
+        ``y = z`` / ``y = 0`` where it turned stable). The old rows stay: they are looser, not
+        wrong, so later steps' LPs see the tighter relaxation."""
+        col = self._cols
+        rows_lo, rows_hi, starts, cols, vals = [], [], [], [], []
+        for n in graph.topo():
+            d = graph.node(n)
+            if n not in col or d["op"] == "input":
+                continue
+            c = col[n]
+            if d["op"] == "act":
+                (p,) = graph.parents(n)
+                pc, lo, hi = col[p], graph.node(p)["lb"], graph.node(p)["ub"]
+                for i in np.flatnonzero((c >= 0) & (pc >= 0) & (c != pc)):  # a ReLU with its own column
+                    if hi[i] <= 0:
+                        self.lp.set_bounds(c[[i]], [0.0], [0.0])
+                        continue
+                    starts.append(len(cols))
+                    cols += [int(c[i]), int(pc[i])]
+                    if lo[i] >= 0:  # y - z = 0
+                        vals += [1.0, -1.0]
+                        rows_lo.append(0.0)
+                        rows_hi.append(0.0)
+                    elif np.isfinite(lo[i]) and np.isfinite(hi[i]):  # (u - l) y - u z <= -u l
+                        vals += [float(hi[i] - lo[i]), float(-hi[i])]
+                        rows_lo.append(-np.inf)
+                        rows_hi.append(float(-hi[i] * lo[i]))
+                    else:
+                        starts.pop()
+                        del cols[-2:]
+            elif d["op"] != "max":
+                keep = c >= 0
+                if keep.any():
+                    self.lp.set_bounds(c[keep], d["lb"][keep], d["ub"][keep])
+        if starts:
+            self.lp.add_rows(np.asarray(rows_lo), np.asarray(rows_hi), starts, np.asarray(cols), np.asarray(vals))
 
     def bound_outputs(self, cols: np.ndarray, lo, hi) -> None:
         """State constraints on a step's output columns (the constant-0 ones need none)."""
@@ -190,4 +255,4 @@ class HorizonLP:
             self.lp.set_bounds(cols[keep], np.asarray(lo, float)[keep], np.asarray(hi, float)[keep])
 
 
-__all__ = ["SCOPES", "BoundReport", "HorizonLP", "bigm_spread", "check_budget", "check_scope", "lp_tighten"]
+__all__ = ["MILP_KEYS", "SCOPES", "BoundReport", "HorizonLP", "bigm_spread", "check_budget", "check_scope", "lp_tighten"]
