@@ -68,6 +68,9 @@ def add_parser(subparsers):
     p.add_argument("--bound-scope", choices=("horizon", "step"), default="horizon",
                    help="MIP with --bound-budget: tighten over one LP of the whole unroll ('horizon', default) "
                         "or each step's window box ('step')")
+    p.add_argument("--bound-method", choices=("lp", "milp"), default="lp",
+                   help="MIP with --bound-budget: 'lp' (default), or 'milp': then MIPs (highspy) over the program so "
+                        "far for the units left unstable, under the same budget")
     p.add_argument("--trust-region", action="store_true", help="keep MIP-predicted states in the data's box")
     p.add_argument("--warm-start", choices=("mppi", "shift", "none"), default="mppi",
                    help="MIP warm start: the cheaper of a quick MPPI plan and the shifted previous plan "
@@ -190,6 +193,8 @@ def run(args) -> int:
     if args.bound_budget is not None:
         mip_kw["bound_budget"] = args.bound_budget
         mip_kw["compile_options"] = {**mip_kw.get("compile_options", {}), "bound_scope": args.bound_scope}
+        if args.bound_method != "lp":
+            mip_kw["compile_options"]["bound_method"] = args.bound_method
     planners = {n: _planner(n, model, setup, args, mip_kw if n == "mip" else kw)
                 for n in names}
     steps = args.steps

@@ -57,6 +57,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--bound-scope", choices=("horizon", "step"), default="horizon",
                    help="with --horizon and --bound-budget: tighten each step over one LP of the whole unroll "
                         "('horizon', default) or over the step's window box ('step')")
+    p.add_argument("--bound-method", choices=("lp", "milp"), default="lp",
+                   help="with --bound-budget: 'lp' (default), or 'milp': then MIPs over the program so far for the "
+                        "units left unstable, HiGHS' proven dual bounds only (nn2mip.program.milp_bounds)")
+    p.add_argument("--bound-milp-time", type=float, default=None, metavar="S",
+                   help="with --bound-method milp: seconds per bound MIP (default 0.5)")
     p.add_argument("-o", "--output", required=True, help="output path ending in .mps, .lp or .mps.gz")
     p.add_argument("--force", action="store_true", help="overwrite an existing output file")
     p.set_defaults(func=run)
@@ -120,7 +125,7 @@ def run(args) -> int:
         extra = {} if args.approximate is None else {"approximate": args.approximate}
         prog = nn2mip.compile(model, input_bounds=parse_bounds(args.input_bounds, "--input-bounds"), passes=passes,
                               solver=args.solver, formulation=args.formulation, bound_budget=args.bound_budget,
-                              **extra)
+                              bound_method=args.bound_method, bound_milp_time=args.bound_milp_time, **extra)
         path = _write(prog, args)
         print(f"wrote {path}: network, {_stats(prog)}")
         return 0
@@ -157,7 +162,8 @@ def run(args) -> int:
                           initial=initial, passes=passes, solver=args.solver, max_size=max_size,
                           progress=not args.no_progress and args.horizon >= 50,
                           formulation=args.formulation, bound_budget=args.bound_budget,
-                          bound_scope=args.bound_scope)
+                          bound_scope=args.bound_scope, bound_method=args.bound_method,
+                          bound_milp_time=args.bound_milp_time)
     if goal is not None:
         if goal.ndim == 1 and goal.size == args.horizon * n and goal.size != n:
             goal = goal.reshape(args.horizon, n)

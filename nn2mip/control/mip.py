@@ -74,7 +74,9 @@ class MIPPlanner(Planner):
             none. Off by default: with 1 s steps a share of the step buys CBC 2-5 LPs, too few to
             tighten anything (the gains of ``bench/bounds_per_step.py`` took 48-120 LPs).
             ``compile_options={"bound_scope": "step"}`` tightens each step over its window box
-            instead of one LP over the unroll (``nn2mip.compile``'s ``bound_scope``).
+            instead of one LP over the unroll (``nn2mip.compile``'s ``bound_scope``);
+            ``{"bound_method": "milp"}`` adds MIPs after the LPs (their bounds proven by highspy's
+            HiGHS whatever ``bound_solver``; :mod:`nn2mip.program.milp_bounds`).
         compile_options: extra keyword arguments for ``nn2mip.compile`` (e.g. ``n_objects``).
         action_region: a :class:`~nn2mip.control.region.PushRegion` (or any object with its
             ``add_to_mip`` / ``violation`` / ``project_plan`` methods) constraining the actions.

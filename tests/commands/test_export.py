@@ -186,3 +186,19 @@ def test_export_partition_formulation_and_bound_budget_keep_the_optimum(ckpt, tm
     assert abs(rows["partition_lp"][1] - rows["bigm"][1]) < 1e-6
     rc, _, err = run_cli(["export", *args, "--bound-budget", "-1", "-o", tmp_path / "bad.mps"], capsys)
     assert rc == 2 and "bound_budget" in err and len(err.strip().splitlines()) == 1
+
+
+def test_export_milp_bounds_keep_the_optimum(ckpt, tmp_path, capsys):
+    args = [ckpt[0], "--horizon", 3, "--state-bounds=-5,5", "--action-bounds=-1,1", "--initial", "0.1,-0.2",
+            "--goal", "1,0.5"]
+    objs = {}
+    for name, extra in (("bigm", []), ("milp", ["--bound-budget", "10", "--bound-method", "milp",
+                                                 "--bound-milp-time", "0.2"])):
+        out = tmp_path / f"{name}.mps"
+        rc, _, err = run_cli(["export", *args, *extra, "-o", out], capsys)
+        assert rc == 0, err
+        objs[name] = highs_optimum(out)[1]
+    assert abs(objs["milp"] - objs["bigm"]) < 1e-6
+    rc, _, err = run_cli(["export", *args, "--bound-budget", "1", "--bound-method", "milp", "--bound-milp-time", "0",
+                          "-o", tmp_path / "bad.mps"], capsys)
+    assert rc == 2 and "bound_milp_time" in err and len(err.strip().splitlines()) == 1
