@@ -828,6 +828,48 @@ def plot_references(result: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
+def plot_root_gaps(paths, path: Path) -> None:
+    """Per configuration of runs ``paths`` (e.g. one per horizon): the root-gap ratio against plain
+    big-M (a bar; bracketed where no optimum is known: the bracket's ends as a range), and the
+    median bound seconds, side by side per horizon."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nn2mip.experiments.common import save_figure
+
+    entries = [e for p in paths for e in json.loads(Path(p).read_text())["root_gap_ratios"]
+               if not e["config"].endswith("gurobi")]
+    horizons = sorted({e["horizon"] for e in entries})
+    fig, axes = plt.subplots(1, 2, figsize=(10.5, 3.8))
+    width = 0.8 / max(len(horizons), 1)
+    confs = list(dict.fromkeys(e["config"] for e in entries))
+    for j, H in enumerate(horizons):
+        by = {e["config"]: e for e in entries if e["horizon"] == H}
+        xs = np.arange(len(confs)) + (j - (len(horizons) - 1) / 2) * width
+        ratio, lo, hi, secs = [], [], [], []
+        for c in confs:
+            e = by.get(c, {})
+            r, br = e.get("root_gap_ratio_vs_bigm"), e.get("ratio_bracket_without_optimum") or [None, None]
+            ratio.append(r if r is not None else (br[0] or np.nan))
+            lo.append(0.0 if r is not None or br[0] is None else 0.0)
+            hi.append(0.0 if r is not None or br[1] is None else max(br[1] - br[0], 0.0))
+            secs.append(e.get("median_bounds_s") or 0.0)
+        axes[0].bar(xs, ratio, width, yerr=[lo, hi], capsize=2, label=f"H = {H}")
+        axes[1].bar(xs, secs, width, label=f"H = {H}")
+    for ax in axes:
+        ax.set_xticks(np.arange(len(confs)))
+        ax.set_xticklabels([c.replace("/cbc", "") for c in confs], rotation=30, ha="right", fontsize=7)
+        ax.legend(fontsize=7)
+    axes[0].axhline(3.0, color="k", lw=0.6, ls=":")
+    axes[0].set_ylabel("big-M root gap / this one (median)")
+    axes[1].set_ylabel("median bound-tightening seconds")
+    fig.suptitle("push24: root gap against plain big-M, and the seconds the bounds took", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
 def merge(args) -> dict:
     """Runs of one model setting over other horizons (e.g. one run per horizon, each under the
     time a run may take) as one result: cells and problems joined, references recomputed."""
@@ -891,7 +933,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--merge", nargs="+", metavar="JSON",
                     help="join the cells of earlier runs (the same model settings, other horizons) into one summary "
                          "with -o / --plot, the references recomputed; nothing is solved")
+    ap.add_argument("--plot-root-gaps", nargs="+", metavar="JSON",
+                    help="plot the root-gap ratios against plain big-M of earlier runs to --plot; nothing is solved")
     args = ap.parse_args(argv)
+    if args.plot_root_gaps:
+        plot_root_gaps(args.plot_root_gaps, Path(args.plot or "root_gaps.png"))
+        return {}
     if args.merge:
         return merge(args)
     if args.quick:

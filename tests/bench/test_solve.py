@@ -248,7 +248,7 @@ def test_merge_joins_runs_over_horizons_and_recomputes_the_references(bench, tmp
 
 
 # ---------------------------------------------------------------- horizon bounds and the warm CBC route
-@pytest.mark.parametrize("bounds", ["step-lp", "horizon-lp"])
+@pytest.mark.parametrize("bounds", ["step-lp", "horizon-lp", "horizon-milp"])
 def test_lp_bound_settings_keep_the_optimum_and_count_their_seconds(bench, bounds):
     """step-lp / horizon-lp build with compile's bound_budget: the optimum is nn2mip's without LP
     bounds, the root bound is no weaker, and the LP seconds are part of the row."""
@@ -260,6 +260,29 @@ def test_lp_bound_settings_keep_the_optimum_and_count_their_seconds(bench, bound
     assert rec["objective"] == pytest.approx(ref.objective, rel=1e-5, abs=1e-6)
     assert rec["bounds_s"] > 0
     assert rec["root"] >= bench.root_bound(ref_prog, 5.0) - 1e-6
+
+
+def test_milp_setting_reports_its_mips_and_root_gap_ratios(bench):
+    """horizon-milp builds with bound_method="milp": its row carries the MIPs' report and the big-M
+    spread; root_gap_ratios compares root gaps against plain big-M, exactly where the optimum is
+    known and as a bracket (best plan, best bound) where it is not."""
+    model = _dyn(1)
+    args = argparse.Namespace(cap=60.0, gap=1e-6)
+    rec = bench.solve_config(model, PROBLEM, 2, BOXES, None, ("bigm", "horizon-milp", "cbc"), args)
+    assert rec["bound_report"]["method"] == "milp" and rec["bound_report"]["mips"] >= 0
+    assert rec["bigm_spread"] >= 0
+    row = lambda root, **kw: {"status": "feasible", "objective": 10.0, "bound": 8.0, "root": root,  # noqa: E731
+                              "binaries": 4, "gap": 0.2, "bigm_spread": kw.get("spread", 4.0)}
+    result = {"models": {"m": {}}, "problems": [{"model": "m", "horizon": 2, "optimum": 10.0},
+                                                {"model": "m", "horizon": 2, "optimum": None}],
+              "cells": [{"model": "m", "horizon": 2, "formulation": "bigm", "bounds": "symbolic", "solver": "cbc",
+                         "rows": [row(4.0), row(4.0)]},
+                        {"model": "m", "horizon": 2, "formulation": "bigm", "bounds": "horizon-milp", "solver": "cbc",
+                         "rows": [row(7.0, spread=3.0), row(7.0, spread=3.0)]}]}
+    out = {e["config"]: e for e in bench.root_gap_ratios(result)}["bigm/horizon-milp/cbc"]
+    assert out["root_gap_ratio_vs_bigm"] == pytest.approx(2.0)  # (10 - 4) / (10 - 7)
+    assert out["ratio_bracket_without_optimum"] == pytest.approx([2.0, 4.0])  # opt = 10 (plan), 8 (bound)
+    assert out["median_bigm_spread_shrink"] == pytest.approx(0.25)
 
 
 def test_cbc_warm_starts_from_mppi_and_reaches_the_same_optimum(bench):
