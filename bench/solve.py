@@ -870,6 +870,54 @@ def plot_root_gaps(paths, path: Path) -> None:
     save_figure(fig, path)
 
 
+def rescore(args) -> dict:
+    """A run's root gaps against optima another run proved on the same problems (e.g. Gurobi
+    with a longer cap): the same model and problems are checked by the plain big-M root bound
+    both runs record; each problem's optimum becomes the best proven one of either run (two
+    proofs must agree within the gap), the rows' root gaps and ``root_gap_ratios`` recomputed."""
+    from nn2mip.fileio import atomic_path
+
+    result = json.loads(Path(args.rescore).read_text())
+    other = json.loads(Path(args.optima_from).read_text())
+    if other["models"] != result["models"]:
+        raise SystemExit("--optima-from must be a run of the same models (and epochs)")
+    roots = lambda r: {(c["horizon"], k): row.get("root") for c in r["cells"]  # noqa: E731
+                       if (c["formulation"], c["bounds"]) == ("bigm", "symbolic") for k, row in enumerate(c["rows"])}
+    mine, theirs = roots(result), roots(other)
+    for key in set(mine) & set(theirs):
+        a, b = mine[key], theirs[key]
+        if a is not None and b is not None and abs(a - b) > 1e-6 * max(1.0, abs(a)):
+            raise SystemExit(f"--optima-from: the plain big-M root bounds differ at H={key[0]}, problem {key[1]} "
+                             f"({a} vs {b}): not the same model and problems")
+    proven = {}
+    for c in other["cells"]:
+        for k, row in enumerate(c["rows"]):
+            if row["status"] == "optimal" and row.get("objective") is not None:
+                proven.setdefault((c["model"], c["horizon"], k), []).append(row["objective"])
+    for p in result["problems"]:
+        vals = proven.get((p["model"], p["horizon"], p["problem"]), []) + ([p["optimum"]] if p["optimum"] is not None else [])
+        if vals:
+            opt = min(vals)
+            if any(abs(v - opt) > (args.gap + 1e-6) * max(1.0, abs(opt)) for v in vals):
+                p["disagreements"] += 1
+            p["optimum"], p["optimum_from"] = opt, args.optima_from
+    opts = {(p["model"], p["horizon"], p["problem"]): p["optimum"] for p in result["problems"]}
+    for c in result["cells"]:
+        for k, row in enumerate(c["rows"]):
+            opt = opts.get((c["model"], c["horizon"], k))
+            row["root_gap"] = (abs(opt - row["root"]) / max(abs(opt), 1e-9)
+                               if opt is not None and row.get("root") is not None else None)
+        c.update(cell_summary([r for r in c["rows"] if r["status"] not in ("error", "too_large", "unavailable")]))
+    result["root_gap_ratios"] = root_gap_ratios(result)
+    result["rescored_with"] = args.optima_from
+    if args.output:
+        with atomic_path(Path(args.output), force=True) as tmp:
+            Path(tmp).write_text(json.dumps(result, indent=1))
+    print(json.dumps({"root_gap_ratios": result["root_gap_ratios"],
+                      "disagreements": sum(p["disagreements"] for p in result["problems"])}, indent=1))
+    return result
+
+
 def merge(args) -> dict:
     """Runs of one model setting over other horizons (e.g. one run per horizon, each under the
     time a run may take) as one result: cells and problems joined, references recomputed."""
@@ -935,7 +983,14 @@ def main(argv=None) -> dict:
                          "with -o / --plot, the references recomputed; nothing is solved")
     ap.add_argument("--plot-root-gaps", nargs="+", metavar="JSON",
                     help="plot the root-gap ratios against plain big-M of earlier runs to --plot; nothing is solved")
+    ap.add_argument("--rescore", metavar="JSON", help="recompute this run's root gaps against the optima that "
+                    "--optima-from (a run on the same model and problems) proved; nothing is solved; -o writes it")
+    ap.add_argument("--optima-from", metavar="JSON")
     args = ap.parse_args(argv)
+    if args.rescore:
+        if not args.optima_from:
+            raise SystemExit("--rescore needs --optima-from")
+        return rescore(args)
     if args.plot_root_gaps:
         plot_root_gaps(args.plot_root_gaps, Path(args.plot or "root_gaps.png"))
         return {}
