@@ -285,6 +285,28 @@ def test_milp_setting_reports_its_mips_and_root_gap_ratios(bench):
     assert out["median_bigm_spread_shrink"] == pytest.approx(0.25)
 
 
+def test_rescore_takes_optima_from_another_run_of_the_same_problems(bench, tmp_path):
+    row = lambda root, status="feasible", obj=10.0: {"status": status, "objective": obj, "bound": 8.0,  # noqa: E731
+                                                     "root": root, "binaries": 4, "gap": 0.2, "wall_s": 20.0}
+    cell = lambda f, b, s, rows: {"model": "m", "horizon": 2, "formulation": f, "bounds": b, "solver": s,  # noqa: E731
+                                  "rows": rows}
+    run = {"models": {"m": {}}, "problems": [{"model": "m", "horizon": 2, "problem": 0, "optimum": None,
+                                              "disagreements": 0}],
+           "cells": [cell("bigm", "symbolic", "cbc", [row(4.0)]), cell("bigm", "horizon-milp", "cbc", [row(7.0)])]}
+    ref = {"models": {"m": {}}, "cells": [cell("bigm", "symbolic", "gurobi", [row(4.0, "optimal", 9.0)])]}
+    paths = [tmp_path / "run.json", tmp_path / "ref.json"]
+    for p, r in zip(paths, (run, ref)):
+        p.write_text(json.dumps(r))
+    out = bench.main(["--rescore", str(paths[0]), "--optima-from", str(paths[1]), "-o", str(tmp_path / "out.json")])
+    assert out["problems"][0]["optimum"] == 9.0
+    ratio = {e["config"]: e for e in out["root_gap_ratios"]}["bigm/horizon-milp/cbc"]["root_gap_ratio_vs_bigm"]
+    assert ratio == pytest.approx(2.5)  # (9 - 4) / (9 - 7)
+    ref["cells"][0]["rows"][0]["root"] = 5.0  # another model or problem: refused
+    paths[1].write_text(json.dumps(ref))
+    with pytest.raises(SystemExit):
+        bench.main(["--rescore", str(paths[0]), "--optima-from", str(paths[1])])
+
+
 def test_cbc_warm_starts_from_mppi_and_reaches_the_same_optimum(bench):
     model = _dyn(2)
     ref, _ = _nn2mip_optimum(bench, model, 2)
