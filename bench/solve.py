@@ -707,17 +707,20 @@ def root_gap_ratios(result, base=("bigm", "symbolic", "cbc")) -> list[dict]:
                      if c["model"] == name and c["horizon"] == H}
             if base not in cells:
                 continue
-            probs = [p for p in result["problems"] if p["model"] == name and p["horizon"] == H]
-            n = len(probs)
-            best_plan = [min((r["objective"] for c in cells.values() for r in [c["rows"][k]]
+            probs = [p for p in result["problems"] if p.get("model") == name and p.get("horizon") == H]
+            n = len(cells[base]["rows"])
+            optima = [probs[k].get("optimum") if k < len(probs) else None for k in range(n)]
+            best_plan = [min((r["objective"] for c in cells.values() if k < len(c["rows"]) for r in [c["rows"][k]]
                               if r.get("objective") is not None and r["status"] in ("optimal", "feasible")),
                              default=None) for k in range(n)]
-            best_bound = [max((r["bound"] for c in cells.values() for r in [c["rows"][k]]
+            best_bound = [max((r["bound"] for c in cells.values() if k < len(c["rows"]) for r in [c["rows"][k]]
                                if r.get("bound") is not None and r["status"] in ("optimal", "feasible")),
                               default=None) for k in range(n)]
             for conf, cell in cells.items():
                 exact, low, high, spread = [], [], [], []
-                for k, p in enumerate(probs):
+                for k in range(n):
+                    if k >= len(cell["rows"]):
+                        continue
                     rb, rc = cells[base]["rows"][k].get("root"), cell["rows"][k].get("root")
                     sb, sc = cells[base]["rows"][k].get("bigm_spread"), cell["rows"][k].get("bigm_spread")
                     if sb and sc is not None:  # against plain big-M's build of the same problem
@@ -725,8 +728,8 @@ def root_gap_ratios(result, base=("bigm", "symbolic", "cbc")) -> list[dict]:
                     if rb is None or rc is None:
                         continue
                     ratio = lambda opt: (opt - rb) / max(opt - rc, 1e-9)  # noqa: E731
-                    if p["optimum"] is not None:
-                        exact.append(ratio(p["optimum"]))
+                    if optima[k] is not None:
+                        exact.append(ratio(optima[k]))
                     elif best_plan[k] is not None and best_bound[k] is not None:
                         low.append(ratio(best_plan[k]))
                         high.append(ratio(max(best_bound[k], rc + 1e-9)))
