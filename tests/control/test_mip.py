@@ -262,3 +262,20 @@ def test_bound_budget_is_off_by_default_and_runs_on_cbc():
     assert off.program.bound_report.lps == 0
     on = mip(bound_budget=5.0)
     assert on.program.bound_solver == "cbc"
+
+
+def test_milp_bounds_through_compile_options_plan_equals_brute_force():
+    model = pwa_model()
+    cost = Cost("l1")
+    p = mip(model, action_values=VALUES, cost=cost, bound_budget=2.0, compile_options={"bound_method": "milp"})
+    assert p.program.bound_method == "milp"
+    rng = np.random.default_rng(8)
+    for _ in range(2):
+        y0, goal = rng.uniform(-2.5, 2.5), rng.uniform(-2.5, 2.5, 1)
+        hist = (np.array([[y0]]), np.zeros((0, 1)))
+        p.plan(hist, goal)
+        best, _ = brute_force(model, hist, goal, cost)
+        assert p.last_stats["status"] == "optimal"
+        assert p.last_stats["model_objective"] == pytest.approx(best, abs=1e-6)
+        rep = p.program.bound_report
+        assert rep.method == "milp" and rep.mips > 0 and len(rep.steps) == H
