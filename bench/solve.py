@@ -17,8 +17,10 @@ seeded resets, the goal every object at its colour's goal centre, and every push
 sorting action region, one selector binary per object and step). Bounds: ``symbolic`` (the default per-step pipeline) and ``lp`` (the
 default plus LP-based tightening, ``LpBounds``, on every step's graph), ``step-lp`` and
 ``horizon-lp`` (``compile(..., bound_budget=--bound-budget, bound_scope=step | horizon)``: LPs over
-each step's window box, or over one LP of the whole unroll). The LP seconds count towards the
-time to a proof.
+each step's window box, or over one LP of the whole unroll), ``step-milp`` and ``horizon-milp``
+(the same, then ``bound_method="milp"``: MIPs over the program so far with what is left of the
+budget, ``--bound-milp-time`` seconds per bound). The LP and MIP seconds count towards the time to a
+proof; ``bound_report`` per row keeps what they did (big-M spread, binaries before and after).
 
     python bench/solve.py -o runs/solve.json --plot results/solve/solve.png     # the full grid: hours
     python bench/solve.py --models push24 --horizons 1,2,5 --problems 5 --cap 10 -o runs/solve_small.json
@@ -95,13 +97,17 @@ def step_passes_for(bounds: str):
         return None
     if bounds == "lp":
         return [*step_passes(), LpBounds()]
-    if bounds in ("horizon-lp", "step-lp"):  # the default passes, then bound_budget's LPs
+    if bounds in BUDGET_BOUNDS:  # the default passes, then bound_budget's LPs (and MIPs)
         return None
-    raise SystemExit(f"unknown bounds setting {bounds!r}; choose symbolic, lp, step-lp or horizon-lp")
+    raise SystemExit(f"unknown bounds setting {bounds!r}; choose symbolic, lp, {', '.join(BUDGET_BOUNDS)}")
 
 
 #: seconds of LP bound tightening per build for the step-lp / horizon-lp settings (--bound-budget)
 BOUND_BUDGET = [5.0]
+#: seconds per bound MIP for step-milp / horizon-milp (--bound-milp-time)
+BOUND_MILP_TIME = [0.5]
+#: the bounds settings that run compile's bound_budget: "<scope>-<method>"
+BUDGET_BOUNDS = ("step-lp", "horizon-lp", "step-milp", "horizon-milp")
 
 
 OPEN_SOURCE = ("cbc", "highs", "highspy", "cbc-warm", "scip")  # nn2mip's model on an open-source solver
@@ -126,14 +132,39 @@ def build(model, problem, H, boxes, formulation, bounds, action_values, lower_op
     prog = nn2mip.compile(model, horizon=H, state_dim=y0.size, action_dim=ab[0].size, state_bounds=sb,
                           action_bounds=ab, action_values=action_values, initial=y0, formulation=formulation,
                           step_passes=step_passes_for(bounds), solver="cbc" if solver in (*FILE_SOLVERS, "cbc-warm") else solver,
-                          **({"bound_budget": BOUND_BUDGET[0], "bound_scope": bounds.split("-")[0]}
-                             if bounds in ("horizon-lp", "step-lp") else {}), **(lower_options or {}))
+                          **(budget_options(bounds) if bounds in BUDGET_BOUNDS else {}), **(lower_options or {}))
     prog.minimize_distance(goal, norm="l1")
     if region is not None:
         from sorting_task import add_region
 
         add_region(prog, region, y0)
     return prog, time.perf_counter() - c0
+
+
+def budget_options(bounds: str) -> dict:
+    """compile's keywords for a ``<scope>-<method>`` bounds setting."""
+    scope, method = bounds.split("-")
+    opts = {"bound_budget": BOUND_BUDGET[0], "bound_scope": scope}
+    if method == "milp":
+        opts.update(bound_method="milp", bound_milp_time=BOUND_MILP_TIME[0])
+    return opts
+
+
+def bigm_spread_of(prog) -> float:
+    """The sum of ``u - l`` over the program's ReLUs that need a binary (the big-M spread)."""
+    from nn2mip.program.step_bounds import bigm_spread
+
+    return round(sum(bigm_spread(g)[1] for g in getattr(prog, "graphs", None) or [prog.graph]), 4)
+
+
+def bound_summary(prog) -> dict | None:
+    """What the bound tightening did in a build (``prog.bound_report`` without its steps)."""
+    rep = prog.bound_report
+    if rep is None:
+        return None
+    d = rep.as_dict()
+    d.pop("steps")
+    return {k: round(v, 4) if isinstance(v, float) else v for k, v in d.items()}
 
 
 def root_bound(prog, time_limit: float) -> float | None:
@@ -219,7 +250,8 @@ def solve_one(prog, solver: str, cap: float, gap: float = 1e-4, warm_start=None,
             "gap": _fin(sol.gap), "bound_source": getattr(sol, "bound_source", None),
             "wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "binaries": prog.stats["binaries"], "actions": acts,
             # LP bound tightening is part of the time to a proof (it runs before the solve)
-            "bounds_s": round(prog.bound_report.seconds, 3) if prog.bound_report is not None else 0.0}
+            "bounds_s": round(prog.bound_report.seconds, 3) if prog.bound_report is not None else 0.0,
+            "bound_report": bound_summary(prog), "bigm_spread": bigm_spread_of(prog)}
 
 
 def solve_highspy(prog, cap: float, gap: float) -> dict:
@@ -640,6 +672,7 @@ def run(args) -> dict:
                       f"root gap {cell['median_root_gap']}, median t* {cell['median_time_to_optimal_s']}",
                       file=sys.stderr, flush=True)
     result["references"] = references(result, args.cap)
+    result["root_gap_ratios"] = root_gap_ratios(result)
     return result
 
 
@@ -720,6 +753,57 @@ def references(result, cap) -> list[dict]:
                 if best:
                     entry["best_open_source_over_omlt_highs"] = _ratio(times[best], times[omlt], every)
             out.append(entry)
+    return out
+
+
+def root_gap_ratios(result, base=("bigm", "symbolic", "cbc")) -> list[dict]:
+    """Per model, horizon and configuration: the root gap of ``base`` (plain big-M) over the
+    configuration's, per problem, as a median. Where no configuration proved the problem's optimum
+    the ratio is bracketed: ``(opt - root_base) / (opt - root)`` falls as ``opt`` rises (the
+    configuration's root is the higher one), so the best plan found (an upper bound on the
+    optimum) gives a lower bound on the ratio and the best proven bound an upper one."""
+    out = []
+    for name in result["models"]:
+        for H in sorted({c["horizon"] for c in result["cells"] if c["model"] == name}):
+            cells = {(c["formulation"], c["bounds"], c["solver"]): c for c in result["cells"]
+                     if c["model"] == name and c["horizon"] == H}
+            if base not in cells:
+                continue
+            probs = [p for p in result["problems"] if p.get("model") == name and p.get("horizon") == H]
+            n = len(cells[base]["rows"])
+            optima = [probs[k].get("optimum") if k < len(probs) else None for k in range(n)]
+            best_plan = [min((r["objective"] for c in cells.values() if k < len(c["rows"]) for r in [c["rows"][k]]
+                              if r.get("objective") is not None and r["status"] in ("optimal", "feasible")),
+                             default=None) for k in range(n)]
+            best_bound = [max((r["bound"] for c in cells.values() if k < len(c["rows"]) for r in [c["rows"][k]]
+                               if r.get("bound") is not None and r["status"] in ("optimal", "feasible")),
+                              default=None) for k in range(n)]
+            for conf, cell in cells.items():
+                exact, low, high, spread = [], [], [], []
+                for k in range(n):
+                    if k >= len(cell["rows"]):
+                        continue
+                    rb, rc = cells[base]["rows"][k].get("root"), cell["rows"][k].get("root")
+                    sb, sc = cells[base]["rows"][k].get("bigm_spread"), cell["rows"][k].get("bigm_spread")
+                    if sb and sc is not None:  # against plain big-M's build of the same problem
+                        spread.append(1 - sc / sb)
+                    if rb is None or rc is None:
+                        continue
+                    ratio = lambda opt: (opt - rb) / max(opt - rc, 1e-9)  # noqa: E731
+                    if optima[k] is not None:
+                        exact.append(ratio(optima[k]))
+                    elif best_plan[k] is not None and best_bound[k] is not None:
+                        low.append(ratio(best_plan[k]))
+                        high.append(ratio(max(best_bound[k], rc + 1e-9)))
+                rows = cell["rows"]
+                med = lambda v: float(np.median(v)) if v else None  # noqa: E731
+                out.append({"model": name, "horizon": H, "config": "/".join(conf),
+                            "root_gap_ratio_vs_bigm": med(exact), "problems_with_optimum": len(exact),
+                            "ratio_bracket_without_optimum": [med(low), med(high)], "problems_bracketed": len(low),
+                            "median_bigm_spread_shrink": med(spread),
+                            "median_binaries": med([r["binaries"] for r in rows if r.get("binaries") is not None]),
+                            "median_bounds_s": med([r.get("bounds_s", 0.0) for r in rows]),
+                            "median_final_gap": med([r["gap"] for r in rows if r.get("gap") is not None])})
     return out
 
 
@@ -817,6 +901,96 @@ def plot_references(result: dict, path: Path) -> None:
     save_figure(fig, path)
 
 
+def plot_root_gaps(paths, path: Path) -> None:
+    """Per configuration of runs ``paths`` (e.g. one per horizon): the root-gap ratio against plain
+    big-M (a bar; bracketed where no optimum is known: the bracket's ends as a range), and the
+    median bound seconds, side by side per horizon."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nn2mip.experiments.common import save_figure
+
+    entries = [e for p in paths for e in json.loads(Path(p).read_text())["root_gap_ratios"]
+               if not e["config"].endswith("gurobi")]
+    horizons = sorted({e["horizon"] for e in entries})
+    fig, axes = plt.subplots(1, 2, figsize=(10.5, 3.8))
+    width = 0.8 / max(len(horizons), 1)
+    confs = list(dict.fromkeys(e["config"] for e in entries))
+    for j, H in enumerate(horizons):
+        by = {e["config"]: e for e in entries if e["horizon"] == H}
+        xs = np.arange(len(confs)) + (j - (len(horizons) - 1) / 2) * width
+        ratio, lo, hi, secs = [], [], [], []
+        for c in confs:
+            e = by.get(c, {})
+            r, br = e.get("root_gap_ratio_vs_bigm"), e.get("ratio_bracket_without_optimum") or [None, None]
+            ratio.append(r if r is not None else (br[0] or np.nan))
+            lo.append(0.0 if r is not None or br[0] is None else 0.0)
+            hi.append(0.0 if r is not None or br[1] is None else max(br[1] - br[0], 0.0))
+            secs.append(e.get("median_bounds_s") or 0.0)
+        axes[0].bar(xs, ratio, width, yerr=[lo, hi], capsize=2, label=f"H = {H}")
+        axes[1].bar(xs, secs, width, label=f"H = {H}")
+    for ax in axes:
+        ax.set_xticks(np.arange(len(confs)))
+        ax.set_xticklabels([c.replace("/cbc", "") for c in confs], rotation=30, ha="right", fontsize=7)
+        ax.legend(fontsize=7)
+    axes[0].axhline(3.0, color="k", lw=0.6, ls=":")
+    axes[0].set_ylabel("big-M root gap / this one (median)")
+    axes[1].set_ylabel("median bound-tightening seconds")
+    fig.suptitle("push24: root gap against plain big-M, and the seconds the bounds took", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def rescore(args) -> dict:
+    """A run's root gaps against optima another run proved on the same problems (e.g. Gurobi
+    with a longer cap): the same model and problems are checked by the plain big-M root bound
+    both runs record; each problem's optimum becomes the best proven one of either run (two
+    proofs must agree within the gap), the rows' root gaps and ``root_gap_ratios`` recomputed."""
+    from nn2mip.fileio import atomic_path
+
+    result = json.loads(Path(args.rescore).read_text())
+    other = json.loads(Path(args.optima_from).read_text())
+    if other["models"] != result["models"]:
+        raise SystemExit("--optima-from must be a run of the same models (and epochs)")
+    roots = lambda r: {(c["horizon"], k): row.get("root") for c in r["cells"]  # noqa: E731
+                       if (c["formulation"], c["bounds"]) == ("bigm", "symbolic") for k, row in enumerate(c["rows"])}
+    mine, theirs = roots(result), roots(other)
+    for key in set(mine) & set(theirs):
+        a, b = mine[key], theirs[key]
+        if a is not None and b is not None and abs(a - b) > 1e-6 * max(1.0, abs(a)):
+            raise SystemExit(f"--optima-from: the plain big-M root bounds differ at H={key[0]}, problem {key[1]} "
+                             f"({a} vs {b}): not the same model and problems")
+    proven = {}
+    for c in other["cells"]:
+        for k, row in enumerate(c["rows"]):
+            if row["status"] == "optimal" and row.get("objective") is not None:
+                proven.setdefault((c["model"], c["horizon"], k), []).append(row["objective"])
+    for p in result["problems"]:
+        vals = proven.get((p["model"], p["horizon"], p["problem"]), []) + ([p["optimum"]] if p["optimum"] is not None else [])
+        if vals:
+            opt = min(vals)
+            if any(abs(v - opt) > (args.gap + 1e-6) * max(1.0, abs(opt)) for v in vals):
+                p["disagreements"] += 1
+            p["optimum"], p["optimum_from"] = opt, args.optima_from
+    opts = {(p["model"], p["horizon"], p["problem"]): p["optimum"] for p in result["problems"]}
+    for c in result["cells"]:
+        for k, row in enumerate(c["rows"]):
+            opt = opts.get((c["model"], c["horizon"], k))
+            row["root_gap"] = (abs(opt - row["root"]) / max(abs(opt), 1e-9)
+                               if opt is not None and row.get("root") is not None else None)
+        c.update(cell_summary([r for r in c["rows"] if r["status"] not in ("error", "too_large", "unavailable")]))
+    result["root_gap_ratios"] = root_gap_ratios(result)
+    result["rescored_with"] = args.optima_from
+    if args.output:
+        with atomic_path(Path(args.output), force=True) as tmp:
+            Path(tmp).write_text(json.dumps(result, indent=1))
+    print(json.dumps({"root_gap_ratios": result["root_gap_ratios"],
+                      "disagreements": sum(p["disagreements"] for p in result["problems"])}, indent=1))
+    return result
+
+
 def merge(args) -> dict:
     """Runs of one model setting over other horizons (e.g. one run per horizon, each under the
     time a run may take) as one result: cells and problems joined, references recomputed."""
@@ -837,6 +1011,7 @@ def merge(args) -> dict:
                           "problems": ",".join(str(p["settings"]["problems"]) for p in parts)}
     result["seconds"] = sum(p.get("seconds") or 0 for p in parts)
     result["references"] = references(result, first["settings"]["cap"])
+    result["root_gap_ratios"] = root_gap_ratios(result)
     if args.output:
         with atomic_path(Path(args.output), force=True) as tmp:
             Path(tmp).write_text(json.dumps(result, indent=1))
@@ -845,7 +1020,7 @@ def merge(args) -> dict:
     print(json.dumps({"disagreements": sum(p["disagreements"] for p in result["problems"]),
                       "bound_violations": sum(p["bound_violations"] for p in result["problems"]),
                       "plan_mismatches": sum(p["plan_mismatches"] for p in result["problems"]),
-                      "references": result["references"]}, indent=1))
+                      "references": result["references"], "root_gap_ratios": result["root_gap_ratios"]}, indent=1))
     return result
 
 
@@ -858,9 +1033,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--formulations", default="all", help="'all' (every registered formulation) or a list")
     ap.add_argument("--bounds", default="symbolic,lp",
                     help="symbolic (the default passes), lp (LpBounds in every step's passes), step-lp / "
-                         "horizon-lp (compile's bound_budget with that bound_scope)")
+                         "horizon-lp (compile's bound_budget with that bound_scope), step-milp / horizon-milp "
+                         "(the same, then MIPs: bound_method='milp')")
     ap.add_argument("--bound-budget", type=float, default=5.0,
                     help="seconds of LP tightening per build for step-lp / horizon-lp (default 5)")
+    ap.add_argument("--bound-milp-time", type=float, default=0.5,
+                    help="seconds per bound MIP for step-milp / horizon-milp (default 0.5)")
     ap.add_argument("--configs", help="solver:formulation[:bounds] cells (e.g. cbc:bigm,gurobi:bigm,omlt-highs:bigm) "
                     "instead of the product of --solvers, --formulations and --bounds")
     ap.add_argument("--gap", type=float, default=1e-4, help="relative MIP gap of every solve")
@@ -876,7 +1054,19 @@ def main(argv=None) -> dict:
     ap.add_argument("--merge", nargs="+", metavar="JSON",
                     help="join the cells of earlier runs (the same model settings, other horizons) into one summary "
                          "with -o / --plot, the references recomputed; nothing is solved")
+    ap.add_argument("--plot-root-gaps", nargs="+", metavar="JSON",
+                    help="plot the root-gap ratios against plain big-M of earlier runs to --plot; nothing is solved")
+    ap.add_argument("--rescore", metavar="JSON", help="recompute this run's root gaps against the optima that "
+                    "--optima-from (a run on the same model and problems) proved; nothing is solved; -o writes it")
+    ap.add_argument("--optima-from", metavar="JSON")
     args = ap.parse_args(argv)
+    if args.rescore:
+        if not args.optima_from:
+            raise SystemExit("--rescore needs --optima-from")
+        return rescore(args)
+    if args.plot_root_gaps:
+        plot_root_gaps(args.plot_root_gaps, Path(args.plot or "root_gaps.png"))
+        return {}
     if args.merge:
         return merge(args)
     if args.quick:
@@ -886,6 +1076,7 @@ def main(argv=None) -> dict:
     args.models = args.models or "push24,push15,cartpole16"
     torch.set_num_threads(1)
     BOUND_BUDGET[0] = args.bound_budget
+    BOUND_MILP_TIME[0] = args.bound_milp_time
     t0 = time.perf_counter()
     result = run(args)
     result["seconds"] = round(time.perf_counter() - t0, 1)
@@ -901,7 +1092,7 @@ def main(argv=None) -> dict:
                       "disagreements": sum(p["disagreements"] for p in result["problems"]),
                       "bound_violations": sum(p["bound_violations"] for p in result["problems"]),
                       "plan_mismatches": sum(p["plan_mismatches"] for p in result["problems"]),
-                      "references": result["references"],
+                      "references": result["references"], "root_gap_ratios": result["root_gap_ratios"],
                       "cells": [{k: v for k, v in c.items() if k != "rows"} for c in result["cells"]]}, indent=1))
     return result
 
