@@ -10,17 +10,17 @@ from nn2mip.experiments import ablation
 from nn2mip.experiments.sorting import control as sorting_control
 
 
-def test_sorting_control_quick_runs_both_planners_and_resumes(tmp_path):
+def test_sorting_control_quick_runs_the_planners_and_resumes(tmp_path):
     mod = sorting_control
     argv = ["--quick", "--variations", "2x1,3x1", "--time-limit", "0.2", "--results", str(tmp_path / "res"),
-            "--work", str(tmp_path / "work"), "--no-progress"]
+            "--work", str(tmp_path / "work"), "--no-progress", "--planners", "mip,mppi,bab"]
     assert mod.main(argv) == 0
     data = json.loads((tmp_path / "res" / "control_quick.json").read_text())
     summ = data["control_summary"]
     assert set(summ) == {"2x1", "3x1"}
     for var, n in (("2x1", 2), ("3x1", 3)):
         assert summ[var]["n_objects"] == n
-        for p in ("mip", "mppi"):
+        for p in ("mip", "mppi", "bab"):  # bab: branch and bound with the object choice per push
             s = summ[var][p]
             assert s["episodes"] == 1 and s["errors"] == 0
             assert s["final_distance_mean"] > 0 and 0.0 <= s["success_rate"] <= 1.0
@@ -30,7 +30,7 @@ def test_sorting_control_quick_runs_both_planners_and_resumes(tmp_path):
         assert summ[var]["difference_mean"] == pytest.approx(d[0] - d[1])
         # the model check of every push: the real cost after push t is the cost before push t + 1,
         # and it is the L1 of the state whose L2 sum is the step's distance (L2 <= L1 <= sqrt 2 L2)
-        for p in ("mip", "mppi"):
+        for p in ("mip", "mppi", "bab"):
             steps = data["cases"][f"control/{var}/{p}/0"]["steps"]
             assert all(len(st["action"]) == 4 for st in steps)
             for a, b in zip(steps, steps[1:]):
