@@ -273,6 +273,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--scene", default="gate",
                     help="push_t_obstacles' scene preset: gate (default), narrow_gate, offset_gate, wall")
     ap.add_argument("--margin", type=float, default=30.0, help="how far the T's body points stay outside the obstacles")
+    ap.add_argument("--clearance", type=float, default=None,
+                    help="how far start and goal keep from the obstacles (default: the env's; above --margin, "
+                         "no start lies inside the margin already)")
     ap.add_argument("--quick", action="store_true", help="H=2, 2 scenes, 0.5 s, 3 s of training")
     ap.add_argument("-o", "--output", help="write the JSON here (atomically; after every horizon)")
     ap.add_argument("--rows", help="also write every plan's row here (JSON)")
@@ -294,14 +297,15 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     model, ds, epochs = push_model(args.transitions, args.train_seconds, args.seed)
     meta = checkpoint_meta(model, ds, None)
-    env = make("push_t_obstacles", n_obstacles=2, scene=args.scene)
+    env = make("push_t_obstacles", n_obstacles=2, scene=args.scene,
+               **({} if args.clearance is None else {"clearance": args.clearance}))
     planners = tuple(p for p in args.planners.split(",") if p)
     scenes = list(range(args.seed, args.seed + args.scenes))
     result = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0],
                           "note": "2 CPU cores shared with other jobs; one thread per planner"},
               "model": {"relus": 24, "hidden": [12, 12], "epochs": epochs, "transitions": args.transitions},
               "budget": args.budget, "penalty_weight": args.penalty_weight, "scene": args.scene,
-              "margin": args.margin, "scenes": scenes, "planners": planners,
+              "margin": args.margin, "clearance": env.clearance, "scenes": scenes, "planners": planners,
               "cases": [], "targets": {}}
     all_rows = []
     for h in (int(x) for x in args.horizons.split(",")):

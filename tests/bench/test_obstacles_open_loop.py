@@ -96,8 +96,9 @@ def test_a_crashing_planner_is_an_error_not_the_end(bench):
 
 def test_quick_run_on_a_scene_preset_with_its_margin(bench, tmp_path):
     out = tmp_path / "summary.json"
-    res = bench.main(["--quick", "--scene", "wall", "--margin", "45", "--planners", "mppi,gd", "-o", str(out)])
-    assert res["scene"] == "wall" and res["margin"] == 45.0
+    res = bench.main(["--quick", "--scene", "wall", "--margin", "45", "--clearance", "20", "--planners", "mppi,gd",
+                      "-o", str(out)])
+    assert res["scene"] == "wall" and res["margin"] == 45.0 and res["clearance"] == 20.0
     assert [c["horizon"] for c in res["cases"]] == [2]
     assert set(res["cases"][0]["summary"]) == {"mppi", "gd"}
     assert out.exists()
