@@ -243,21 +243,19 @@ def main(argv=None) -> dict:
         probs = [((y0[None], np.zeros((0, 1))), goal) for y0, goal in pairs]
         model_info = {"relus": 16, "hidden": [8, 8], "epochs": epochs, "transitions": args.transitions,
                       "action_values": [float(v) for v in setup["action_values"]]}
-    elif args.model:
-        from nn2mip.checkpoint import load_checkpoint
-        from nn2mip.sparsify.spectrum import count_relus
-
-        model, meta = load_checkpoint(args.model)
-        env = make("push_t")
-        setup = planner_setup(meta, env)
-        probs = problems(env, args.goals, setup["history"], 1000 + args.seed)
-        model_info = {"checkpoint": args.model, "relus": count_relus(model)}
     else:
-        model, meta, epochs = train_model(args.transitions, args.train_seconds, args.seed)
+        if args.model:
+            from nn2mip.checkpoint import load_checkpoint
+            from nn2mip.sparsify.spectrum import count_relus
+
+            model, meta = load_checkpoint(args.model)
+            model_info = {"checkpoint": args.model, "relus": count_relus(model)}
+        else:
+            model, meta, epochs = train_model(args.transitions, args.train_seconds, args.seed)
+            model_info = {"relus": 24, "hidden": [12, 12], "epochs": epochs, "transitions": args.transitions}
         env = make("push_t")
         setup = planner_setup(meta, env)
         probs = problems(env, args.goals, setup["history"], 1000 + args.seed)
-        model_info = {"relus": 24, "hidden": [12, 12], "epochs": epochs, "transitions": args.transitions}
     result = {"machine": {"platform": platform.platform(), "python": platform.python_version(),
                           "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0]},
               "task": args.task, "model": model_info,

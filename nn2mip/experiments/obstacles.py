@@ -204,22 +204,22 @@ class ScenePlanner:
         try:
             plan = inner.plan(history, goal)
         except Exception:
-            st = inner.last_stats or {}
             last = self.__dict__["last_plan"]
             fallback = None if last is None else shift_plan(last, 1)  # what run_episode executes next
             self.__dict__["last_plan"] = fallback
-            self.audit.append({"depth": None if fallback is None else self._depth(states, actions, fallback),
-                               "fallback": True, "status": st.get("status"),
-                               "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds"),
-                               "plan_source": "fallback", "gap": st.get("gap"), "solve_seconds": st.get("solve_seconds")})
+            self._record(None if fallback is None else self._depth(states, actions, fallback), fallback=True)
             raise
-        st = inner.last_stats or {}
         self.__dict__["last_plan"] = np.asarray(plan, float)
-        self.audit.append({"depth": self._depth(states, actions, plan), "fallback": False, "status": st.get("status"),
-                           "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds"),
-                           "plan_source": st.get("plan_source"), "gap": st.get("gap"),
-                           "solve_seconds": st.get("solve_seconds")})
+        self._record(self._depth(states, actions, plan), fallback=False)
         return plan
+
+    def _record(self, depth, fallback: bool) -> None:
+        """One audit entry: the executed plan's depth and the inner planner's step statistics."""
+        st = self.inner.last_stats or {}
+        self.audit.append({"depth": depth, "fallback": fallback, "status": st.get("status"),
+                           "constraint_binaries": st.get("constraint_binaries"), "seconds": st.get("seconds"),
+                           "plan_source": "fallback" if fallback else st.get("plan_source"), "gap": st.get("gap"),
+                           "solve_seconds": st.get("solve_seconds")})
 
 
 def push_region(cfg: ObstaclesConfig, env, data_path=None):
